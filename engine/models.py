@@ -1,0 +1,151 @@
+"""Pydantic models of the video-tachometer contract.
+
+These are the JSON shapes users get from the CLI (``ordertrack track``), the
+HTTP API and the Python client alike; their field names are a contract.
+Positions are full-frame pixel coordinates (x to the right, y down), angles in
+radians, positive counter-clockwise as seen in the video.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class TrackParams(_Model):
+    """Parameters of one video tracking run (CLI flags, API query parameters)."""
+
+    center_x: float | None = Field(None, description="ROI centre x in full-frame px; automatic when omitted")
+    center_y: float | None = Field(None, description="ROI centre y in full-frame px; automatic when omitted")
+    size: int | None = Field(
+        None, ge=48, le=1024,
+        description="ROI square side in px; default scales the paper's 191 px at 1080p with the frame height",
+    )
+    stages: Literal[1, 2, 3] = Field(3, description="1: outer hexagon only, 2: + inner hexagon, 3: + logo")
+    profile: Literal["fast", "paper"] = Field("fast", description="GA profile")
+    seed: int = Field(0, ge=0, le=2**32 - 1, description="seed of every stochastic step")
+    readout_s: float = Field(0.0, ge=0.0, le=1.0, description="rolling-shutter readout time of one frame, s")
+    lowpass_order: int = Field(50, ge=2, le=500, description="FIR low-pass order (taps - 1)")
+    lowpass_cutoff: float = Field(0.1, gt=0.0, lt=1.0, description="FIR cutoff as a fraction of fs/2")
+    threshold: Literal["adaptive", "otsu", "sobel"] = Field("adaptive", description="binarisation method")
+    sensitivity: float = Field(0.5, ge=0.0, le=1.0, description="adaptive threshold sensitivity (MATLAB imbinarize)")
+    polarity: Literal["bright", "dark"] = Field("bright", description="foreground polarity of the adaptive threshold")
+
+    @model_validator(mode="after")
+    def _center_pair(self) -> "TrackParams":
+        if (self.center_x is None) != (self.center_y is None):
+            raise ValueError("center_x and center_y must be given together")
+        return self
+
+
+class Roi(_Model):
+    center_x: float
+    center_y: float
+    size: int
+
+
+class Hexagon(_Model):
+    """A fitted hexagon: centre (px), circumradius (px), rotation (rad, mod 60 deg)."""
+
+    x: float
+    y: float
+    r: float
+    theta: float
+
+
+class Logo(_Model):
+    """A fitted "8.8" logo (Table 1 of the paper).
+
+    ``axis`` is the inner-hexagon diagonal (0, 1, 2) it lies on, ``r`` its signed
+    radial distance R'' from the inner centre along that diagonal (px), ``s``
+    the size, ``w`` the width, ``wr`` the width ratio, ``dtheta`` the deviation
+    from the diagonal (rad).
+    """
+
+    axis: int
+    s: float
+    w: float
+    wr: float
+    r: float
+    dtheta: float
+
+
+class Fitness(_Model):
+    """Match quality of each stage in [0, 1] (1 = template and image agree)."""
+
+    outer: float | None = None
+    inner: float | None = None
+    logo: float | None = None
+
+
+class FrameResult(_Model):
+    index: int
+    t_s: float = Field(description="presentation time of the frame, s")
+    angle_rad: float | None = Field(description="unwrapped, compensated shaft angle, rad (null where unknown)")
+    outer: Hexagon | None = None
+    inner: Hexagon | None = None
+    logo: Logo | None = None
+    fitness: Fitness = Field(default_factory=Fitness)
+    flags: list[str] = Field(default_factory=list, description="e.g. flip180, flip60, logo_lost, stage_failed")
+
+
+class MethodSeries(_Model):
+    rev_per_s: list[float | None]
+    valid: list[bool] | None = None
+
+
+class IasMethods(_Model):
+    differencing: MethodSeries
+    hilbert: MethodSeries
+
+
+class Ias(_Model):
+    t_s: list[float]
+    rev_per_s: list[float | None]
+    rpm: list[float | None]
+    valid: list[bool]
+    methods: IasMethods
+    recommended: str = Field("differencing", description="which method(s) the recommended estimate uses")
+
+
+class TrackMeta(_Model):
+    model_config = ConfigDict(extra="allow")
+
+    n_frames: int
+    fps_nominal: float
+    width: int
+    height: int
+    roi: Roi
+    stages: int
+    profile: str
+    seed: int
+    elapsed_s: float
+    video: str | None = None
+    readout_s: float = 0.0
+    lowpass_order: int = 50
+    lowpass_cutoff: float = 0.1
+    n_flagged: int = 0
+    engine_version: str = ""
+
+
+class TrackResult(_Model):
+    meta: TrackMeta
+    frames: list[FrameResult]
+    ias: Ias
+
+
+class VideoInfo(_Model):
+    """What a decoder probe learns about a video file."""
+
+    path: str
+    n_frames: int
+    fps_nominal: float
+    width: int
+    height: int
+    duration_s: float
+    codec: str
