@@ -1,0 +1,1 @@
+"""ordertrack service layer: CLI, REST API, job store, worker pool, client."""
