@@ -81,12 +81,17 @@ class Fitness(_Model):
     outer: float | None = None
     inner: float | None = None
     logo: float | None = None
+    logo_margin: float | None = Field(
+        None, description="logo score of the chosen end minus the best other end/diagonal (confidence)"
+    )
 
 
 class FrameResult(_Model):
     index: int
     t_s: float = Field(description="presentation time of the frame, s")
     angle_rad: float | None = Field(description="unwrapped, compensated shaft angle, rad (null where unknown)")
+    raw_angle_rad: float | None = Field(None, description="angle of the logo-marked vertex as measured, mod 2 pi")
+    t_angle_s: float | None = Field(None, description="time the angle refers to (rolling-shutter corrected), s")
     outer: Hexagon | None = None
     inner: Hexagon | None = None
     logo: Logo | None = None

@@ -1,0 +1,265 @@
+"""From a video file to a :class:`~engine.models.TrackResult`.
+
+``track_video`` probes the file, places the ROI, tracks the frames (in one
+process, or in contiguous chunks on a process pool), resolves the angle track
+and estimates the IAS by both methods. Only paths and small per-frame records
+cross process boundaries.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import asdict, dataclass
+from typing import Callable
+
+import numpy as np
+
+from . import __version__
+from .errors import InputError, TrackingError
+from .ias import ias_differencing, ias_hilbert, lowpass, resolve_angles
+from .models import (
+    FrameResult, Fitness, Hexagon, Ias, IasMethods, Logo, MethodSeries, Roi, TrackMeta, TrackParams, TrackResult,
+)
+from .roi import auto_center, default_size
+from .tracker import FrameTracker, TrackerConfig
+from .video import Crop, crop_for, iter_frames, probe
+
+Progress = Callable[[int, int], None]
+
+WARMUP_FRAMES = 12  # frames a chunk tracks before its first kept frame
+
+
+def tracker_config(params: TrackParams) -> TrackerConfig:
+    return TrackerConfig(
+        profile=params.profile, stages=params.stages, seed=params.seed, threshold=params.threshold,
+        sensitivity=params.sensitivity, polarity=params.polarity,
+    )
+
+
+def frame_rng(seed: int, index: int) -> np.random.Generator:
+    """Each frame's random stream depends only on (seed, frame index)."""
+    return np.random.default_rng([seed, index])
+
+
+@dataclass
+class FrameRecord:
+    """What a worker sends back per frame (ROI coordinates already shifted)."""
+
+    index: int
+    t_s: float
+    outer: tuple | None
+    inner: tuple | None
+    logo: tuple | None
+    fitness: tuple
+    raw_angle: float | None
+    n_evals: int
+
+
+def _record(index: int, t_s: float, fit, crop: Crop) -> FrameRecord:
+    def hx(h):
+        return None if h is None else (h.x + crop.x0, h.y + crop.y0, h.r, h.theta)
+
+    lg = fit.logo
+    logo = None if lg is None else (lg.axis, lg.s, lg.w, lg.wr, lg.r, lg.dtheta)
+    fitness = (
+        None if fit.outer is None else fit.outer.fitness,
+        None if fit.inner is None else fit.inner.fitness,
+        None if lg is None else lg.fitness,
+        None if lg is None else lg.margin,
+    )
+    return FrameRecord(index, t_s, hx(fit.outer), hx(fit.inner), logo, fitness, fit.raw_angle_rad, fit.n_evals)
+
+
+def track_range(
+    path: str, crop: Crop, config: TrackerConfig, start: int = 0, stop: int | None = None,
+    warmup: int = 0, progress: Progress | None = None,
+) -> list[FrameRecord]:
+    """Track frames ``[start, stop)``; the ``warmup`` frames before ``start`` only prime the tracker."""
+    tracker = FrameTracker(crop.size, config)
+    first = max(0, start - warmup)
+    out: list[FrameRecord] = []
+    for fr in iter_frames(path, crop=crop, start=first, stop=stop):
+        fit = tracker.update(fr.t_s, fr.image, frame_rng(config.seed, fr.index))
+        if fr.index >= start:
+            out.append(_record(fr.index, fr.t_s, fit, crop))
+            if progress is not None:
+                progress(len(out), -1)
+    return out
+
+
+def _chunk_task(path: str, crop: tuple, config: dict, start: int, stop: int, warmup: int) -> list[FrameRecord]:
+    # top-level so that a spawned worker can unpickle it
+    cfg = TrackerConfig(**config)
+    return track_range(path, Crop(*crop), cfg, start, stop, warmup)
+
+
+def _config_dict(cfg: TrackerConfig) -> dict:
+    return {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
+
+
+def chunk_bounds(n_frames: int, n_chunks: int) -> list[tuple[int, int]]:
+    """Contiguous ``[start, stop)`` ranges covering ``n_frames``."""
+    n_chunks = max(1, min(n_chunks, n_frames))
+    edges = np.linspace(0, n_frames, n_chunks + 1).round().astype(int)
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
+
+
+def track_frames_parallel(
+    path: str, crop: Crop, config: TrackerConfig, n_frames: int, workers: int,
+    progress: Progress | None = None, chunks_per_worker: int = 2,
+) -> list[FrameRecord]:
+    """Track contiguous chunks on a ``spawn`` process pool; a broken pool is rebuilt once."""
+    bounds = chunk_bounds(n_frames, workers * chunks_per_worker)
+    pending = {b: None for b in bounds}
+    done_frames = 0
+    for attempt in range(2):
+        ctx = mp.get_context("spawn")
+        todo = [b for b, r in pending.items() if r is None]
+        if not todo:
+            break
+        try:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+                futs = {pool.submit(_chunk_task, path, (crop.x0, crop.y0, crop.size), _config_dict(config),
+                                    a, b, WARMUP_FRAMES): (a, b) for a, b in todo}
+                for fut in _as_completed(futs):
+                    pending[futs[fut]] = fut.result()
+                    done_frames += len(pending[futs[fut]])
+                    if progress is not None:
+                        progress(done_frames, n_frames)
+        except BrokenProcessPool:
+            if attempt == 1:
+                raise TrackingError(f"{path}: a tracking worker died twice (out of memory or killed)")
+    records = [r for b in bounds for r in (pending[b] or [])]
+    return records
+
+
+def _as_completed(futs):
+    from concurrent.futures import as_completed
+
+    return as_completed(futs)
+
+
+def track_video(
+    path: str, params: TrackParams | None = None, workers: int = 1, progress: Progress | None = None,
+    max_frames: int | None = None,
+) -> TrackResult:
+    """Track a video file and estimate its IAS.
+
+    Parameters
+    ----------
+    path : str
+        Video file (mp4, mov, avi, mkv, ...).
+    params : TrackParams
+    workers : int
+        Processes; 1 tracks in this process.
+    progress : callable(done, total), optional
+    max_frames : int, optional
+        Track only the first frames.
+    """
+    params = params or TrackParams()
+    t0 = time.perf_counter()
+    info = probe(path)
+    size = params.size or default_size(info.height)
+    if params.center_x is None:
+        cx, cy = auto_center(path)
+    else:
+        cx, cy = params.center_x, params.center_y
+        if not (0 <= cx < info.width and 0 <= cy < info.height):
+            raise InputError(f"center {cx:g},{cy:g} lies outside the {info.width}x{info.height} frame")
+    crop = crop_for(cx, cy, size, info.width, info.height)
+    cfg = tracker_config(params)
+    n_total = info.n_frames if max_frames is None else min(info.n_frames, max_frames)
+    if workers > 1 and n_total >= 4 * WARMUP_FRAMES * workers:
+        records = track_frames_parallel(path, crop, cfg, n_total, workers, progress)
+    else:
+        def prog(done, _):
+            if progress is not None:
+                progress(done, n_total)
+        records = track_range(path, crop, cfg, 0, max_frames, progress=prog)
+    if len(records) < 3:
+        raise InputError(f"{path}: only {len(records)} decodable frames; at least 3 are needed")
+    result = assemble_result(records, info, crop, params)
+    result.meta.elapsed_s = time.perf_counter() - t0
+    result.meta.video = os.path.basename(path)
+    return result
+
+
+def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackParams) -> TrackResult:
+    """Resolve the angle track and both IAS estimates from per-frame records."""
+    n = len(records)
+    t = np.array([r.t_s for r in records])
+    nan = np.nan
+    inner_theta = np.array([nan if r.inner is None else r.inner[3] for r in records])
+    inner_y = np.array([nan if r.inner is None else r.inner[1] for r in records])
+    ox = np.array([nan if r.outer is None else r.outer[0] for r in records])
+    oy = np.array([nan if r.outer is None else r.outer[1] for r in records])
+    raw = np.array([nan if r.raw_angle is None else r.raw_angle for r in records])
+    margin = np.array([nan if r.fitness[3] is None else r.fitness[3] for r in records])
+    if params.stages == 2:
+        margin = np.ones(n)  # no logo: the angle is the predicted sector, no votes to weigh
+    # the angle of a row is seen at that row's readout time
+    row_y = np.where(np.isfinite(inner_y), inner_y, oy)
+    t_angle = t + params.readout_s * np.nan_to_num(row_y, nan=info.height / 2) / info.height
+    flags: list[list[str]] = [[] for _ in range(n)]
+    angle = np.full(n, nan)
+    if params.stages >= 2:
+        resolved = resolve_angles(t_angle, inner_theta, raw, margin)
+        angle, flags = resolved.angle_rad, resolved.flags
+    fs = 1.0 / float(np.median(np.diff(t))) if n > 1 else info.fps_nominal
+    order, cutoff = params.lowpass_order, params.lowpass_cutoff
+    diff_raw = ias_differencing(t_angle, angle) if params.stages >= 2 else np.full(n, nan)
+    diff = lowpass(diff_raw, order, cutoff)
+    diff_valid = np.isfinite(diff)
+    for k, fl in enumerate(flags):
+        if "stage_failed" in fl:
+            diff_valid[max(0, k - 1) : k + 2] = False
+    hil = ias_hilbert(t, ox, oy)
+    hil_f = lowpass(hil.rev_per_s, order, cutoff)
+    hil_valid = hil.valid & np.isfinite(hil_f)
+    if params.stages >= 2:
+        rec = np.where(diff_valid, diff, np.where(hil_valid, hil_f, nan))
+        recommended = "differencing (hilbert where differencing is invalid)"
+    else:
+        rec = np.where(hil_valid, hil_f, nan)
+        recommended = "hilbert"
+    valid = np.isfinite(rec)
+
+    def lst(a):
+        return [None if not np.isfinite(v) else float(v) for v in a]
+
+    frames = []
+    for k, r in enumerate(records):
+        fo, fi, fl_, mg = r.fitness
+        frames.append(FrameResult(
+            index=r.index, t_s=float(r.t_s), angle_rad=None if not np.isfinite(angle[k]) else float(angle[k]),
+            raw_angle_rad=r.raw_angle, t_angle_s=float(t_angle[k]),
+            outer=None if r.outer is None else Hexagon(x=r.outer[0], y=r.outer[1], r=r.outer[2], theta=r.outer[3]),
+            inner=None if r.inner is None else Hexagon(x=r.inner[0], y=r.inner[1], r=r.inner[2], theta=r.inner[3]),
+            logo=None if r.logo is None else Logo(axis=r.logo[0], s=r.logo[1], w=r.logo[2], wr=r.logo[3],
+                                                  r=r.logo[4], dtheta=r.logo[5]),
+            fitness=Fitness(outer=fo, inner=fi, logo=fl_, logo_margin=mg),
+            flags=flags[k],
+        ))
+    ias = Ias(
+        t_s=[float(v) for v in t_angle], rev_per_s=lst(rec), rpm=lst(rec * 60.0), valid=[bool(v) for v in valid],
+        methods=IasMethods(
+            differencing=MethodSeries(rev_per_s=lst(diff), valid=[bool(v) for v in diff_valid]),
+            hilbert=MethodSeries(rev_per_s=lst(hil_f), valid=[bool(v) for v in hil_valid]),
+        ),
+        recommended=recommended,
+    )
+    meta = TrackMeta(
+        n_frames=n, fps_nominal=info.fps_nominal, width=info.width, height=info.height,
+        roi=Roi(center_x=crop.center[0], center_y=crop.center[1], size=crop.size),
+        stages=params.stages, profile=params.profile, seed=params.seed, elapsed_s=0.0,
+        readout_s=params.readout_s, lowpass_order=order, lowpass_cutoff=cutoff,
+        n_flagged=sum(1 for f in flags if f), engine_version=__version__, fs_hz=fs,
+        hilbert_wobble_px=float(np.nanmedian(hil.amplitude_px)) if np.isfinite(hil.amplitude_px).any() else None,
+        hilbert_noise_px=hil.noise_px if np.isfinite(hil.noise_px) else None,
+        n_evals=int(sum(r.n_evals for r in records)),
+    )
+    return TrackResult(meta=meta, frames=frames, ias=ias)

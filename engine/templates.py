@@ -1,0 +1,262 @@
+"""Parametric templates: hexagon bands and the "8.8" logo (paper 2.4.1, Table 1).
+
+A template is represented by sample points in continuous pixel coordinates
+with an area weight each, so that scoring it on an image is a weighted sum of
+bilinear samples: that costs only the template's own pixels, is vectorised
+over a whole GA population at once, and resolves below the pixel grid.
+Raster versions (OpenCV fixed-point drawing) exist for overlays and tests.
+
+Conventions: image x to the right, y down; angles in radians,
+counter-clockwise as seen in the image (a direction ``phi`` is the image
+vector ``(cos phi, -sin phi)``). A hexagon ``(x, y, r, theta)`` has
+circumradius ``r`` and its vertices at ``theta + k pi/3``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+TAN30 = np.tan(np.pi / 6)
+COS30 = np.cos(np.pi / 6)
+
+
+def hexagon_vertices(x: float, y: float, r: float, theta: float) -> np.ndarray:
+    """Vertices of a hexagon, shape (6, 2), image coordinates."""
+    a = theta + np.arange(6) * np.pi / 3
+    return np.stack([x + r * np.cos(a), y - r * np.sin(a)], axis=1)
+
+
+def hexagon_area(r: float) -> float:
+    """Area of a regular hexagon of circumradius ``r``: ``3 sqrt(3) r^2 / 2``."""
+    return 1.5 * np.sqrt(3.0) * r * r
+
+
+def hex_band_area(r: float, thickness: float) -> float:
+    """Area of the band between a hexagon and its inward offset by ``thickness``."""
+    a = r * COS30
+    a_in = max(a - thickness, 0.0)
+    return 2.0 * np.sqrt(3.0) * (a * a - a_in * a_in)
+
+
+@dataclass(frozen=True)
+class BandGrid:
+    """Normalised sample layout of a two-sided hexagon band.
+
+    ``lam`` runs along each edge in (-1, 1); ``depth`` is the signed distance
+    from the hexagon edge in units of the band thickness: negative inside
+    (where the template is 1), positive outside (where it is 0).
+    """
+
+    lam: np.ndarray  # (n_lam,)
+    depth: np.ndarray  # (n_depth,)
+    sign: np.ndarray  # (n_depth,) +1 inside, -1 outside
+
+    @property
+    def n_points(self) -> int:
+        return 6 * self.lam.size * self.depth.size
+
+
+def band_grid(n_lam: int = 24, n_in: int = 4, n_out: int = 2, out_fraction: float = 0.5) -> BandGrid:
+    """Sample layout: ``n_in`` depth lines inside the edge, ``n_out`` outside.
+
+    The outer lines cover ``out_fraction`` of the band thickness.
+    """
+    lam = (np.arange(n_lam) + 0.5) / n_lam * 2.0 - 1.0
+    d_in = -(np.arange(n_in) + 0.5) / n_in
+    d_out = (np.arange(n_out) + 0.5) / n_out * out_fraction
+    depth = np.concatenate([d_in, d_out])
+    sign = np.concatenate([np.ones(n_in), -np.ones(n_out)])
+    return BandGrid(lam=lam, depth=depth, sign=sign)
+
+
+def hex_band_points(params: np.ndarray, thickness: np.ndarray | float, grid: BandGrid):
+    """Sample points of two-sided hexagon bands for a population.
+
+    Parameters
+    ----------
+    params : ndarray, shape (P, 4)
+        Rows ``(x, y, r, theta)``.
+    thickness : float or ndarray, shape (P,)
+        Inner band thickness in px (the outer side spans ``out_fraction`` of it).
+    grid : BandGrid
+
+    Returns
+    -------
+    X, Y : ndarray, shape (P, N)
+        Image coordinates of the samples.
+    w : ndarray, shape (P, N)
+        Signed area weights: positive inside the edge, negative outside; the
+        positive and negative weights each sum to their band's area.
+    """
+    params = np.atleast_2d(params)
+    x, y, r, th = (params[:, i][:, None, None, None] for i in range(4))
+    t = np.broadcast_to(np.asarray(thickness, dtype=np.float64), (params.shape[0],))[:, None, None, None]
+    k = np.arange(6)[None, :, None, None]
+    lam = grid.lam[None, None, :, None]
+    dep = grid.depth[None, None, None, :]
+    beta = th + np.pi / 6 + k * (np.pi / 3)
+    rho = r * COS30 + dep * t  # apothem of the sampled line
+    cb, sb = np.cos(beta), np.sin(beta)
+    half = rho * TAN30
+    X = x + rho * cb - lam * half * sb
+    Y = y - (rho * sb + lam * half * cb)
+    n_in = int((grid.sign > 0).sum())
+    n_out = grid.sign.size - n_in
+    out_span = float(grid.depth[grid.sign < 0].max() * 2 * n_out / (2 * n_out - 1)) if n_out else 0.0
+    dd = np.where(grid.sign > 0, 1.0 / n_in, (out_span / n_out) if n_out else 0.0)[None, None, None, :]
+    w = grid.sign[None, None, None, :] * (2.0 * half / grid.lam.size) * (dd * t)
+    w = np.broadcast_to(w, X.shape)
+    P = params.shape[0]
+    return X.reshape(P, -1), Y.reshape(P, -1), w.reshape(P, -1)
+
+
+def bilinear(img: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """Bilinear samples of a 2-D image at (X, Y); points outside take the border value."""
+    h, w = img.shape
+    X = np.clip(X, 0.0, w - 1.001)
+    Y = np.clip(Y, 0.0, h - 1.001)
+    x0 = X.astype(np.int32)
+    y0 = Y.astype(np.int32)
+    fx = (X - x0).astype(np.float32)
+    fy = (Y - y0).astype(np.float32)
+    flat = img.ravel()
+    i00 = y0 * w + x0
+    v00 = flat[i00]
+    v01 = flat[i00 + 1]
+    v10 = flat[i00 + w]
+    v11 = flat[i00 + w + 1]
+    top = v00 + (v01 - v00) * fx
+    bot = v10 + (v11 - v10) * fx
+    return top + (bot - top) * fy
+
+
+# --- the "8.8" logo -------------------------------------------------------
+
+# Proportions of the logo model relative to its size parameter s (Table 1 of
+# the paper, re-expressed for a ring-shaped "8"): each "8" is two rings of
+# outer radius RING_OUTER*s and hole RING_HOLE*s stacked along the radial
+# direction with their centres CHAR_HALF_HEIGHT*s from the character centre;
+# the dot has radius DOT*s and sits DOT_DROP*s towards the screw centre. The characters stand upright with their height
+# along the diagonal, the text runs across it.
+RING_OUTER = 1.4
+RING_HOLE = 0.87
+CHAR_HALF_HEIGHT = 1.33
+DOT = 0.59
+DOT_DROP = 2.14  # the dot sits on the baseline, towards the screw centre
+
+
+@dataclass(frozen=True)
+class LogoGrid:
+    """Normalised polar sample layout of one ring and of the dot."""
+
+    ring_r: np.ndarray  # (n,) radii in units of s
+    ring_a: np.ndarray  # (n,) angles
+    ring_w: np.ndarray  # (n,) area weights in units of s^2
+    dot_r: np.ndarray
+    dot_a: np.ndarray
+    dot_w: np.ndarray
+
+
+def _polar_grid(r0: float, r1: float, n_r: int, n_a: int):
+    edges = np.linspace(r0, r1, n_r + 1)
+    rr = 0.5 * (edges[:-1] + edges[1:])
+    aa = (np.arange(n_a) + 0.5) * 2 * np.pi / n_a
+    R, A = np.meshgrid(rr, aa, indexing="ij")
+    W = (edges[1:] ** 2 - edges[:-1] ** 2)[:, None] * (np.pi / n_a) * np.ones_like(A)
+    return R.ravel(), A.ravel(), W.ravel()
+
+
+def logo_grid(n_r: int = 3, n_a: int = 20) -> LogoGrid:
+    rr, ra, rw = _polar_grid(RING_HOLE, RING_OUTER, n_r, n_a)
+    dr, da, dw = _polar_grid(0.0, DOT, 2, 8)
+    return LogoGrid(rr, ra, rw, dr, da, dw)
+
+
+def logo_points(inner: np.ndarray, axis_angle: float, params: np.ndarray, grid: LogoGrid):
+    """Sample points of the "8.8" logo for a population.
+
+    Parameters
+    ----------
+    inner : ndarray, shape (2,)
+        Inner-hexagon centre (x, y) in px.
+    axis_angle : float
+        Direction (rad) of the chosen diagonal's end the sign of R'' refers to.
+    params : ndarray, shape (P, 5)
+        Rows ``(s, w, wr, r, dtheta)``: size, width (distance between the
+        two "8" centres), width ratio ``w1 / w``, signed radial distance R''
+        of the logo centre from the inner centre, deviation from the diagonal.
+
+    Returns
+    -------
+    X, Y, w : ndarray, shape (P, N)
+        Coordinates and (positive) area weights.
+    """
+    params = np.atleast_2d(params)
+    s, wd, wr, rr, dth = (params[:, i][:, None] for i in range(5))
+    phi = axis_angle + dth
+    ur = np.concatenate([np.cos(phi), -np.sin(phi)], axis=1)[:, None, :]  # radial unit (P,1,2)
+    ut = np.concatenate([-np.sin(phi), -np.cos(phi)], axis=1)[:, None, :]  # tangential unit
+    centre = np.asarray(inner, dtype=np.float64)[None, None, :] + rr[:, :, None] * ur
+    w1 = (wr * wd)[:, :, None]
+    w2 = ((1.0 - wr) * wd)[:, :, None]
+    s3 = s[:, :, None]
+    ring_centres = [
+        centre - w1 * ut + CHAR_HALF_HEIGHT * s3 * ur,
+        centre - w1 * ut - CHAR_HALF_HEIGHT * s3 * ur,
+        centre + w2 * ut + CHAR_HALF_HEIGHT * s3 * ur,
+        centre + w2 * ut - CHAR_HALF_HEIGHT * s3 * ur,
+    ]
+    ring_off = np.stack([grid.ring_r * np.cos(grid.ring_a), -grid.ring_r * np.sin(grid.ring_a)], axis=1)[None]
+    dot_off = np.stack([grid.dot_r * np.cos(grid.dot_a), -grid.dot_r * np.sin(grid.dot_a)], axis=1)[None]
+    dot_centre = centre - DOT_DROP * s3 * ur
+    pts = [c + s3 * ring_off for c in ring_centres] + [dot_centre + s3 * dot_off]
+    P_ = np.concatenate(pts, axis=1)
+    s2 = (s * s)
+    w = np.concatenate([np.tile(grid.ring_w, 4)[None, :] * s2, grid.dot_w[None, :] * s2], axis=1)
+    return P_[..., 0], P_[..., 1], w
+
+
+def logo_circles(inner: np.ndarray, axis_angle: float, p: np.ndarray) -> list[tuple[float, float, float, float]]:
+    """The logo's circles as ``(x, y, outer_radius, hole_radius)`` (for drawing)."""
+    s, wd, wr, rr, dth = (float(v) for v in p)
+    phi = axis_angle + dth
+    ur = np.array([np.cos(phi), -np.sin(phi)])
+    ut = np.array([-np.sin(phi), -np.cos(phi)])
+    c = np.asarray(inner, dtype=np.float64) + rr * ur
+    out = []
+    for off in (-wr * wd, (1 - wr) * wd):
+        for sgn in (1, -1):
+            q = c + off * ut + sgn * CHAR_HALF_HEIGHT * s * ur
+            out.append((q[0], q[1], RING_OUTER * s, RING_HOLE * s))
+    d = c - DOT_DROP * s * ur
+    out.append((d[0], d[1], DOT * s, 0.0))
+    return out
+
+
+# --- raster rendering (overlays, tests) -------------------------------------
+
+_SHIFT = 8  # OpenCV fixed-point fractional bits: 1/256 px vertex precision
+
+
+def _fixed(pts: np.ndarray) -> np.ndarray:
+    return np.round(pts * (1 << _SHIFT)).astype(np.int32).reshape(-1, 1, 2)
+
+
+def render_hex_band(shape: tuple[int, int], x: float, y: float, r: float, theta: float, thickness: float) -> np.ndarray:
+    """Binary raster (uint8 0/1) of a hexagon band, sub-pixel vertices."""
+    img = np.zeros(shape, np.uint8)
+    cv2.fillPoly(img, [_fixed(hexagon_vertices(x, y, r, theta))], 1, lineType=cv2.LINE_8, shift=_SHIFT)
+    r_in = r - thickness / COS30
+    if r_in > 0:
+        cv2.fillPoly(img, [_fixed(hexagon_vertices(x, y, r_in, theta))], 0, lineType=cv2.LINE_8, shift=_SHIFT)
+    return img
+
+
+def render_hexagon(shape: tuple[int, int], x: float, y: float, r: float, theta: float) -> np.ndarray:
+    """Binary raster (uint8 0/1) of a filled hexagon."""
+    img = np.zeros(shape, np.uint8)
+    cv2.fillPoly(img, [_fixed(hexagon_vertices(x, y, r, theta))], 1, lineType=cv2.LINE_8, shift=_SHIFT)
+    return img
