@@ -33,7 +33,7 @@ class TrackParams(_Model):
     lowpass_order: int = Field(50, ge=2, le=500, description="FIR low-pass order (taps - 1)")
     lowpass_cutoff: float = Field(0.1, gt=0.0, lt=1.0, description="FIR cutoff as a fraction of fs/2")
     threshold: Literal["adaptive", "otsu", "sobel"] = Field("adaptive", description="binarisation method")
-    sensitivity: float = Field(0.5, ge=0.0, le=1.0, description="adaptive threshold sensitivity (MATLAB imbinarize)")
+    sensitivity: float = Field(0.7, ge=0.0, le=1.0, description="adaptive threshold sensitivity (MATLAB imbinarize)")
     polarity: Literal["bright", "dark"] = Field("bright", description="foreground polarity of the adaptive threshold")
 
     @model_validator(mode="after")

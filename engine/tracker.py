@@ -47,7 +47,7 @@ class TrackerConfig:
     stages: int = 3
     seed: int = 0
     threshold: str = "adaptive"
-    sensitivity: float = 0.5
+    sensitivity: float = 0.7
     polarity: str = "bright"
     blur_sigma_px: float = 0.8
     # band thickness as a fraction of the fitted circumradius; the outside
