@@ -247,4 +247,8 @@ def ias_hilbert(
     rad = np.abs(z)
     noise = float(np.median(np.abs(rad - moving_average(rad, 9))) / 0.6745)
     valid = ok & (amp >= max(min_amplitude_px, min_snr * noise))
+    # below about 1.5 turns per running-mean window the mean removal eats the
+    # wobble itself, and the phase is noise
+    fs = 1.0 / float(np.median(np.diff(t)))
+    valid &= np.abs(moving_average(f, 15)) >= 1.5 * fs / mean_window
     return HilbertIAS(f, valid, amp, noise)
