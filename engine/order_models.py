@@ -1,0 +1,152 @@
+"""Pydantic models of the order-tracking contract (parameters and result).
+
+One :class:`OrderParams` serves the CLI (``ordertrack orders``) and the HTTP
+API (``POST /v1/order-spectra``); :class:`OrderSpectrumResult` is the JSON the
+CLI writes and the API returns. Field names are a contract.
+
+Orders are cycles per shaft revolution; speeds are rev/s of the analysed
+shaft (after the gear ``ratio``); times are on the signal (accelerometer)
+clock.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class IasSpeed(_Model):
+    """Speed from a video tracking result (its ``ias`` series).
+
+    The API passes ``job_id`` of a finished video job (the service loads its
+    ``TrackResult``); the CLI passes ``path`` to a result JSON file. A server
+    must not accept ``path`` from a client.
+    """
+
+    job_id: str | None = None
+    path: str | None = None
+    time_offset_s: float = Field(0.0, description="t_acc = t_video + time_offset_s")
+
+    @model_validator(mode="after")
+    def _one(self) -> "IasSpeed":
+        if (self.job_id is None) == (self.path is None):
+            raise ValueError("give exactly one of job_id or path")
+        return self
+
+
+class ProfileSpeed(_Model):
+    """An explicit speed profile: times and speeds (rev/s or rpm)."""
+
+    t_s: list[float] = Field(min_length=2)
+    rev_per_s: list[float] | None = None
+    rpm: list[float] | None = None
+    time_offset_s: float = Field(0.0, description="added to t_s to reach the signal clock")
+
+    @model_validator(mode="after")
+    def _one(self) -> "ProfileSpeed":
+        v = self.rev_per_s if self.rpm is None else self.rpm
+        if (self.rev_per_s is None) == (self.rpm is None):
+            raise ValueError("give exactly one of rev_per_s or rpm")
+        if len(v) != len(self.t_s):
+            raise ValueError(f"t_s has {len(self.t_s)} samples but the speed has {len(v)}")
+        return self
+
+    def speed_rev_per_s(self) -> list[float]:
+        return self.rev_per_s if self.rpm is None else [r / 60.0 for r in self.rpm]
+
+
+class TachoSpeed(_Model):
+    """A tacho pulse signal in a column of the signal file (or array)."""
+
+    tacho_column: int = Field(ge=0, description="0-based column of the tacho signal")
+    pulses_per_rev: int = Field(1, ge=1, le=100000)
+    trigger: float | None = Field(None, description="trigger level; default mid-range")
+    hysteresis: float | None = Field(None, ge=0, description="full hysteresis width; default 20 % of the range")
+    smooth_pulses: int | None = Field(
+        None, ge=0, description="LSQ spline knot every m pulses; default max(4, pulses_per_rev); 0: interpolate exactly"
+    )
+
+
+SpeedSpec = IasSpeed | ProfileSpeed | TachoSpeed
+
+
+class OrderParams(_Model):
+    """Parameters of one order analysis (CLI flags, API request body)."""
+
+    fs: float | None = Field(None, gt=0, description="sample rate, Hz; from the file when it has one (WAV)")
+    column: int = Field(0, ge=0, description="0-based signal column of a multi-column file")
+    speed: SpeedSpec | None = Field(None, description="speed source; the core function takes a ShaftAngle instead")
+    ratio: float = Field(1.0, gt=0, description="source shaft to analysed shaft speed ratio")
+    max_order: float = Field(20.0, gt=0, le=5000, description="highest order analysed (clamped to what fs allows)")
+    resolution: float | None = Field(
+        None, gt=0, description="requested order resolution (1 / revolutions per segment); default 0.01 or what the length allows"
+    )
+    samples_per_rev: int | None = Field(None, ge=8, le=100000, description="angle-domain rate; default 2.56 x max_order")
+    window: Literal["flattop", "hann", "rect"] = "flattop"
+    amplitude: Literal["rms", "peak", "power"] = "rms"
+    overlap: float = Field(0.5, ge=0.0, lt=1.0, description="segment overlap fraction (hop rounded to whole revolutions)")
+    interpolation: Literal["cubic", "linear", "sinc"] = "cubic"
+    min_rev_per_s: float | None = Field(
+        None, gt=0, description="speeds at or below this are skipped (default 2 % of the peak speed)"
+    )
+    map: bool = Field(False, description="also compute the rpm-order map")
+    map_resolution: float = Field(0.125, gt=0, le=1, description="order resolution of the map's short segments")
+    map_bins: int = Field(40, ge=1, le=2000, description="number of speed bins of the map")
+    track_orders: list[float] | None = Field(None, description="orders to track versus speed (implies the map)")
+    tsa: bool = Field(False, description="also return the time-synchronous average over revolutions")
+
+
+class OrderMap(_Model):
+    """rpm-order map; ``amplitude[i][j]`` is order ``orders[i]`` at speed
+    ``rev_per_s[j]`` (rows orders, columns speeds, as MATLAB's rpmordermap)."""
+
+    orders: list[float]
+    rev_per_s: list[float]
+    amplitude: list[list[float]]
+
+
+class OrderTracks(_Model):
+    """``amplitude[i][j]``: order ``orders[i]`` at speed ``rev_per_s[j]``."""
+
+    orders: list[float]
+    rev_per_s: list[float]
+    amplitude: list[list[float]]
+
+
+class Tsa(_Model):
+    """Time-synchronous average: one revolution, ``x[k]`` at angle k / samples_per_rev rev."""
+
+    samples_per_rev: int
+    revolutions: int
+    x: list[float]
+
+
+class OrderSpectrumResult(_Model):
+    """Result of an order analysis. ``map``, ``tracks`` and ``tsa`` appear
+    only when asked for."""
+
+    orders: list[float]
+    amplitude: list[float]
+    amplitude_kind: Literal["rms", "peak", "power"]
+    window: Literal["flattop", "hann", "rect"]
+    resolution_orders: float = Field(description="achieved bin spacing, orders (1 / revolutions per segment)")
+    samples_per_rev: int
+    revolutions: float = Field(description="revolutions analysed")
+    speed_source: str = Field(description="profile, ias or tacho")
+    meta: dict[str, Any] = Field(default_factory=dict)
+    map: OrderMap | None = None
+    tracks: OrderTracks | None = None
+    tsa: Tsa | None = None
+
+    @model_serializer(mode="wrap")
+    def _drop_absent(self, handler):
+        data = handler(self)
+        for k in ("map", "tracks", "tsa"):
+            if data.get(k, 0) is None:
+                del data[k]
+        return data
