@@ -1,0 +1,154 @@
+"""Accuracy of the order-tracking engine against analytic truth (issue 4).
+
+Signals at 51.2 kHz and 1 kHz: orders 1, 2.5, 7.3 (amplitudes 1, 0.5, 0.2)
+locked to the shaft, a fixed 400 Hz line (amplitude 0.5) and white noise
+(0.01 rms), under a linear and a quadratic run-up 10 -> 50 rev/s, a run-down
+50 -> 10 and a fluctuating speed 30 +- 6 rev/s. Targets with flattop/rms:
+every order peak within 0.5 x resolution of its true order, amplitude error
+<= 0.5 %; the fixed line forms no order peak. Also printed: a plain FFT of
+the same signals (orders smeared), the interpolation methods (amplitude error
+and run time) beside the x15-upsample + linear reference, aliasing of a high
+order / high-frequency line, and the tacho path (jitter + a missed pulse).
+
+    PYTHONPATH=. python bench/orders_accuracy.py [--duration 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+from scipy.signal.windows import flattop
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+sys.path.insert(0, HERE)
+
+from engine.order_models import OrderParams  # noqa: E402
+from engine.orders import order_spectrum, shaft_from_speed, shaft_from_tacho  # noqa: E402
+from engine.orders_synth import DEFAULT_ORDERS, profile, render_tacho, synth_signal  # noqa: E402
+from orders_speed import reference_order_spectrum  # noqa: E402
+
+RMS = 1 / np.sqrt(2)
+LINE_HZ, LINE_AMP = 400.0, 0.5
+
+
+def true_shaft(prof):
+    tk = np.linspace(0, prof.duration_s, 401)
+    return shaft_from_speed(tk, prof.rev_per_s(tk))
+
+
+def order_errors(orders, amp, resolution, truth=DEFAULT_ORDERS):
+    """[(order found, position error in resolutions, amplitude error %)]."""
+    o, a = np.asarray(orders), np.asarray(amp)
+    out = []
+    for ot, at in truth:
+        sel = np.flatnonzero(np.abs(o - ot) <= 0.2)
+        k = sel[np.argmax(a[sel])]
+        out.append((o[k], (o[k] - ot) / resolution, 100 * (a[k] / (at * RMS) - 1)))
+    return out
+
+
+def away_max(orders, amp, resolution):
+    o, a = np.asarray(orders), np.asarray(amp)
+    away = np.all([np.abs(o - ot) > 6 * resolution for ot, _ in DEFAULT_ORDERS], axis=0) & (o > 0.2)
+    return float(a[away].max())
+
+
+def plain_fft(x, fs, prof):
+    """Flattop rms spectrum in Hz: best peak in each order's swept band and at the line."""
+    w = flattop(x.size, sym=False)
+    spec = np.abs(np.fft.rfft(x * w)) * 2 / w.sum() * RMS
+    f = np.fft.rfftfreq(x.size, 1 / fs)
+    v = prof.rev_per_s(np.linspace(0, prof.duration_s, 1000))
+    bands = [spec[(f >= o * v.min() - 1) & (f <= o * v.max() + 1)].max() / (a * RMS) for o, a in DEFAULT_ORDERS]
+    line = spec[np.abs(f - LINE_HZ) < 2].max() / (LINE_AMP * RMS)
+    return bands, line
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=10.0)
+    args = ap.parse_args(argv)
+    all_ok = True
+
+    print("1. order spectrum vs truth (flattop, rms, max order 10; cubic interpolation)")
+    print(f"{'fs Hz':>7s} {'profile':11s} {'res':>7s} {'seg rev':>7s} | "
+          + " | ".join(f"order {o:g}: dpos/res  damp %" for o, _ in DEFAULT_ORDERS)
+          + " | line max in orders % | plain FFT peak % (1/2.5/7.3; line)")
+    for fs in (51200.0, 1000.0):
+        for kind in ("runup", "runup_quad", "rundown", "fluct"):
+            prof = profile(kind, args.duration)
+            _, x = synth_signal(prof, fs, fixed_hz=LINE_HZ, fixed_amp=LINE_AMP, noise_rms=0.01, seed=1)
+            res = order_spectrum(x, fs, true_shaft(prof), OrderParams(max_order=10))
+            errs = order_errors(res.orders, res.amplitude, res.resolution_orders)
+            ok = all(abs(p) <= 0.5 + 1e-6 and abs(e) <= 0.5 for _, p, e in errs)
+            line = away_max(res.orders, res.amplitude, res.resolution_orders) / (LINE_AMP * RMS)
+            bands, fft_line = plain_fft(x, fs, prof)
+            all_ok &= ok
+            print(f"{fs:7.0f} {kind:11s} {res.resolution_orders:7.4f} {res.meta['revolutions_per_segment']:7d} | "
+                  + " | ".join(f"{p:+17.2f}  {e:+6.3f}" for _, p, e in errs)
+                  + f" | {100 * line:20.1f} | " + "/".join(f"{100 * b:.0f}" for b in bands)
+                  + f"; {100 * fft_line:.0f}" + ("" if ok else "   <-- FAIL"))
+    print("   (line max in orders: largest non-order amplitude relative to the 400 Hz line's rms --"
+          " smeared, no peak; plain FFT: the orders' best peak in Hz relative to their rms -- smeared,"
+          " while the fixed line keeps ~100 %)")
+
+    print("\n2. interpolation methods (51.2 kHz linear run-up, max order 10; amplitude error %, time)")
+    fs = 51200.0
+    prof = profile("runup", args.duration)
+    _, x = synth_signal(prof, fs, fixed_hz=LINE_HZ, fixed_amp=LINE_AMP, noise_rms=0.01, seed=2)
+    shaft = true_shaft(prof)
+    r_seg = None
+    for method in ("cubic", "linear", "sinc"):
+        t = time.perf_counter()
+        res = order_spectrum(x, fs, shaft, OrderParams(max_order=10, interpolation=method))
+        dt = time.perf_counter() - t
+        r_seg = res.meta["revolutions_per_segment"]
+        errs = order_errors(res.orders, res.amplitude, res.resolution_orders)
+        print(f"   {method:28s} " + "  ".join(f"{o:g}: {e:+7.3f}" for (o, _), (_, _, e) in zip(DEFAULT_ORDERS, errs))
+              + f"   {dt * 1e3:8.1f} ms")
+    t = time.perf_counter()
+    o_ref, a_ref = reference_order_spectrum(x, fs, shaft, max_order=10, revs_per_segment=r_seg)
+    dt = time.perf_counter() - t
+    errs = order_errors(o_ref, a_ref, 1 / r_seg)
+    print(f"   {'reference x15 + linear':28s} " + "  ".join(f"{o:g}: {e:+7.3f}" for (o, _), (_, _, e) in zip(DEFAULT_ORDERS, errs))
+          + f"   {dt * 1e3:8.1f} ms")
+
+    print("\n3. aliasing: + order 45 (amplitude 1) and a 2 kHz line (amplitude 1); 26 samples/rev (max order 10)")
+    _, x = synth_signal(prof, fs, fixed_hz=2000.0, fixed_amp=1.0, extra_orders=((45.0, 1.0),), noise_rms=0.01, seed=3)
+    res = order_spectrum(x, fs, shaft, OrderParams(max_order=10))
+    o_ref, a_ref = reference_order_spectrum(x, fs, shaft, max_order=10, revs_per_segment=res.meta["revolutions_per_segment"])
+    ours = away_max(res.orders, res.amplitude, res.resolution_orders)
+    ref = away_max(o_ref, a_ref, res.resolution_orders)
+    errs = order_errors(res.orders, res.amplitude, res.resolution_orders)
+    ok = ours < 1e-3 and all(abs(e) <= 0.5 for _, _, e in errs)
+    all_ok &= ok
+    print(f"   largest spurious order peak (rms): engine {ours:.2e}, reference {ref:.2e}; engine order errors % "
+          + " ".join(f"{e:+.3f}" for _, _, e in errs) + ("" if ok else "   <-- FAIL"))
+
+    print("\n4. tacho: 2 pulses/rev rendered from the true angle, 5 us jitter, pulse 57 missed (51.2 kHz run-up)")
+    tach, _ = render_tacho(prof, fs, pulses_per_rev=2, jitter_s=5e-6, drop=(57,), seed=4)
+    _, x = synth_signal(prof, fs, fixed_hz=LINE_HZ, fixed_amp=LINE_AMP, noise_rms=0.01, seed=4)
+    for sm in (None, 0):
+        sh = shaft_from_tacho(tach, fs, pulses_per_rev=2, smooth_pulses=sm)
+        tg = np.linspace(sh.t_start_s, sh.t_end_s, 20000)
+        err = sh.rev_per_s(tg) / prof.rev_per_s(tg) - 1
+        res = order_spectrum(x, fs, sh, OrderParams(max_order=10))
+        errs = order_errors(res.orders, res.amplitude, res.resolution_orders)
+        label = "default LSQ spline (knot/4 pulses)" if sm is None else "interpolating spline"
+        ok = np.abs(err).max() < 0.002 if sm is None else True
+        all_ok &= ok and all(abs(e) <= 0.5 for _, _, e in errs)
+        print(f"   {label:36s} missed {sh.info['n_missed']} extra {sh.info['n_extra']}: speed error max {100 * np.abs(err).max():.3f} % "
+              f"rms {100 * np.sqrt(np.mean(err**2)):.3f} %; order amplitude errors % "
+              + " ".join(f"{e:+.3f}" for _, _, e in errs))
+
+    print(f"\nall targets {'met' if all_ok else 'NOT met'}")
+    return 0 if all_ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
