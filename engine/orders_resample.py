@@ -124,7 +124,7 @@ def interp_cubic(x: np.ndarray, u: np.ndarray) -> np.ndarray:
     x0 = x[i]
     x1 = x[i + 1]
     x2 = x[i + 2]
-    # Horner form of the Keys kernel: exact for cubics sampled... to O(h^3)
+    # Horner form of the Keys (a = -0.5) kernel; reproduces quadratics exactly
     c1 = x1 - xm1
     c2 = 2.0 * xm1 - 5.0 * x0 + 4.0 * x1 - x2
     c3 = 3.0 * (x0 - x1) + x2 - xm1

@@ -136,6 +136,31 @@ def test_angle_signal_matches_truth():
     np.testing.assert_allclose(prof.angle_rev(sig.t_s), sig.angle_rev, atol=1e-6)
 
 
+def test_block_seams_are_invisible(monkeypatch):
+    import engine.orders_resample as rs
+
+    fs, prof = 20000.0, profile("const", 3.0)
+    t = np.arange(int(fs * prof.duration_s)) / fs
+    x = np.sin(2 * np.pi * 3.0 * prof.angle_rev(t))
+    monkeypatch.setattr(rs, "BLOCK_MAX_SAMPLES", 7000)  # force ~9 sub-blocks
+    sig = resample_to_angle(x, fs, true_shaft(prof), max_order=10)
+    np.testing.assert_allclose(sig.x, np.sin(2 * np.pi * 3.0 * sig.angle_rev), atol=2e-4)
+    assert np.all(np.diff(sig.t_s) > 0)
+
+
+def test_wide_speed_range_rundown_to_near_stop():
+    from engine.orders_synth import Profile
+
+    fs = 8000.0
+    prof = Profile("linear", 20.0, 40.0, 0.0)  # 40 -> 0 rev/s
+    _, x = synth_signal(prof, fs, fixed_hz=None, seed=12)
+    res = order_spectrum(x, fs, true_shaft(prof), OrderParams(max_order=10, resolution=0.1))
+    assert res.meta["resample"]["n_blocks"] >= 8
+    # down to ~2 rev/s: the filters cost ~half a revolution at each end
+    assert res.meta["rev_per_s_min"] < 3.0 and res.meta["trimmed"]
+    check_orders(res)
+
+
 def test_amplitude_kinds_and_windows():
     fs, prof = 8000.0, profile("const", 4.0)
     _, x = synth_signal(prof, fs, fixed_hz=None, noise_rms=0.0, seed=6)
@@ -280,6 +305,15 @@ def test_ias_result_source_offset_ratio_and_invalid_samples(tmp_path):
     assert res.speed_source == "ias" and res.meta["trimmed"]
     a, b = res.meta["analysed_spans_s"][0]
     assert a >= offset and b <= t_v[-1] + offset  # trimmed to the overlap, no extrapolation
+
+
+def test_ias_job_id_needs_the_caller_to_resolve_it():
+    params = OrderParams(speed={"job_id": "j1", "time_offset_s": 0.5})
+    with pytest.raises(InputError, match="resolved by the caller"):
+        shaft_from_params(params)
+    text = _track_result_json(np.arange(0, 3, 1 / 30), [20.0] * 90, [True] * 90)
+    shaft = shaft_from_params(params, track_result=text)
+    assert shaft.source == "ias" and shaft.t_start_s == pytest.approx(0.5)
 
 
 def test_shaft_never_extrapolates():

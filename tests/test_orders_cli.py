@@ -64,10 +64,16 @@ def test_cli_rpm_profile_map_plot(files):
 
 def test_cli_tacho_column_stdout(files):
     _, sig, _ = files
-    r = run_cli(str(sig), "--fs", str(FS), "--tacho-column", "1", "--pulses-per-rev", "2", "--max-order", "10")
+    d = sig.parent
+    r = run_cli(str(sig), "--fs", str(FS), "--tacho-column", "1", "--pulses-per-rev", "2", "--max-order", "10",
+                "--tsa", "--angle-out", str(d / "angle.npy"))
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     assert res["speed_source"] == "tacho" and "map" not in res
+    assert len(res["tsa"]["x"]) == res["samples_per_rev"]
+    ang = np.load(d / "angle.npy")  # columns: angle rev, t s, x
+    assert ang.shape[1] == 3 and ang.shape[0] == pytest.approx(res["revolutions"] * res["samples_per_rev"])
+    assert np.allclose(np.diff(ang[:, 0]), 1 / res["samples_per_rev"])
     o, a = _peak(res, 1.0)
     assert a == pytest.approx(1 / np.sqrt(2), rel=0.005)
 
