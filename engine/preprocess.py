@@ -89,7 +89,9 @@ def otsu_level(gray: np.ndarray, bins: int = 256) -> float:
     with np.errstate(divide="ignore", invalid="ignore"):
         between = (mu_t * w0 - mu) ** 2 / (w0 * (1.0 - w0))
     between[~np.isfinite(between)] = 0.0
-    return float(edges[int(np.argmax(between)) + 1])
+    # an empty gap between the classes gives a plateau: take its middle
+    top = np.flatnonzero(between >= between.max() * (1.0 - 1e-9))
+    return float(edges[int(round(0.5 * (top[0] + top[-1]))) + 1])
 
 
 def otsu_threshold(gray: np.ndarray) -> np.ndarray:

@@ -185,13 +185,16 @@ class FrameTracker:
             # population can find it; the sharp image then pins it down
             res = ga.minimize(cost_on(S_coarse), lower, upper, rng, cfg.cold_ga)
             n_evals += res.n_evals
-            half = np.array([2.0, 2.0, 0.04 * res.x[2], np.radians(4.0)])
+            half = np.array([3.0, 3.0, 0.08 * res.x[2], np.radians(8.0)])
             lower = np.maximum(res.x - half, lower)
             upper = np.minimum(res.x + half, upper)
             init = res.x
-        res = ga.minimize(cost, lower, upper, rng, cfg.warm_ga, initial=None if init is None else init[None])
+        # a cold start seeds every later warm start: spend more on pinning it down
+        gcfg = cfg.warm_ga if warm else cfg.cold_ga
+        res = ga.minimize(cost, lower, upper, rng, gcfg, initial=None if init is None else init[None])
         step = (upper - lower) * 0.05
-        x, c, n_ref = ga.refine(cost, res.x, step, lower, upper, iterations=cfg.refine_iterations)
+        iters = cfg.refine_iterations if warm else 2 * cfg.refine_iterations
+        x, c, n_ref = ga.refine(cost, res.x, step, lower, upper, iterations=iters, shrink=0.5 if warm else 0.6)
         return x, 1.0 - c, n_evals + res.n_evals + n_ref
 
     def _outer(self, S, rng, theta_pred: float | None) -> tuple[HexFit, int]:
@@ -201,8 +204,8 @@ class FrameTracker:
         cold_hi = np.array([0.6 * n, 0.6 * n, 0.5 * n, SIXTY])
         prev = self.prev.outer if self.prev is not None and self.prev.outer is not None else None
         evals = 0
-        if self.cfg.profile == "fast" and prev is not None:
-            th0 = prev.theta if theta_pred is None else theta_pred
+        if self.cfg.profile == "fast" and prev is not None and theta_pred is not None:
+            th0 = theta_pred
             th0 = prev.theta + wrap(th0 - prev.theta, SIXTY)
             half = np.array([3.0, 3.0, 0.03 * prev.r, np.radians(6.0 if theta_pred is not None else 30.0)])
             centre = np.array([prev.x, prev.y, prev.r, th0])
@@ -217,8 +220,8 @@ class FrameTracker:
     def _inner(self, S, rng, outer: HexFit, theta_pred: float | None) -> tuple[HexFit, int]:
         prev = self.prev.inner if self.prev is not None and self.prev.inner is not None else None
         evals = 0
-        if self.cfg.profile == "fast" and prev is not None:
-            th0 = prev.theta if theta_pred is None else theta_pred
+        if self.cfg.profile == "fast" and prev is not None and theta_pred is not None:
+            th0 = theta_pred
             th0 = prev.theta + wrap(th0 - prev.theta, SIXTY)
             # the inner centre keeps its offset from the outer one (parallax)
             po = self.prev.outer
