@@ -137,8 +137,9 @@ def _config(**kw) -> SynthConfig:
         return SynthConfig(**kw)
     except ValidationError as exc:
         err = exc.errors()[0]
-        loc = ".".join(str(x) for x in err["loc"]) or "config"
-        raise InputError(f"bad synth config {loc}: {err['msg']}") from None
+        loc = ".".join(str(x) for x in err["loc"])
+        msg = err["msg"].removeprefix("Value error, ")
+        raise InputError(f"bad synth config{' ' + loc if loc else ''}: {msg}") from None
 
 
 _CLEAN = dict(

@@ -81,7 +81,9 @@ class VideoWriter:
         if ext == ".avi" and codec != "mpeg4":
             raise InputError(f"codec {codec} is not supported in .avi; use mpeg4 or an .mp4/.mov/.mkv file")
         self.time_base = time_base
-        self.container = av.open(str(path), mode="w", format=CONTAINERS[ext])
+        # bitexact: no random Matroska UIDs, dates or library version strings,
+        # so the same frames give the same bytes.
+        self.container = av.open(str(path), mode="w", format=CONTAINERS[ext], options={"fflags": "+bitexact"})
         try:
             stream = self.container.add_stream(CODECS[codec], rate=Fraction(fps).limit_denominator(1001))
             stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
@@ -89,6 +91,7 @@ class VideoWriter:
             stream.time_base = time_base
             stream.codec_context.time_base = time_base
             stream.codec_context.thread_count = int(threads)
+            stream.codec_context.flags |= av.codec.context.Flags.bitexact
             q = DEFAULT_QUALITY[codec] if quality is None else int(quality)
             if codec == "mpeg4":
                 # A fixed quantiser; PyAV drops global_quality (ffmpeg's -q:v) at open.
@@ -96,6 +99,10 @@ class VideoWriter:
                 stream.codec_context.qmax = q
             else:
                 opts = {"crf": str(q), "preset": speed_preset or DEFAULT_SPEED[codec]}
+                if codec == "h264":
+                    # With B-frames this libx264 build is not bit-reproducible run to
+                    # run (seen with ffmpeg 8.1); phone encoders mostly write IPPP anyway.
+                    opts["x264-params"] = "bframes=0"
                 if codec == "hevc":
                     opts["x265-params"] = "log-level=error"
                 stream.options = opts
