@@ -279,7 +279,7 @@ def analyse_orders(
         "overlap": p.overlap,
         "enbw_bins": segs.enbw_bins,
         "effective_resolution_orders": segs.enbw_bins / r_seg,
-        "resample": angle_signals[0].info if len(angle_signals) == 1 else [s.info for s in angle_signals],
+        "resample": [s.info for s in angle_signals],  # one entry per analysed run
         "speed": {"source": speed.source, **speed.info},
         "elapsed_s": round(time.perf_counter() - t_start, 6),
     }

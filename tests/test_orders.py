@@ -155,7 +155,7 @@ def test_wide_speed_range_rundown_to_near_stop():
     prof = Profile("linear", 20.0, 40.0, 0.0)  # 40 -> 0 rev/s
     _, x = synth_signal(prof, fs, fixed_hz=None, seed=12)
     res = order_spectrum(x, fs, true_shaft(prof), OrderParams(max_order=10, resolution=0.1))
-    assert res.meta["resample"]["n_blocks"] >= 8
+    assert res.meta["resample"][0]["n_blocks"] >= 8
     # down to ~2 rev/s: the filters cost ~half a revolution at each end
     assert res.meta["rev_per_s_min"] < 3.0 and res.meta["trimmed"]
     check_orders(res)
