@@ -197,6 +197,36 @@ def test_clean_frame_geometry_matches_truth(tmp_path, angle0):
     assert truth.outer_x[1] == truth.inner_x[1] and truth.outer_y[1] == truth.inner_y[1]
 
 
+def test_wobble_moves_the_nut_where_truth_says(tmp_path):
+    cfg = preset("clean", width=1280, height=720, seconds=0.5, fps=4, profile="constant",
+                 max_rev_per_s=0.5, wobble_px=4.0, seed=2)
+    truth = render_video(tmp_path / "w.mkv", cfg)
+    assert np.hypot(np.diff(truth.outer_x[:2]), np.diff(truth.outer_y[:2]))[0] > 2.0  # the centre really moves
+    for i in (0, 1):
+        grey = cv2.cvtColor(render_frame(cfg, truth.t_s[i]), cv2.COLOR_RGB2GRAY)
+        nut = (grey > 130).astype(np.uint8)  # nut + screw head, brighter than hub and wall
+        contours, _ = cv2.findContours(nut, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        filled = np.zeros_like(nut)
+        cv2.drawContours(filled, [max(contours, key=cv2.contourArea)], -1, 1, thickness=-1)
+        m = cv2.moments(filled, binaryImage=True)
+        assert abs(m["m10"] / m["m00"] - truth.outer_x[i]) < 0.3
+        assert abs(m["m01"] / m["m00"] - truth.outer_y[i]) < 0.3
+
+
+def test_rolling_shutter_delays_lower_rows():
+    # the screw at row y shows the angle at t + readout * y / height, not at t
+    readout_s = 0.02
+    cfg = preset("clean", profile="constant", max_rev_per_s=2.0, seconds=1.0, readout_s=readout_s, seed=5)
+    (cx, cy), angle = _measure_screw(render_frame(cfg, 0.5))
+    profile = make_profile("constant", 1.0, 2.0, angle0_rad=0.0)
+    lag = profile.angle_rad(0.5 + readout_s * cy / cfg.height) - profile.angle_rad(0.5)
+    assert np.degrees(lag) > 5.0
+    from engine.synth import scene_params
+    a0 = scene_params(cfg).profile.angle0_rad
+    at_row = a0 + profile.angle_rad(0.5 + readout_s * cy / cfg.height)
+    assert abs(np.degrees(_wrap(angle - at_row))) < 2.0
+
+
 def test_center_is_seeded_off_frame_centre():
     cfg = preset("clean", **SMALL)
     centres = set()
