@@ -114,23 +114,18 @@ def hex_band_points(params: np.ndarray, thickness: np.ndarray | float, grid: Ban
 
 
 def bilinear(img: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    """Bilinear samples of a 2-D image at (X, Y); points outside take the border value."""
-    h, w = img.shape
-    X = np.clip(X, 0.0, w - 1.001)
-    Y = np.clip(Y, 0.0, h - 1.001)
-    x0 = X.astype(np.int32)
-    y0 = Y.astype(np.int32)
-    fx = (X - x0).astype(np.float32)
-    fy = (Y - y0).astype(np.float32)
-    flat = img.ravel()
-    i00 = y0 * w + x0
-    v00 = flat[i00]
-    v01 = flat[i00 + 1]
-    v10 = flat[i00 + w]
-    v11 = flat[i00 + w + 1]
-    top = v00 + (v01 - v00) * fx
-    bot = v10 + (v11 - v10) * fx
-    return top + (bot - top) * fy
+    """Bilinear samples of a 2-D float32 image at (X, Y); outside points take the border value.
+
+    ``cv2.remap`` does the gather in C, several times faster than numpy
+    fancy indexing; it is the tracker's innermost loop.
+    """
+    X = np.asarray(X, dtype=np.float32)
+    Y = np.asarray(Y, dtype=np.float32)
+    shape = X.shape
+    X2 = X.reshape(1, -1) if X.ndim != 2 else X
+    Y2 = Y.reshape(1, -1) if Y.ndim != 2 else Y
+    out = cv2.remap(np.asarray(img, dtype=np.float32), X2, Y2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(shape)
 
 
 # --- the "8.8" logo -------------------------------------------------------
