@@ -1,0 +1,74 @@
+"""Service settings: command-line flags > ``ORDERTRACK_*`` environment > defaults."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, fields, replace
+
+from engine.errors import InputError
+
+
+@dataclass(frozen=True)
+class Settings:
+    host: str = "127.0.0.1"
+    port: int = 8000
+    data_dir: str = "./ordertrack-data"
+    workers: int = 1
+    max_upload_mb: float = 2048.0  # 2 GiB
+    max_queued: int = 100
+    api_key: str | None = None
+
+    @property
+    def max_upload_bytes(self) -> int:
+        return int(self.max_upload_mb * 1024 * 1024)
+
+    @property
+    def db_path(self) -> str:
+        return os.path.join(self.data_dir, "jobs.sqlite3")
+
+    @property
+    def uploads_dir(self) -> str:
+        return os.path.join(self.data_dir, "uploads")
+
+    @property
+    def jobs_dir(self) -> str:
+        return os.path.join(self.data_dir, "jobs")
+
+
+_ENV = {
+    "host": ("ORDERTRACK_HOST", str),
+    "port": ("ORDERTRACK_PORT", int),
+    "data_dir": ("ORDERTRACK_DATA_DIR", str),
+    "workers": ("ORDERTRACK_WORKERS", int),
+    "max_upload_mb": ("ORDERTRACK_MAX_UPLOAD_MB", float),
+    "max_queued": ("ORDERTRACK_MAX_QUEUED", int),
+    "api_key": ("ORDERTRACK_API_KEY", str),
+}
+
+
+def load_settings(env: dict | None = None, **flags) -> Settings:
+    """Settings from ``flags`` (None = not given), then the environment, then defaults."""
+    env = os.environ if env is None else env
+    values: dict = {}
+    for name, (var, conv) in _ENV.items():
+        raw = env.get(var)
+        if raw is None or raw == "":
+            continue
+        try:
+            values[name] = conv(raw)
+        except ValueError:
+            raise InputError(f"{var}={raw!r} is not a valid {conv.__name__}") from None
+    known = {f.name for f in fields(Settings)}
+    for name, value in flags.items():
+        if name not in known:
+            raise TypeError(f"unknown setting {name}")
+        if value is not None:
+            values[name] = value
+    settings = replace(Settings(), **values)
+    if settings.workers < 1:
+        raise InputError("workers must be at least 1")
+    if settings.max_upload_mb <= 0:
+        raise InputError("max upload size must be positive")
+    if not (0 <= settings.port <= 65535):
+        raise InputError(f"port {settings.port} is out of range")
+    return settings

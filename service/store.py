@@ -1,0 +1,207 @@
+"""SQLite job store (WAL, busy timeout, ``BEGIN IMMEDIATE`` claims).
+
+Every call opens its own short-lived connection, so the store is safe to use
+from the event loop, the thread pool, the runner thread and pool processes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sqlite3
+import uuid
+from contextlib import contextmanager
+from datetime import datetime, timezone
+
+STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
+FINISHED = ("succeeded", "failed", "cancelled")
+KINDS = ("video", "orders")
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS jobs (
+    id TEXT PRIMARY KEY,
+    kind TEXT NOT NULL,
+    status TEXT NOT NULL,
+    params TEXT NOT NULL,
+    progress_done INTEGER NOT NULL DEFAULT 0,
+    progress_total INTEGER NOT NULL DEFAULT 0,
+    attempts INTEGER NOT NULL DEFAULT 0,
+    error TEXT,
+    input_filename TEXT,
+    input_bytes INTEGER,
+    input_sha256 TEXT,
+    input_path TEXT,
+    result_path TEXT,
+    plot_path TEXT,
+    cancel_requested INTEGER NOT NULL DEFAULT 0,
+    created_at TEXT NOT NULL,
+    started_at TEXT,
+    finished_at TEXT,
+    heartbeat_at TEXT,
+    seq INTEGER
+);
+CREATE INDEX IF NOT EXISTS jobs_status ON jobs(status, seq);
+"""
+
+
+def now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+def connect(db_path: str) -> sqlite3.Connection:
+    conn = sqlite3.connect(db_path, timeout=30.0, isolation_level=None)  # autocommit; explicit BEGIN
+    conn.row_factory = sqlite3.Row
+    conn.execute("PRAGMA busy_timeout = 30000")
+    conn.execute("PRAGMA journal_mode = WAL")
+    conn.execute("PRAGMA synchronous = NORMAL")
+    return conn
+
+
+def _row(row: sqlite3.Row | None) -> dict | None:
+    if row is None:
+        return None
+    d = dict(row)
+    d["params"] = json.loads(d["params"]) if d["params"] else {}
+    d["error"] = json.loads(d["error"]) if d["error"] else None
+    return d
+
+
+class Store:
+    def __init__(self, db_path: str):
+        self.db_path = db_path
+        os.makedirs(os.path.dirname(os.path.abspath(db_path)), exist_ok=True)
+        with self._conn() as c:
+            c.executescript(_SCHEMA)
+
+    @contextmanager
+    def _conn(self):
+        conn = connect(self.db_path)
+        try:
+            yield conn
+        finally:
+            conn.close()
+
+    @contextmanager
+    def _tx(self):
+        with self._conn() as c:
+            c.execute("BEGIN IMMEDIATE")
+            try:
+                yield c
+            except BaseException:
+                c.execute("ROLLBACK")
+                raise
+            c.execute("COMMIT")
+
+    # -- writes -----------------------------------------------------------
+    def create(self, kind: str, params: dict, *, job_id: str | None = None, input_filename: str | None = None,
+               input_bytes: int | None = None, input_sha256: str | None = None, input_path: str | None = None,
+               total: int = 0) -> dict:
+        job_id = job_id or str(uuid.uuid4())
+        with self._tx() as c:
+            seq = c.execute("SELECT COALESCE(MAX(seq), 0) + 1 FROM jobs").fetchone()[0]
+            c.execute(
+                "INSERT INTO jobs (id, kind, status, params, progress_total, input_filename, input_bytes, "
+                "input_sha256, input_path, created_at, seq) VALUES (?, ?, 'queued', ?, ?, ?, ?, ?, ?, ?, ?)",
+                (job_id, kind, json.dumps(params), total, input_filename, input_bytes, input_sha256, input_path,
+                 now(), seq),
+            )
+        return self.get(job_id)
+
+    def claim(self) -> dict | None:
+        """Atomically move the oldest queued job to ``running`` (attempts + 1)."""
+        with self._tx() as c:
+            row = c.execute("SELECT id FROM jobs WHERE status = 'queued' ORDER BY seq LIMIT 1").fetchone()
+            if row is None:
+                return None
+            t = now()
+            c.execute(
+                "UPDATE jobs SET status = 'running', attempts = attempts + 1, started_at = ?, heartbeat_at = ?, "
+                "progress_done = 0 WHERE id = ?",
+                (t, t, row["id"]),
+            )
+            return _row(c.execute("SELECT * FROM jobs WHERE id = ?", (row["id"],)).fetchone())
+
+    def progress(self, job_id: str, done: int, total: int) -> bool:
+        """Record progress; returns True when a cancel was requested."""
+        with self._conn() as c:
+            c.execute(
+                "UPDATE jobs SET progress_done = ?, progress_total = ?, heartbeat_at = ? "
+                "WHERE id = ? AND status = 'running'",
+                (int(done), int(total), now(), job_id),
+            )
+            row = c.execute("SELECT cancel_requested FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        return bool(row and row[0])
+
+    def finish(self, job_id: str, status: str, *, error: dict | None = None, result_path: str | None = None,
+               plot_path: str | None = None) -> bool:
+        """Finish a running job exactly once; False if it was not running."""
+        assert status in FINISHED
+        with self._tx() as c:
+            cur = c.execute(
+                "UPDATE jobs SET status = ?, error = ?, result_path = ?, plot_path = ?, finished_at = ?, "
+                "progress_done = CASE WHEN ? = 'succeeded' THEN progress_total ELSE progress_done END "
+                "WHERE id = ? AND status = 'running'",
+                (status, json.dumps(error) if error else None, result_path, plot_path, now(), status, job_id),
+            )
+            return cur.rowcount == 1
+
+    def requeue(self, job_id: str) -> None:
+        with self._tx() as c:
+            c.execute("UPDATE jobs SET status = 'queued', started_at = NULL WHERE id = ? AND status = 'running'",
+                      (job_id,))
+
+    def recover(self) -> int:
+        """Start-up: jobs a dead server left ``running`` go back to the queue."""
+        with self._tx() as c:
+            return c.execute(
+                "UPDATE jobs SET status = 'queued', started_at = NULL WHERE status = 'running'"
+            ).rowcount
+
+    def cancel(self, job_id: str) -> dict | None:
+        """Cancel a queued job now; flag a running one for its worker."""
+        with self._tx() as c:
+            c.execute(
+                "UPDATE jobs SET status = 'cancelled', finished_at = ?, cancel_requested = 1 "
+                "WHERE id = ? AND status = 'queued'",
+                (now(), job_id),
+            )
+            c.execute("UPDATE jobs SET cancel_requested = 1 WHERE id = ? AND status = 'running'", (job_id,))
+        return self.get(job_id)
+
+    def delete(self, job_id: str) -> bool:
+        with self._tx() as c:
+            return c.execute("DELETE FROM jobs WHERE id = ?", (job_id,)).rowcount == 1
+
+    # -- reads ------------------------------------------------------------
+    def get(self, job_id: str) -> dict | None:
+        with self._conn() as c:
+            return _row(c.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone())
+
+    def list(self, status: str | None = None, kind: str | None = None, limit: int = 50,
+             before_seq: int | None = None) -> list[dict]:
+        q, args = "SELECT * FROM jobs WHERE 1 = 1", []
+        if status:
+            q += " AND status = ?"
+            args.append(status)
+        if kind:
+            q += " AND kind = ?"
+            args.append(kind)
+        if before_seq is not None:
+            q += " AND seq < ?"
+            args.append(before_seq)
+        q += " ORDER BY seq DESC LIMIT ?"
+        args.append(int(limit))
+        with self._conn() as c:
+            return [_row(r) for r in c.execute(q, args).fetchall()]
+
+    def count(self, status: str) -> int:
+        with self._conn() as c:
+            return c.execute("SELECT COUNT(*) FROM jobs WHERE status = ?", (status,)).fetchone()[0]
+
+    def writable(self) -> bool:
+        try:
+            with self._tx() as c:
+                c.execute("SELECT 1")
+            return True
+        except sqlite3.Error:
+            return False
