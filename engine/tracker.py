@@ -139,6 +139,8 @@ class FrameTracker:
         self.fit_history: dict[str, list[float]] = {"outer": [], "inner": [], "logo": []}
         self.outer_offset: float | None = None  # theta_outer - theta_inner, mod 60 deg
         self._coarse_cache = None
+        self.outer_t: list[float] = []  # stage-1-only rotation history
+        self.outer_a: list[float] = []
 
     # -- prediction ---------------------------------------------------------
 
@@ -320,8 +322,21 @@ class FrameTracker:
         theta_out_pred = None
         if theta_in_pred is not None and self.outer_offset is not None:
             theta_out_pred = (theta_in_pred + self.outer_offset) % SIXTY
+        elif cfg.stages == 1 and cfg.profile == "fast" and len(self.outer_t) >= 2:
+            # centre-only tracking has no absolute angle: follow the nut's own
+            # rotation, which is unambiguous below 30 deg per frame
+            ts = np.asarray(self.outer_t[-6:])
+            coef = np.polyfit(ts - ts[-1], np.asarray(self.outer_a[-6:]), 2 if ts.size >= 4 else 1)
+            theta_out_pred = float(np.polyval(coef, t_s - ts[-1]) % SIXTY)
         fit.outer, e = self._outer(S, rng, theta_out_pred)
         fit.n_evals += e
+        if cfg.stages == 1:
+            th = fit.outer.theta
+            if self.outer_a:
+                th = self.outer_a[-1] + float(wrap(th - self.outer_a[-1], SIXTY))
+            self.outer_t.append(t_s)
+            self.outer_a.append(th)
+            del self.outer_t[:-8], self.outer_a[:-8]
         if cfg.stages >= 2:
             fit.inner, e = self._inner(S, rng, fit.outer, theta_in_pred)
             fit.n_evals += e

@@ -1,0 +1,99 @@
+"""Tracking speed on one video: decode-only vs the tracker's profiles, and peak memory.
+
+    python bench/track_speed.py [VIDEO] [--seconds 40] [--paper-frames 30]
+
+Without VIDEO a 1080p 30 fps run-up is rendered first (``--seconds`` long).
+Prints frames/s for: the OpenCV decode loop (the physical limit here), the
+``fast`` profile with 1 and 2 workers for stages 1 and 3, the ``paper``
+profile on the first frames, the non-GA comparison baseline, their ratios,
+and the peak RSS of this process tree.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import sys
+import tempfile
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import cv2  # noqa: E402
+
+from engine.models import TrackParams  # noqa: E402
+from engine.pipeline import track_video  # noqa: E402
+from engine.video import probe  # noqa: E402
+
+
+def decode_fps(path: str) -> float:
+    cap = cv2.VideoCapture(path)
+    n = 0
+    t0 = time.perf_counter()
+    while True:
+        ok, _ = cap.read()
+        if not ok:
+            break
+        n += 1
+    cap.release()
+    return n / (time.perf_counter() - t0)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("video", nargs="?")
+    ap.add_argument("--seconds", type=float, default=40.0)
+    ap.add_argument("--paper-frames", type=int, default=30)
+    args = ap.parse_args()
+    tmp = None
+    path = args.video
+    if path is None:
+        from engine.synth import preset, render_video
+
+        tmp = tempfile.TemporaryDirectory()
+        path = os.path.join(tmp.name, "runup1080.mp4")
+        t0 = time.perf_counter()
+        render_video(path, preset("phone", seconds=args.seconds, profile="runup", max_rev_per_s=12.0, seed=7))
+        print(f"rendered {path} in {time.perf_counter() - t0:.1f} s")
+    info = probe(path)
+    print(f"video: {info.width}x{info.height} {info.fps_nominal:g} fps, {info.n_frames} frames, codec {info.codec}; "
+          f"machine: {os.cpu_count()} cores")
+    dec = decode_fps(path)
+    print(f"{'decode only (OpenCV read loop)':44s} {dec:8.1f} frames/s")
+    rows = {}
+    for stages in (1, 3):
+        for workers in (1, 2):
+            t0 = time.perf_counter()
+            res = track_video(path, TrackParams(stages=stages, profile="fast", readout_s=0.02), workers=workers)
+            fps = res.meta.n_frames / (time.perf_counter() - t0)
+            rows[(stages, workers)] = fps
+            print(f"{f'fast, stages {stages}, {workers} worker(s)':44s} {fps:8.1f} frames/s   "
+                  f"{fps / dec:5.2f} x decode")
+    t0 = time.perf_counter()
+    res = track_video(path, TrackParams(profile="paper", readout_s=0.02), workers=1, max_frames=args.paper_frames)
+    paper = res.meta.n_frames / (time.perf_counter() - t0)
+    print(f"{f'paper, stages 3, 1 worker, {args.paper_frames} frames':44s} {paper:8.2f} frames/s")
+    try:
+        from engine.baseline import track_baseline  # the non-GA comparison
+
+        t0 = time.perf_counter()
+        r_inner = res.frames[-1].inner.r if res.frames[-1].inner else 0.26 * res.meta.roi.size
+        base = track_baseline(path, res.meta.roi.center_x, res.meta.roi.center_y, 0.3 * r_inner, 0.9 * r_inner)
+        n_base = len(base.t_s)
+        print(f"{'non-GA baseline (angular profile xcorr)':44s} {n_base / (time.perf_counter() - t0):8.1f} frames/s")
+    except Exception as exc:  # the comparison must not hide the product's figures
+        print(f"baseline not timed: {exc}")
+    best = rows[(3, 2)]
+    print(f"fast stage-3 2 workers / decode = {best / dec:.2f}   fast / paper = {best / paper:.0f}x   "
+          f"paper's MATLAB reference 14 s/frame = {best * 14:.0f}x slower than fast")
+    rss_self = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rss_kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    print(f"peak RSS: main process {rss_self:.0f} MB, largest worker {rss_kids:.0f} MB")
+    if tmp is not None:
+        tmp.cleanup()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
