@@ -19,7 +19,7 @@ from typing import Literal
 from fastapi import APIRouter, Depends, FastAPI, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
 from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
@@ -314,6 +314,42 @@ def list_jobs(request: Request,
 @v1.get("/jobs/{job_id}", response_model=JobStatus, responses=_problems(404), summary="Job status")
 def get_job(request: Request, job_id: str):
     return _status_response(_job_or_404(request, job_id))
+
+
+@v1.get("/jobs/{job_id}/events", response_class=StreamingResponse,
+        responses={200: {"content": {"text/event-stream": {}},
+                         "description": "'progress' events ({done, total}), then one 'status' event (job status)"},
+                   **_problems(404)},
+        summary="Server-Sent Events: progress and the final status")
+async def job_events(request: Request, job_id: str):
+    row = await run_in_threadpool(_job_or_404, request, job_id)
+    store = _store(request)
+
+    async def events():
+        import asyncio
+        import json
+
+        last = None
+        current = row
+        while True:
+            if current is None:  # deleted meanwhile
+                return
+            prog = (current["progress_done"], current["progress_total"], current["status"])
+            if prog != last:
+                last = prog
+                data = {"done": current["progress_done"], "total": current["progress_total"],
+                        "status": current["status"]}
+                yield f"event: progress\ndata: {json.dumps(data)}\n\n"
+            if current["status"] in FINISHED:
+                yield f"event: status\ndata: {job_status(current).model_dump_json()}\n\n"
+                return
+            if await request.is_disconnected():
+                return
+            await asyncio.sleep(0.25)
+            current = await run_in_threadpool(store.get, job_id)
+
+    return StreamingResponse(events(), media_type="text/event-stream",
+                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
 
 
 def _finished_file(request: Request, job_id: str, key: str) -> str:

@@ -286,3 +286,25 @@ def test_api_key(keyed_server):
     assert c.get("/v1/jobs", headers={"Authorization": "Bearer s3cret"}).status_code == 200
     assert c.get("/healthz").status_code == 200  # not under /v1
     assert body["status"] == 401
+
+
+def test_events_stream_progress_and_final_status(server, clip):
+    import json
+
+    r = server.client.post("/v1/videos", params={"stages": 1, "seed": 2}, content=open(clip, "rb").read())
+    job = r.json()
+    events = []
+    with server.client.stream("GET", f"/v1/jobs/{job['id']}/events") as resp:
+        assert resp.status_code == 200
+        assert resp.headers["content-type"].startswith("text/event-stream")
+        name = None
+        for line in resp.iter_lines():
+            if line.startswith("event: "):
+                name = line[7:]
+            elif line.startswith("data: "):
+                events.append((name, json.loads(line[6:])))
+    assert events[-1][0] == "status" and events[-1][1]["status"] == "succeeded"
+    progress = [d for n, d in events if n == "progress"]
+    assert progress and all(a["done"] <= b["done"] for a, b in zip(progress, progress[1:]))
+    assert progress[-1]["done"] == progress[-1]["total"] > 0
+    _assert_problem(server.client.get("/v1/jobs/00000000-0000-4000-8000-000000000000/events"), 404)
