@@ -452,7 +452,40 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         body = problem_body(500, "internal server error", slug="internal-error", instance=request.url.path)
         return problem_response(body)
 
+    def custom_openapi():
+        if app.openapi_schema:
+            return app.openapi_schema
+        from fastapi.openapi.utils import get_openapi
+
+        spec = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+        ref = {"$ref": "#/components/schemas/ProblemDetail"}
+        for ops in spec["paths"].values():
+            for op in ops.values():
+                for code, resp in op.get("responses", {}).items():
+                    if code[0] in "45":  # errors are problem+json only, FastAPI's own 422 included
+                        resp["content"] = {MEDIA_TYPE: {"schema": ref}}
+        schemas = spec.setdefault("components", {}).setdefault("schemas", {})
+        schemas.setdefault("ProblemDetail", ProblemDetail.model_json_schema(ref_template="#/components/schemas/{model}"))
+        for unused in ("HTTPValidationError", "ValidationError"):
+            schemas.pop(unused, None)
+        app.openapi_schema = spec
+        return spec
+
+    app.openapi = custom_openapi
     return app
 
 
 app = create_app()
+
+
+def openapi_text() -> str:
+    """The OpenAPI document as committed in ``openapi/openapi.json``."""
+    import json
+
+    return json.dumps(app.openapi(), indent=2, sort_keys=True) + "\n"
+
+
+if __name__ == "__main__":  # python -m service.app > openapi/openapi.json
+    import sys
+
+    sys.stdout.write(openapi_text())
