@@ -15,10 +15,17 @@ half a turn per frame are followed as long as the speed changes slowly.
 The IAS uses the product's own central differencing and zero-phase FIR
 low-pass (:func:`engine.ias.ias_differencing`, :func:`engine.ias.lowpass`).
 
+By default the mean profile over the whole video is subtracted first, so
+what does not turn (a fixed highlight, a light gradient) is not correlated.
+
 Known limits (this is a deliberately simple reference): the centre is fixed
-(axis wobble smears the profile), the reference is the first frame only (no
-template update), and a fixed highlight or a light gradient is part of every
-profile; only the per-frame mean is removed.
+and must be close to the rotation axis (at 720p a 0.6-0.8 px error without the
+static-profile removal already makes a third of the frames confuse "8.8" with
+"JD", 180 deg), the reference is the first frame only (no template update),
+the radial mean of the profile needs logos of several px (at 240p it fails),
+a strong highlight on the screw head together with faint logos still defeats
+it (the logos no longer dominate the turning part of the profile), and
+rotations near 180 deg per frame are ambiguous.
 """
 
 from __future__ import annotations
@@ -121,12 +128,14 @@ def correlate_shift(profile: np.ndarray, ref_fft: np.ndarray, ref_norm: float) -
     return (m + frac) % n, (float(y1) / norm if norm > 0 else 0.0)
 
 
-def unwrap_predicted(t_s: np.ndarray, wrapped: np.ndarray) -> np.ndarray:
+def unwrap_predicted(t_s: np.ndarray, wrapped: np.ndarray, history: int = 5) -> np.ndarray:
     """Unwrap angles (rad, known mod 2 pi) with a constant-velocity prediction.
 
     Each angle gets the 2 pi multiple that puts it nearest to the previous
-    angle extrapolated with the previous step's speed (real time steps); the
-    second frame is predicted at the first frame's angle.
+    angle extrapolated with the median speed of the last ``history`` steps
+    (real time steps); the second frame is predicted at the first frame's
+    angle. The median keeps one wrong correlation peak (e.g. a 180 deg
+    confusion) from derailing the speed used for all later frames.
     """
     t = np.asarray(t_s, dtype=np.float64)
     w = np.asarray(wrapped, dtype=np.float64)
@@ -134,11 +143,14 @@ def unwrap_predicted(t_s: np.ndarray, wrapped: np.ndarray) -> np.ndarray:
     if w.size == 0:
         return out
     out[0] = w[0]
+    speeds: list[float] = []
     for k in range(1, w.size):
         pred = out[k - 1]
-        if k >= 2 and t[k - 1] > t[k - 2]:
-            pred += (out[k - 1] - out[k - 2]) * (t[k] - t[k - 1]) / (t[k - 1] - t[k - 2])
+        if speeds:
+            pred += float(np.median(speeds[-history:])) * (t[k] - t[k - 1])
         out[k] = w[k] + TWO_PI * np.round((pred - w[k]) / TWO_PI)
+        if t[k] > t[k - 1]:
+            speeds.append((out[k] - out[k - 1]) / (t[k] - t[k - 1]))
     return out
 
 
@@ -153,6 +165,7 @@ def track_baseline(
     lowpass_order: int = 50,
     lowpass_cutoff: float = 0.1,
     max_frames: int | None = None,
+    remove_static: bool = True,
 ) -> BaselineResult:
     """Angle and IAS of a video by correlating angular intensity profiles.
 
@@ -174,6 +187,13 @@ def track_baseline(
         FIR low-pass of the IAS, as in :class:`engine.models.TrackParams`.
     max_frames : int, optional
         Use only the first frames.
+    remove_static : bool
+        Subtract the mean profile over all frames before correlating: what
+        does not turn (a fixed highlight, the light gradient, the profile
+        change due to a centre off the axis by the wobble) then does not pull
+        the correlation peak towards zero rotation. Needs a few turns in the
+        video to be effective; the profiles (``n_bins`` floats per frame)
+        are kept in memory.
 
     Returns
     -------
@@ -195,18 +215,17 @@ def track_baseline(
     size = 2 * int(np.ceil(r_max_px)) + 5
     crop = crop_for(center_x, center_y, size, info.width, info.height)
     map_x, map_y = polar_maps(center_x - crop.x0, center_y - crop.y0, r_min_px, r_max_px, n_bins)
-    times, shifts, peaks = [], [], []
-    ref_fft = ref_norm = None
+    times, profiles = [], []
     for fr in iter_frames(path, crop=crop, stop=max_frames):
-        prof = angular_profile(fr.image, map_x, map_y)
-        if ref_fft is None:
-            ref_fft, ref_norm = np.fft.rfft(prof), float(np.linalg.norm(prof))
-        s, pk = correlate_shift(prof, ref_fft, ref_norm)
         times.append(fr.t_s)
-        shifts.append(s)
-        peaks.append(pk)
+        profiles.append(angular_profile(fr.image, map_x, map_y))
     if len(times) < 3:
         raise InputError(f"{path}: only {len(times)} decodable frames; at least 3 are needed")
+    prof = np.asarray(profiles)
+    if remove_static:
+        prof = prof - prof.mean(axis=0)
+    ref_fft, ref_norm = np.fft.rfft(prof[0]), float(np.linalg.norm(prof[0]))
+    shifts, peaks = np.array([correlate_shift(p, ref_fft, ref_norm) for p in prof]).T
     t = np.asarray(times) + readout_s * center_y / info.height
     wrapped = (TWO_PI / n_bins) * np.asarray(shifts)
     wrapped = (wrapped + np.pi) % TWO_PI - np.pi

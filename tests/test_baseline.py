@@ -45,6 +45,17 @@ def test_unwrap_follows_fast_rotation():
     np.testing.assert_allclose(out - out[0], true - true[0], atol=1e-9)
 
 
+def test_unwrap_survives_one_wrong_peak():
+    t = np.arange(30) / 30.0
+    true = 2 * np.pi * 5.0 * t  # 60 deg/frame
+    meas = true.copy()
+    meas[7] += np.pi  # one "8.8"/"JD" confusion
+    wrapped = (meas + np.pi) % (2 * np.pi) - np.pi
+    err = unwrap_predicted(t, wrapped) - true
+    assert abs(abs(err[7]) - np.pi) < 1e-9
+    np.testing.assert_allclose(np.delete(err, 7), 0.0, atol=1e-9)
+
+
 @pytest.mark.parametrize("profile,speed,direction", [("steady", 4.0, 1), ("constant", 5.0, -1)])
 def test_recovers_speed_on_clean_render(tmp_path, profile, speed, direction):
     path, truth = _render(tmp_path, profile, profile=profile, max_rev_per_s=speed, direction=direction)
