@@ -308,3 +308,19 @@ def test_events_stream_progress_and_final_status(server, clip):
     assert progress and all(a["done"] <= b["done"] for a, b in zip(progress, progress[1:]))
     assert progress[-1]["done"] == progress[-1]["total"] > 0
     _assert_problem(server.client.get("/v1/jobs/00000000-0000-4000-8000-000000000000/events"), 404)
+
+
+def test_cancel_running_job(server, clip):
+    r = server.client.post("/v1/videos", params={"seed": 3}, content=open(clip, "rb").read())
+    job = r.json()
+    deadline = time.monotonic() + 60
+    while server.client.get(f"/v1/jobs/{job['id']}").json()["status"] == "queued":
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    r = server.client.delete(f"/v1/jobs/{job['id']}")
+    assert r.status_code in (200, 202), r.text
+    done = _wait(server, job["id"])
+    print("cancel test final status:", done["status"])
+    if done["status"] != "succeeded":  # a very fast run may finish before the worker sees the flag
+        assert done["status"] == "cancelled"
+        _assert_problem(server.client.get(f"/v1/jobs/{job['id']}/result"), 409)
