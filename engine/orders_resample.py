@@ -322,18 +322,25 @@ def resample_to_angle(
         f_max = float(v_g[a : b + 1].max()) * 1.02
         designs.append((f_min, _design(fs_hz, f_min, f_max, max_order, spr)))
 
-    def margin_s(f_min: float, d: _Design) -> float:
-        # time-stage half-length + interpolator reach (in input samples), then
-        # the angle-stage half-length at the block's lowest speed
-        m_in = d.half_t / d.up + (k_hi + 3) * d.down / d.up + 3
-        m_ang = (d.half_a + d.q + 2) / (d.q * spr * f_min)
-        return m_in / fs_hz + m_ang
+    inv = lambda phi: np.interp(phi, th_g, t_g)  # noqa: E731  (block bounds only)
 
-    ta_eff = ta + margin_s(*designs[0])
-    tb_eff = tb - margin_s(*designs[-1])
+    def margins(d: _Design) -> tuple[float, float]:
+        # time-stage half-length + interpolator reach (input samples -> s), and
+        # the angle-stage half-length (revolutions). The angle margin is taken
+        # along the angle itself: converting it with the block's lowest speed
+        # would discard seconds of a run-up that starts from near standstill.
+        m_in = d.half_t / d.up + (k_hi + 3) * d.down / d.up + 3
+        m_ang = (d.half_a + d.q + 2) / (d.q * spr)
+        return m_in / fs_hz, m_ang
+
+    m_t0, m_a0 = margins(designs[0][1])
+    m_t1, m_a1 = margins(designs[-1][1])
+    if tb - m_t1 <= ta + m_t0:
+        raise InputError("signal: too short (after the speed-span trim) for the anti-aliasing filters")
+    ta_eff = float(inv(np.interp(ta + m_t0, t_g, th_g) + m_a0))
+    tb_eff = float(inv(np.interp(tb - m_t1, t_g, th_g) - m_a1))
     if tb_eff <= ta_eff:
         raise InputError("signal: too short (after the speed-span trim) for the anti-aliasing filters")
-    inv = lambda phi: np.interp(phi, th_g, t_g)  # noqa: E731  (block bounds only)
     j_first = int(np.ceil(np.interp(ta_eff, t_g, th_g) * spr))
     j_last = int(np.floor(np.interp(tb_eff, t_g, th_g) * spr))
     if j_last - j_first < spr:
