@@ -11,7 +11,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass
 from typing import Callable
@@ -30,7 +30,7 @@ from .video import Crop, crop_for, iter_frames, probe
 
 Progress = Callable[[int, int], None]
 
-WARMUP_FRAMES = 12  # frames a chunk tracks before its first kept frame
+WARMUP_FRAMES = 24  # frames a chunk tracks before its first kept frame (enough for warm-start boxes to coincide)
 
 
 def tracker_config(params: TrackParams) -> TrackerConfig:
@@ -91,10 +91,24 @@ def track_range(
     return out
 
 
+_PROGRESS = None  # a worker's shared frame counter (set by the pool initializer)
+
+
+def _init_worker(counter) -> None:
+    global _PROGRESS
+    _PROGRESS = counter
+
+
+def _count_frame(done: int, _total: int) -> None:
+    if _PROGRESS is not None:
+        with _PROGRESS.get_lock():
+            _PROGRESS.value += 1
+
+
 def _chunk_task(path: str, crop: tuple, config: dict, start: int, stop: int, warmup: int) -> list[FrameRecord]:
     # top-level so that a spawned worker can unpickle it
     cfg = TrackerConfig(**config)
-    return track_range(path, Crop(*crop), cfg, start, stop, warmup)
+    return track_range(path, Crop(*crop), cfg, start, stop, warmup, progress=_count_frame)
 
 
 def _config_dict(cfg: TrackerConfig) -> dict:
@@ -110,37 +124,55 @@ def chunk_bounds(n_frames: int, n_chunks: int) -> list[tuple[int, int]]:
 
 def track_frames_parallel(
     path: str, crop: Crop, config: TrackerConfig, n_frames: int, workers: int,
-    progress: Progress | None = None, chunks_per_worker: int = 2,
+    progress: Progress | None = None, chunks_per_worker: int = 1, task=_chunk_task,
 ) -> list[FrameRecord]:
-    """Track contiguous chunks on a ``spawn`` process pool; a broken pool is rebuilt once."""
+    """Track contiguous chunks on a ``spawn`` process pool.
+
+    Each worker opens the file itself and seeks to its chunk; a chunk starts
+    ``WARMUP_FRAMES`` early so its tracker is warm when its first kept frame
+    comes. Only paths and small records cross the process boundary. When a
+    worker dies (killed, out of memory) the unfinished chunks are retried
+    once on a fresh pool; a second death fails the run with a clear error.
+    ``task`` is the chunk function (a test hook; it must be top level).
+    """
+    import threading
+
     bounds = chunk_bounds(n_frames, workers * chunks_per_worker)
-    pending = {b: None for b in bounds}
-    done_frames = 0
+    results: dict[tuple[int, int], list[FrameRecord]] = {}
+    ctx = mp.get_context("spawn")
+    counter = ctx.Value("q", 0)
+    done_before = 0
     for attempt in range(2):
-        ctx = mp.get_context("spawn")
-        todo = [b for b, r in pending.items() if r is None]
+        todo = [b for b in bounds if b not in results]
         if not todo:
             break
+        counter.value = 0
+        stop_poll = threading.Event()
+
+        def poll():
+            while not stop_poll.wait(0.25):
+                if progress is not None:
+                    progress(min(n_frames, done_before + counter.value), n_frames)
+
+        poller = threading.Thread(target=poll, daemon=True)
+        poller.start()
         try:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                futs = {pool.submit(_chunk_task, path, (crop.x0, crop.y0, crop.size), _config_dict(config),
+            with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
+                                     initializer=_init_worker, initargs=(counter,)) as pool:
+                futs = {pool.submit(task, path, (crop.x0, crop.y0, crop.size), _config_dict(config),
                                     a, b, WARMUP_FRAMES): (a, b) for a, b in todo}
-                for fut in _as_completed(futs):
-                    pending[futs[fut]] = fut.result()
-                    done_frames += len(pending[futs[fut]])
-                    if progress is not None:
-                        progress(done_frames, n_frames)
+                for fut in as_completed(futs):
+                    results[futs[fut]] = fut.result()
         except BrokenProcessPool:
             if attempt == 1:
-                raise TrackingError(f"{path}: a tracking worker died twice (out of memory or killed)")
-    records = [r for b in bounds for r in (pending[b] or [])]
-    return records
-
-
-def _as_completed(futs):
-    from concurrent.futures import as_completed
-
-    return as_completed(futs)
+                raise TrackingError(f"{path}: a tracking worker died twice (killed or out of memory)") from None
+        finally:
+            stop_poll.set()
+            poller.join()
+            done_before = sum(len(r) for r in results.values())
+    if progress is not None:
+        progress(done_before, n_frames)
+    return [r for b in bounds for r in results[b]]
 
 
 def track_video(

@@ -210,7 +210,7 @@ class FrameTracker:
             th0 = theta_pred
             th0 = prev.theta + wrap(th0 - prev.theta, SIXTY)
             half = np.array([3.0, 3.0, 0.03 * prev.r, np.radians(6.0 if theta_pred is not None else 30.0)])
-            centre = np.array([prev.x, prev.y, prev.r, th0])
+            centre = _snap(np.array([prev.x, prev.y, prev.r, th0]))
             x, f, evals = self._fit_hex(S, rng, centre - half, centre + half, self.cfg.outer_thickness,
                                         self.outer_grid, centre, warm=True)
             if self._fit_ok("outer", f):
@@ -230,7 +230,7 @@ class FrameTracker:
             cx = outer.x + (prev.x - po.x)
             cy = outer.y + (prev.y - po.y)
             half = np.array([1.5, 1.5, 0.03 * prev.r, np.radians(6.0 if theta_pred is not None else 30.0)])
-            centre = np.array([cx, cy, prev.r, th0])
+            centre = _snap(np.array([cx, cy, prev.r, th0]))
             x, f, evals = self._fit_hex(S, rng, centre - half, centre + half, self.cfg.inner_thickness,
                                         self.inner_grid, centre, warm=True)
             if self._fit_ok("inner", f):
@@ -266,7 +266,7 @@ class FrameTracker:
         prev = self.prev.logo if self.prev is not None and self.prev.logo is not None else None
         # shape parameters (s, w, wr, |R''|, dtheta) relative to the inner radius
         if prev is not None:
-            shape = np.array([prev.s, prev.w, prev.wr, abs(prev.r), prev.dtheta])
+            shape = np.round(np.array([prev.s, prev.w, prev.wr, abs(prev.r), prev.dtheta]) / _LOGO_GRID) * _LOGO_GRID
         else:
             shape = np.array([0.047 * r_in, 0.30 * r_in, 0.5, 0.55 * r_in, 0.0])
         lo = np.array([0.03 * r_in, 0.18 * r_in, 0.35, 0.35 * r_in, -np.radians(8)])
@@ -383,6 +383,19 @@ class FrameTracker:
             del self.history_t[:-8], self.history_a[:-8]
         self.prev = fit
         return fit
+
+
+# Warm-start boxes are centred on grid-snapped values. Two runs whose states
+# differ by a hair (a chunk tracked on another worker after its warm-up, vs
+# the sequential run) then search the very same box with the very same random
+# stream and give bit-identical fits, so the result does not depend on how
+# the video was split. Grids: 0.25 px for positions and radii, 0.5 deg for angles.
+_HEX_GRID = np.array([0.25, 0.25, 0.25, np.radians(0.5)])
+_LOGO_GRID = np.array([0.05, 0.25, 0.01, 0.25, np.radians(0.5)])
+
+
+def _snap(p: np.ndarray) -> np.ndarray:
+    return np.round(p / _HEX_GRID) * _HEX_GRID
 
 
 def _mask_points(c: np.ndarray, theta: float, apothem: float, spacing: float = 2.0):

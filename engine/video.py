@@ -126,11 +126,10 @@ def iter_frames(
 
     Each frame is cropped to ``crop`` at once and, with ``gray``, converted
     to BT.601 luminance; only the crop is ever converted. Seeking to
-    ``start`` is frame accurate (see :func:`seek`).
+    ``start`` is frame accurate (see :func:`open_at`).
     """
-    cap = _open(path)
+    cap, index = open_at(path, start)
     try:
-        index = seek(cap, start) if start > 0 else 0
         fps = float(cap.get(cv2.CAP_PROP_FPS) or 30.0) or 30.0
         while stop is None or index < stop:
             want = (index - start) % step == 0
@@ -152,17 +151,81 @@ def iter_frames(
         cap.release()
 
 
-def seek(cap: cv2.VideoCapture, index: int) -> int:
-    """Position ``cap`` so that the next read returns frame ``index``.
+def packet_timestamps(path: str) -> np.ndarray | None:
+    """Presentation times (s) of every video frame from the container, without decoding.
 
-    Decodes and skips frames; OpenCV's ``CAP_PROP_POS_FRAMES`` seek lands on
-    keyframes for some codecs, and a decode-and-skip is always exact.
-    Returns the index of the next frame to be read.
+    Reads only packet headers (PyAV demuxer), so it costs a fraction of a
+    decode pass. Returns None when the container gives no usable pts.
+    """
+    try:
+        import av
+    except ImportError:  # pragma: no cover - av is a base dependency
+        return None
+    try:
+        with av.open(path) as container:
+            stream = container.streams.video[0]
+            pts = [p.pts for p in container.demux(stream) if p.pts is not None and p.size > 0]
+            tb = float(stream.time_base)
+            start = stream.start_time if stream.start_time is not None else (min(pts) if pts else 0)
+    except Exception:
+        return None
+    if not pts:
+        return None
+    return (np.sort(np.asarray(pts, dtype=np.float64)) - start) * tb
+
+
+def open_at(path: str, index: int, timestamps: np.ndarray | None = None) -> tuple[cv2.VideoCapture, int]:
+    """A capture whose next read returns frame ``index``; returns it and that index.
+
+    Tries OpenCV's ``CAP_PROP_POS_FRAMES`` seek and verifies it: the frame it
+    lands on must carry frame ``index``'s presentation time (from
+    :func:`packet_timestamps`). Some codecs and variable-frame-rate files make
+    OpenCV land elsewhere; then the file is reopened and decoded up to
+    ``index`` (always exact, slower).
+    """
+    cap = _open(path)
+    if index <= 0:
+        return cap, 0
+    ts = timestamps if timestamps is not None else packet_timestamps(path)
+    if ts is not None and index < ts.size:
+        cap.set(cv2.CAP_PROP_POS_FRAMES, index)
+        if cap.grab():
+            got = cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
+            tol = 0.25 * float(np.median(np.diff(ts))) if ts.size > 1 else 1e-3
+            if abs(got - ts[index]) <= tol:
+                # frame ``index`` is grabbed already: hand it to the caller's first grab()
+                return _Regrabbed(cap), index
+        cap.release()
+        cap = _open(path)
+    return cap, seek(cap, index)
+
+
+def seek(cap: cv2.VideoCapture, index: int) -> int:
+    """Decode and skip frames until the next read returns frame ``index`` (exact, slow).
+
+    Returns the index of the next frame to be read (smaller when the file ends first).
     """
     done = 0
     while done < index and cap.grab():
         done += 1
     return done
+
+
+class _Regrabbed:
+    """A capture whose current (already grabbed) frame is handed out by the next grab()."""
+
+    def __init__(self, cap: cv2.VideoCapture):
+        self._cap = cap
+        self._pending = True
+
+    def grab(self) -> bool:
+        if self._pending:
+            self._pending = False
+            return True
+        return self._cap.grab()
+
+    def __getattr__(self, name):
+        return getattr(self._cap, name)
 
 
 def read_timestamps(path: str) -> np.ndarray:
