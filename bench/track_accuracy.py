@@ -33,7 +33,7 @@ baseline on the same span; baseline rows against the IAS and flip targets
 only (for information).
 
     PYTHONPATH=. nice python bench/track_accuracy.py [--quick] [--out DIR] [--keep]
-        [--paper-frames N] [--only SUBSTRING] [--json FILE]
+        [--paper-frames N] [--only SUBSTRING] [--json FILE] [--workers N]
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ TARGET_ROI_PX = 3.0
 TARGET_HIL_RMS = 1.0
 HIL_MIN_WOBBLE_PX = 1.5
 FLIP_DEG = 30.0
-WORKERS = 2
+WORKERS = 2  # default of --workers
 
 
 @dataclass
@@ -342,7 +342,8 @@ def log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def run_case(case: Case, out_dir: str, keep: bool, paper_frames: int | None) -> tuple[list[Row], str]:
+def run_case(case: Case, out_dir: str, keep: bool, paper_frames: int | None,
+             workers: int = WORKERS) -> tuple[list[Row], str]:
     path = os.path.join(out_dir, case.name + ".mp4")
     cfg = synth.preset(case.preset, **case.overrides)
     t0 = time.perf_counter()
@@ -359,7 +360,7 @@ def run_case(case: Case, out_dir: str, keep: bool, paper_frames: int | None) -> 
         judge(base, None)
         log(f"[{case.name}] baseline {bl.elapsed_s:.1f} s")
 
-        res = track_video(path, TrackParams(profile="fast", readout_s=truth.readout_s), workers=WORKERS)
+        res = track_video(path, TrackParams(profile="fast", readout_s=truth.readout_s), workers=workers)
         fast = product_row(case, truth, res, "fast")
         judge(fast, base)
         log(f"[{case.name}] fast {res.meta.elapsed_s:.1f} s")
@@ -367,7 +368,7 @@ def run_case(case: Case, out_dir: str, keep: bool, paper_frames: int | None) -> 
 
         if case.paper:
             n = truth.csv.t_s.size if not paper_frames else min(paper_frames, truth.csv.t_s.size)
-            res_p = track_video(path, TrackParams(profile="paper", readout_s=truth.readout_s), workers=WORKERS,
+            res_p = track_video(path, TrackParams(profile="paper", readout_s=truth.readout_s), workers=workers,
                                 max_frames=n)
             label = "paper" if n == truth.csv.t_s.size else f"paper[:{n}]"
             paper = product_row(case, truth, res_p, label)
@@ -413,9 +414,13 @@ def main(argv=None) -> int:
                     help="track only the first N frames with profile=paper (default: the whole video)")
     ap.add_argument("--only", action="append", help="run only the videos whose name contains this (repeatable)")
     ap.add_argument("--json", help="also write all rows (with diagnostics) to this file")
+    ap.add_argument("--workers", type=int, default=WORKERS,
+                    help=f"track_video workers (default {WORKERS}; 1 tracks in one process, no chunks)")
     args = ap.parse_args(argv)
     if args.paper_frames is not None and args.paper_frames < 8:
         ap.error("--paper-frames must be >= 8")
+    if args.workers < 1:
+        ap.error("--workers must be >= 1")
 
     todo = cases(args.quick)
     if args.only:
@@ -434,7 +439,7 @@ def main(argv=None) -> int:
     descs: list[str] = []
     try:
         for case in todo:
-            r, desc = run_case(case, out_dir, keep, args.paper_frames)
+            r, desc = run_case(case, out_dir, keep, args.paper_frames, args.workers)
             rows += r
             descs.append(desc)
             for row in r:
@@ -443,6 +448,7 @@ def main(argv=None) -> int:
         if tmp is not None and not keep:
             shutil.rmtree(tmp, ignore_errors=True)
 
+    print(f"Engine: {engine_revision()}; track_video workers={args.workers}")
     print("Videos:")
     for d in descs:
         print("  " + d)
@@ -475,6 +481,22 @@ def main(argv=None) -> int:
         with open(args.json, "w") as fh:
             json.dump([{k: v for k, v in r.__dict__.items()} for r in rows], fh, indent=1, default=_json_default)
     return 1 if any(r.verdict == "FAIL" and not r.method.startswith("baseline") for r in rows) else 0
+
+
+def engine_revision() -> str:
+    """Commit of the checkout and whether engine/ has uncommitted changes (others may edit it)."""
+    import subprocess
+
+    root = os.path.dirname(HERE)
+    try:
+        rev = subprocess.run(["git", "-C", root, "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                             timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--", "engine"], capture_output=True,
+                               text=True, timeout=10).stdout.split("\n")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown (no git)"
+    changed = sorted(line[3:] for line in dirty if line.strip())
+    return (rev or "unknown") + (f" + uncommitted {', '.join(changed)}" if changed else " (clean)")
 
 
 def _json_default(o):
