@@ -72,8 +72,8 @@ def band_grid(n_lam: int = 24, n_in: int = 4, n_out: int = 2, out_fraction: floa
     return BandGrid(lam=lam, depth=depth, sign=sign)
 
 
-def hex_band_points(params: np.ndarray, thickness: np.ndarray | float, grid: BandGrid):
-    """Sample points of two-sided hexagon bands for a population.
+def hex_band_samples(params: np.ndarray, thickness: np.ndarray | float, grid: BandGrid):
+    """Sample points of two-sided hexagon bands, grouped by depth line.
 
     Parameters
     ----------
@@ -85,32 +85,49 @@ def hex_band_points(params: np.ndarray, thickness: np.ndarray | float, grid: Ban
 
     Returns
     -------
+    X, Y : ndarray, shape (P, 6 * n_lam, n_depth), float32
+        Image coordinates of the samples.
+    w : ndarray, shape (P, n_depth)
+        Signed area weight of each sample on a depth line (all samples of one
+        line weigh the same): positive inside the edge, negative outside.
+    """
+    params = np.atleast_2d(np.asarray(params, dtype=np.float64))
+    P = params.shape[0]
+    x, y, r, th = (params[:, i] for i in range(4))
+    t = np.broadcast_to(np.asarray(thickness, dtype=np.float64), (P,))
+    beta = th[:, None] + np.pi / 6 + np.arange(6)[None, :] * (np.pi / 3)  # (P, 6)
+    cb, sb = np.cos(beta)[:, :, None], np.sin(beta)[:, :, None]
+    lam = grid.lam[None, None, :] * TAN30
+    # a point is x + rho * (cos b - lam tan30 sin b), y - rho * (sin b + lam tan30 cos b)
+    A = (cb - lam * sb).reshape(P, -1, 1).astype(np.float32)
+    B = (sb + lam * cb).reshape(P, -1, 1).astype(np.float32)
+    rho = (r[:, None] * COS30 + grid.depth[None, :] * t[:, None])  # (P, n_depth)
+    rho32 = rho.astype(np.float32)[:, None, :]
+    X = x.astype(np.float32)[:, None, None] + rho32 * A
+    Y = y.astype(np.float32)[:, None, None] - rho32 * B
+    n_in = int((grid.sign > 0).sum())
+    n_out = grid.sign.size - n_in
+    out_span = float(grid.depth[grid.sign < 0].max() * 2 * n_out / (2 * n_out - 1)) if n_out else 0.0
+    dd = np.where(grid.sign > 0, 1.0 / n_in, (out_span / n_out) if n_out else 0.0)
+    w = grid.sign[None, :] * (2.0 * rho * TAN30 / grid.lam.size) * (dd[None, :] * t[:, None])
+    return X, Y, w
+
+
+def hex_band_points(params: np.ndarray, thickness: np.ndarray | float, grid: BandGrid):
+    """Sample points of two-sided hexagon bands for a population, flattened.
+
+    Returns
+    -------
     X, Y : ndarray, shape (P, N)
         Image coordinates of the samples.
     w : ndarray, shape (P, N)
         Signed area weights: positive inside the edge, negative outside; the
         positive and negative weights each sum to their band's area.
     """
-    params = np.atleast_2d(params)
-    x, y, r, th = (params[:, i][:, None, None, None] for i in range(4))
-    t = np.broadcast_to(np.asarray(thickness, dtype=np.float64), (params.shape[0],))[:, None, None, None]
-    k = np.arange(6)[None, :, None, None]
-    lam = grid.lam[None, None, :, None]
-    dep = grid.depth[None, None, None, :]
-    beta = th + np.pi / 6 + k * (np.pi / 3)
-    rho = r * COS30 + dep * t  # apothem of the sampled line
-    cb, sb = np.cos(beta), np.sin(beta)
-    half = rho * TAN30
-    X = x + rho * cb - lam * half * sb
-    Y = y - (rho * sb + lam * half * cb)
-    n_in = int((grid.sign > 0).sum())
-    n_out = grid.sign.size - n_in
-    out_span = float(grid.depth[grid.sign < 0].max() * 2 * n_out / (2 * n_out - 1)) if n_out else 0.0
-    dd = np.where(grid.sign > 0, 1.0 / n_in, (out_span / n_out) if n_out else 0.0)[None, None, None, :]
-    w = grid.sign[None, None, None, :] * (2.0 * half / grid.lam.size) * (dd * t)
-    w = np.broadcast_to(w, X.shape)
-    P = params.shape[0]
-    return X.reshape(P, -1), Y.reshape(P, -1), w.reshape(P, -1)
+    X, Y, w = hex_band_samples(params, thickness, grid)
+    P = X.shape[0]
+    W = np.broadcast_to(w[:, None, :], X.shape)
+    return X.reshape(P, -1).astype(np.float64), Y.reshape(P, -1).astype(np.float64), W.reshape(P, -1)
 
 
 def bilinear(img: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
@@ -122,10 +139,21 @@ def bilinear(img: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     X = np.asarray(X, dtype=np.float32)
     Y = np.asarray(Y, dtype=np.float32)
     shape = X.shape
-    X2 = X.reshape(1, -1) if X.ndim != 2 else X
-    Y2 = Y.reshape(1, -1) if Y.ndim != 2 else Y
-    out = cv2.remap(np.asarray(img, dtype=np.float32), X2, Y2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(shape)
+    n = X.size
+    # remap wants 2-D maps with sides below 32767: lay the points out in rows
+    cols = _REMAP_COLS if n > _REMAP_COLS else max(n, 1)
+    rows = -(-n // cols)
+    pad = rows * cols - n
+    Xf, Yf = X.ravel(), Y.ravel()
+    if pad:
+        Xf = np.concatenate([Xf, np.zeros(pad, np.float32)])
+        Yf = np.concatenate([Yf, np.zeros(pad, np.float32)])
+    out = cv2.remap(np.asarray(img, dtype=np.float32), Xf.reshape(rows, cols), Yf.reshape(rows, cols),
+                    cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.ravel()[:n].reshape(shape)
+
+
+_REMAP_COLS = 8192
 
 
 # --- the "8.8" logo -------------------------------------------------------

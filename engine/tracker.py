@@ -28,7 +28,7 @@ import numpy as np
 
 from . import ga
 from .preprocess import binarize, search_image
-from .templates import band_grid, bilinear, hex_band_points, logo_grid, logo_points
+from .templates import band_grid, bilinear, hex_band_samples, logo_grid, logo_points
 
 SIXTY = np.pi / 3
 TWO_PI = 2.0 * np.pi
@@ -105,11 +105,11 @@ def _band_score(S: np.ndarray, params: np.ndarray, t_frac: float, grid) -> np.nd
     neighbourhood: the fraction of band pixels where template and image agree
     (1 - SAD / area).
     """
-    X, Y, w = hex_band_points(params, params[:, 2] * t_frac, grid)
-    v = bilinear(S, X, Y)
-    w_neg = np.where(w < 0, -w, 0.0).sum(axis=1)
-    total = np.abs(w).sum(axis=1)
-    return ((w * v).sum(axis=1) + w_neg) / total
+    X, Y, w = hex_band_samples(params, params[:, 2] * t_frac, grid)
+    per_line = bilinear(S, X, Y).sum(axis=1)  # (P, n_depth): samples of a line weigh the same
+    n_line = X.shape[1]
+    agree = (w * per_line).sum(axis=1) + n_line * np.where(w < 0, -w, 0.0).sum(axis=1)
+    return agree / (n_line * np.abs(w).sum(axis=1))
 
 
 class FrameTracker:
