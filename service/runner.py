@@ -9,12 +9,16 @@ the pool and re-queues the job; after ``MAX_ATTEMPTS`` the job fails.
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import multiprocessing
 import os
+import shutil
+import socket
 import threading
 import time
 import traceback
+import uuid
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
@@ -24,6 +28,10 @@ log = logging.getLogger("ordertrack.runner")
 
 MAX_ATTEMPTS = 2
 PROGRESS_INTERVAL_S = 0.25
+#: The owning runner renews its lease (its row and its running jobs' ``heartbeat_at``) this often.
+HEARTBEAT_S = 2.0
+#: A runner heartbeat older than this means its owner is gone.
+STALE_S = 15.0
 
 
 class Cancelled(Exception):
@@ -45,11 +53,86 @@ def _error(slug: str, title: str, detail: str, status: int = 422) -> dict:
     return problem_body(status, detail, slug=slug, title=title)
 
 
+def attempt_dir(jobs_dir: str, job: dict) -> str:
+    """Where one attempt of a job writes its files: ``jobs/<id>/a<attempt>/``.
+    A stale worker of an earlier attempt writes only into its own folder."""
+    return os.path.join(jobs_dir, job["id"], f"a{int(job.get('attempts') or 0)}")
+
+
+def speed_result_path(jobs_dir: str, job_id: str) -> str:
+    """An order job's copy of the video result it takes its speed from (made at submission)."""
+    return os.path.join(jobs_dir, job_id, "speed_result.json")
+
+
+def _replace_into(tmp: str, final: str) -> str:
+    os.replace(tmp, final)
+    return final
+
+
+def _run_video(job: dict, out_dir: str, progress) -> dict:
+    from engine.models import TrackParams
+    from engine.pipeline import track_video
+    from engine.plots import plot_ias, write_overlay
+
+    params = TrackParams(**job["params"])
+    result = track_video(job["input_path"], params, workers=1, progress=progress)
+    if result.meta.video is not None:
+        result.meta.video = job.get("input_filename") or result.meta.video
+    out = {"result_path": os.path.join(out_dir, "result.json")}
+    _write_atomic(out["result_path"], result.model_dump_json())
+    out["plot_path"] = os.path.join(out_dir, "plot.png")
+    plot_ias(result, out["plot_path"] + ".tmp.png")
+    _replace_into(out["plot_path"] + ".tmp.png", out["plot_path"])
+    if (job.get("options") or {}).get("overlay"):
+        out["overlay_path"] = os.path.join(out_dir, "overlay.mp4")
+        write_overlay(job["input_path"], result, out["overlay_path"] + ".tmp.mp4")
+        _replace_into(out["overlay_path"] + ".tmp.mp4", out["overlay_path"])
+    return out
+
+
+def _run_orders(job: dict, jobs_dir: str, out_dir: str, progress) -> dict:
+    from engine.errors import InputError
+    from engine.order_models import IasSpeed, OrderParams
+    from engine.orders import order_spectrum, shaft_from_params
+    from engine.orders_io import read_signal
+    from engine.plots_orders import plot_order_spectrum
+
+    params = OrderParams.model_validate(job["params"])
+    progress(0, 3)
+    data, fs = read_signal(job["input_path"], params.fs)
+    if params.column >= data.shape[1]:
+        raise InputError(f"column {params.column}: the signal has {data.shape[1]} column(s)")
+    progress(1, 3)
+    track_result = None
+    if isinstance(params.speed, IasSpeed):
+        try:
+            with open(speed_result_path(jobs_dir, job["id"]), "rb") as fh:
+                track_result = fh.read()
+        except OSError:
+            raise InputError(f"speed: the result of video job {params.speed.job_id} is gone") from None
+    shaft = shaft_from_params(params, data=data, fs_hz=fs, track_result=track_result)
+    result = order_spectrum(data[:, params.column], fs, shaft, params)
+    result.meta["signal"] = job.get("input_filename")
+    if isinstance(params.speed, IasSpeed):
+        result.meta["speed_job_id"] = params.speed.job_id
+    progress(2, 3)
+    out = {"result_path": os.path.join(out_dir, "result.json"), "plot_path": os.path.join(out_dir, "plot.png")}
+    _write_atomic(out["result_path"], result.model_dump_json())
+    plot_order_spectrum(result, out["plot_path"] + ".tmp.png")
+    _replace_into(out["plot_path"] + ".tmp.png", out["plot_path"])
+    return out
+
+
 def run_job(db_path: str, job: dict, jobs_dir: str) -> dict:
-    """Run one job inside a pool process; returns the finish fields for the store."""
+    """Run one attempt of a job inside a pool process; returns the finish fields for the store.
+
+    ``{"status": "stale"}`` means the run was fenced out (the job is no
+    longer at this attempt): the caller must not touch the job.
+    """
     store = Store(db_path)
     job_id = job["id"]
-    out_dir = os.path.join(jobs_dir, job_id)
+    attempt = int(job.get("attempts") or 0)
+    out_dir = attempt_dir(jobs_dir, job)
     os.makedirs(out_dir, exist_ok=True)
     last = [0.0]
 
@@ -58,29 +141,21 @@ def run_job(db_path: str, job: dict, jobs_dir: str) -> dict:
         if t - last[0] < PROGRESS_INTERVAL_S and done < total:
             return
         last[0] = t
-        if store.progress(job_id, done, total):
+        if store.progress(job_id, done, total, attempt):
             raise Cancelled()
 
     from engine.errors import InputError, TrackingError
 
     try:
         if job["kind"] == "video":
-            from engine.models import TrackParams
-            from engine.pipeline import track_video
-            from engine.plots import plot_ias
-
-            params = TrackParams(**job["params"])
-            result = track_video(job["input_path"], params, workers=1, progress=progress)
-            if result.meta.video is not None:
-                result.meta.video = job.get("input_filename") or result.meta.video
-            result_path = os.path.join(out_dir, "result.json")
-            _write_atomic(result_path, result.model_dump_json())
-            plot_path = os.path.join(out_dir, "plot.png")
-            plot_ias(result, plot_path + ".tmp.png")
-            os.replace(plot_path + ".tmp.png", plot_path)
+            out = _run_video(job, out_dir, progress)
+        elif job["kind"] == "orders":
+            out = _run_orders(job, jobs_dir, out_dir, progress)
         else:
             raise InputError(f"unknown job kind {job['kind']!r}")
     except Cancelled:
+        if not store.is_current(job_id, attempt):
+            return {"status": "stale"}
         return {"status": "cancelled", "error": None}
     except InputError as exc:
         return {"status": "failed", "error": _error("input-error", "Input cannot be processed", str(exc))}
@@ -90,31 +165,62 @@ def run_job(db_path: str, job: dict, jobs_dir: str) -> dict:
         log.error("job %s crashed:\n%s", job_id, traceback.format_exc())
         return {"status": "failed",
                 "error": _error("internal-error", "Internal error", f"{type(exc).__name__}: {exc}", 500)}
-    return {"status": "succeeded", "error": None, "result_path": result_path, "plot_path": plot_path}
+    return {"status": "succeeded", "error": None, **out}
 
 
 class Runner:
-    def __init__(self, store: Store, jobs_dir: str, workers: int = 1, poll_s: float = 0.2):
+    """Owns the process pool. Exactly one runner per data dir runs jobs: it
+    holds an exclusive ``flock`` on ``lock_path`` (released by the kernel when
+    its process dies). Another server process on the same data dir (e.g.
+    ``uvicorn --workers 2``) keeps a standby runner that takes over the pool
+    when the owner's lock goes away. On taking ownership the runner re-queues
+    orphans: jobs left ``running`` under another owner's lease."""
+
+    def __init__(self, store: Store, jobs_dir: str, workers: int = 1, poll_s: float = 0.2,
+                 lock_path: str | None = None):
         self.store = store
         self.jobs_dir = jobs_dir
         self.workers = max(1, int(workers))
         self.poll_s = poll_s
+        self.lock_path = lock_path or os.path.join(os.path.dirname(os.path.abspath(store.db_path)), "runner.lock")
+        self.owner_id = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
         self._pool: ProcessPoolExecutor | None = None
+        self._lock_fd: int | None = None
         self._running: dict[Future, dict] = {}
+        self._last_beat = 0.0
         self.pool_rebuilds = 0
 
     # -- lifecycle --------------------------------------------------------
     def start(self) -> None:
         os.makedirs(self.jobs_dir, exist_ok=True)
-        n = self.store.recover()
+        if not self._try_own():
+            log.warning("another server owns the job runner of this data dir; standing by")
+        self._thread = threading.Thread(target=self._loop, name="ordertrack-runner", daemon=True)
+        self._thread.start()
+
+    @property
+    def owner(self) -> bool:
+        return self._lock_fd is not None
+
+    def _try_own(self) -> bool:
+        if self._lock_fd is not None:
+            return True
+        fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            return False
+        self._lock_fd = fd
+        n = self.store.recover(self.owner_id)
         if n:
             log.warning("re-queued %d job(s) left running by a previous server", n)
         self._pool = self._new_pool()
-        self._thread = threading.Thread(target=self._loop, name="ordertrack-runner", daemon=True)
-        self._thread.start()
+        self._beat(force=True)
+        return True
 
     def stop(self, timeout: float = 10.0) -> None:
         self._stop.set()
@@ -125,22 +231,40 @@ class Runner:
             self._pool.shutdown(wait=False, cancel_futures=True)
         # Jobs still running go back to the queue for the next start.
         for job in self._running.values():
-            self.store.requeue(job["id"])
+            self.store.requeue(job["id"], job["attempts"])
         self._running.clear()
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # releases the flock
+            self._lock_fd = None
 
     def wake(self) -> None:
         self._wake.set()
 
     def alive(self) -> bool:
-        return self._thread is not None and self._thread.is_alive() and self._pool is not None
+        if self._thread is None or not self._thread.is_alive():
+            return False
+        if self.owner:
+            return self._pool is not None
+        _, age = self.store.runner_heartbeat()  # standby: is the owner alive?
+        return age is not None and age < STALE_S
 
     def _new_pool(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"))
+
+    def _beat(self, force: bool = False) -> None:
+        t = time.monotonic()
+        if force or t - self._last_beat >= HEARTBEAT_S:
+            self._last_beat = t
+            self.store.heartbeat(self.owner_id)
 
     # -- loop -------------------------------------------------------------
     def _loop(self) -> None:
         while not self._stop.is_set():
             try:
+                if not self._try_own():
+                    self._stop.wait(1.0)
+                    continue
+                self._beat()
                 self._step()
             except Exception:  # never let the runner thread die
                 log.error("runner step failed:\n%s", traceback.format_exc())
@@ -148,13 +272,13 @@ class Runner:
 
     def _step(self) -> None:
         while len(self._running) < self.workers and not self._stop.is_set():
-            job = self.store.claim()
+            job = self.store.claim(self.owner_id)
             if job is None:
                 break
             try:
                 fut = self._pool.submit(run_job, self.store.db_path, job, self.jobs_dir)
             except BrokenProcessPool:
-                self.store.requeue(job["id"])
+                self.store.requeue(job["id"], job["attempts"])
                 self._rebuild()
                 return
             self._running[fut] = job
@@ -175,8 +299,14 @@ class Runner:
             except Exception as exc:
                 out = {"status": "failed", "error": _error("internal-error", "Internal error",
                                                           f"{type(exc).__name__}: {exc}", 500)}
-            self.store.finish(job["id"], out["status"], error=out.get("error"),
-                              result_path=out.get("result_path"), plot_path=out.get("plot_path"))
+            if out["status"] == "stale":
+                log.warning("job %s attempt %d was fenced out by a newer attempt", job["id"], job["attempts"])
+                continue
+            ok = self.store.finish(job["id"], out["status"], attempt=job["attempts"], error=out.get("error"),
+                                   result_path=out.get("result_path"), plot_path=out.get("plot_path"),
+                                   overlay_path=out.get("overlay_path"))
+            if ok and out["status"] == "succeeded":
+                self._drop_other_attempts(job)
         if broken:
             # Every other in-flight job on the broken pool died with it.
             for fut, job in list(self._running.items()):
@@ -184,14 +314,25 @@ class Runner:
                 self._worker_died(job)
             self._rebuild()
 
+    def _drop_other_attempts(self, job: dict) -> None:
+        keep = os.path.basename(attempt_dir(self.jobs_dir, job))
+        base = os.path.join(self.jobs_dir, job["id"])
+        try:
+            names = os.listdir(base)
+        except OSError:
+            return
+        for name in names:
+            if name != keep and name.startswith("a") and name[1:].isdigit():
+                shutil.rmtree(os.path.join(base, name), ignore_errors=True)
+
     def _worker_died(self, job: dict) -> None:
         if job["attempts"] >= MAX_ATTEMPTS:
-            self.store.finish(job["id"], "failed", error=_error(
+            self.store.finish(job["id"], "failed", attempt=job["attempts"], error=_error(
                 "worker-died", "Worker process died",
                 f"the worker process died {job['attempts']} times while running this job", 500))
         else:
             log.warning("worker died running job %s (attempt %d); re-queued", job["id"], job["attempts"])
-            self.store.requeue(job["id"])
+            self.store.requeue(job["id"], job["attempts"])
 
     def _rebuild(self) -> None:
         try:

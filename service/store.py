@@ -38,10 +38,20 @@ CREATE TABLE IF NOT EXISTS jobs (
     started_at TEXT,
     finished_at TEXT,
     heartbeat_at TEXT,
-    seq INTEGER
+    seq INTEGER,
+    options TEXT,
+    overlay_path TEXT,
+    lease_owner TEXT
 );
 CREATE INDEX IF NOT EXISTS jobs_status ON jobs(status, seq);
+CREATE TABLE IF NOT EXISTS runner (
+    id INTEGER PRIMARY KEY CHECK (id = 1),
+    owner TEXT NOT NULL,
+    heartbeat_at TEXT NOT NULL
+);
 """
+#: Columns added after the first release: ``ALTER TABLE`` adds them to an older database.
+_ADDED_COLUMNS = {"options": "TEXT", "overlay_path": "TEXT", "lease_owner": "TEXT"}
 
 
 def now() -> str:
@@ -63,7 +73,15 @@ def _row(row: sqlite3.Row | None) -> dict | None:
     d = dict(row)
     d["params"] = json.loads(d["params"]) if d["params"] else {}
     d["error"] = json.loads(d["error"]) if d["error"] else None
+    d["options"] = json.loads(d["options"]) if d.get("options") else {}
     return d
+
+
+def _age_s(stamp: str | None) -> float | None:
+    if not stamp:
+        return None
+    t = datetime.fromisoformat(stamp.replace("Z", "+00:00"))
+    return (datetime.now(timezone.utc) - t).total_seconds()
 
 
 class Store:
@@ -72,6 +90,14 @@ class Store:
         os.makedirs(os.path.dirname(os.path.abspath(db_path)), exist_ok=True)
         with self._conn() as c:
             c.executescript(_SCHEMA)
+            have = {r["name"] for r in c.execute("PRAGMA table_info(jobs)")}
+            for name, kind in _ADDED_COLUMNS.items():
+                if name not in have:
+                    try:
+                        c.execute(f"ALTER TABLE jobs ADD COLUMN {name} {kind}")
+                    except sqlite3.OperationalError as exc:  # another process added it meanwhile
+                        if "duplicate column" not in str(exc):
+                            raise
 
     @contextmanager
     def _conn(self):
@@ -95,20 +121,34 @@ class Store:
     # -- writes -----------------------------------------------------------
     def create(self, kind: str, params: dict, *, job_id: str | None = None, input_filename: str | None = None,
                input_bytes: int | None = None, input_sha256: str | None = None, input_path: str | None = None,
-               total: int = 0) -> dict:
+               total: int = 0, options: dict | None = None, max_queued: int | None = None) -> dict | None:
+        """Queue a new job; None (nothing written) when ``max_queued`` jobs are already queued."""
         job_id = job_id or str(uuid.uuid4())
         with self._tx() as c:
+            if max_queued is not None:
+                n = c.execute("SELECT COUNT(*) FROM jobs WHERE status = 'queued'").fetchone()[0]
+                if n >= max_queued:
+                    return None
             seq = c.execute("SELECT COALESCE(MAX(seq), 0) + 1 FROM jobs").fetchone()[0]
             c.execute(
                 "INSERT INTO jobs (id, kind, status, params, progress_total, input_filename, input_bytes, "
-                "input_sha256, input_path, created_at, seq) VALUES (?, ?, 'queued', ?, ?, ?, ?, ?, ?, ?, ?)",
+                "input_sha256, input_path, created_at, seq, options) "
+                "VALUES (?, ?, 'queued', ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (job_id, kind, json.dumps(params), total, input_filename, input_bytes, input_sha256, input_path,
-                 now(), seq),
+                 now(), seq, json.dumps(options or {})),
             )
         return self.get(job_id)
 
-    def claim(self) -> dict | None:
-        """Atomically move the oldest queued job to ``running`` (attempts + 1)."""
+    def claim(self, owner: str | None = None) -> dict | None:
+        """Atomically move the oldest queued job to ``running``.
+
+        ``attempts`` goes up by one: the returned row's ``attempts`` is this
+        run's *fence*. Every later write of the run (:meth:`progress`,
+        :meth:`finish`) names it, so a stale worker of an earlier attempt
+        (an orphan of a dead server, say) can neither move the progress nor
+        overwrite the result of the attempt that replaced it. ``owner`` (the
+        runner's id) and ``heartbeat_at`` form the lease.
+        """
         with self._tx() as c:
             row = c.execute("SELECT id FROM jobs WHERE status = 'queued' ORDER BY seq LIMIT 1").fetchone()
             if row is None:
@@ -116,46 +156,83 @@ class Store:
             t = now()
             c.execute(
                 "UPDATE jobs SET status = 'running', attempts = attempts + 1, started_at = ?, heartbeat_at = ?, "
-                "progress_done = 0 WHERE id = ?",
-                (t, t, row["id"]),
+                "lease_owner = ?, progress_done = 0 WHERE id = ?",
+                (t, t, owner, row["id"]),
             )
             return _row(c.execute("SELECT * FROM jobs WHERE id = ?", (row["id"],)).fetchone())
 
-    def progress(self, job_id: str, done: int, total: int) -> bool:
-        """Record progress; returns True when a cancel was requested."""
+    def progress(self, job_id: str, done: int, total: int, attempt: int | None = None) -> bool:
+        """Record progress (and renew the lease); True when the worker must stop:
+        a cancel was requested, or the run is no longer the job's current
+        attempt (fenced out), or the job is gone."""
+        fence, args = ("", ()) if attempt is None else (" AND attempts = ?", (int(attempt),))
         with self._conn() as c:
-            c.execute(
+            cur = c.execute(
                 "UPDATE jobs SET progress_done = ?, progress_total = ?, heartbeat_at = ? "
-                "WHERE id = ? AND status = 'running'",
-                (int(done), int(total), now(), job_id),
+                "WHERE id = ? AND status = 'running'" + fence,
+                (int(done), int(total), now(), job_id, *args),
             )
+            if cur.rowcount != 1:
+                return True
             row = c.execute("SELECT cancel_requested FROM jobs WHERE id = ?", (job_id,)).fetchone()
         return bool(row and row[0])
 
-    def finish(self, job_id: str, status: str, *, error: dict | None = None, result_path: str | None = None,
-               plot_path: str | None = None) -> bool:
-        """Finish a running job exactly once; False if it was not running."""
+    def is_current(self, job_id: str, attempt: int) -> bool:
+        """Whether ``attempt`` is the job's running attempt."""
+        with self._conn() as c:
+            row = c.execute("SELECT 1 FROM jobs WHERE id = ? AND status = 'running' AND attempts = ?",
+                            (job_id, int(attempt))).fetchone()
+        return row is not None
+
+    def finish(self, job_id: str, status: str, *, attempt: int | None = None, error: dict | None = None,
+               result_path: str | None = None, plot_path: str | None = None,
+               overlay_path: str | None = None) -> bool:
+        """Finish a running job exactly once; False if it was not running (or,
+        with ``attempt``, not running that attempt)."""
         assert status in FINISHED
+        fence, args = ("", ()) if attempt is None else (" AND attempts = ?", (int(attempt),))
         with self._tx() as c:
             cur = c.execute(
-                "UPDATE jobs SET status = ?, error = ?, result_path = ?, plot_path = ?, finished_at = ?, "
+                "UPDATE jobs SET status = ?, error = ?, result_path = ?, plot_path = ?, overlay_path = ?, "
+                "finished_at = ?, lease_owner = NULL, "
                 "progress_done = CASE WHEN ? = 'succeeded' THEN progress_total ELSE progress_done END "
-                "WHERE id = ? AND status = 'running'",
-                (status, json.dumps(error) if error else None, result_path, plot_path, now(), status, job_id),
+                "WHERE id = ? AND status = 'running'" + fence,
+                (status, json.dumps(error) if error else None, result_path, plot_path, overlay_path, now(), status,
+                 job_id, *args),
             )
             return cur.rowcount == 1
 
-    def requeue(self, job_id: str) -> None:
-        with self._tx() as c:
-            c.execute("UPDATE jobs SET status = 'queued', started_at = NULL WHERE id = ? AND status = 'running'",
-                      (job_id,))
-
-    def recover(self) -> int:
-        """Start-up: jobs a dead server left ``running`` go back to the queue."""
+    def requeue(self, job_id: str, attempt: int | None = None) -> bool:
+        fence, args = ("", ()) if attempt is None else (" AND attempts = ?", (int(attempt),))
         with self._tx() as c:
             return c.execute(
-                "UPDATE jobs SET status = 'queued', started_at = NULL WHERE status = 'running'"
+                "UPDATE jobs SET status = 'queued', started_at = NULL, lease_owner = NULL "
+                "WHERE id = ? AND status = 'running'" + fence, (job_id, *args)).rowcount == 1
+
+    def recover(self, owner: str | None = None) -> int:
+        """Orphans go back to the queue: jobs left ``running`` under another
+        owner's lease (a dead server's; the caller holds the runner lock, so
+        no other runner is alive)."""
+        with self._tx() as c:
+            return c.execute(
+                "UPDATE jobs SET status = 'queued', started_at = NULL, lease_owner = NULL "
+                "WHERE status = 'running' AND (lease_owner IS NULL OR lease_owner != ?)", (owner or "",)
             ).rowcount
+
+    def heartbeat(self, owner: str) -> None:
+        """The runner is alive: renew its lease on its running jobs and its own row."""
+        t = now()
+        with self._tx() as c:
+            c.execute("UPDATE jobs SET heartbeat_at = ? WHERE status = 'running' AND lease_owner = ?", (t, owner))
+            c.execute("INSERT INTO runner (id, owner, heartbeat_at) VALUES (1, ?, ?) "
+                      "ON CONFLICT(id) DO UPDATE SET owner = excluded.owner, heartbeat_at = excluded.heartbeat_at",
+                      (owner, t))
+
+    def runner_heartbeat(self) -> tuple[str | None, float | None]:
+        """(owner, seconds since its last heartbeat) of the runner that owns the pool."""
+        with self._conn() as c:
+            row = c.execute("SELECT owner, heartbeat_at FROM runner WHERE id = 1").fetchone()
+        return (None, None) if row is None else (row["owner"], _age_s(row["heartbeat_at"]))
 
     def cancel(self, job_id: str) -> dict | None:
         """Cancel a queued job now; flag a running one for its worker."""
