@@ -14,6 +14,11 @@ def add_parser(sub) -> None:
     p.add_argument("--workers", type=int, default=None, help="tracking processes (env ORDERTRACK_WORKERS, default 1)")
     p.add_argument("--max-upload-mb", type=float, default=None,
                    help="largest accepted upload, MiB (env ORDERTRACK_MAX_UPLOAD_MB, default 2048)")
+    p.add_argument("--max-queued", type=int, default=None,
+                   help="queued jobs before new ones get 429 (env ORDERTRACK_MAX_QUEUED, default 100)")
+    p.add_argument("--upload-idle-timeout-s", type=float, default=None,
+                   help="408 for an upload that sends nothing this long (env ORDERTRACK_UPLOAD_IDLE_TIMEOUT_S, "
+                        "default 60); a long upload that keeps sending is never cut off")
     p.add_argument("--log-level", default="info", choices=("critical", "error", "warning", "info", "debug"))
     p.set_defaults(func=run)
 
@@ -25,8 +30,16 @@ def run(args: argparse.Namespace) -> int:
     from .settings import load_settings
 
     settings = load_settings(host=args.host, port=args.port, data_dir=args.data_dir, workers=args.workers,
-                             max_upload_mb=args.max_upload_mb)
+                             max_upload_mb=args.max_upload_mb, max_queued=args.max_queued,
+                             upload_idle_timeout_s=args.upload_idle_timeout_s)
     app = create_app(settings)
-    # No request timeout: long uploads are streamed; keep-alive timeout only bounds idle connections.
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level, timeout_keep_alive=30)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level, **UVICORN_TIMEOUTS)
     return 0
+
+
+#: uvicorn has no total request timeout, and must not get one: a 2 GiB upload
+#: over a slow link takes as long as it takes. What is bounded instead: an
+#: idle keep-alive connection (closed after 30 s), a stalled upload (408 after
+#: ``upload_idle_timeout_s`` without data, in the app), and shutdown (open
+#: SSE streams and uploads get 10 s after SIGTERM, then are closed).
+UVICORN_TIMEOUTS = {"timeout_keep_alive": 30, "timeout_graceful_shutdown": 10}

@@ -17,6 +17,8 @@ class Settings:
     max_upload_mb: float = 2048.0  # 2 GiB
     max_queued: int = 100
     api_key: str | None = None
+    #: An upload that sends nothing for this long is answered 408 (a long upload that keeps sending never times out).
+    upload_idle_timeout_s: float = 60.0
 
     @property
     def max_upload_bytes(self) -> int:
@@ -43,6 +45,7 @@ _ENV = {
     "max_upload_mb": ("ORDERTRACK_MAX_UPLOAD_MB", float),
     "max_queued": ("ORDERTRACK_MAX_QUEUED", int),
     "api_key": ("ORDERTRACK_API_KEY", str),
+    "upload_idle_timeout_s": ("ORDERTRACK_UPLOAD_IDLE_TIMEOUT_S", float),
 }
 
 
@@ -69,6 +72,10 @@ def load_settings(env: dict | None = None, **flags) -> Settings:
         raise InputError("workers must be at least 1")
     if settings.max_upload_mb <= 0:
         raise InputError("max upload size must be positive")
+    if settings.max_queued < 1:
+        raise InputError("max queued jobs must be at least 1")
+    if not settings.upload_idle_timeout_s > 0:
+        raise InputError("the upload idle timeout must be positive")
     if not (0 <= settings.port <= 65535):
         raise InputError(f"port {settings.port} is out of range")
     return settings
