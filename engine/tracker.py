@@ -58,8 +58,8 @@ class TrackerConfig:
     inner_out: float = 0.3
     # fast profile GA
     cold_ga: ga.GAConfig = ga.GAConfig(population=60, generations=25)
-    warm_ga: ga.GAConfig = ga.GAConfig(population=12, generations=4, sigma0=0.35)
-    logo_ga: ga.GAConfig = ga.GAConfig(population=12, generations=4, sigma0=0.35)
+    warm_ga: ga.GAConfig = ga.GAConfig(population=16, generations=6, sigma0=0.35)
+    logo_ga: ga.GAConfig = ga.GAConfig(population=16, generations=6, sigma0=0.35)
     refine_iterations: int = 3
     fallback_ratio: float = 0.85
 
