@@ -1,4 +1,12 @@
-"""``ordertrack demo``: render a synthetic fan video, track it, compare with the truth."""
+"""``ordertrack demo``: render a synthetic fan video, track it, compare with the truth.
+
+By default the tracking goes through the REST service, as a user's would: an
+``ordertrack serve`` app is started in this process on a free loopback port
+(its data dir a temporary folder), the clip is uploaded with the Python client
+(:mod:`service.client`), the job is followed with a progress bar and its result
+fetched. ``--direct`` calls the engine in this process instead (and can use
+several tracking processes).
+"""
 
 from __future__ import annotations
 
@@ -16,10 +24,86 @@ def add_parser(sub) -> None:
     p.add_argument("--width", type=int, default=1280)
     p.add_argument("--height", type=int, default=720)
     p.add_argument("--profile", default="runup", choices=("runup", "steady", "rundown", "stopstart", "constant"))
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="tracking processes with --direct (the service runs one job per pool worker)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--direct", action="store_true",
+                   help="track with the engine in this process instead of through the REST service")
     p.set_defaults(func=run)
+
+
+class LocalServer:
+    """The REST app on a free loopback port in a background thread (a context manager)."""
+
+    def __init__(self, data_dir: str, workers: int = 1, host: str = "127.0.0.1"):
+        import socket
+
+        import uvicorn
+
+        from .app import create_app
+        from .settings import load_settings
+
+        self.sock = socket.socket()
+        self.sock.bind((host, 0))
+        port = self.sock.getsockname()[1]
+        settings = load_settings(env={}, host=host, port=port, data_dir=data_dir, workers=workers)
+        config = uvicorn.Config(create_app(settings), host=host, port=port, log_level="warning",
+                                timeout_keep_alive=30)
+        self.server = uvicorn.Server(config)
+        self.url = f"http://{host}:{port}"
+        self._thread = None
+
+    def __enter__(self) -> "LocalServer":
+        import threading
+        import time
+
+        self._thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.sock]},
+                                        name="ordertrack-demo-server", daemon=True)
+        self._thread.start()
+        deadline = time.monotonic() + 60
+        while not self.server.started:
+            if not self._thread.is_alive():
+                raise RuntimeError("the in-process server did not start")
+            if time.monotonic() > deadline:
+                raise RuntimeError("the in-process server did not start within 60 s")
+            time.sleep(0.05)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.server.should_exit = True
+        if self._thread is not None:
+            self._thread.join(30)
+        self.sock.close()
+
+
+def _server_available() -> bool:
+    import importlib.util
+
+    return all(importlib.util.find_spec(m) is not None for m in ("fastapi", "uvicorn", "python_multipart"))
+
+
+def _track_via_server(video: str, readout_s: float, seed: int, bar, quiet: bool):
+    import shutil
+    import tempfile
+
+    from engine.errors import InputError
+
+    from .client import Client, OrdertrackError
+
+    data_dir = tempfile.mkdtemp(prefix="ordertrack-demo-")
+    try:
+        with LocalServer(data_dir) as srv, Client(srv.url) as client:
+            job = client.submit_video(video, readout_s=readout_s, seed=seed)
+            if not quiet:
+                print(f"submitted {os.path.basename(video)} to the REST service at {srv.url} as job {job.id}")
+                sys.stdout.flush()
+            job.wait(on_progress=bar, events=True)
+            return job.result()
+    except OrdertrackError as exc:
+        raise InputError(f"through the REST service: {exc}") from None
+    finally:
+        shutil.rmtree(data_dir, ignore_errors=True)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -41,10 +125,18 @@ def run(args: argparse.Namespace) -> int:
     render_video(video, cfg)
     truth = read_truth(video + ".truth.csv")
     readout_s = cfg.readout_s if cfg.readout_s is not None else 0.6 / cfg.fps
+    direct = args.direct
+    if not direct and not _server_available():
+        sys.stderr.write("ordertrack demo: the server extra is not installed (pip install 'ordertrack[server]'); "
+                         "tracking directly\n")
+        direct = True
     bar = ProgressBar(enabled=not args.quiet)
     try:
-        result = track_video(video, TrackParams(readout_s=readout_s, seed=args.seed), workers=args.workers,
-                             progress=bar)
+        if direct:
+            result = track_video(video, TrackParams(readout_s=readout_s, seed=args.seed), workers=args.workers,
+                                 progress=bar)
+        else:
+            result = _track_via_server(video, readout_s, args.seed, bar, args.quiet)
     finally:
         bar.close()
     out_json = os.path.join(args.out_dir, "result.json")
