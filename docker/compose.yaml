@@ -1,0 +1,47 @@
+# ordertrack REST service on one machine (e.g. a plant PC); see docker/README.md.
+#
+#   docker compose -f docker/compose.yaml up -d --build
+#
+# Settings come from the environment or a .env file next to this file
+# (docker/.env); every one has a safe default:
+#   ORDERTRACK_BIND           address the port is published on (default 127.0.0.1:
+#                             this PC only; 0.0.0.0 for the plant network, with an API key)
+#   ORDERTRACK_HOST_PORT      port on this PC (default 8000)
+#   ORDERTRACK_API_KEY        when set, every /v1 call needs "Authorization: Bearer <key>" (default: none)
+#   ORDERTRACK_MAX_UPLOAD_MB  largest accepted upload, MiB (default 2048)
+#   ORDERTRACK_WORKERS        tracking processes, i.e. jobs run at once (default 1)
+#   ORDERTRACK_MAX_QUEUED     queued jobs before new uploads get 429 (default 100)
+services:
+  api:
+    build:
+      context: ..
+      dockerfile: docker/Dockerfile
+    image: ordertrack:latest
+    restart: unless-stopped
+    init: true
+    ports:
+      - "${ORDERTRACK_BIND:-127.0.0.1}:${ORDERTRACK_HOST_PORT:-8000}:8000"
+    environment:
+      ORDERTRACK_API_KEY: "${ORDERTRACK_API_KEY:-}"
+      ORDERTRACK_MAX_UPLOAD_MB: "${ORDERTRACK_MAX_UPLOAD_MB:-2048}"
+      ORDERTRACK_WORKERS: "${ORDERTRACK_WORKERS:-1}"
+      ORDERTRACK_MAX_QUEUED: "${ORDERTRACK_MAX_QUEUED:-100}"
+    volumes:
+      - ordertrack-data:/data
+    healthcheck:
+      test: ["CMD", "python", "-c", "import os, sys, urllib.request; port = os.environ.get('ORDERTRACK_PORT') or '8000'; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:' + port + '/healthz', timeout=4).status == 200 else 1)"]
+      interval: 30s
+      timeout: 5s
+      retries: 3
+      start_period: 30s
+    # Running jobs are put back in the queue on shutdown and finish after the restart.
+    stop_grace_period: 30s
+    logging:
+      driver: local
+      options:
+        max-size: "10m"
+        max-file: "3"
+
+volumes:
+  ordertrack-data:
+    name: ordertrack-data   # the same volume as `docker run -v ordertrack-data:/data`
