@@ -135,10 +135,17 @@ def test_file_object_streamed_and_events(client, small_clip):
     _same_ias(job.result(), track_video(small_clip, TrackParams(stages=1, seed=4), workers=1))
 
 
-def test_upload_from_bytes_and_custom_name(client, small_clip):
-    job = client.submit_video(open(small_clip, "rb").read(), stages=1, filename="../évil name.mp4")
+def test_upload_from_bytes_custom_name_and_overlay(client, small_clip, tmp_path):
+    job = client.submit_video(open(small_clip, "rb").read(), stages=1, filename="../évil name.mp4", overlay=True)
     assert job.last_status.input["filename"] == "évil name.mp4"
     job.wait(timeout=60, poll_interval=0.1)
+    path = job.overlay(tmp_path / "overlay.mp4")
+    from engine.video import probe
+
+    assert probe(path).n_frames == job.last_status.total
+    with pytest.raises(oc.NotFound):  # not asked for
+        client.submit_video(small_clip, stages=1).wait(timeout=60).overlay(tmp_path / "none.mp4")
+    assert not os.path.exists(tmp_path / "none.mp4")
 
 
 def test_unauthorized(api):
@@ -169,6 +176,9 @@ def test_conflict_cancel_and_queue(client, small_clip):
         with pytest.raises(oc.Conflict) as ei:
             queued.result()
         assert ei.value.status == 409 and ei.value.title and ei.value.detail
+        with pytest.raises(oc.Conflict) as ei:  # speed from a video job that has not finished
+            client.order_spectrum(np.zeros(1000), fs=1000.0, speed=queued)
+        assert "not finished" in ei.value.title
         with pytest.raises(oc.WaitTimeout) as wt:
             queued.wait(timeout=0.3)
         assert isinstance(wt.value, TimeoutError) and wt.value.job.status == "queued"
@@ -233,6 +243,40 @@ def test_validation(client, small_clip):
     assert ei.value.errors[0]["loc"] == ["query", "bogus"]
     with pytest.raises(oc.ValidationFailed):
         client.jobs(status="bogus")
+
+
+# -- order spectra on the real server --------------------------------------------
+def test_order_spectrum_with_profile_and_video_speed(client, small_clip):
+    from engine.order_models import OrderSpectrumResult
+
+    fs, speed = 4000.0, 10.0  # a constant 10 rev/s shaft, order 3 and order 7.5 components
+    t = np.arange(int(4 * fs)) / fs
+    x = np.sin(2 * np.pi * 3 * speed * t) + 0.3 * np.sin(2 * np.pi * 7.5 * speed * t)
+    job = client.order_spectrum(np.column_stack([x, np.zeros_like(x)]), fs=fs, column=0,
+                                speed=([0.0, 4.0], [speed, speed]), max_order=10, window="hann",
+                                amplitude="peak")
+    assert job.last_status.kind == "orders"
+    job.wait(timeout=60, poll_interval=0.2)
+    res = job.result()
+    assert isinstance(res, OrderSpectrumResult) and res.speed_source == "profile"
+    sp = oc.spectrum_arrays(res)
+    assert sp.orders.shape == sp.amplitude.shape and sp.map_orders is None
+    at = lambda o: sp.amplitude[np.argmin(np.abs(sp.orders - o))]  # noqa: E731
+    assert abs(at(3) - 1.0) < 0.05 and abs(at(7.5) - 0.3) < 0.03  # peak amplitudes of the two sines
+    far = (np.abs(sp.orders - 3) > 0.3) & (np.abs(sp.orders - 7.5) > 0.3)
+    assert sp.amplitude[far].max() < 0.05
+    with pytest.raises(oc.ValidationFailed) as ei:  # the signal has 2 columns
+        client.order_spectrum(np.column_stack([x, x]), fs=fs, column=5, speed=([0.0, 4.0], [speed, speed]))
+    assert ei.value.errors[0]["loc"][-1] == "column"
+
+    video = client.submit_video(small_clip, stages=1, seed=7).wait(timeout=60)
+    tv, _ = oc.ias_arrays(video.result())
+    acc = np.random.default_rng(0).normal(size=int((tv[-1] + 0.5) * 2000))
+    orders = client.order_spectrum(acc, fs=2000.0, speed=video, max_order=5)  # speed = the video's IAS
+    orders.wait(timeout=60)
+    assert client.job(orders.id).result().speed_source == "ias"
+    with pytest.raises(oc.NotFound):
+        client.order_spectrum(acc, fs=2000.0, speed="00000000-0000-4000-8000-000000000000")
 
 
 # -- transport: timeouts, retries, scripted answers ---------------------------
