@@ -145,15 +145,19 @@ def run(args: argparse.Namespace) -> int:
     t = np.asarray(result.ias.t_s)
     v = np.array([np.nan if x is None else x for x in result.ias.rev_per_s])
     true_v = np.interp(t, truth.t_s, truth.rev_per_s)
-    keep = (t > t[0] + 1.0) & (t < t[-1] - 1.0) & np.isfinite(v)
+    trim = min(1.0, 0.25 * (t[-1] - t[0]))  # 1 s, less on a clip shorter than 4 s
+    keep = (t > t[0] + trim) & (t < t[-1] - trim) & np.isfinite(v)
     vmax = float(np.abs(truth.rev_per_s).max())
     err = v[keep] - true_v[keep]
     print(f"{'t (s)':>7} {'measured (rev/s)':>17} {'true (rev/s)':>13}")
     for k in np.linspace(0, t.size - 1, 9).round().astype(int):
         m = "   --  " if not np.isfinite(v[k]) else f"{v[k]:9.3f}"
         print(f"{t[k]:7.2f} {m:>17} {true_v[k]:13.3f}")
-    print(f"IAS error (1 s trimmed at both ends): rms {100 * np.sqrt(np.mean(err ** 2)) / vmax:.3f} %, "
-          f"max {100 * np.max(np.abs(err)) / vmax:.3f} % of the top speed {vmax:.2f} rev/s")
+    if err.size:
+        print(f"IAS error ({trim:.2g} s trimmed at both ends): rms {100 * np.sqrt(np.mean(err ** 2)) / vmax:.3f} %, "
+              f"max {100 * np.max(np.abs(err)) / vmax:.3f} % of the top speed {vmax:.2f} rev/s")
+    else:
+        print(f"IAS error ({trim:.2g} s trimmed at both ends): no valid speed to compare")
     print(f"tracked {result.meta.n_frames} frames in {result.meta.elapsed_s:.1f} s "
           f"({result.meta.n_frames / result.meta.elapsed_s:.1f} frames/s)")
     plot = os.path.join(args.out_dir, "ias.png")
