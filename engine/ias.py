@@ -42,9 +42,25 @@ def resolve_angles(
     raw_angle: np.ndarray,
     confidence: np.ndarray,
     min_confidence: float = 0.002,
-    window: int = 15,
+    fallback_speed: np.ndarray | None = None,
+    sigma_accel_deg: float = 5.0,
+    logo_cost: float = 4.0,
 ) -> ResolvedAngles:
     """Unwrap and compensate the logo-marked vertex angle over a whole track.
+
+    The inner hexagon fixes every angle mod 60 deg precisely; what remains is
+    which of its six vertices carries the logo in each frame (a "sector"
+    ``s_k``). The most plausible sequence of sectors is found by dynamic
+    programming (Viterbi) over pairs of consecutive sectors, scoring
+
+    * motion: the change of speed between consecutive steps, in units of
+      ``sigma_accel_deg`` per frame (a wrong sector is a 60 deg jump);
+    * logo: ``logo_cost`` for every confident logo reading that disagrees
+      (a 180 deg "JD" confusion or a wrong diagonal costs one reading, while
+      a track that follows it pays two 60-180 deg jumps);
+    * an independent speed (``fallback_speed``, e.g. from the centre wobble)
+      where given: distance in units of 30 deg per frame, which tells apart
+      speed aliases that differ by 60 deg per frame when logos are scarce.
 
     Parameters
     ----------
@@ -58,16 +74,15 @@ def resolve_angles(
     confidence : ndarray, shape (n,)
         Logo confidence (score margin of the chosen end over the others);
         frames below ``min_confidence`` do not vote.
-    window : int
-        Frames in the running median of the logo-derived speed.
+    fallback_speed : ndarray, shape (n,), optional
+        Independent speed estimate, rad/s, NaN where unknown.
 
     Returns
     -------
     ResolvedAngles
-        The hexagon gives every increment mod 60 deg; the multiple of 60 deg
-        comes from a robust running median of the logo-derived speed (or, where
-        the logo is lost, from extrapolating the resolved track), and the
-        absolute sector from a majority vote of the confident logo readings.
+        Unwrapped angle (NaN where the hexagon failed) and per-frame flags
+        (``flip180``/``flip60``: the logo reading was overruled;
+        ``logo_lost``; ``stage_failed``).
     """
     t = np.asarray(t_s, dtype=np.float64)
     th = np.asarray(hex_theta, dtype=np.float64)
@@ -85,61 +100,84 @@ def resolve_angles(
     idx = np.flatnonzero(good)
     if idx.size == 0:
         return ResolvedAngles(angle, flags)
+    fb = None if fallback_speed is None else np.asarray(fallback_speed, dtype=np.float64)
 
-    # logo-derived speed between consecutive confident frames (rad/s)
-    dt_all = np.diff(t)
-    dt_med = float(np.median(dt_all)) if dt_all.size else 1.0
-    pair_speed = np.full(n, np.nan)  # speed of the pair (k-1, k), stored at k
-    for k in range(1, n):
-        if logo_ok[k] and logo_ok[k - 1] and (t[k] - t[k - 1]) < 1.6 * dt_med:
-            pair_speed[k] = _wrap(raw[k] - raw[k - 1]) / (t[k] - t[k - 1])
-    half = window // 2
-    ref = np.full(n, np.nan)
-    for k in range(n):
-        seg = pair_speed[max(0, k - half) : k + half + 1]
-        seg = seg[np.isfinite(seg)]
-        if seg.size >= max(3, window // 3):
-            ref[k] = np.median(seg)
+    m = idx.size
+    tt, base = t[idx], th[idx]
+    obs = np.full(m, -1)
+    ok = logo_ok[idx]
+    obs[ok] = np.round(_wrap(raw[idx][ok] - base[ok]) / SIXTY).astype(int) % 6
+    dt = np.diff(tt)
+    dt_med = float(np.median(dt)) if dt.size else 1.0
+    sig = np.radians(sigma_accel_deg) / dt_med  # speed change per step, rad/s
+    fb_scale = np.radians(30.0) / dt_med
+    S = np.arange(6)
 
-    # chain the hexagon increments, choosing the 60 deg multiple per step
-    angle[idx[0]] = th[idx[0]]
-    for j in range(1, idx.size):
-        k, p = idx[j], idx[j - 1]
-        dt = t[k] - t[p]
-        if np.isfinite(ref[k]):
-            expected = ref[k] * dt
-        else:
-            # extrapolate the resolved track (constant acceleration)
-            q = idx[max(0, j - 6) : j]
-            if q.size >= 3:
-                coef = np.polyfit(t[q] - t[p], angle[q], 2 if q.size >= 5 else 1)
-                expected = np.polyval(coef, dt) - angle[p]
-            elif q.size == 2:
-                expected = (angle[q[1]] - angle[q[0]]) / (t[q[1]] - t[q[0]]) * dt
-            else:
-                expected = 0.0
-        frac = _wrap(th[k] - th[p], SIXTY)
-        m = np.round((expected - frac) / SIXTY)
-        angle[k] = angle[p] + frac + m * SIXTY
+    def obs_cost(j):
+        if obs[j] < 0:
+            return np.zeros(6)
+        return np.where(S == obs[j], 0.0, logo_cost)
 
-    # absolute sector: majority vote of the confident logo readings
-    if logo_ok.any():
-        off = _wrap(raw[logo_ok] - angle[logo_ok])
-        sectors = np.round(off / SIXTY).astype(int) % 6
-        counts = np.bincount(sectors, minlength=6)
-        best = int(np.argmax(counts))
-        angle = angle + best * SIXTY
-        # the resolved track must not start mid-turn: put the first angle in [-pi, pi)
-        first = angle[idx[0]]
-        angle = angle - TWO_PI * np.round(first / TWO_PI)
-        # flag the frames whose logo disagreed
-        for k in np.flatnonzero(logo_ok):
-            d = _wrap(raw[k] - angle[k])
-            s = int(np.round(d / SIXTY)) % 6
-            if s == 3:
-                flags[k].append("flip180")
-            elif s != 0:
-                flags[k].append("flip60")
+    def increments(j, w_prev):
+        """Increment into frame j for every (s_{j-1}, s_j): (6, 6) rad."""
+        a = base[j - 1] + SIXTY * S[:, None]
+        b = base[j] + SIXTY * S[None, :]
+        d = _wrap(b - a)
+        if w_prev is not None:
+            # follow the speed: across dropped frames (or near half a turn per
+            # frame) the increment may exceed half a turn
+            expect = w_prev[:, None] * dt[j - 1]
+            d = d + TWO_PI * np.round((expect - d) / TWO_PI)
+        return d
+
+    if m == 1:
+        s_best = np.array([int(np.argmin(obs_cost(0)))])
+    else:
+        # pair states (s_{j-1}, s_j) flattened to 36; cost and the last speed
+        inc = increments(1, None)
+        w = inc / dt[0]  # (6, 6) speed of the step into frame 1
+        cost = obs_cost(0)[:, None] + obs_cost(1)[None, :]
+        if fb is not None and np.isfinite(fb[idx[1]]):
+            cost = cost + ((w - fb[idx[1]]) / fb_scale) ** 2
+        back: list[np.ndarray] = []
+        for j in range(2, m):
+            # speeds of the previous step for each pair (a, b), expanded to (a, b, c)
+            d = np.empty((6, 6, 6))
+            for a in range(6):
+                d[a] = increments(j, w[a])  # rows b, cols c
+            w_new = d / dt[j - 1]
+            accel = (w_new - w[:, :, None]) / sig
+            total = cost[:, :, None] + accel**2 + obs_cost(j)[None, None, :]
+            if fb is not None and np.isfinite(fb[idx[j]]):
+                total = total + ((w_new - fb[idx[j]]) / fb_scale) ** 2
+            best_a = np.argmin(total, axis=0)  # (b, c)
+            cost = np.take_along_axis(total, best_a[None], axis=0)[0]
+            w = np.take_along_axis(w_new, best_a[None], axis=0)[0]
+            back.append(best_a)
+        b_last, c_last = np.unravel_index(int(np.argmin(cost)), cost.shape)
+        s_best = np.empty(m, int)
+        s_best[-1], s_best[-2] = c_last, b_last
+        for j in range(m - 1, 1, -1):
+            s_best[j - 2] = back[j - 2][s_best[j - 1], s_best[j]]
+
+    # the chosen sectors give every angle mod 2 pi; unwrap along the increments
+    a_mod = base + SIXTY * s_best
+    out = np.empty(m)
+    out[0] = _wrap(a_mod[0])
+    w_prev = None
+    for j in range(1, m):
+        d = _wrap(a_mod[j] - a_mod[j - 1])
+        if w_prev is not None:
+            d = d + TWO_PI * np.round((w_prev * dt[j - 1] - d) / TWO_PI)
+        out[j] = out[j - 1] + d
+        w_prev = d / dt[j - 1]
+    angle[idx] = out
+    for j in np.flatnonzero(obs >= 0):
+        diff = (obs[j] - s_best[j]) % 6
+        if diff == 3:
+            flags[idx[j]].append("flip180")
+        elif diff:
+            flags[idx[j]].append("flip60")
     return ResolvedAngles(angle, flags)
 
 
@@ -198,6 +236,7 @@ class HilbertIAS:
     valid: np.ndarray
     amplitude_px: np.ndarray
     noise_px: float
+    demodulable: np.ndarray | None = None  # wobble strong enough, at any speed
 
 
 def ias_hilbert(
@@ -207,6 +246,7 @@ def ias_hilbert(
     mean_window: int = 51,
     min_snr: float = 4.0,
     min_amplitude_px: float = 0.4,
+    max_turn_per_frame: float = 0.25,
 ) -> HilbertIAS:
     """IAS by phase demodulation of the wobbling outer-hexagon centre (eq. 15-17).
 
@@ -251,4 +291,9 @@ def ias_hilbert(
     # wobble itself, and the phase is noise
     fs = 1.0 / float(np.median(np.diff(t)))
     valid &= np.abs(moving_average(f, 15)) >= 1.5 * fs / mean_window
-    return HilbertIAS(f, valid, amp, noise)
+    demodulable = valid.copy()
+    # beyond a quarter turn per frame the hexagon's six-fold centre bias
+    # (blur, rolling shutter) aliases onto the wobble's own frequency: still
+    # good for telling 60 deg multiples apart, not for a speed to report
+    valid &= np.abs(moving_average(f, 15)) <= max_turn_per_frame * fs
+    return HilbertIAS(f, valid, amp, noise, demodulable)

@@ -83,7 +83,7 @@ def track_range(
     first = max(0, start - warmup)
     out: list[FrameRecord] = []
     for fr in iter_frames(path, crop=crop, start=first, stop=stop):
-        fit = tracker.update(fr.t_s, fr.image, frame_rng(config.seed, fr.index))
+        fit = tracker.update(fr.t_s, fr.image, frame_rng(config.seed, fr.index), index=fr.index)
         if fr.index >= start:
             out.append(_record(fr.index, fr.t_s, fit, crop))
             if progress is not None:
@@ -238,20 +238,21 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
     t_angle = t + params.readout_s * np.nan_to_num(row_y, nan=info.height / 2) / info.height
     flags: list[list[str]] = [[] for _ in range(n)]
     angle = np.full(n, nan)
-    if params.stages >= 2:
-        resolved = resolve_angles(t_angle, inner_theta, raw, margin)
-        angle, flags = resolved.angle_rad, resolved.flags
     fs = 1.0 / float(np.median(np.diff(t))) if n > 1 else info.fps_nominal
     order, cutoff = params.lowpass_order, params.lowpass_cutoff
+    hil = ias_hilbert(t, ox, oy)
+    hil_f = lowpass(hil.rev_per_s, order, cutoff)
+    hil_valid = hil.valid & np.isfinite(hil_f)
+    if params.stages >= 2:
+        fallback = np.where(hil.demodulable & np.isfinite(hil_f), hil_f * 2.0 * np.pi, np.nan)
+        resolved = resolve_angles(t_angle, inner_theta, raw, margin, fallback_speed=fallback)
+        angle, flags = resolved.angle_rad, resolved.flags
     diff_raw = ias_differencing(t_angle, angle) if params.stages >= 2 else np.full(n, nan)
     diff = lowpass(diff_raw, order, cutoff)
     diff_valid = np.isfinite(diff)
     for k, fl in enumerate(flags):
         if "stage_failed" in fl:
             diff_valid[max(0, k - 1) : k + 2] = False
-    hil = ias_hilbert(t, ox, oy)
-    hil_f = lowpass(hil.rev_per_s, order, cutoff)
-    hil_valid = hil.valid & np.isfinite(hil_f)
     if params.stages >= 2:
         rec = np.where(diff_valid, diff, np.where(hil_valid, hil_f, nan))
         recommended = "differencing (hilbert where differencing is invalid)"

@@ -133,3 +133,22 @@ def search_image(bw: np.ndarray, sigma_px: float = 0.8) -> np.ndarray:
     if sigma_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), sigma_px, borderType=cv2.BORDER_REPLICATE)
     return img
+
+
+def ink_image(gray: np.ndarray, window: int) -> np.ndarray:
+    """Local darkness ``max(0, (m - I) / m)`` against the local mean ``m``.
+
+    Embossed markings (the "8.8" logo) are strokes a few tens of percent
+    darker than the face around them; faint ones vanish in any binary image,
+    but stay visible as relative darkness, whatever the light falling on the
+    face (the ratio cancels a multiplicative light gradient or highlight).
+
+    Parameters
+    ----------
+    gray : ndarray, shape (H, W), float in [0, 1]
+    window : int
+        Side of the local-mean box, px (odd; a few stroke widths).
+    """
+    g = gray.astype(np.float32)
+    m = cv2.boxFilter(g, -1, (window, window), normalize=True, borderType=cv2.BORDER_REPLICATE)
+    return np.clip((m - g) / np.maximum(m, 1e-3), 0.0, 1.0)

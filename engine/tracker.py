@@ -27,11 +27,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import ga
-from .preprocess import binarize, search_image
+from .preprocess import binarize, ink_image, search_image
 from .templates import band_grid, bilinear, hex_band_samples, logo_grid, logo_points
 
 SIXTY = np.pi / 3
 TWO_PI = 2.0 * np.pi
+RECHECK_EVERY = 20  # frames between whole-range checks of a warm inner-hexagon track
 
 
 def wrap(a: np.ndarray | float, period: float = TWO_PI) -> np.ndarray | float:
@@ -130,6 +131,7 @@ class FrameTracker:
         self.outer_grid = band_grid(n_lam=max(8, int(0.45 * n / 2.0)), n_in=3, n_out=2, out_fraction=config.outer_out)
         self.inner_grid = band_grid(n_lam=max(8, int(0.3 * n / 1.5)), n_in=3, n_out=2, out_fraction=config.inner_out)
         self.logo_grid = logo_grid()
+        self.ink_window = max(3, int(0.027 * n) | 1)  # ~4 stroke widths: smooth light (a highlight) stays out
         self.reset()
 
     def reset(self) -> None:
@@ -184,8 +186,11 @@ class FrameTracker:
         n_evals = 0
         if not warm and S_coarse is not None:
             # cold start: the blurred image widens the basin so that a
-            # population can find it; the sharp image then pins it down
-            res = ga.minimize(cost_on(S_coarse), lower, upper, rng, cfg.cold_ga)
+            # population can find it; the sharp image then pins it down. A
+            # deterministic scan of rotation x radius seeds the population, so
+            # the basin is found even on a blurred, fast-turning frame.
+            seeds = _grid_seeds(cost_on(S_coarse), lower, upper)
+            res = ga.minimize(cost_on(S_coarse), lower, upper, rng, cfg.cold_ga, initial=seeds)
             n_evals += res.n_evals
             half = np.array([3.0, 3.0, 0.08 * res.x[2], np.radians(8.0)])
             lower = np.maximum(res.x - half, lower)
@@ -219,7 +224,7 @@ class FrameTracker:
                                 warm=False, S_coarse=self._coarse(S))
         return HexFit(*x, f), evals + e
 
-    def _inner(self, S, rng, outer: HexFit, theta_pred: float | None) -> tuple[HexFit, int]:
+    def _inner(self, S, rng, outer: HexFit, theta_pred: float | None, recheck: bool = False) -> tuple[HexFit, int]:
         prev = self.prev.inner if self.prev is not None and self.prev.inner is not None else None
         evals = 0
         if self.cfg.profile == "fast" and prev is not None and theta_pred is not None:
@@ -233,8 +238,25 @@ class FrameTracker:
             centre = _snap(np.array([cx, cy, prev.r, th0]))
             x, f, evals = self._fit_hex(S, rng, centre - half, centre + half, self.cfg.inner_thickness,
                                         self.inner_grid, centre, warm=True)
-            if self._fit_ok("inner", f):
+            if self._fit_ok("inner", f) and not recheck:
                 return HexFit(*x, f), evals
+            if recheck and self._fit_ok("inner", f):
+                # a warm track that started wrong (e.g. a chunk's cold start on
+                # a blurred frame) keeps a plausible fitness; now and then look
+                # across the whole 60 deg for a better basin
+                d = 0.04 * outer.r
+                lo = np.array([cx - d, cy - d, 0.9 * prev.r, 0.0])
+                hi = np.array([cx + d, cy + d, 1.1 * prev.r, SIXTY])
+                cost = lambda P: 1.0 - _band_score(self._coarse(S), P, self.cfg.inner_thickness, self.inner_grid)  # noqa: E731
+                seed = _grid_seeds(cost, lo, hi, n_theta=30, n_r=5, keep=1)[0]
+                evals += 150
+                if abs(float(wrap(seed[3] - x[3], SIXTY))) < np.radians(4.0):
+                    return HexFit(*x, f), evals
+                half2 = np.array([1.5, 1.5, 0.03 * prev.r, np.radians(6.0)])
+                x2, f2, e2 = self._fit_hex(S, rng, seed - half2, seed + half2, self.cfg.inner_thickness,
+                                           self.inner_grid, seed, warm=True)
+                evals += e2
+                return (HexFit(*x2, f2) if f2 > f else HexFit(*x, f)), evals
         d = 0.08 * outer.r
         lo = np.array([outer.x - d, outer.y - d, 0.45 * outer.r, 0.0])
         hi = np.array([outer.x + d, outer.y + d, 0.85 * outer.r, SIXTY])
@@ -242,16 +264,21 @@ class FrameTracker:
                                 warm=False, S_coarse=self._coarse(S))
         return HexFit(*x, f), evals + e
 
-    def _logo(self, S, rng, inner: HexFit, angle_pred: float | None) -> tuple[LogoFit, int]:
+    def _logo(self, ink, rng, inner: HexFit, angle_pred: float | None) -> tuple[LogoFit, int]:
         """Fit the "8.8" logo by SAD on the ink (dark) image inside the inner hexagon."""
         cfg = self.cfg
-        K = 1.0 - S  # logo strokes are dark on the bright screw face
         c = np.array([inner.x, inner.y])
         r_in = inner.r
         # mask: the inner hexagon's interior, shrunk away from its edge band
         a_mask = r_in * 0.866 * (1.0 - cfg.inner_thickness * 0.8)
         mg = _mask_points(c, inner.theta, a_mask)
-        mask_ink = float(bilinear(K, mg[0], mg[1]).mean())
+        # logo strokes are dark on the bright face: score them on the relative
+        # darkness, scaled so that the darkest strokes inside the mask read 1
+        # (faint and strong logos alike)
+        ink_mask = bilinear(ink, mg[0], mg[1])
+        scale = max(float(np.percentile(ink_mask, 99.0)), 0.02) if ink_mask.size else 1.0
+        K = np.minimum(ink * np.float32(1.0 / scale), 1.0)
+        mask_ink = float(np.minimum(ink_mask / scale, 1.0).mean()) if ink_mask.size else 0.0
         mask_area = 2.0 * np.sqrt(3.0) * a_mask * a_mask
 
         def sad_cost(axis_angle):
@@ -311,7 +338,7 @@ class FrameTracker:
 
     # -- per frame ----------------------------------------------------------
 
-    def update(self, t_s: float, gray: np.ndarray, rng: np.random.Generator) -> FrameFit:
+    def update(self, t_s: float, gray: np.ndarray, rng: np.random.Generator, index: int | None = None) -> FrameFit:
         """Fit all stages on one ROI frame (float luminance in [0, 1])."""
         cfg = self.cfg
         bw = binarize(gray, cfg.threshold, cfg.sensitivity, cfg.polarity)
@@ -338,7 +365,8 @@ class FrameTracker:
             self.outer_a.append(th)
             del self.outer_t[:-8], self.outer_a[:-8]
         if cfg.stages >= 2:
-            fit.inner, e = self._inner(S, rng, fit.outer, theta_in_pred)
+            recheck = index is not None and index % RECHECK_EVERY == 0
+            fit.inner, e = self._inner(S, rng, fit.outer, theta_in_pred, recheck)
             fit.n_evals += e
             off = float(wrap(fit.outer.theta - fit.inner.theta, SIXTY))
             if self.outer_offset is None:
@@ -347,7 +375,8 @@ class FrameTracker:
                 cur = self.outer_offset
                 self.outer_offset = float((cur + 0.1 * wrap(off - cur, SIXTY)) % SIXTY)
         if cfg.stages >= 3:
-            fit.logo, e = self._logo(S, rng, fit.inner, angle_pred)
+            ink = ink_image(gray, self.ink_window)
+            fit.logo, e = self._logo(ink, rng, fit.inner, angle_pred)
             fit.n_evals += e
             v = fit.logo.axis + (0 if fit.logo.sign > 0 else 3)
             fit.raw_angle_rad = float((fit.inner.theta + v * SIXTY) % TWO_PI)
@@ -392,6 +421,21 @@ class FrameTracker:
 # the video was split. Grids: 0.25 px for positions and radii, 0.5 deg for angles.
 _HEX_GRID = np.array([0.25, 0.25, 0.25, np.radians(0.5)])
 _LOGO_GRID = np.array([0.05, 0.25, 0.01, 0.25, np.radians(0.5)])
+
+
+def _grid_seeds(cost, lower: np.ndarray, upper: np.ndarray, n_theta: int = 30, n_r: int = 10,
+                keep: int = 4) -> np.ndarray:
+    """Best points of a rotation x radius scan at the box's centre position.
+
+    Returns ``keep`` rows ``(x, y, r, theta)``, best first.
+    """
+    th = lower[3] + (np.arange(n_theta) + 0.5) / n_theta * (upper[3] - lower[3])
+    rr = np.linspace(lower[2], upper[2], n_r)
+    T, R = np.meshgrid(th, rr, indexing="ij")
+    c = 0.5 * (lower + upper)
+    P = np.column_stack([np.full(T.size, c[0]), np.full(T.size, c[1]), R.ravel(), T.ravel()])
+    order = np.argsort(cost(P), kind="stable")
+    return P[order[:keep]]
 
 
 def _snap(p: np.ndarray) -> np.ndarray:
