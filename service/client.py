@@ -20,6 +20,11 @@ Errors: every problem+json answer of the server is raised as an
 ends badly raises :class:`JobFailed` / :class:`JobCancelled` from
 :meth:`Job.wait`; a wait that runs out raises :class:`WaitTimeout`.
 
+:class:`AsyncClient` offers the same calls for asyncio (``await
+client.submit_video(...)``, ``await job.wait()``): every operation is written
+once, as a generator of effects (send, sleep, read a line, ...) that the two
+clients perform with ``httpx.Client`` or ``httpx.AsyncClient``.
+
 Retries: idempotent calls (GET) are retried with exponential backoff on
 connection errors, timeouts, 429 and 503 (following ``Retry-After``). Uploads
 (POST) and cancel/delete (DELETE, which deletes a job that is already
@@ -37,7 +42,7 @@ import random
 import time
 from dataclasses import dataclass, field
 from http import HTTPStatus
-from typing import TYPE_CHECKING, Any, BinaryIO, Callable, Iterator, Sequence, Union
+from typing import TYPE_CHECKING, Any, BinaryIO, Callable, Iterator, Union
 from urllib.parse import quote
 
 import httpx
@@ -49,7 +54,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from engine.order_models import OrderSpectrumResult
 
 __all__ = [
-    "Client", "Job", "JobStatus", "Problem",
+    "Client", "AsyncClient", "Job", "JobStatus", "Problem",
     "OrdertrackError", "ApiError", "BadRequest", "Unauthorized", "NotFound", "Conflict", "PayloadTooLarge",
     "UnsupportedMediaType", "ValidationFailed", "TooManyRequests", "ServerError", "ServiceUnavailable",
     "ConnectionFailed", "RequestTimeout", "JobError", "JobFailed", "JobCancelled", "WaitTimeout",
@@ -369,28 +374,50 @@ def _guess_type(filename: str, default: str) -> str:
     return ctype or default
 
 
-# -- the client ---------------------------------------------------------------
-class Client:
-    """Synchronous client; one connection pool, usable as a context manager.
+# -- effects: what an operation asks its driver to do --------------------------
+# Every operation (status, upload, wait, download, ...) is written once, as a
+# generator that yields these effects and gets their outcome back; the
+# synchronous Client and the AsyncClient only differ in how they perform them.
+@dataclass
+class _Send:
+    method: str
+    path: str
+    kw: dict
+    stream: bool = False
 
-    Parameters
-    ----------
-    base_url : str
-        e.g. ``"http://127.0.0.1:8000"`` (the ``ordertrack serve`` default).
-    api_key : str, optional
-        sent as ``Authorization: Bearer <key>``; default ``$ORDERTRACK_API_KEY`` if set.
-    timeout : float
-        seconds for connecting and for each read/write of one request (an upload
-        may take longer in all; only a stalled one times out).
-    retries : int
-        extra attempts of idempotent calls on connection errors, timeouts, 429 and 503.
-    backoff : float
-        first retry delay, s (doubled each attempt, with jitter; ``Retry-After`` wins when larger).
-    """
+
+@dataclass
+class _Sleep:
+    seconds: float
+
+
+@dataclass
+class _ReadBody:  # read (and close) a streamed response
+    resp: httpx.Response
+
+
+@dataclass
+class _NextLine:  # the next line of a streamed response, or None at its end
+    resp: httpx.Response
+
+
+@dataclass
+class _SaveTo:  # copy a streamed response's body into an open file
+    resp: httpx.Response
+    fh: BinaryIO
+
+
+@dataclass
+class _Close:
+    resp: httpx.Response
+
+
+class _Base:
+    """State and operations shared by :class:`Client` and :class:`AsyncClient`."""
 
     def __init__(self, base_url: str = "http://127.0.0.1:8000", api_key: str | None = None, *,
                  timeout: float = 30.0, retries: int = 3, backoff: float = 0.5, max_backoff: float = 30.0,
-                 transport: httpx.BaseTransport | None = None, headers: dict[str, str] | None = None):
+                 headers: dict[str, str] | None = None):
         if api_key is None:
             api_key = os.environ.get("ORDERTRACK_API_KEY") or None
         hdrs = {"Accept": "application/json, application/problem+json", **(headers or {})}
@@ -401,24 +428,13 @@ class Client:
         self.retries = max(0, int(retries))
         self.backoff = backoff
         self.max_backoff = max_backoff
-        self._http = httpx.Client(base_url=self.base_url, headers=hdrs, timeout=httpx.Timeout(timeout),
-                                  transport=transport, follow_redirects=False)
-        self._sleep = time.sleep
-
-    # -- lifecycle ----------------------------------------------------------
-    def close(self) -> None:
-        self._http.close()
-
-    def __enter__(self) -> "Client":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
+        self._http_kw = dict(base_url=self.base_url, headers=hdrs, timeout=httpx.Timeout(timeout),
+                             follow_redirects=False)
 
     def __repr__(self) -> str:
-        return f"Client({self.base_url!r})"
+        return f"{type(self).__name__}({self.base_url!r})"
 
-    # -- transport ------------------------------------------------------------
+    # -- requests ---------------------------------------------------------------
     def _delay(self, attempt: int, response: httpx.Response | None) -> float:
         d = min(self.max_backoff, self.backoff * (2 ** attempt)) * (0.5 + random.random() / 2)
         ra = _retry_after(response)
@@ -426,26 +442,24 @@ class Client:
             d = max(d, min(ra, self.max_backoff))
         return d
 
-    def _send(self, method: str, path: str, *, stream: bool = False, retry: bool | None = None,
-              expect: Sequence[int] = (), **kw) -> httpx.Response:
-        """One call; GET/HEAD are retried, everything else is sent once. Raises typed errors."""
+    def _request(self, method: str, path: str, *, stream: bool = False, retry: bool | None = None, **kw):
+        """One call (a generator); GET/HEAD are retried, everything else is sent once."""
         if retry is None:
             retry = method in ("GET", "HEAD")
         attempts = 1 + (self.retries if retry else 0)
         for attempt in range(attempts):
             last = attempt + 1 == attempts
             try:
-                req = self._http.build_request(method, path, **kw)
-                resp = self._http.send(req, stream=stream)
+                resp = yield _Send(method, path, kw, stream)
             except httpx.TimeoutException as exc:
                 if not last:
-                    self._sleep(self._delay(attempt, None))
+                    yield _Sleep(self._delay(attempt, None))
                     continue
                 raise RequestTimeout(f"{method} {path}: no answer within {self.timeout:g} s "
                                      f"({type(exc).__name__})") from exc
             except httpx.TransportError as exc:
                 if not last:
-                    self._sleep(self._delay(attempt, None))
+                    yield _Sleep(self._delay(attempt, None))
                     continue
                 hint = ""
                 if method == "POST" and isinstance(exc, (httpx.WriteError, httpx.RemoteProtocolError,
@@ -454,71 +468,57 @@ class Client:
                 raise ConnectionFailed(f"{method} {self.base_url}{path}: {type(exc).__name__}: {exc}{hint}") \
                     from exc
             if resp.status_code in (429, 503) and not last:
-                delay = self._delay(attempt, resp)
-                resp.close()
-                self._sleep(delay)
-                continue
-            if resp.status_code >= 400 and resp.status_code not in expect:
                 if stream:
-                    resp.read()
-                    resp.close()
+                    yield _Close(resp)
+                yield _Sleep(self._delay(attempt, resp))
+                continue
+            if resp.status_code >= 400:
+                if stream:
+                    yield _ReadBody(resp)
                 raise error_from_response(resp)
             return resp
         raise AssertionError("unreachable")  # pragma: no cover
 
-    def _get_json(self, path: str, **kw) -> tuple[Any, httpx.Response]:
-        resp = self._send("GET", path, **kw)
-        return resp.json(), resp
+    def _op_json(self, path: str, **kw):
+        resp = yield from self._request("GET", path, **kw)
+        return resp.json()
 
-    def _download(self, path: str, dest: str | os.PathLike) -> str:
+    def _op_download(self, path: str, dest: str | os.PathLike):
         dest = os.fspath(dest)
         part = dest + ".part"
         attempts = 1 + self.retries
         for attempt in range(attempts):
-            resp = self._send("GET", path, stream=True)
+            resp = yield from self._request("GET", path, stream=True)
             try:
                 with open(part, "wb") as fh:
-                    for chunk in resp.iter_bytes(CHUNK):
-                        fh.write(chunk)
+                    yield _SaveTo(resp, fh)
                 os.replace(part, dest)
                 return dest
             except httpx.TransportError as exc:
                 if attempt + 1 == attempts:
                     raise ConnectionFailed(f"GET {path}: {type(exc).__name__}: {exc}") from exc
-                self._sleep(self._delay(attempt, None))
+                yield _Sleep(self._delay(attempt, None))
             finally:
-                resp.close()
                 if os.path.exists(part):
                     os.remove(part)
         raise AssertionError("unreachable")  # pragma: no cover
 
-    # -- service --------------------------------------------------------------
-    def health(self) -> dict:
-        """``GET /healthz``."""
-        return self._get_json("/healthz")[0]
-
-    def ready(self) -> bool:
-        """``GET /readyz``: True when the store is writable and the pool alive."""
+    # -- service and jobs ---------------------------------------------------------
+    def _op_ready(self):
         try:
-            self._send("GET", "/readyz", retry=False)
+            yield from self._request("GET", "/readyz", retry=False)
         except ServiceUnavailable:
             return False
         return True
 
-    # -- jobs -----------------------------------------------------------------
-    def job(self, job_id: str) -> "Job":
-        """A handle on an existing job (no request is made until you ask)."""
-        return Job(self, str(job_id))
-
-    def jobs(self, status: str | None = None, kind: str | None = None, limit: int | None = None) -> list["Job"]:
-        """Jobs, newest first (all pages, or the first ``limit``)."""
+    def _op_jobs(self, status, kind, limit):
         out: list[Job] = []
         cursor = None
         while True:
             page = 500 if limit is None else max(1, min(500, limit - len(out)))
             q = {k: v for k, v in {"status": status, "kind": kind, "limit": page, "cursor": cursor}.items()
                  if v is not None}
-            body, _ = self._get_json("/v1/jobs", params=q)
+            body = yield from self._op_json("/v1/jobs", params=q)
             out.extend(Job(self, j["id"], JobStatus.from_json(j)) for j in body["jobs"])
             cursor = body.get("next_cursor")
             if not cursor or (limit is not None and len(out) >= limit):
@@ -528,19 +528,8 @@ class Client:
         st = JobStatus.from_json(resp.json(), _retry_after(resp))
         return Job(self, st.id, st)
 
-    def submit_video(self, path_or_file: Source, center: tuple[float, float] | None = None,
-                     size: int | None = None, stages: int = 3, profile: str = "fast", *,
-                     seed: int | None = None, readout_s: float | None = None, filename: str | None = None,
-                     content_type: str | None = None, on_upload: ProgressCallback | None = None,
-                     **params: Any) -> "Job":
-        """Upload a video (streamed from disk) and start a tracking job.
-
-        ``center`` is the ROI centre ``(x, y)`` in full-frame px (automatic when
-        omitted), ``size`` the ROI side; other keyword arguments are passed as
-        query parameters (``lowpass_order``, ``threshold``, ...), validated by
-        the server (422 :class:`ValidationFailed` on a bad one).
-        ``on_upload(sent_bytes, total_bytes)`` follows the upload.
-        """
+    def _op_submit_video(self, path_or_file, center, size, stages, profile, seed, readout_s, filename,
+                         content_type, on_upload, params):
         q: dict[str, Any] = {"stages": stages, "profile": profile}
         if center is not None:
             cx, cy = center
@@ -554,23 +543,13 @@ class Client:
         if up.size is not None:
             headers["Content-Length"] = str(up.size)
         try:
-            resp = self._send("POST", "/v1/videos", params=q, content=up.chunks(on_upload), headers=headers)
+            resp = yield from self._request("POST", "/v1/videos", params=q, content=up.chunks(on_upload),
+                                            headers=headers)
         finally:
             up.close()
         return self._job_from(resp)
 
-    def order_spectrum(self, signal: Source | "np.ndarray", fs: float | None = None, column: int | None = None,
-                       speed: Any = None, *, time_offset_s: float | None = None, filename: str | None = None,
-                       on_upload: ProgressCallback | None = None, **params: Any) -> "Job":
-        """Upload a signal (WAV/CSV/NPY file, or a numpy array) and start an order-spectrum job.
-
-        ``speed`` is a finished video :class:`Job` or its id (the IAS of that
-        job; ``time_offset_s`` shifts it onto the signal clock), a
-        ``(t_s, rev_per_s)`` pair, or a speed spec dict such as
-        ``{"tacho_column": 1, "pulses_per_rev": 1}`` (or an
-        ``engine.order_models`` speed model). Other keyword arguments are order
-        parameters (``max_order``, ``window``, ``amplitude``, ``map``, ...).
-        """
+    def _op_order_spectrum(self, signal, fs, column, speed, time_offset_s, filename, on_upload, params):
         body: dict[str, Any] = {}
         for k, v in {"fs": fs, "column": column, **params}.items():
             if v is not None:
@@ -594,10 +573,284 @@ class Client:
             ("signal", (up.filename, _MultipartFile(up, on_upload), ctype)),
         ]
         try:
-            resp = self._send("POST", "/v1/order-spectra", files=files)
+            resp = yield from self._request("POST", "/v1/order-spectra", files=files)
         finally:
             up.close()
         return self._job_from(resp)
+
+
+_SUBMIT_VIDEO_DOC = """Upload a video (streamed from disk) and start a tracking job -> :class:`Job`.
+
+        ``path_or_file``: a path, a binary file object (read from its current
+        position) or bytes. ``center`` is the ROI centre ``(x, y)`` in
+        full-frame px (automatic when omitted), ``size`` the ROI side; other
+        keyword arguments are passed as query parameters (``lowpass_order``,
+        ``threshold``, ``overlay=True``, ...), validated by the server (422
+        :class:`ValidationFailed` on a bad one). ``on_upload(sent_bytes,
+        total_bytes)`` follows the upload.
+        """
+
+_ORDER_SPECTRUM_DOC = """Upload a signal and start an order-spectrum job -> :class:`Job`.
+
+        ``signal``: a WAV/CSV/NPY file (path or binary file object) or a numpy
+        array (sent as NPY). ``speed`` is a finished video :class:`Job` or its
+        id (the IAS of that job; ``time_offset_s`` shifts it onto the signal
+        clock), a ``(t_s, rev_per_s)`` pair, or a speed spec dict such as
+        ``{"tacho_column": 1, "pulses_per_rev": 1}`` (or an
+        ``engine.order_models`` speed model). Other keyword arguments are order
+        parameters (``max_order``, ``window``, ``amplitude``, ``map``, ...).
+        """
+
+
+# -- the synchronous client -----------------------------------------------------
+class Client(_Base):
+    """Synchronous client; one connection pool, usable as a context manager.
+
+    Parameters
+    ----------
+    base_url : str
+        e.g. ``"http://127.0.0.1:8000"`` (the ``ordertrack serve`` default).
+    api_key : str, optional
+        sent as ``Authorization: Bearer <key>``; default ``$ORDERTRACK_API_KEY`` if set
+        (``""``: no key).
+    timeout : float
+        seconds for connecting and for each read/write of one request (an upload
+        may take longer in all; only a stalled one times out).
+    retries : int
+        extra attempts of idempotent calls on connection errors, timeouts, 429 and 503.
+    backoff : float
+        first retry delay, s (doubled each attempt, with jitter; ``Retry-After`` wins when larger).
+    """
+
+    def __init__(self, base_url: str = "http://127.0.0.1:8000", api_key: str | None = None, *,
+                 timeout: float = 30.0, retries: int = 3, backoff: float = 0.5, max_backoff: float = 30.0,
+                 transport: httpx.BaseTransport | None = None, headers: dict[str, str] | None = None):
+        super().__init__(base_url, api_key, timeout=timeout, retries=retries, backoff=backoff,
+                         max_backoff=max_backoff, headers=headers)
+        self._http = httpx.Client(transport=transport, **self._http_kw)
+        self._sleep = time.sleep
+
+    def close(self) -> None:
+        self._http.close()
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- the driver -----------------------------------------------------------------
+    def _run(self, op):
+        """Run an operation generator to its end, performing its effects."""
+        opened: list[httpx.Response] = []
+        lines: dict[int, Iterator[str]] = {}
+        try:
+            value, exc = None, None
+            while True:
+                try:
+                    effect = op.throw(exc) if exc is not None else op.send(value)
+                except StopIteration as stop:
+                    return stop.value
+                value, exc = None, None
+                try:
+                    value = self._perform(effect, opened, lines)
+                except Exception as e:  # handed to the operation, which may handle it
+                    exc = e
+        finally:
+            for resp in opened:
+                resp.close()
+
+    def _perform(self, effect, opened, lines):
+        if isinstance(effect, _Send):
+            req = self._http.build_request(effect.method, effect.path, **effect.kw)
+            resp = self._http.send(req, stream=effect.stream)
+            if effect.stream:
+                opened.append(resp)
+            return resp
+        if isinstance(effect, _Sleep):
+            self._sleep(effect.seconds)
+            return None
+        if isinstance(effect, _NextLine):
+            it = lines.get(id(effect.resp))
+            if it is None:
+                it = lines[id(effect.resp)] = effect.resp.iter_lines()
+            return next(it, None)
+        if isinstance(effect, _SaveTo):
+            try:
+                for chunk in effect.resp.iter_bytes(CHUNK):
+                    effect.fh.write(chunk)
+            finally:
+                effect.resp.close()
+            return None
+        if isinstance(effect, _ReadBody):
+            try:
+                return effect.resp.read()
+            finally:
+                effect.resp.close()
+        if isinstance(effect, _Close):
+            effect.resp.close()
+            return None
+        raise TypeError(f"unknown effect {effect!r}")  # pragma: no cover
+
+    # -- the API ------------------------------------------------------------------
+    def health(self) -> dict:
+        """``GET /healthz``."""
+        return self._run(self._op_json("/healthz"))
+
+    def ready(self) -> bool:
+        """``GET /readyz``: True when the store is writable and the pool alive."""
+        return self._run(self._op_ready())
+
+    def job(self, job_id: str) -> "Job":
+        """A handle on an existing job (no request is made until you ask)."""
+        return Job(self, str(job_id))
+
+    def jobs(self, status: str | None = None, kind: str | None = None, limit: int | None = None) -> list["Job"]:
+        """Jobs, newest first (all pages, or the first ``limit``)."""
+        return self._run(self._op_jobs(status, kind, limit))
+
+    def submit_video(self, path_or_file: Source, center: tuple[float, float] | None = None,
+                     size: int | None = None, stages: int = 3, profile: str = "fast", *,
+                     seed: int | None = None, readout_s: float | None = None, filename: str | None = None,
+                     content_type: str | None = None, on_upload: ProgressCallback | None = None,
+                     **params: Any) -> "Job":
+        return self._run(self._op_submit_video(path_or_file, center, size, stages, profile, seed, readout_s,
+                                               filename, content_type, on_upload, params))
+
+    def order_spectrum(self, signal: Source | "np.ndarray", fs: float | None = None, column: int | None = None,
+                       speed: Any = None, *, time_offset_s: float | None = None, filename: str | None = None,
+                       on_upload: ProgressCallback | None = None, **params: Any) -> "Job":
+        return self._run(self._op_order_spectrum(signal, fs, column, speed, time_offset_s, filename, on_upload,
+                                                 params))
+
+    submit_video.__doc__ = _SUBMIT_VIDEO_DOC
+    order_spectrum.__doc__ = _ORDER_SPECTRUM_DOC
+
+
+# -- the asynchronous client ------------------------------------------------------
+class AsyncClient(_Base):
+    """The same API for asyncio, on ``httpx.AsyncClient``: every call that makes a
+    request is awaited (``await client.submit_video(...)``, ``await job.wait()``,
+    ``await job.result()``); :meth:`job` is not (it only makes a handle).
+    Callbacks (``on_progress``, ``on_upload``) are plain functions."""
+
+    def __init__(self, base_url: str = "http://127.0.0.1:8000", api_key: str | None = None, *,
+                 timeout: float = 30.0, retries: int = 3, backoff: float = 0.5, max_backoff: float = 30.0,
+                 transport: httpx.AsyncBaseTransport | None = None, headers: dict[str, str] | None = None):
+        super().__init__(base_url, api_key, timeout=timeout, retries=retries, backoff=backoff,
+                         max_backoff=max_backoff, headers=headers)
+        self._http = httpx.AsyncClient(transport=transport, **self._http_kw)
+
+    async def _sleep(self, seconds: float) -> None:
+        import asyncio
+
+        await asyncio.sleep(seconds)
+
+    async def aclose(self) -> None:
+        await self._http.aclose()
+
+    async def __aenter__(self) -> "AsyncClient":
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        await self.aclose()
+
+    async def _run(self, op):
+        opened: list[httpx.Response] = []
+        lines: dict[int, Any] = {}
+        try:
+            value, exc = None, None
+            while True:
+                try:
+                    effect = op.throw(exc) if exc is not None else op.send(value)
+                except StopIteration as stop:
+                    return stop.value
+                value, exc = None, None
+                try:
+                    value = await self._perform(effect, opened, lines)
+                except Exception as e:
+                    exc = e
+        finally:
+            for resp in opened:
+                await resp.aclose()
+
+    async def _perform(self, effect, opened, lines):
+        if isinstance(effect, _Send):
+            kw = dict(effect.kw)
+            content = kw.get("content")
+            if content is not None and hasattr(content, "__next__"):  # a sync chunk iterator (file upload)
+                kw["content"] = _aiter_chunks(content)
+            req = self._http.build_request(effect.method, effect.path, **kw)
+            resp = await self._http.send(req, stream=effect.stream)
+            if effect.stream:
+                opened.append(resp)
+            return resp
+        if isinstance(effect, _Sleep):
+            await self._sleep(effect.seconds)
+            return None
+        if isinstance(effect, _NextLine):
+            it = lines.get(id(effect.resp))
+            if it is None:
+                it = lines[id(effect.resp)] = effect.resp.aiter_lines()
+            return await anext(it, None)
+        if isinstance(effect, _SaveTo):
+            try:
+                async for chunk in effect.resp.aiter_bytes(CHUNK):
+                    effect.fh.write(chunk)
+            finally:
+                await effect.resp.aclose()
+            return None
+        if isinstance(effect, _ReadBody):
+            try:
+                return await effect.resp.aread()
+            finally:
+                await effect.resp.aclose()
+        if isinstance(effect, _Close):
+            await effect.resp.aclose()
+            return None
+        raise TypeError(f"unknown effect {effect!r}")  # pragma: no cover
+
+    async def health(self) -> dict:
+        return await self._run(self._op_json("/healthz"))
+
+    async def ready(self) -> bool:
+        return await self._run(self._op_ready())
+
+    def job(self, job_id: str) -> "Job":
+        return Job(self, str(job_id))
+
+    async def jobs(self, status: str | None = None, kind: str | None = None,
+                   limit: int | None = None) -> list["Job"]:
+        return await self._run(self._op_jobs(status, kind, limit))
+
+    async def submit_video(self, path_or_file: Source, center: tuple[float, float] | None = None,
+                           size: int | None = None, stages: int = 3, profile: str = "fast", *,
+                           seed: int | None = None, readout_s: float | None = None, filename: str | None = None,
+                           content_type: str | None = None, on_upload: ProgressCallback | None = None,
+                           **params: Any) -> "Job":
+        return await self._run(self._op_submit_video(path_or_file, center, size, stages, profile, seed,
+                                                     readout_s, filename, content_type, on_upload, params))
+
+    async def order_spectrum(self, signal: Source | "np.ndarray", fs: float | None = None,
+                             column: int | None = None, speed: Any = None, *, time_offset_s: float | None = None,
+                             filename: str | None = None, on_upload: ProgressCallback | None = None,
+                             **params: Any) -> "Job":
+        return await self._run(self._op_order_spectrum(signal, fs, column, speed, time_offset_s, filename,
+                                                       on_upload, params))
+
+    submit_video.__doc__ = _SUBMIT_VIDEO_DOC
+    order_spectrum.__doc__ = _ORDER_SPECTRUM_DOC
+
+
+async def _aiter_chunks(it: Iterator[bytes]):
+    """A sync chunk iterator (blocking file reads) as an async one, read in a worker thread."""
+    import asyncio
+
+    while True:
+        chunk = await asyncio.to_thread(next, it, None)
+        if chunk is None:
+            return
+        yield chunk
 
 
 def speed_spec(speed: Any, time_offset_s: float | None = None) -> dict | None:
@@ -633,9 +886,12 @@ def speed_spec(speed: Any, time_offset_s: float | None = None) -> dict | None:
 
 # -- jobs ---------------------------------------------------------------------
 class Job:
-    """A job on the server. ``last_status`` is the last :class:`JobStatus` seen (may be None)."""
+    """A job on the server. ``last_status`` is the last :class:`JobStatus` seen (may be None).
 
-    def __init__(self, client: Client, job_id: str, status: JobStatus | None = None):
+    With an :class:`AsyncClient`, the methods that make requests return
+    awaitables (``await job.wait()``)."""
+
+    def __init__(self, client: _Base, job_id: str, status: JobStatus | None = None):
         self.client = client
         self.id = job_id
         self.last_status = status
@@ -650,9 +906,7 @@ class Job:
 
     def status(self) -> JobStatus:
         """Fetch the current status."""
-        body, resp = self.client._get_json(self.url)
-        self.last_status = JobStatus.from_json(body, _retry_after(resp))
-        return self.last_status
+        return self.client._run(self._op_status())
 
     def wait(self, timeout: float | None = None, on_progress: ProgressCallback | None = None,
              poll_interval: float | None = None, events: bool = False) -> "Job":
@@ -663,6 +917,37 @@ class Job:
         ``on_progress(done, total)`` is called whenever the progress changes.
         Raises :class:`JobFailed`, :class:`JobCancelled` or :class:`WaitTimeout`.
         """
+        return self.client._run(self._op_wait(timeout, on_progress, poll_interval, events))
+
+    def result(self) -> "TrackResult | OrderSpectrumResult":
+        """The result as the engine's pydantic model (:class:`~engine.models.TrackResult`
+        for a video job, :class:`~engine.order_models.OrderSpectrumResult` for an
+        order job). :class:`Conflict` (409) while the job has not finished."""
+        return self.client._run(self._op_result())
+
+    def plot(self, path: str | os.PathLike) -> str:
+        """Save the job's plot (IAS plot or order spectrum) as PNG to ``path``; returns the path."""
+        return self.client._run(self.client._op_download(self.url + "/plot.png", path))
+
+    def overlay(self, path: str | os.PathLike) -> str:
+        """Save the overlay video (when asked for at submission with ``overlay=True``) to ``path``."""
+        return self.client._run(self.client._op_download(self.url + "/overlay.mp4", path))
+
+    def cancel(self) -> JobStatus:
+        """Cancel the job if it is queued or running (a finished job is left alone)."""
+        return self.client._run(self._op_cancel())
+
+    def delete(self) -> None:
+        """Delete a finished job with its files (a queued/running job is cancelled instead)."""
+        return self.client._run(self._op_delete())
+
+    # -- operations ------------------------------------------------------------------
+    def _op_status(self):
+        resp = yield from self.client._request("GET", self.url)
+        self.last_status = JobStatus.from_json(resp.json(), _retry_after(resp))
+        return self.last_status
+
+    def _op_wait(self, timeout, on_progress, poll_interval, events):
         deadline = None if timeout is None else time.monotonic() + timeout
         seen: list[tuple[int, int] | None] = [None]
 
@@ -671,21 +956,21 @@ class Job:
                 seen[0] = (done, total)
                 on_progress(done, total)
 
-        st = self._wait_events(deadline, report) if events else None
+        st = (yield from self._op_wait_events(deadline, report)) if events else None
         if st is None:
-            st = self._wait_poll(deadline, report, poll_interval)
+            st = yield from self._op_wait_poll(deadline, report, poll_interval)
         if st is None:
             last = self.last_status or JobStatus(id=self.id, kind="", status="unknown")
-            raise WaitTimeout(last, timeout)  # type: ignore[arg-type]
+            raise WaitTimeout(last, timeout)
         if st.status == "failed":
             raise JobFailed(st)
         if st.status == "cancelled":
             raise JobCancelled(st)
         return self
 
-    def _wait_poll(self, deadline, report, poll_interval) -> JobStatus | None:
+    def _op_wait_poll(self, deadline, report, poll_interval):
         while True:
-            st = self.status()
+            st = yield from self._op_status()
             report(st.done, st.total)
             if st.finished:
                 return st
@@ -695,9 +980,9 @@ class Job:
                 if left <= 0:
                     return None
                 interval = min(interval, left)
-            time.sleep(max(0.01, interval))
+            yield _Sleep(max(0.01, interval))
 
-    def _wait_events(self, deadline, report) -> JobStatus | None:
+    def _op_wait_events(self, deadline, report):
         """Follow ``/events``; None on timeout. Reconnects on a dropped stream."""
         c = self.client
         attempt = 0
@@ -706,17 +991,20 @@ class Job:
             if left is not None and left <= 0:
                 return None
             read_t = c.timeout if left is None else max(0.05, min(c.timeout, left))
-            timeout = httpx.Timeout(c.timeout, read=read_t)
             try:
-                resp = c._send("GET", self.url + "/events", stream=True, timeout=timeout,
-                               headers={"Accept": "text/event-stream"})
+                resp = yield from c._request("GET", self.url + "/events", stream=True,
+                                             timeout=httpx.Timeout(c.timeout, read=read_t),
+                                             headers={"Accept": "text/event-stream"})
             except RequestTimeout:
                 if deadline is not None and time.monotonic() >= deadline:
                     return None
                 raise
             try:
                 name, data = None, []
-                for line in resp.iter_lines():
+                while True:
+                    line = yield _NextLine(resp)
+                    if line is None:
+                        break
                     if line.startswith(":"):
                         continue
                     if line == "":
@@ -728,36 +1016,37 @@ class Job:
                                 st = JobStatus.from_json(payload)
                                 self.last_status = st
                                 report(st.done, st.total)
+                                yield _Close(resp)
                                 return st
                         name, data = None, []
                     elif line.startswith("event:"):
                         name = line[6:].strip()
                     elif line.startswith("data:"):
                         data.append(line[5:].lstrip())
-                # the stream ended without a final status: check by polling
-                st = self.status()
-                if st.finished:
-                    report(st.done, st.total)
-                    return st
             except httpx.TimeoutException:
+                yield _Close(resp)
                 if deadline is not None and time.monotonic() >= deadline:
                     return None
+                continue
             except httpx.TransportError:
+                yield _Close(resp)
                 if attempt >= c.retries:
                     raise
                 attempt += 1
-                time.sleep(c._delay(attempt, None))
-            finally:
-                resp.close()
+                yield _Sleep(c._delay(attempt, None))
+                continue
+            yield _Close(resp)
+            # the stream ended without a final status: look
+            st = yield from self._op_status()
+            if st.finished:
+                report(st.done, st.total)
+                return st
 
-    def result(self) -> "TrackResult | OrderSpectrumResult":
-        """The result as the engine's pydantic model (:class:`~engine.models.TrackResult`
-        for a video job, :class:`~engine.order_models.OrderSpectrumResult` for an
-        order job). :class:`Conflict` (409) while the job has not finished."""
+    def _op_result(self):
         kind = self.last_status.kind if self.last_status else None
         if not kind:
-            kind = self.status().kind
-        resp = self.client._send("GET", self.url + "/result")
+            kind = (yield from self._op_status()).kind
+        resp = yield from self.client._request("GET", self.url + "/result")
         if kind == "orders":
             from engine.order_models import OrderSpectrumResult
 
@@ -766,29 +1055,20 @@ class Job:
 
         return TrackResult.model_validate_json(resp.content)
 
-    def plot(self, path: str | os.PathLike) -> str:
-        """Save the job's plot (IAS plot or order spectrum) as PNG to ``path``; returns the path."""
-        return self.client._download(self.url + "/plot.png", path)
-
-    def overlay(self, path: str | os.PathLike) -> str:
-        """Save the overlay video (when asked for at submission) to ``path``."""
-        return self.client._download(self.url + "/overlay.mp4", path)
-
-    def cancel(self) -> JobStatus:
-        """Cancel the job if it is queued or running (a finished job is left alone)."""
-        st = self.status()
+    def _op_cancel(self):
+        st = yield from self._op_status()
         if st.finished:
             return st
-        resp = self.client._send("DELETE", self.url)
+        resp = yield from self.client._request("DELETE", self.url)
         if resp.status_code == 204:  # it finished in between and the server deleted it
             raise NotFound(Problem(404, "Job not found", f"job {self.id} finished before the cancel and was "
                                    "deleted"), resp)
         self.last_status = JobStatus.from_json(resp.json(), _retry_after(resp))
         return self.last_status
 
-    def delete(self) -> None:
-        """Delete a finished job with its files (a queued/running job is cancelled instead)."""
-        self.client._send("DELETE", self.url)
+    def _op_delete(self):
+        yield from self.client._request("DELETE", self.url)
+        return None
 
 
 # -- numpy accessors ----------------------------------------------------------

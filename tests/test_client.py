@@ -149,7 +149,7 @@ def test_upload_from_bytes_custom_name_and_overlay(client, small_clip, tmp_path)
 
 
 def test_unauthorized(api):
-    for key in (None, "wrong"):
+    for key in ("", "wrong"):  # "": no key even when $ORDERTRACK_API_KEY is set
         with oc.Client(api.url, api_key=key) as c:
             with pytest.raises(oc.Unauthorized) as ei:
                 c.jobs()
@@ -277,6 +277,48 @@ def test_order_spectrum_with_profile_and_video_speed(client, small_clip):
     assert client.job(orders.id).result().speed_source == "ias"
     with pytest.raises(oc.NotFound):
         client.order_spectrum(acc, fs=2000.0, speed="00000000-0000-4000-8000-000000000000")
+
+
+# -- the async client: the same operations, driven by asyncio ----------------------
+def test_async_client(api, small_clip, tmp_path):
+    import asyncio
+
+    from engine.models import TrackResult
+    from engine.order_models import OrderSpectrumResult
+
+    async def main():
+        async with oc.AsyncClient(api.url, api_key=KEY, backoff=0.05) as c:
+            assert await c.health() == {"status": "ok"} and await c.ready()
+            fh = open(small_clip, "rb")
+            a, b = await asyncio.gather(c.submit_video(small_clip, stages=1, seed=8),
+                                        c.submit_video(fh, stages=1, seed=8))
+            fh.close()
+            calls = []
+            assert await a.wait(timeout=60, on_progress=lambda d, t: calls.append((d, t)), events=True) is a
+            await b.wait(timeout=60, poll_interval=0.1)
+            ra, rb = await asyncio.gather(a.result(), b.result())
+            png = await a.plot(tmp_path / "a.png")
+            listed = [j.id for j in await c.jobs(kind="video")]
+            with pytest.raises(oc.NotFound):
+                await c.job("00000000-0000-4000-8000-000000000000").status()
+            with pytest.raises(oc.ValidationFailed):
+                await c.submit_video(small_clip, stages=9)
+            t = np.arange(8000) / 2000.0
+            o = await c.order_spectrum(np.sin(2 * np.pi * 20 * t), fs=2000.0, speed=([0.0, 4.0], [10.0, 10.0]))
+            ro = await (await o.wait(timeout=60)).result()
+        async with oc.AsyncClient(api.url, api_key="") as anon:
+            with pytest.raises(oc.Unauthorized):
+                await anon.jobs()
+        return ra, rb, calls, png, listed, ro, (a.id, b.id)
+
+    ra, rb, calls, png, listed, ro, ids = asyncio.run(main())
+    assert isinstance(ra, TrackResult) and isinstance(ro, OrderSpectrumResult)
+    _same_ias(ra, rb)
+    assert calls[-1][0] == calls[-1][1] == ra.meta.n_frames
+    assert open(png, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    assert set(ids) <= set(listed)
+    o, amp = np.asarray(ro.orders), np.asarray(ro.amplitude)
+    assert abs(o[np.argmax(amp)] - 2.0) < 0.05  # 20 Hz at 10 rev/s
 
 
 # -- transport: timeouts, retries, scripted answers ---------------------------
