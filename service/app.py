@@ -255,6 +255,20 @@ async def _stream_multipart(request: Request, files: dict[str, _Sink], fields: d
     return filenames, {k: bytes(v) for k, v in values.items()}
 
 
+_PROBES: dict = {}
+
+
+def _probe_slots() -> asyncio.Semaphore:
+    """Decoder probes are CPU-bound: at most one per core at a time, so that a
+    burst of uploads cannot take every thread and core from status requests."""
+    loop = asyncio.get_running_loop()
+    sem = _PROBES.get(loop)
+    if sem is None:
+        _PROBES.clear()
+        sem = _PROBES[loop] = asyncio.Semaphore(max(1, os.cpu_count() or 1))
+    return sem
+
+
 def _remove(path: str) -> None:
     try:
         os.remove(path)
@@ -329,9 +343,9 @@ def _queue_full() -> Problem:
 QUEUE_RETRY_AFTER_S = 10
 
 
-def _check_queue(store: Store, settings: Settings) -> None:
+async def _check_queue(store: Store, settings: Settings) -> None:
     """429 before reading the body; :meth:`Store.create` checks again atomically."""
-    if store.count("queued") >= settings.max_queued:
+    if await run_in_threadpool(store.count, "queued") >= settings.max_queued:
         raise _queue_full()
 
 
@@ -346,7 +360,7 @@ async def post_video(request: Request):
     overlay = _bool_query(request, "overlay")
     settings: Settings = request.app.state.settings
     store = _store(request)
-    _check_queue(store, settings)
+    await _check_queue(store, settings)
     job_id = str(uuid.uuid4())
     part = os.path.join(settings.uploads_dir, job_id + ".part")
     sink = _Sink(part, settings.max_upload_bytes)
@@ -372,14 +386,15 @@ async def post_video(request: Request):
         final = os.path.join(settings.uploads_dir, job_id + (ext if ext in VIDEO_EXTS else ".video"))
         os.replace(part, final)
         try:
-            info = await run_in_threadpool(probe, final)
+            async with _probe_slots():
+                info = await run_in_threadpool(probe, final)
         except InputError as exc:
             detail = str(exc).replace(final, filename)
             raise Problem(422, detail, slug="undecodable-video", title="Video cannot be decoded") from None
-        row = store.create("video", params.model_dump(exclude_defaults=False), job_id=job_id,
-                           input_filename=filename, input_bytes=sink.bytes, input_sha256=sink.sha.hexdigest(),
-                           input_path=final, total=info.n_frames, options={"overlay": overlay},
-                           max_queued=settings.max_queued)
+        row = await run_in_threadpool(
+            store.create, "video", params.model_dump(exclude_defaults=False), job_id=job_id,
+            input_filename=filename, input_bytes=sink.bytes, input_sha256=sink.sha.hexdigest(), input_path=final,
+            total=info.n_frames, options={"overlay": overlay}, max_queued=settings.max_queued)
         if row is None:
             raise _queue_full()
     except BaseException:
@@ -546,7 +561,7 @@ def _orders_openapi() -> dict:
 async def post_order_spectrum(request: Request):
     settings: Settings = request.app.state.settings
     store = _store(request)
-    _check_queue(store, settings)
+    await _check_queue(store, settings)
     if not request.headers.get("content-type", "").lower().startswith("multipart/form-data"):
         raise Problem(415, "send multipart/form-data with a 'signal' file part and a 'params' JSON part",
                       slug="unsupported-media", title="Unsupported media type")
@@ -572,7 +587,8 @@ async def post_order_spectrum(request: Request):
         final = os.path.join(settings.uploads_dir, f"{job_id}.{kind}")
         os.replace(part, final)
         try:
-            channels, file_fs = await run_in_threadpool(_probe_signal, final, kind, params.fs)
+            async with _probe_slots():
+                channels, file_fs = await run_in_threadpool(_probe_signal, final, kind, params.fs)
         except InputError as exc:
             raise Problem(422, str(exc), slug="unreadable-signal", title="Signal cannot be read") from None
         errors = []
@@ -588,16 +604,17 @@ async def post_order_spectrum(request: Request):
         if errors:
             raise _param_problem("; ".join(f"{'.'.join(e['loc'][2:])}: {e['msg']}" for e in errors), errors)
         if isinstance(params.speed, IasSpeed):
-            src = _speed_job_result(request, params.speed.job_id)
+            src = await run_in_threadpool(_speed_job_result, request, params.speed.job_id)
             os.makedirs(job_dir, exist_ok=True)
             try:
                 await run_in_threadpool(shutil.copyfile, src, speed_result_path(settings.jobs_dir, job_id))
             except FileNotFoundError:  # deleted meanwhile
                 raise Problem(409, f"speed.job_id: video job {params.speed.job_id} has no result",
                               slug="speed-job-has-no-result", title="Speed job has no result") from None
-        row = store.create("orders", params.model_dump(mode="json"), job_id=job_id, input_filename=filename,
-                           input_bytes=sink.bytes, input_sha256=sink.sha.hexdigest(), input_path=final, total=3,
-                           max_queued=settings.max_queued)
+        row = await run_in_threadpool(
+            store.create, "orders", params.model_dump(mode="json"), job_id=job_id, input_filename=filename,
+            input_bytes=sink.bytes, input_sha256=sink.sha.hexdigest(), input_path=final, total=3,
+            max_queued=settings.max_queued)
         if row is None:
             raise _queue_full()
     except BaseException:
@@ -738,7 +755,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             if name.endswith(".part"):
                 _remove(os.path.join(s.uploads_dir, name))
         store = Store(s.db_path)
-        runner = Runner(store, s.jobs_dir, workers=s.workers, lock_path=os.path.join(s.data_dir, "runner.lock"))
+        runner = Runner(store, s.jobs_dir, workers=s.workers, lock_path=os.path.join(s.data_dir, "runner.lock"),
+                        worker_nice=s.worker_nice)
         runner.start()
         app.state.settings, app.state.store, app.state.runner = s, store, runner
         try:

@@ -19,6 +19,9 @@ def add_parser(sub) -> None:
     p.add_argument("--upload-idle-timeout-s", type=float, default=None,
                    help="408 for an upload that sends nothing this long (env ORDERTRACK_UPLOAD_IDLE_TIMEOUT_S, "
                         "default 60); a long upload that keeps sending is never cut off")
+    p.add_argument("--worker-nice", type=int, default=None,
+                   help="nice value 0..19 of the tracking processes, so the API keeps its CPU "
+                        "(env ORDERTRACK_WORKER_NICE, default 0)")
     p.add_argument("--log-level", default="info", choices=("critical", "error", "warning", "info", "debug"))
     p.set_defaults(func=run)
 
@@ -31,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
 
     settings = load_settings(host=args.host, port=args.port, data_dir=args.data_dir, workers=args.workers,
                              max_upload_mb=args.max_upload_mb, max_queued=args.max_queued,
-                             upload_idle_timeout_s=args.upload_idle_timeout_s)
+                             upload_idle_timeout_s=args.upload_idle_timeout_s, worker_nice=args.worker_nice)
     app = create_app(settings)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level, **UVICORN_TIMEOUTS)
     return 0

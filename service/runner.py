@@ -168,6 +168,17 @@ def run_job(db_path: str, job: dict, jobs_dir: str) -> dict:
     return {"status": "succeeded", "error": None, **out}
 
 
+def _worker_init(nice: int) -> None:
+    """Pool worker start-up: ``nice`` > 0 lets tracking take only the CPU that the
+    HTTP side leaves (``--worker-nice``; on a machine shared with other work it
+    also yields to that)."""
+    if nice:
+        try:
+            os.nice(int(nice))
+        except OSError:
+            pass
+
+
 class Runner:
     """Owns the process pool. Exactly one runner per data dir runs jobs: it
     holds an exclusive ``flock`` on ``lock_path`` (released by the kernel when
@@ -177,8 +188,9 @@ class Runner:
     orphans: jobs left ``running`` under another owner's lease."""
 
     def __init__(self, store: Store, jobs_dir: str, workers: int = 1, poll_s: float = 0.2,
-                 lock_path: str | None = None):
+                 lock_path: str | None = None, worker_nice: int = 0):
         self.store = store
+        self.worker_nice = int(worker_nice)
         self.jobs_dir = jobs_dir
         self.workers = max(1, int(workers))
         self.poll_s = poll_s
@@ -249,7 +261,8 @@ class Runner:
         return age is not None and age < STALE_S
 
     def _new_pool(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"))
+        return ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_worker_init, initargs=(self.worker_nice,))
 
     def _beat(self, force: bool = False) -> None:
         t = time.monotonic()

@@ -19,6 +19,8 @@ class Settings:
     api_key: str | None = None
     #: An upload that sends nothing for this long is answered 408 (a long upload that keeps sending never times out).
     upload_idle_timeout_s: float = 60.0
+    #: nice value of the pool workers (0: same priority as the server)
+    worker_nice: int = 0
 
     @property
     def max_upload_bytes(self) -> int:
@@ -46,6 +48,7 @@ _ENV = {
     "max_queued": ("ORDERTRACK_MAX_QUEUED", int),
     "api_key": ("ORDERTRACK_API_KEY", str),
     "upload_idle_timeout_s": ("ORDERTRACK_UPLOAD_IDLE_TIMEOUT_S", float),
+    "worker_nice": ("ORDERTRACK_WORKER_NICE", int),
 }
 
 
@@ -74,6 +77,8 @@ def load_settings(env: dict | None = None, **flags) -> Settings:
         raise InputError("max upload size must be positive")
     if settings.max_queued < 1:
         raise InputError("max queued jobs must be at least 1")
+    if not (0 <= settings.worker_nice <= 19):
+        raise InputError("worker nice must be 0..19")
     if not settings.upload_idle_timeout_s > 0:
         raise InputError("the upload idle timeout must be positive")
     if not (0 <= settings.port <= 65535):

@@ -1,7 +1,10 @@
 """SQLite job store (WAL, busy timeout, ``BEGIN IMMEDIATE`` claims).
 
-Every call opens its own short-lived connection, so the store is safe to use
-from the event loop, the thread pool, the runner thread and pool processes.
+Each thread keeps its own connection (a ``threading.local``), so the store is
+safe to use from the thread pool, the runner thread and pool processes, and a
+call costs no connect. (A connection per call would also make SQLite
+checkpoint and truncate the WAL, with an fsync, every time the last
+connection closes: under load that turned every write into a disk flush.)
 """
 
 from __future__ import annotations
@@ -9,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import sqlite3
+import threading
 import uuid
 from contextlib import contextmanager
 from datetime import datetime, timezone
@@ -87,6 +91,7 @@ def _age_s(stamp: str | None) -> float | None:
 class Store:
     def __init__(self, db_path: str):
         self.db_path = db_path
+        self._local = threading.local()
         os.makedirs(os.path.dirname(os.path.abspath(db_path)), exist_ok=True)
         with self._conn() as c:
             c.executescript(_SCHEMA)
@@ -101,11 +106,12 @@ class Store:
 
     @contextmanager
     def _conn(self):
-        conn = connect(self.db_path)
-        try:
-            yield conn
-        finally:
-            conn.close()
+        local = self._local
+        conn = getattr(local, "conn", None)
+        if conn is None or getattr(local, "pid", None) != os.getpid():
+            conn = local.conn = connect(self.db_path)
+            local.pid = os.getpid()
+        yield conn
 
     @contextmanager
     def _tx(self):
