@@ -65,13 +65,33 @@ class Server:
         self.log.close()
 
 
+_SESSION_CACHE: dict = {}
+
+
+def runup_clip(tmp_path_factory) -> str:
+    """The 2.5 s 720p run-up clip, rendered once per session for every service test module."""
+    if "clip" not in _SESSION_CACHE:
+        from engine.synth import preset, render_video
+
+        path = str(tmp_path_factory.mktemp("svc_clips") / "runup.mp4")
+        render_video(path, preset("phone", width=1280, height=720, seconds=2.5, profile="runup", seed=1))
+        _SESSION_CACHE["clip"] = path
+    return _SESSION_CACHE["clip"]
+
+
+def runup_expected(tmp_path_factory):
+    """The engine's own TrackResult of :func:`runup_clip` with seed 1 (computed once per session)."""
+    if "expected" not in _SESSION_CACHE:
+        from engine.models import TrackParams
+        from engine.pipeline import track_video
+
+        _SESSION_CACHE["expected"] = track_video(runup_clip(tmp_path_factory), TrackParams(seed=1), workers=1)
+    return _SESSION_CACHE["expected"]
+
+
 @pytest.fixture(scope="module")
 def clip(tmp_path_factory):
-    from engine.synth import preset, render_video
-
-    path = str(tmp_path_factory.mktemp("svc_clips") / "runup.mp4")
-    render_video(path, preset("phone", width=1280, height=720, seconds=2.5, profile="runup", seed=1))
-    return path
+    return runup_clip(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")
@@ -109,9 +129,8 @@ def _assert_problem(r: httpx.Response, status: int | tuple) -> dict:
     return body
 
 
-def test_round_trip_matches_engine(server, clip):
-    from engine.models import TrackParams, TrackResult
-    from engine.pipeline import track_video
+def test_round_trip_matches_engine(server, clip, tmp_path_factory):
+    from engine.models import TrackResult
 
     data = open(clip, "rb").read()
     r = server.client.post("/v1/videos", params={"seed": 1}, content=data,
@@ -130,7 +149,7 @@ def test_round_trip_matches_engine(server, clip):
     if early.status_code != 200:  # the job may already be done on a fast machine
         _assert_problem(early, 409)
 
-    expected = track_video(clip, TrackParams(seed=1), workers=1)  # meanwhile, in this process
+    expected = runup_expected(tmp_path_factory)  # meanwhile, in this process
 
     done = _wait(server, job["id"])
     assert done["status"] == "succeeded", done

@@ -8,18 +8,12 @@ import time
 
 import pytest
 
-from tests.test_service import Server, _wait
+from tests.test_service import Server, _wait, runup_clip, runup_expected
 
 
 @pytest.fixture(scope="module")
 def clip_and_ias(tmp_path_factory):
-    from engine.models import TrackParams
-    from engine.pipeline import track_video
-    from engine.synth import preset, render_video
-
-    path = str(tmp_path_factory.mktemp("crash_clips") / "runup.mp4")
-    render_video(path, preset("phone", width=1280, height=720, seconds=2.5, profile="runup", seed=1))
-    return path, track_video(path, TrackParams(seed=1), workers=1).ias.rev_per_s
+    return runup_clip(tmp_path_factory), runup_expected(tmp_path_factory).ias.rev_per_s
 
 
 def _children(pid: int) -> list[tuple[int, str]]:

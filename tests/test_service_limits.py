@@ -8,16 +8,12 @@ import time
 
 import pytest
 
-from tests.test_service import Server, _assert_problem, _wait
+from tests.test_service import Server, _assert_problem, _wait, runup_clip
 
 
 @pytest.fixture(scope="module")
 def clip(tmp_path_factory):
-    from engine.synth import preset, render_video
-
-    path = str(tmp_path_factory.mktemp("limit_clips") / "runup.mp4")
-    render_video(path, preset("phone", width=1280, height=720, seconds=2.5, profile="runup", seed=1))
-    return path
+    return runup_clip(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")

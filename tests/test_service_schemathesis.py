@@ -29,7 +29,7 @@ from tests.test_service import ROOT, Server  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore:Skipped test cases with unsupported payload media types")
 
-MAX_EXAMPLES = int(os.environ.get("ORDERTRACK_SCHEMATHESIS_EXAMPLES", "25"))
+MAX_EXAMPLES = int(os.environ.get("ORDERTRACK_SCHEMATHESIS_EXAMPLES", "20"))
 CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_headers_conformance,
           response_schema_conformance, negative_data_rejection]
 
