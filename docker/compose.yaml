@@ -11,6 +11,8 @@
 #   ORDERTRACK_MAX_UPLOAD_MB  largest accepted upload, MiB (default 2048)
 #   ORDERTRACK_WORKERS        tracking processes, i.e. jobs run at once (default 1)
 #   ORDERTRACK_MAX_QUEUED     queued jobs before new uploads get 429 (default 100)
+#   ORDERTRACK_WORKER_NICE    nice value of the tracking processes (default 10: the PC's other
+#                             programs and the API stay responsive while a job runs)
 services:
   api:
     build:
@@ -26,6 +28,7 @@ services:
       ORDERTRACK_MAX_UPLOAD_MB: "${ORDERTRACK_MAX_UPLOAD_MB:-2048}"
       ORDERTRACK_WORKERS: "${ORDERTRACK_WORKERS:-1}"
       ORDERTRACK_MAX_QUEUED: "${ORDERTRACK_MAX_QUEUED:-100}"
+      ORDERTRACK_WORKER_NICE: "${ORDERTRACK_WORKER_NICE:-10}"
     volumes:
       - ordertrack-data:/data
     healthcheck:

@@ -182,6 +182,7 @@ def test_compose_environment_defaults_are_valid_and_safe(compose):
     resolved = {k: _interpolate(str(v), {}) for k, v in env.items()}
     s = load_settings(env=resolved)
     assert s.api_key is None and s.workers == 1 and s.max_upload_mb == 2048
+    assert s.worker_nice == 10  # tracking below the API and the PC's other programs
     s = load_settings(env={k: _interpolate(str(v), {"ORDERTRACK_API_KEY": "k", "ORDERTRACK_WORKERS": "3"})
                            for k, v in env.items()})
     assert s.api_key == "k" and s.workers == 3
