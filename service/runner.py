@@ -168,10 +168,29 @@ def run_job(db_path: str, job: dict, jobs_dir: str) -> dict:
     return {"status": "succeeded", "error": None, **out}
 
 
+#: A pool worker whose server died exits within this many seconds.
+ORPHAN_CHECK_S = 1.0
+
+
+def _exit_when_orphaned(parent: int) -> None:
+    while True:
+        time.sleep(ORPHAN_CHECK_S)
+        if os.getppid() != parent:
+            os._exit(3)
+
+
 def _worker_init(nice: int) -> None:
-    """Pool worker start-up: ``nice`` > 0 lets tracking take only the CPU that the
-    HTTP side leaves (``--worker-nice``; on a machine shared with other work it
-    also yields to that)."""
+    """Pool worker start-up.
+
+    * The worker exits when its server process dies (``kill -9`` included):
+      a pool worker would otherwise outlive it, idle forever on its queue
+      (attempt fencing already stops the job it was running as soon as the
+      restarted server re-claims it).
+    * ``nice`` > 0 lets tracking take only the CPU that the HTTP side leaves
+      (``--worker-nice``; on a machine shared with other work it also yields
+      to that).
+    """
+    threading.Thread(target=_exit_when_orphaned, args=(os.getppid(),), name="orphan-watch", daemon=True).start()
     if nice:
         try:
             os.nice(int(nice))

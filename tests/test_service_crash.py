@@ -37,6 +37,21 @@ def _pool_workers(pid: int) -> list[int]:
     return [p for p, cmd in _children(pid) if "multiprocessing" in cmd and "resource_tracker" not in cmd]
 
 
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _kill(pid: int) -> None:
+    try:
+        os.kill(pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
 def _wait_tracking(srv: Server, job_id: str, timeout: float = 60) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -70,11 +85,14 @@ def test_server_kill9_mid_job_then_restart(tmp_path, clip_and_ias):
     finally:
         srv.client.close()
         srv.log.close()
-    for pid in orphans:  # the dead server's pool workers
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+    assert orphans
+    deadline = time.monotonic() + 10
+    while any(_alive(pid) for pid in orphans):  # the dead server's pool workers exit by themselves
+        if time.monotonic() > deadline:
+            for pid in orphans:
+                _kill(pid)
+            raise AssertionError("pool workers outlived their server")
+        time.sleep(0.1)
     srv = Server(data_dir)
     try:
         done = _wait(srv, job["id"])
