@@ -251,6 +251,14 @@ def test_image_install_serves_and_runs_a_job(image_venv, dockerfile, tmp_path):
                        cwd=tmp_path, env=_clean_env(), capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert str(image_venv) in r.stdout and ROOT not in r.stdout
+    # every file of the packages is installed (package data too: a missing one breaks only the image)
+    site = os.path.dirname(os.path.dirname(r.stdout.strip()))
+    for pkg in ("engine", "service"):
+        for dirpath, dirnames, filenames in os.walk(os.path.join(ROOT, pkg)):
+            dirnames[:] = [d for d in dirnames if d != "__pycache__"]
+            for name in filenames:
+                rel = os.path.relpath(os.path.join(dirpath, name), ROOT)
+                assert os.path.exists(os.path.join(site, rel)), f"{rel} is not installed (package-data?)"
 
     hc = _healthcheck_argv(dockerfile[-1])
     port = _free_port()
