@@ -99,7 +99,12 @@ def _run_orders(job: dict, jobs_dir: str, out_dir: str, progress) -> dict:
 
     params = OrderParams.model_validate(job["params"])
     progress(0, 3)
-    data, fs = read_signal(job["input_path"], params.fs)
+    try:
+        data, fs = read_signal(job["input_path"], params.fs)
+    except InputError:
+        raise
+    except Exception as exc:  # a parser failing on hostile bytes is a bad input, not a crash
+        raise InputError(f"the signal cannot be read ({type(exc).__name__}: {exc})") from None
     if params.column >= data.shape[1]:
         raise InputError(f"column {params.column}: the signal has {data.shape[1]} column(s)")
     progress(1, 3)

@@ -301,6 +301,9 @@ def test_api_key(keyed_server):
     _assert_problem(c.get("/v1/jobs", headers={"Authorization": "Bearer wrong"}), 401)
     _assert_problem(c.get("/v1/jobs", headers={"Authorization": "Basic s3cret"}), 401)
     _assert_problem(c.post("/v1/videos", content=b"xx"), 401)
+    _assert_problem(c.post("/v1/order-spectra", files={"signal": ("a.csv", b"1\n2\n"), "params": (None, "{}")}),
+                    401)
+    _assert_problem(c.get("/v1/jobs/00000000-0000-4000-8000-000000000000/overlay.mp4"), 401)
     assert keyed_server.uploads() == set()
     assert c.get("/v1/jobs", headers={"Authorization": "Bearer s3cret"}).status_code == 200
     assert c.get("/healthz").status_code == 200  # not under /v1

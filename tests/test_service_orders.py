@@ -51,10 +51,11 @@ def _post_orders(srv, signal: bytes, params, name="acc.npy", extra=None):
     return srv.client.post("/v1/order-spectra", files=files)
 
 
-def _accelerometer(cfg) -> np.ndarray:
+def _accelerometer(cfg, start_s: float = 0.0) -> np.ndarray:
+    """Orders locked to the true shaft angle; sample 0 at video time ``start_s``."""
     from engine.synth import scene_params
 
-    theta = scene_params(cfg).profile.angle_rad(np.arange(int(cfg.seconds * FS)) / FS)
+    theta = scene_params(cfg).profile.angle_rad(start_s + np.arange(int((cfg.seconds - start_s) * FS)) / FS)
     x = sum(a * np.sin(o * theta) for o, a in ORDERS.items())
     return x + 0.01 * np.random.default_rng(0).standard_normal(theta.size)
 
@@ -111,6 +112,15 @@ def test_video_job_speed_drives_order_spectrum(osrv, steady):
     r = osrv.client.get(f"/v1/jobs/{job['id']}/plot.png")
     assert r.status_code == 200 and r.content.startswith(b"\x89PNG\r\n\x1a\n")
     _assert_problem(osrv.client.get(f"/v1/jobs/{job['id']}/overlay.mp4"), 404)  # an order job has none
+
+    # an accelerometer started 0.5 s into the video: t_acc = t_video - 0.5
+    late = {**params, "speed": {"job_id": video["id"], "time_offset_s": -0.5}}
+    r = _post_orders(osrv, _npy(_accelerometer(cfg, start_s=0.5)), late)
+    assert r.status_code == 202, r.text
+    assert _wait(osrv, r.json()["id"])["status"] == "succeeded"
+    spec = osrv.client.get(f"/v1/jobs/{r.json()['id']}/result").json()
+    assert spec["meta"]["speed_span_s"][0] < 0
+    _check_peaks(spec)
 
     # the overlay that was asked for at submission
     r = osrv.client.get(f"/v1/jobs/{video['id']}/overlay.mp4")
