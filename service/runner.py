@@ -203,6 +203,18 @@ def _worker_init(nice: int) -> None:
             pass
 
 
+def _warm() -> None:
+    """Import what jobs need (numpy, OpenCV, SciPy, matplotlib) before the first job arrives."""
+    import engine.orders  # noqa: F401
+    import engine.pipeline  # noqa: F401
+    import engine.plots  # noqa: F401
+    import engine.plots_orders  # noqa: F401
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot  # noqa: F401
+
+
 class Runner:
     """Owns the process pool. Exactly one runner per data dir runs jobs: it
     holds an exclusive ``flock`` on ``lock_path`` (released by the kernel when
@@ -285,8 +297,14 @@ class Runner:
         return age is not None and age < STALE_S
 
     def _new_pool(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
+        pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
                                    initializer=_worker_init, initargs=(self.worker_nice,))
+        for _ in range(self.workers):  # start the workers now, not on the first job
+            try:
+                pool.submit(_warm)
+            except BrokenProcessPool:
+                break
+        return pool
 
     def _beat(self, force: bool = False) -> None:
         t = time.monotonic()
