@@ -28,3 +28,31 @@ def test_env_then_flags():
 def test_bad_values(env):
     with pytest.raises(InputError):
         load_settings(env=env)
+
+
+def test_limits_env_then_flags():
+    env = {"ORDERTRACK_MAX_QUEUED": "7", "ORDERTRACK_UPLOAD_IDLE_TIMEOUT_S": "2.5", "ORDERTRACK_WORKER_NICE": "5"}
+    s = load_settings(env=env)
+    assert (s.max_queued, s.upload_idle_timeout_s, s.worker_nice) == (7, 2.5, 5)
+    s = load_settings(env=env, max_queued=3, upload_idle_timeout_s=None, worker_nice=0)
+    assert (s.max_queued, s.upload_idle_timeout_s, s.worker_nice) == (3, 2.5, 0)
+
+
+@pytest.mark.parametrize("env", [{"ORDERTRACK_MAX_QUEUED": "0"}, {"ORDERTRACK_UPLOAD_IDLE_TIMEOUT_S": "0"},
+                                 {"ORDERTRACK_WORKER_NICE": "20"}, {"ORDERTRACK_WORKER_NICE": "-1"}])
+def test_bad_limits(env):
+    with pytest.raises(InputError):
+        load_settings(env=env)
+
+
+def test_serve_flags_reach_the_settings():
+    import argparse
+
+    from service import cli_serve
+
+    parser = argparse.ArgumentParser()
+    cli_serve.add_parser(parser.add_subparsers())
+    args = parser.parse_args(["serve", "--max-queued", "4", "--upload-idle-timeout-s", "9", "--worker-nice", "3"])
+    assert (args.max_queued, args.upload_idle_timeout_s, args.worker_nice) == (4, 9.0, 3)
+    # no total request timeout (long uploads), only idle keep-alive and shutdown bounds
+    assert set(cli_serve.UVICORN_TIMEOUTS) == {"timeout_keep_alive", "timeout_graceful_shutdown"}
