@@ -277,7 +277,7 @@ def _remove(path: str) -> None:
 
 
 # -- auth -------------------------------------------------------------------
-def require_api_key(request: Request) -> None:
+async def require_api_key(request: Request) -> None:  # async: no thread hop on every request
     key = request.app.state.settings.api_key
     if not key:
         return
@@ -640,7 +640,9 @@ def list_jobs(request: Request,
 
 
 @v1.get("/jobs/{job_id}", response_model=JobStatus, responses=_problems(404), summary="Job status")
-def get_job(request: Request, job_id: str):
+async def get_job(request: Request, job_id: str):
+    # The hot polling path: one primary-key read, done on the event loop (a WAL
+    # reader never waits for writers), which saves two thread hand-offs.
     return _status_response(_job_or_404(request, job_id))
 
 
