@@ -1,7 +1,7 @@
 """Load bench of the REST service on loopback.
 
     PYTHONPATH=. python bench/service_load.py [--seconds 30] [--uploaders 20] [--poll-rate 200]
-                                             [--big-mib 1024] [--workers 1]
+                                             [--big-mib 1024] [--workers 1] [--worker-nice 0]
 
 Starts a real ``ordertrack serve`` on 127.0.0.1 (a fresh data dir in a temp
 folder, removed afterwards), then:
@@ -48,7 +48,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(data_dir: str, workers: int, log_path: str) -> tuple[subprocess.Popen, str]:
+def start_server(data_dir: str, workers: int, log_path: str, worker_nice: int = 0) -> tuple[subprocess.Popen, str]:
     port = _free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("ORDERTRACK_")}
     env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
@@ -56,7 +56,7 @@ def start_server(data_dir: str, workers: int, log_path: str) -> tuple[subprocess
     proc = subprocess.Popen(
         [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
          "--data-dir", data_dir, "--workers", str(workers), "--max-queued", "100000", "--max-upload-mb", "4096",
-         "--log-level", "warning"],
+         "--worker-nice", str(worker_nice), "--log-level", "warning"],
         cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
     )
     url = f"http://127.0.0.1:{port}"
@@ -273,6 +273,7 @@ def main(argv=None) -> int:
     ap.add_argument("--poll-rate", type=float, default=200.0, help="status polls per second")
     ap.add_argument("--big-mib", type=int, default=1024, help="size of the streamed big upload, MiB (0: skip)")
     ap.add_argument("--workers", type=int, default=1, help="server pool workers")
+    ap.add_argument("--worker-nice", type=int, default=0, help="server --worker-nice")
     args = ap.parse_args(argv)
     if not (0 < args.seconds <= 600 and 1 <= args.uploaders <= 200 and 0 < args.poll_rate <= 2000
             and 0 <= args.big_mib <= 4000):
@@ -280,7 +281,8 @@ def main(argv=None) -> int:
     tmp = tempfile.mkdtemp(prefix="ordertrack-load-")
     try:
         clip = small_clip(os.path.join(tmp, "clip.mp4"))
-        proc, url = start_server(os.path.join(tmp, "data"), args.workers, os.path.join(tmp, "server.log"))
+        proc, url = start_server(os.path.join(tmp, "data"), args.workers, os.path.join(tmp, "server.log"),
+                                 args.worker_nice)
         try:
             print(f"server {url} (pid {proc.pid}), clip {len(clip)} bytes, {os.cpu_count()} cpu(s)")
             server = psutil.Process(proc.pid)
