@@ -471,3 +471,45 @@ def test_api_key_is_asked_once(browser, tmp_path_factory):
     finally:
         t.close()
         srv.stop()
+
+
+def test_page_support_endpoints(web, clip):
+    """POST /v1/videos/preview and GET /v1/jobs/{id}/frames/{index} over plain HTTP."""
+    import base64
+
+    import cv2
+
+    data = open(clip, "rb").read()
+    r = web.client.post("/v1/videos/preview", content=data, headers={"Content-Type": "video/mp4"})
+    assert r.status_code == 200, r.text
+    p = r.json()
+    assert (p["width"], p["height"], p["n_frames"], p["codec"]) == (1280, 720, 75, "h264")
+    assert p["auto_roi"]["size"] == p["default_size"] and p["auto_roi_error"] is None
+    img = cv2.imdecode(np.frombuffer(base64.b64decode(p["image"].split(",", 1)[1]), np.uint8), cv2.IMREAD_COLOR)
+    assert img.shape == (720, 1280, 3)
+    # a leading part of a file whose index is at the end (as here) is a 422 (the page then sends it
+    # all); nothing is ever queued or kept
+    jobs_before = web.client.get("/v1/jobs").json()["jobs"]
+    head = web.client.post("/v1/videos/preview", content=data[: len(data) // 2])
+    assert head.status_code == 422 and head.json()["title"] == "Video cannot be decoded"
+    assert web.client.get("/v1/jobs").json()["jobs"] == jobs_before
+    assert not [n for n in os.listdir(os.path.join(web.data_dir, "uploads")) if n.startswith("preview-")]
+    for body, status in ((b"", 422), (b"\x89PNG\r\n\x1a\n" + bytes(200), 415)):
+        e = web.client.post("/v1/videos/preview", content=body)
+        assert e.status_code == status and e.headers["content-type"].startswith("application/problem+json")
+
+    job = next(j for j in web.client.get("/v1/jobs", params={"kind": "video", "status": "succeeded"}).json()["jobs"])
+    roi = web.client.get(f"/v1/jobs/{job['id']}/result").json()["meta"]["roi"]
+    f = web.client.get(f"/v1/jobs/{job['id']}/frames/10", params=roi)
+    assert f.status_code == 200 and f.headers["content-type"] == "image/jpeg"
+    crop = cv2.imdecode(np.frombuffer(f.content, np.uint8), cv2.IMREAD_COLOR)
+    assert crop.shape == (roi["size"], roi["size"], 3) and int(f.headers["x-crop-size"]) == roi["size"]
+    assert abs(int(f.headers["x-crop-x0"]) + (roi["size"] - 1) / 2 - roi["center_x"]) <= 0.5
+    whole = web.client.get(f"/v1/jobs/{job['id']}/frames/0")
+    assert cv2.imdecode(np.frombuffer(whole.content, np.uint8), cv2.IMREAD_COLOR).shape == (720, 1280, 3)
+    for path, params, status in ((f"/v1/jobs/{job['id']}/frames/75", {}, 404),
+                                 (f"/v1/jobs/{job['id']}/frames/3", {"center_x": 5}, 422),
+                                 ("/v1/jobs/00000000-0000-4000-8000-000000000000/frames/0", {}, 404),
+                                 (f"/v1/jobs/{job['id']}/frames/-1", {}, 422)):
+        e = web.client.get(path, params=params)
+        assert e.status_code == status and e.headers["content-type"].startswith("application/problem+json"), path
