@@ -59,8 +59,8 @@ def resolve_angles(
       (a 180 deg "JD" confusion or a wrong diagonal costs one reading, while
       a track that follows it pays two 60-180 deg jumps);
     * an independent speed (``fallback_speed``, e.g. from the centre wobble)
-      where given: distance in units of 30 deg per frame, which tells apart
-      speed aliases that differ by 60 deg per frame when logos are scarce.
+      where given, weakly (an alias step of 60 deg per frame costs an eighth
+      of a logo vote): it tells speed aliases apart where logos are scarce.
 
     Parameters
     ----------
@@ -110,7 +110,9 @@ def resolve_angles(
     dt = np.diff(tt)
     dt_med = float(np.median(dt)) if dt.size else 1.0
     sig = np.radians(sigma_accel_deg) / dt_med  # speed change per step, rad/s
-    fb_scale = np.radians(30.0) / dt_med
+    # weak: one alias step (60 deg/frame) costs 0.5, an eighth of one logo vote,
+    # so the wobble speed only decides where the logo is scarce
+    fb_scale = np.radians(60.0) / dt_med * np.sqrt(2.0)
     S = np.arange(6)
 
     def obs_cost(j):
@@ -218,12 +220,43 @@ def ias_differencing(t_s: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
     return np.gradient(a, t) / TWO_PI
 
 
-def moving_average(x: np.ndarray, window: int) -> np.ndarray:
-    """Centred moving average with edge-shrunk windows."""
+def ias_lowpassed(t_s: np.ndarray, angle_rad: np.ndarray, order: int = 50, cutoff: float = 0.1) -> np.ndarray:
+    """Low-passed IAS (rev/s) at each sample, correct for irregular timestamps.
+
+    The FIR low-pass assumes uniform samples, which variable-frame-rate
+    videos and dropped frames are not: the angle is interpolated by a cubic
+    spline, differentiated on a uniform grid at the median frame rate,
+    filtered there and read back at the sample times.
+    """
+    from scipy.interpolate import CubicSpline
+
+    t = np.asarray(t_s, dtype=np.float64)
+    a = np.asarray(angle_rad, dtype=np.float64)
+    ok = np.isfinite(a)
+    out = np.full(t.size, np.nan)
+    if ok.sum() < 4:
+        return out
+    tk, ak = t[ok], a[ok]
+    dt = float(np.median(np.diff(tk)))
+    tu = np.arange(tk[0], tk[-1] + 0.5 * dt, dt)
+    v = CubicSpline(tk, ak)(tu, 1) / TWO_PI
+    vf = lowpass(v, order, cutoff)
+    out[:] = np.interp(t, tu, vf)
+    out[(t < tk[0]) | (t > tk[-1])] = np.nan
+    return out
+
+
+def moving_average(x: np.ndarray, window) -> np.ndarray:
+    """Centred moving average with edge-shrunk windows.
+
+    ``window`` is one length for all samples, or an array with one length per
+    sample (a window that follows, e.g., a whole number of revolutions).
+    """
     x = np.asarray(x, dtype=np.float64)
-    window = max(1, min(int(window), x.size))
+    w = np.broadcast_to(np.asarray(window, dtype=np.int64), x.shape)
+    w = np.clip(w, 1, max(1, x.size))
     c = np.concatenate([[0.0], np.cumsum(x)])
-    half = window // 2
+    half = w // 2
     i = np.arange(x.size)
     lo = np.clip(i - half, 0, x.size)
     hi = np.clip(i + half + 1, 0, x.size)
@@ -243,14 +276,15 @@ def ias_hilbert(
     t_s: np.ndarray,
     x: np.ndarray,
     y: np.ndarray,
-    mean_window: int = 51,
+    mean_window: int | np.ndarray = 51,
     min_snr: float = 4.0,
     min_amplitude_px: float = 0.4,
     max_turn_per_frame: float = 0.25,
 ) -> HilbertIAS:
     """IAS by phase demodulation of the wobbling outer-hexagon centre (eq. 15-17).
 
-    The running mean is removed from the centre track; the remaining circular
+    The running mean (``mean_window`` samples, one value or one per sample,
+    best a whole number of revolutions) is removed from the centre track; the remaining circular
     motion ``z = dx - i dy`` (image y points down, so counter-clockwise stays
     positive) is the analytic signal whose phase turns once per revolution.
     The instantaneous frequency uses the discrete form of eq. (17) with the
@@ -281,16 +315,18 @@ def ias_hilbert(
     f = np.empty(n)
     f[1:-1] = 0.5 * (f_pair[:-1] + f_pair[1:])
     f[0], f[-1] = f_pair[0], f_pair[-1]
-    amp = np.sqrt(moving_average(np.abs(z) ** 2, 15))
+    amp_raw = np.sqrt(moving_average(np.abs(z) ** 2, 15))
     # centre noise from the radial scatter about the wobble circle: the radius
     # of a clean circular motion is smooth whatever the speed
     rad = np.abs(z)
     noise = float(np.median(np.abs(rad - moving_average(rad, 9))) / 0.6745)
+    # |z|^2 carries the noise power of both coordinates: take it out
+    amp = np.sqrt(np.maximum(amp_raw**2 - 2.0 * noise**2, 0.0))
     valid = ok & (amp >= max(min_amplitude_px, min_snr * noise))
     # below about 1.5 turns per running-mean window the mean removal eats the
     # wobble itself, and the phase is noise
     fs = 1.0 / float(np.median(np.diff(t)))
-    valid &= np.abs(moving_average(f, 15)) >= 1.5 * fs / mean_window
+    valid &= np.abs(moving_average(f, 15)) >= 1.5 * fs / np.asarray(mean_window, dtype=np.float64)
     demodulable = valid.copy()
     # beyond a quarter turn per frame the hexagon's six-fold centre bias
     # (blur, rolling shutter) aliases onto the wobble's own frequency: still

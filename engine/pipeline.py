@@ -20,7 +20,7 @@ import numpy as np
 
 from . import __version__
 from .errors import InputError, TrackingError
-from .ias import ias_differencing, ias_hilbert, lowpass, resolve_angles
+from .ias import ias_hilbert, ias_lowpassed, lowpass, resolve_angles
 from .models import (
     FrameResult, Fitness, Hexagon, Ias, IasMethods, Logo, MethodSeries, Roi, TrackMeta, TrackParams, TrackResult,
 )
@@ -244,11 +244,19 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
     hil_f = lowpass(hil.rev_per_s, order, cutoff)
     hil_valid = hil.valid & np.isfinite(hil_f)
     if params.stages >= 2:
-        fallback = np.where(hil.demodulable & np.isfinite(hil_f), hil_f * 2.0 * np.pi, np.nan)
+        fallback = np.where(hil_valid, hil_f * 2.0 * np.pi, np.nan)
         resolved = resolve_angles(t_angle, inner_theta, raw, margin, fallback_speed=fallback)
         angle, flags = resolved.angle_rad, resolved.flags
-    diff_raw = ias_differencing(t_angle, angle) if params.stages >= 2 else np.full(n, nan)
-    diff = lowpass(diff_raw, order, cutoff)
+    diff = ias_lowpassed(t_angle, angle, order, cutoff) if params.stages >= 2 else np.full(n, nan)
+    # second Hilbert pass: remove the running mean over about two revolutions,
+    # so that autofocus shifts of the centre leave the wobble sooner
+    speed = np.where(np.isfinite(diff), diff, hil_f)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        window = np.where(np.abs(speed) > 0, np.round(2.0 * fs / np.abs(speed)), 51)
+    window = np.clip(np.nan_to_num(window, nan=51), 9, 51).astype(int) | 1
+    hil = ias_hilbert(t, ox, oy, mean_window=window)
+    hil_f = lowpass(hil.rev_per_s, order, cutoff)
+    hil_valid = hil.valid & np.isfinite(hil_f)
     diff_valid = np.isfinite(diff)
     for k, fl in enumerate(flags):
         if "stage_failed" in fl:

@@ -89,3 +89,16 @@ def test_lowpass_frequency_response():
     fast = np.sin(2 * np.pi * 0.2 * n)
     y = lowpass(slow + fast)
     assert np.abs(y[100:-100] - slow[100:-100]).max() < 0.02
+
+
+def test_lowpassed_ias_handles_variable_frame_rate():
+    from engine.ias import ias_lowpassed
+
+    rng = np.random.default_rng(4)
+    t = np.cumsum(rng.uniform(0.8, 1.2, 400) / 30.0)
+    t = np.delete(t, rng.choice(400, 12, replace=False))  # dropped frames
+    rev = 5.0 + 0.5 * np.sin(2 * np.pi * 0.2 * t)
+    angle = 2 * np.pi * (5.0 * t - 0.5 / (2 * np.pi * 0.2) * np.cos(2 * np.pi * 0.2 * t))
+    v = ias_lowpassed(t, angle)
+    k = slice(40, -40)
+    assert np.abs(v[k] - rev[k]).max() < 0.005 * rev.max()
