@@ -27,7 +27,11 @@ One row per video and method:
 * ``fps``: frames tracked per second of wall time (auto-ROI included).
 
 Targets (fast): IAS RMS <= 0.3 %, max <= 2 %, no flips, auto-ROI <= 3 px,
-Hilbert RMS <= 1 % where the wobble is >= 1.5 px, and IAS RMS no worse than
+Hilbert RMS <= 1 % where the wobble is >= 1.5 px (over the samples the
+product marks valid; the product marks Hilbert invalid above a quarter turn
+per frame, where the hexagon's six-fold centre bias aliases onto the wobble,
+so a video turning faster than that all along has no Hilbert rows and fails
+only if it had frames within that range), and IAS RMS no worse than
 the baseline's on the same video. Paper rows are judged alike against the
 baseline on the same span; baseline rows against the IAS and flip targets
 only (for information).
@@ -164,6 +168,7 @@ class Row:
     offset: float
     flips: int
     hil_rms: float = np.nan
+    hil_possible: int = 0  # window frames at most a quarter turn per frame (Hilbert's stated range)
     hil_valid: float = np.nan
     wobble: float = np.nan
     roi: float = np.nan
@@ -222,6 +227,7 @@ def product_row(case: Case, truth: Truth, res, method: str) -> Row:
         hil_rms=float(np.sqrt(np.mean(herr[hok] ** 2))) if hok.any() else np.nan,
         hil_valid=float(hok.sum() / max(win.sum(), 1)), wobble=truth.wobble_px, roi=roi_d,
         fps=len(res.frames) / max(res.meta.elapsed_s, 1e-9),
+        hil_possible=int((win & (np.abs(truth.speed(t_ias)) * np.median(np.diff(t_ias)) <= 0.25)).sum()),
     )
     row.diag = product_diag(res, m, truth, dt_max)
     return row
@@ -297,8 +303,13 @@ def judge(row: Row, ref: Row | None) -> None:
     if row.method != "baseline" and not row.method.startswith("baseline"):
         if not np.isfinite(row.roi) or row.roi > TARGET_ROI_PX:
             why.append("roi")
-        if row.wobble >= HIL_MIN_WOBBLE_PX and (not np.isfinite(row.hil_rms) or row.hil_rms > TARGET_HIL_RMS):
-            why.append("hilbert")
+        # Hilbert: where it says valid it must be right; it must say valid
+        # somewhere when the video turns at most a quarter turn per frame
+        if row.wobble >= HIL_MIN_WOBBLE_PX:
+            if np.isfinite(row.hil_rms) and row.hil_rms > TARGET_HIL_RMS:
+                why.append("hilbert")
+            elif not np.isfinite(row.hil_rms) and row.hil_possible > 0:
+                why.append("hilbert_invalid")
         if ref is not None and np.isfinite(ref.ias_rms) and not (row.ias_rms <= ref.ias_rms):
             why.append("worse_than_baseline")
     row.why = why

@@ -30,6 +30,7 @@ from .video import Crop, crop_for, iter_frames, probe
 
 Progress = Callable[[int, int], None]
 
+HILBERT_MAX_TURN_PER_FRAME = 0.25  # beyond it the wobble is not demodulated reliably
 WARMUP_FRAMES = 24  # frames a chunk tracks before its first kept frame (enough for warm-start boxes to coincide)
 
 
@@ -257,6 +258,9 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
     hil = ias_hilbert(t, ox, oy, mean_window=window)
     hil_f = lowpass(hil.rev_per_s, order, cutoff)
     hil_valid = hil.valid & np.isfinite(hil_f)
+    # the quarter-turn limit judged on the better speed: an aliased wobble
+    # reads slow, and must not vouch for itself
+    hil_valid &= ~(np.abs(np.nan_to_num(diff, nan=0.0)) > HILBERT_MAX_TURN_PER_FRAME * fs)
     diff_valid = np.isfinite(diff)
     for k, fl in enumerate(flags):
         if "stage_failed" in fl:
