@@ -60,7 +60,7 @@ class TrackerConfig:
     # fast profile GA
     cold_ga: ga.GAConfig = ga.GAConfig(population=60, generations=25)
     warm_ga: ga.GAConfig = ga.GAConfig(population=16, generations=6, sigma0=0.35)
-    logo_ga: ga.GAConfig = ga.GAConfig(population=16, generations=6, sigma0=0.35)
+    logo_ga: ga.GAConfig = ga.GAConfig(population=8, generations=3, sigma0=0.35)
     refine_iterations: int = 3
     fallback_ratio: float = 0.85
 
@@ -128,8 +128,8 @@ class FrameTracker:
         self.cfg = config
         n = self.size
         # sample spacing about 2 px along the edges of the largest hexagons
-        self.outer_grid = band_grid(n_lam=max(8, int(0.45 * n / 2.0)), n_in=3, n_out=2, out_fraction=config.outer_out)
-        self.inner_grid = band_grid(n_lam=max(8, int(0.3 * n / 1.5)), n_in=3, n_out=2, out_fraction=config.inner_out)
+        self.outer_grid = band_grid(n_lam=max(8, int(0.45 * n / 3.0)), n_in=3, n_out=2, out_fraction=config.outer_out)
+        self.inner_grid = band_grid(n_lam=max(8, int(0.3 * n / 2.0)), n_in=3, n_out=2, out_fraction=config.inner_out)
         self.logo_grid = logo_grid()
         self.ink_window = max(3, int(0.027 * n) | 1)  # ~4 stroke widths: smooth light (a highlight) stays out
         self.reset()
@@ -325,7 +325,7 @@ class FrameTracker:
             half = (hi - lo) * 0.15
             res = ga.minimize(cost, np.maximum(shape - half, lo), np.minimum(shape + half, hi), rng,
                               cfg.logo_ga, initial=shape[None])
-            x, cst, n_ref = ga.refine(cost, res.x, half * 0.3, lo, hi, iterations=2)
+            x, cst, n_ref = ga.refine(cost, res.x, half * 0.3, lo, hi, iterations=1)
             evals += res.n_evals + n_ref
         # confidence: how much better the chosen end is than any other
         others = [hyp_costs[v] for v in range(6) if v != best_v]
