@@ -15,7 +15,8 @@ import cv2
 import numpy as np
 
 from .errors import InputError
-from .video import iter_frames, probe
+from .preprocess import luminance
+from .video import Crop, iter_frames, probe
 
 DEFAULT_SIZE_AT_1080 = 191  # the paper's crop
 
@@ -64,8 +65,10 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     step = max(1, n_use // max_frames)
     acc = acc2 = None
     count = 0
-    for fr in iter_frames(path, stop=n_use, step=step):
-        small = cv2.resize(fr.image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA).astype(np.float64)
+    for fr in iter_frames(path, stop=n_use, step=step, gray=False):
+        # shrink first: only the small copy is converted to luminance
+        small = luminance(cv2.resize(fr.image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA))
+        small = small.astype(np.float64)
         if acc is None:
             acc = np.zeros_like(small)
             acc2 = np.zeros_like(small)
@@ -89,8 +92,8 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     y0 = min(max(y0, 0), info.height - size)
     acc = None
     count = 0
-    for fr in iter_frames(path, stop=n_use, step=step):
-        patch = fr.image[y0 : y0 + size, x0 : x0 + size].astype(np.float64)
+    for fr in iter_frames(path, crop=Crop(x0, y0, size), stop=n_use, step=step):
+        patch = fr.image.astype(np.float64)
         acc = patch if acc is None else acc + patch
         count += 1
     fx, fy, _ = symmetry_center(acc / count)
