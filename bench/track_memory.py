@@ -1,6 +1,6 @@
 """Peak memory of ``ordertrack track`` against the video length.
 
-    python bench/track_memory.py [--short 5] [--long 43] [--workers 2]
+    python bench/track_memory.py [--short 8] [--long 43] [--workers 2]
 
 Renders two 1080p 30 fps run-ups (short and long), tracks each in a fresh
 ``ordertrack track`` process, and prints the peak RSS of the main process and
@@ -43,7 +43,7 @@ def peak_rss(video: str, workers: int) -> tuple[float, float]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--short", type=float, default=5.0)
+    ap.add_argument("--short", type=float, default=8.0, help="s; long enough (>= 192 frames) to be split over 2 workers")
     ap.add_argument("--long", type=float, default=43.0)
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
@@ -58,7 +58,9 @@ def main() -> int:
             rows.append((seconds, me, kids))
             print(f"{seconds:5.0f} s 1080p: peak RSS main {me:7.1f} MB, largest worker {kids:7.1f} MB")
         (_, m0, k0), (_, m1, k1) = rows
-        print(f"long/short ratio: main {m1 / m0:.2f}, worker {k1 / k0:.2f}  (target <= 1.5)")
+        ratio_w = f"{k1 / k0:.2f}" if k0 > 0 else "n/a (short video not split)"
+        print(f"long/short ratio: main {m1 / m0:.2f}, worker {ratio_w}, "
+              f"main+2 workers {(m1 + 2 * k1) / (m0 + 2 * k0):.2f}  (target <= 1.5)")
     return 0
 
 
