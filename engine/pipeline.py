@@ -125,9 +125,9 @@ def chunk_bounds(n_frames: int, n_chunks: int) -> list[tuple[int, int]]:
 
 def track_frames_parallel(
     path: str, crop: Crop, config: TrackerConfig, n_frames: int, workers: int,
-    progress: Progress | None = None, chunks_per_worker: int = 1, task=_chunk_task,
+    progress: Progress | None = None, chunks_per_worker: int = 1, task=_chunk_task, executor=None,
 ) -> list[FrameRecord]:
-    """Track contiguous chunks on a ``spawn`` process pool.
+    """Track contiguous chunks on a ``spawn`` process pool (or on ``executor``).
 
     Each worker opens the file itself and seeks to its chunk; a chunk starts
     ``WARMUP_FRAMES`` early so its tracker is warm when its first kept frame
@@ -135,10 +135,19 @@ def track_frames_parallel(
     worker dies (killed, out of memory) the unfinished chunks are retried
     once on a fresh pool; a second death fails the run with a clear error.
     ``task`` is the chunk function (a test hook; it must be top level).
+
+    ``executor`` (any :class:`concurrent.futures.Executor`, e.g. a Dask
+    ``Client.get_executor()``) runs the chunks instead of a private pool: the
+    chunks' frames are identical, progress counts the frames of finished
+    chunks, the executor's own retries handle a lost worker, and an exception
+    (a ``Cancelled`` raised by ``progress`` included) cancels the chunks not
+    yet done.
     """
     import threading
 
     bounds = chunk_bounds(n_frames, workers * chunks_per_worker)
+    if executor is not None:
+        return _chunks_on(executor, bounds, path, crop, config, n_frames, progress, task)
     results: dict[tuple[int, int], list[FrameRecord]] = {}
     ctx = mp.get_context("spawn")
     counter = ctx.Value("q", 0)
@@ -176,9 +185,24 @@ def track_frames_parallel(
     return [r for b in bounds for r in results[b]]
 
 
+def _chunks_on(executor, bounds, path, crop, config, n_frames, progress, task) -> list[FrameRecord]:
+    futs = {executor.submit(task, path, (crop.x0, crop.y0, crop.size), _config_dict(config),
+                            a, b, WARMUP_FRAMES): (a, b) for a, b in bounds}
+    results: dict[tuple[int, int], list[FrameRecord]] = {}
+    try:
+        for fut in as_completed(futs):
+            results[futs[fut]] = fut.result()
+            if progress is not None:
+                progress(sum(len(r) for r in results.values()), n_frames)
+    finally:
+        for fut in futs:
+            fut.cancel()
+    return [r for b in bounds for r in results[b]]
+
+
 def track_video(
     path: str, params: TrackParams | None = None, workers: int = 1, progress: Progress | None = None,
-    max_frames: int | None = None,
+    max_frames: int | None = None, executor=None,
 ) -> TrackResult:
     """Track a video file and estimate its IAS.
 
@@ -188,10 +212,12 @@ def track_video(
         Video file (mp4, mov, avi, mkv, ...).
     params : TrackParams
     workers : int
-        Processes; 1 tracks in this process.
+        Processes (or, with ``executor``, the executor's parallelism); 1 tracks in this process.
     progress : callable(done, total), optional
     max_frames : int, optional
         Track only the first frames.
+    executor : concurrent.futures.Executor, optional
+        Runs the chunks (e.g. a Dask cluster's) instead of a private process pool.
     """
     params = params or TrackParams()
     t0 = time.perf_counter()
@@ -206,8 +232,10 @@ def track_video(
     crop = crop_for(cx, cy, size, info.width, info.height)
     cfg = tracker_config(params)
     n_total = info.n_frames if max_frames is None else min(info.n_frames, max_frames)
+    if executor is not None:  # as many chunks as the executor asks for, each at least 4 warm-ups long
+        workers = min(workers, n_total // (4 * WARMUP_FRAMES))
     if workers > 1 and n_total >= 4 * WARMUP_FRAMES * workers:
-        records = track_frames_parallel(path, crop, cfg, n_total, workers, progress)
+        records = track_frames_parallel(path, crop, cfg, n_total, workers, progress, executor=executor)
     else:
         def prog(done, _):
             if progress is not None:

@@ -757,8 +757,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             if name.endswith(".part"):
                 _remove(os.path.join(s.uploads_dir, name))
         store = Store(s.db_path)
+        from .executors import make_backend
+
         runner = Runner(store, s.jobs_dir, workers=s.workers, lock_path=os.path.join(s.data_dir, "runner.lock"),
-                        worker_nice=s.worker_nice)
+                        worker_nice=s.worker_nice, backend=make_backend(s))
         runner.start()
         app.state.settings, app.state.store, app.state.runner = s, store, runner
         try:
@@ -780,6 +782,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             raise Problem(503, "the job store is not writable", slug="not-ready", title="Not ready")
         if not request.app.state.runner.alive():
             raise Problem(503, "the job runner is not running", slug="not-ready", title="Not ready")
+        reason = request.app.state.runner.not_ready_reason()
+        if reason:  # e.g. the Dask scheduler is unreachable: jobs stay queued
+            raise Problem(503, reason, slug="not-ready", title="Not ready")
         return Health(status="ready")
 
     @app.exception_handler(Problem)

@@ -5,6 +5,12 @@ The runner claims queued jobs from the store and runs :func:`run_job` on a
 its progress straight into SQLite (its own connection) and its result JSON to a
 temp file that is then renamed. A dead worker (``BrokenProcessPool``) rebuilds
 the pool and re-queues the job; after ``MAX_ATTEMPTS`` the job fails.
+
+With a Dask backend (:mod:`service.executors`, ``ORDERTRACK_EXECUTOR=dask``)
+the runner drives each job from a thread of this process instead and the
+job's chunk tasks run on the cluster. The runner claims no job while the
+scheduler is unreachable (``/readyz`` says why); a job whose scheduler is lost
+mid-run goes back to the queue.
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ import threading
 import time
 import traceback
 import uuid
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, CancelledError, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
 from .store import Store
@@ -69,19 +75,27 @@ def _replace_into(tmp: str, final: str) -> str:
     return final
 
 
-def _run_video(job: dict, out_dir: str, progress) -> dict:
+_PLOT_LOCK = threading.Lock()  # pyplot is not thread-safe (jobs share a process with a Dask backend)
+
+
+def _run_video(job: dict, out_dir: str, progress, backend=None) -> dict:
     from engine.models import TrackParams
     from engine.pipeline import track_video
     from engine.plots import plot_ias, write_overlay
 
     params = TrackParams(**job["params"])
-    result = track_video(job["input_path"], params, workers=1, progress=progress)
+    if backend is None:
+        result = track_video(job["input_path"], params, workers=1, progress=progress)
+    else:  # the chunks run on the cluster; progress counts the frames of finished chunks
+        result = track_video(job["input_path"], params, workers=backend.parallelism(), progress=progress,
+                             executor=backend.executor())
     if result.meta.video is not None:
         result.meta.video = job.get("input_filename") or result.meta.video
     out = {"result_path": os.path.join(out_dir, "result.json")}
     _write_atomic(out["result_path"], result.model_dump_json())
     out["plot_path"] = os.path.join(out_dir, "plot.png")
-    plot_ias(result, out["plot_path"] + ".tmp.png")
+    with _PLOT_LOCK:
+        plot_ias(result, out["plot_path"] + ".tmp.png")
     _replace_into(out["plot_path"] + ".tmp.png", out["plot_path"])
     if (job.get("options") or {}).get("overlay"):
         out["overlay_path"] = os.path.join(out_dir, "overlay.mp4")
@@ -123,16 +137,19 @@ def _run_orders(job: dict, jobs_dir: str, out_dir: str, progress) -> dict:
     progress(2, 3)
     out = {"result_path": os.path.join(out_dir, "result.json"), "plot_path": os.path.join(out_dir, "plot.png")}
     _write_atomic(out["result_path"], result.model_dump_json())
-    plot_order_spectrum(result, out["plot_path"] + ".tmp.png")
+    with _PLOT_LOCK:
+        plot_order_spectrum(result, out["plot_path"] + ".tmp.png")
     _replace_into(out["plot_path"] + ".tmp.png", out["plot_path"])
     return out
 
 
-def run_job(db_path: str, job: dict, jobs_dir: str) -> dict:
-    """Run one attempt of a job inside a pool process; returns the finish fields for the store.
+def run_job(db_path: str, job: dict, jobs_dir: str, backend=None) -> dict:
+    """Run one attempt of a job inside a pool process (or, with a Dask
+    ``backend``, a thread); returns the finish fields for the store.
 
     ``{"status": "stale"}`` means the run was fenced out (the job is no
     longer at this attempt): the caller must not touch the job.
+    ``{"status": "requeue"}``: the Dask scheduler was lost; the job goes back to the queue.
     """
     store = Store(db_path)
     job_id = job["id"]
@@ -153,7 +170,7 @@ def run_job(db_path: str, job: dict, jobs_dir: str) -> dict:
 
     try:
         if job["kind"] == "video":
-            out = _run_video(job, out_dir, progress)
+            out = _run_video(job, out_dir, progress, backend)
         elif job["kind"] == "orders":
             out = _run_orders(job, jobs_dir, out_dir, progress)
         else:
@@ -166,7 +183,16 @@ def run_job(db_path: str, job: dict, jobs_dir: str) -> dict:
         return {"status": "failed", "error": _error("input-error", "Input cannot be processed", str(exc))}
     except TrackingError as exc:
         return {"status": "failed", "error": _error("tracking-failed", "Tracking failed", str(exc))}
-    except Exception as exc:  # a bug: report it on the job, keep the worker alive
+    except (Exception, CancelledError) as exc:
+        if backend is not None and (isinstance(exc, CancelledError) or backend.lost()
+                                    or type(exc).__name__ == "SchedulerLost"):
+            log.warning("job %s: the Dask scheduler was lost (%s); re-queued", job_id, type(exc).__name__)
+            return {"status": "requeue", "error": None}
+        if isinstance(exc, CancelledError):
+            raise
+        if type(exc).__name__ == "KilledWorker":  # Dask gave up on a chunk that killed its workers
+            return {"status": "failed", "error": _error("worker-died", "Worker process died", str(exc), 500)}
+        # a bug: report it on the job, keep the worker alive
         log.error("job %s crashed:\n%s", job_id, traceback.format_exc())
         return {"status": "failed",
                 "error": _error("internal-error", "Internal error", f"{type(exc).__name__}: {exc}", 500)}
@@ -224,8 +250,10 @@ class Runner:
     orphans: jobs left ``running`` under another owner's lease."""
 
     def __init__(self, store: Store, jobs_dir: str, workers: int = 1, poll_s: float = 0.2,
-                 lock_path: str | None = None, worker_nice: int = 0):
+                 lock_path: str | None = None, worker_nice: int = 0, backend=None):
         self.store = store
+        #: None: jobs run on a local process pool; a :class:`service.executors.DaskBackend`: on a Dask cluster
+        self.backend = backend
         self.worker_nice = int(worker_nice)
         self.jobs_dir = jobs_dir
         self.workers = max(1, int(workers))
@@ -235,7 +263,7 @@ class Runner:
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
-        self._pool: ProcessPoolExecutor | None = None
+        self._pool: ProcessPoolExecutor | ThreadPoolExecutor | None = None
         self._lock_fd: int | None = None
         self._running: dict[Future, dict] = {}
         self._last_beat = 0.0
@@ -277,6 +305,8 @@ class Runner:
             self._thread.join(timeout)
         if self._pool is not None:
             self._pool.shutdown(wait=False, cancel_futures=True)
+        if self.backend is not None:
+            self.backend.close()
         # Jobs still running go back to the queue for the next start.
         for job in self._running.values():
             self.store.requeue(job["id"], job["attempts"])
@@ -296,7 +326,17 @@ class Runner:
         _, age = self.store.runner_heartbeat()  # standby: is the owner alive?
         return age is not None and age < STALE_S
 
-    def _new_pool(self) -> ProcessPoolExecutor:
+    def not_ready_reason(self) -> str | None:
+        """Why jobs cannot run now although the runner is alive (the Dask scheduler is unreachable), or None."""
+        if self.backend is None or not self.owner:
+            return None
+        return self.backend.not_ready_reason()
+
+    def _new_pool(self) -> ProcessPoolExecutor | ThreadPoolExecutor:
+        if self.backend is not None:  # jobs are driven from threads here; their chunks run on the cluster
+            pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="ordertrack-job")
+            pool.submit(_warm)
+            return pool
         pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
                                    initializer=_worker_init, initargs=(self.worker_nice,))
         for _ in range(self.workers):  # start the workers now, not on the first job
@@ -326,12 +366,15 @@ class Runner:
                 time.sleep(1.0)
 
     def _step(self) -> None:
-        while len(self._running) < self.workers and not self._stop.is_set():
+        # With a Dask backend, no job is claimed while the scheduler is unreachable: they wait queued.
+        can_claim = self.backend is None or self.backend.connect()
+        while can_claim and len(self._running) < self.workers and not self._stop.is_set():
             job = self.store.claim(self.owner_id)
             if job is None:
                 break
             try:
-                fut = self._pool.submit(run_job, self.store.db_path, job, self.jobs_dir)
+                extra = () if self.backend is None else (self.backend,)
+                fut = self._pool.submit(run_job, self.store.db_path, job, self.jobs_dir, *extra)
             except BrokenProcessPool:
                 self.store.requeue(job["id"], job["attempts"])
                 self._rebuild()
@@ -356,6 +399,9 @@ class Runner:
                                                           f"{type(exc).__name__}: {exc}", 500)}
             if out["status"] == "stale":
                 log.warning("job %s attempt %d was fenced out by a newer attempt", job["id"], job["attempts"])
+                continue
+            if out["status"] == "requeue":
+                self.store.requeue(job["id"], job["attempts"])
                 continue
             ok = self.store.finish(job["id"], out["status"], attempt=job["attempts"], error=out.get("error"),
                                    result_path=out.get("result_path"), plot_path=out.get("plot_path"),

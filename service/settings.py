@@ -21,6 +21,10 @@ class Settings:
     upload_idle_timeout_s: float = 60.0
     #: nice value of the pool workers (0: same priority as the server)
     worker_nice: int = 0
+    #: where jobs run: "local" (a process pool on this machine) or "dask" (chunks on a Dask cluster)
+    executor: str = "local"
+    #: the Dask scheduler's address (executor "dask"), e.g. tcp://dask-scheduler:8786
+    dask_scheduler: str | None = None
 
     @property
     def max_upload_bytes(self) -> int:
@@ -49,6 +53,8 @@ _ENV = {
     "api_key": ("ORDERTRACK_API_KEY", str),
     "upload_idle_timeout_s": ("ORDERTRACK_UPLOAD_IDLE_TIMEOUT_S", float),
     "worker_nice": ("ORDERTRACK_WORKER_NICE", int),
+    "executor": ("ORDERTRACK_EXECUTOR", str),
+    "dask_scheduler": ("ORDERTRACK_DASK_SCHEDULER", str),
 }
 
 
@@ -81,6 +87,10 @@ def load_settings(env: dict | None = None, **flags) -> Settings:
         raise InputError("worker nice must be 0..19")
     if not settings.upload_idle_timeout_s > 0:
         raise InputError("the upload idle timeout must be positive")
+    if settings.executor not in ("local", "dask"):
+        raise InputError(f"executor {settings.executor!r}: expected local or dask")
+    if settings.executor == "dask" and not settings.dask_scheduler:
+        raise InputError("executor dask needs the scheduler address (ORDERTRACK_DASK_SCHEDULER=tcp://host:8786)")
     if not (0 <= settings.port <= 65535):
         raise InputError(f"port {settings.port} is out of range")
     return settings
