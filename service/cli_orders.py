@@ -162,38 +162,10 @@ def _write_angle(path: str, signals) -> None:
 
 
 def plot_result(result, path: str) -> None:
-    """Order spectrum (and rpm-order map) as a PNG."""
-    import matplotlib
+    """Order spectrum (and rpm-order map) as a PNG: the plot the service serves too."""
+    from engine.plots_orders import plot_order_spectrum
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    n = 2 if result.map is not None else 1
-    fig, axes = plt.subplots(n, 1, figsize=(9, 3.6 * n), squeeze=False)
-    ax = axes[0, 0]
-    ax.plot(result.orders, result.amplitude, lw=0.9)
-    ax.set_xlabel("order")
-    ax.set_ylabel(f"amplitude ({result.amplitude_kind})")
-    ax.set_title(
-        f"order spectrum: {result.window}, resolution {result.resolution_orders:.3g}, "
-        f"{result.revolutions:.0f} rev, speed from {result.speed_source}"
-    )
-    ax.grid(alpha=0.3)
-    if result.map is not None:
-        ax2 = axes[1, 0]
-        m = np.asarray(result.map.amplitude)
-        v = np.asarray(result.map.rev_per_s) * 60.0
-        o = np.asarray(result.map.orders)
-        db = 20 * np.log10(np.maximum(m, 1e-12 * max(m.max(), 1e-30))) if result.amplitude_kind != "power" else 10 * np.log10(np.maximum(m, 1e-30))
-        mesh = ax2.pcolormesh(v, o, db, shading="nearest", cmap="viridis", vmin=db.max() - 80, vmax=db.max())
-        fig.colorbar(mesh, ax=ax2, label="dB")
-        ax2.set_xlabel("speed (rpm)")
-        ax2.set_ylabel("order")
-        ax2.set_title("rpm-order map")
-    fig.tight_layout()
     try:
-        fig.savefig(path, dpi=110)
+        plot_order_spectrum(result, path)
     except OSError as exc:
         raise InputError(f"--plot {path}: cannot write ({exc.strerror})") from None
-    finally:
-        plt.close(fig)
