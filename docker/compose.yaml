@@ -13,6 +13,14 @@
 #   ORDERTRACK_MAX_QUEUED     queued jobs before new uploads get 429 (default 100)
 #   ORDERTRACK_WORKER_NICE    nice value of the tracking processes (default 10: the PC's other
 #                             programs and the API stay responsive while a job runs)
+#   ORDERTRACK_EXECUTOR       local (default: tracking processes in the api container) or dask
+#   ORDERTRACK_DASK_SCHEDULER the Dask scheduler (default tcp://dask-scheduler:8786, the profile's)
+#   ORDERTRACK_DASK_WORKERS   dask-worker containers of the "dask" profile (default 2)
+#
+# Optional Dask cluster (profile "dask"): a scheduler and N workers from the same
+# image, sharing the data volume (tasks pass paths on it, never video bytes):
+#   ORDERTRACK_EXECUTOR=dask docker compose -f docker/compose.yaml --profile dask up -d --build
+# (the image must then be installed with the dask extra: pip install ".[server,dask]")
 services:
   api:
     build:
@@ -29,6 +37,8 @@ services:
       ORDERTRACK_WORKERS: "${ORDERTRACK_WORKERS:-1}"
       ORDERTRACK_MAX_QUEUED: "${ORDERTRACK_MAX_QUEUED:-100}"
       ORDERTRACK_WORKER_NICE: "${ORDERTRACK_WORKER_NICE:-10}"
+      ORDERTRACK_EXECUTOR: "${ORDERTRACK_EXECUTOR:-local}"
+      ORDERTRACK_DASK_SCHEDULER: "${ORDERTRACK_DASK_SCHEDULER:-tcp://dask-scheduler:8786}"
     volumes:
       - ordertrack-data:/data
     healthcheck:
@@ -44,6 +54,28 @@ services:
       options:
         max-size: "10m"
         max-file: "3"
+
+  dask-scheduler:
+    profiles: ["dask"]
+    image: ordertrack:latest
+    restart: unless-stopped
+    init: true
+    command: ["dask", "scheduler", "--host", "0.0.0.0", "--port", "8786", "--dashboard-address", ":8787"]
+    # no published ports: the api and the workers reach it on the compose network
+
+  dask-worker:
+    profiles: ["dask"]
+    image: ordertrack:latest
+    restart: unless-stopped
+    init: true
+    depends_on: [dask-scheduler]
+    # one single-threaded worker process per container: tracking is CPU-bound and holds the GIL
+    command: ["dask", "worker", "tcp://dask-scheduler:8786", "--nworkers", "1", "--nthreads", "1",
+              "--no-dashboard", "--local-directory", "/tmp/dask-worker"]
+    volumes:
+      - ordertrack-data:/data   # the uploads the chunk tasks read, at the same path as in the api
+    deploy:
+      replicas: ${ORDERTRACK_DASK_WORKERS:-2}
 
 volumes:
   ordertrack-data:

@@ -309,3 +309,21 @@ def test_image_install_serves_and_runs_a_job(image_venv, dockerfile, tmp_path):
             proc.kill()
             proc.wait()
         log.close()
+
+
+def test_compose_dask_profile(compose):
+    """The optional "dask" profile: a scheduler and N workers from the api's image on the api's data volume."""
+    services = compose["services"]
+    assert "profiles" not in services["api"], "the api runs without the profile"
+    sched, worker = services["dask-scheduler"], services["dask-worker"]
+    assert sched["profiles"] == worker["profiles"] == ["dask"]
+    assert sched["image"] == worker["image"] == services["api"]["image"]
+    assert sched["command"][:2] == ["dask", "scheduler"] and "8786" in sched["command"]
+    assert worker["command"][:3] == ["dask", "worker", "tcp://dask-scheduler:8786"]
+    assert worker["volumes"] == services["api"]["volumes"], "the workers read the uploads at the api's paths"
+    assert _interpolate(str(worker["deploy"]["replicas"]), {}) == "2"
+    from service.settings import load_settings
+
+    env = {k: _interpolate(str(v), {"ORDERTRACK_EXECUTOR": "dask"}) for k, v in services["api"]["environment"].items()}
+    s = load_settings(env=env)
+    assert s.executor == "dask" and s.dask_scheduler == "tcp://dask-scheduler:8786"
