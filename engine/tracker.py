@@ -160,7 +160,10 @@ class FrameTracker:
         hist = self.fit_history[stage][-15:]
         if len(hist) < 3:
             return True
-        return value >= self.cfg.fallback_ratio * float(np.median(hist))
+        # relative to recent fits, and to the good fits of a longer past: a warm
+        # track that slid into a wrong basin drags the recent median down with it
+        good = float(np.percentile(self.fit_history[stage][-60:], 90))
+        return value >= self.cfg.fallback_ratio * float(np.median(hist)) and value >= 0.95 * good
 
     def _coarse(self, S: np.ndarray) -> np.ndarray:
         if self._coarse_cache is None or self._coarse_cache[0] is not S:
@@ -391,6 +394,7 @@ class FrameTracker:
             f = getattr(fit, stage)
             if f is not None:
                 self.fit_history[stage].append(f.fitness)
+                del self.fit_history[stage][:-60]
         if fit.raw_angle_rad is not None:
             a = fit.raw_angle_rad
             if angle_pred is not None:
