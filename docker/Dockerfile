@@ -7,7 +7,8 @@
 
 ARG PYTHON_VERSION=3.11
 
-# -- build: the package with its `server` extra in a self-contained venv --------
+# -- build: the package with its `server` and `dask` extras in a self-contained venv
+# (one image serves the API and, with the compose `dask` profile, scheduler and workers)
 FROM python:${PYTHON_VERSION}-slim AS build
 ENV PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
@@ -16,7 +17,7 @@ COPY pyproject.toml README.md ./
 COPY engine ./engine
 COPY service ./service
 RUN python -m venv /opt/ordertrack \
- && /opt/ordertrack/bin/pip install ".[server]"
+ && /opt/ordertrack/bin/pip install ".[server,dask]"
 
 # -- runtime: the venv only, a non-root user, data and temp files on a volume ------
 FROM python:${PYTHON_VERSION}-slim AS runtime

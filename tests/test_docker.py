@@ -3,7 +3,7 @@
 The Dockerfile and compose.yaml are parsed and checked; the image's health
 check runs against a live server; ``docker compose config`` runs when a docker
 CLI with compose is present; and the image's install (the files the
-Dockerfile copies, ``pip install ".[server]"`` into a fresh venv) is made and
+Dockerfile copies, ``pip install ".[server,dask]"`` into a fresh venv) is made and
 ``ordertrack serve`` started from it."""
 
 from __future__ import annotations
@@ -89,7 +89,7 @@ def test_dockerfile_stages_user_cmd(dockerfile):
         assert re.fullmatch(r"python:\$\{PYTHON_VERSION\}-slim|python:3\.1[1-9][.0-9]*-slim(-\w+)?", st["from"]), st
     build, final = dockerfile[0], dockerfile[-1]
     runs = " ".join(a for k, a in build["ins"] if k == "RUN")
-    assert re.search(r"pip install [\"']?\.\[server\][\"']?", runs), runs
+    assert re.search(r"pip install [\"']?\.\[server,dask\][\"']?", runs), runs
     assert any(k == "COPY" and "--from=" + (build["as"] or "0") in a for k, a in final["ins"])
     assert not any(k == "RUN" and "pip install" in a for k, a in final["ins"]), "installs belong in the build stage"
 
@@ -222,7 +222,7 @@ def _clean_env(extra: dict | None = None) -> dict:
 
 @pytest.fixture(scope="module")
 def image_venv(tmp_path_factory, dockerfile):
-    """The build stage's COPY + ``pip install ".[server]"``, into a fresh venv (pip's wheel cache reused)."""
+    """The build stage's COPY + ``pip install ".[server,dask]"``, into a fresh venv (pip's wheel cache reused)."""
     root = tmp_path_factory.mktemp("image")
     src = root / "src"
     src.mkdir()
@@ -239,7 +239,7 @@ def image_venv(tmp_path_factory, dockerfile):
     venv = root / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
     r = subprocess.run([str(venv / "bin" / "pip"), "install", "--no-compile", "--disable-pip-version-check",
-                        "-q", ".[server]"], cwd=src, env=_clean_env(), capture_output=True, text=True, timeout=600)
+                        "-q", ".[server,dask]"], cwd=src, env=_clean_env(), capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return venv
 
