@@ -269,7 +269,7 @@ def test_order_spectrum_with_profile_and_video_speed(client, small_clip):
         client.order_spectrum(np.column_stack([x, x]), fs=fs, column=5, speed=([0.0, 4.0], [speed, speed]))
     assert ei.value.errors[0]["loc"][-1] == "column"
 
-    video = client.submit_video(small_clip, stages=1, seed=7).wait(timeout=60)
+    video = client.submit_video(small_clip, seed=7).wait(timeout=120)  # angle differencing: valid from the first frame
     tv, _ = oc.ias_arrays(video.result())
     acc = np.random.default_rng(0).normal(size=int((tv[-1] + 0.5) * 2000))
     orders = client.order_spectrum(acc, fs=2000.0, speed=video, max_order=5)  # speed = the video's IAS
