@@ -25,7 +25,8 @@ import threading
 import time
 import traceback
 import uuid
-from concurrent.futures import FIRST_COMPLETED, CancelledError, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
+from concurrent.futures import (FIRST_COMPLETED, CancelledError, Executor, Future, ProcessPoolExecutor,
+                                ThreadPoolExecutor, wait)
 from concurrent.futures.process import BrokenProcessPool
 
 from .store import Store
@@ -75,10 +76,59 @@ def _replace_into(tmp: str, final: str) -> str:
     return final
 
 
+class _CancelWatch(Executor):
+    """A Dask job's executor: it forwards to the cluster's and keeps the job's chunk futures.
+
+    ``progress`` only runs when a chunk finishes, so a cancel request (or a
+    fence-out: the job is no longer at this attempt) would wait for the
+    current chunks; this watch polls the store every ``PROGRESS_INTERVAL_S``
+    and cancels the chunk futures at once (Dask releases their tasks)."""
+
+    def __init__(self, inner: Executor, store: Store, job: dict):
+        self._inner = inner
+        self._store = store
+        self._job_id = job["id"]
+        self._attempt = int(job.get("attempts") or 0)
+        self._futures: list[Future] = []
+        self._lock = threading.Lock()
+        self.fired = threading.Event()
+        self._done = threading.Event()
+        threading.Thread(target=self._watch, name=f"cancel-watch-{self._job_id}", daemon=True).start()
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        fut = self._inner.submit(fn, *args, **kwargs)
+        with self._lock:
+            self._futures.append(fut)
+        if self.fired.is_set():
+            fut.cancel()
+        return fut
+
+    def _watch(self) -> None:
+        while not self._done.wait(PROGRESS_INTERVAL_S):
+            try:
+                row = self._store.get(self._job_id)
+            except Exception:  # a busy store: look again next time
+                continue
+            if row is None or row.get("cancel_requested") or row["status"] != "running" \
+                    or int(row.get("attempts") or 0) != self._attempt:
+                self.fired.set()
+                with self._lock:
+                    futs = list(self._futures)
+                for fut in futs:
+                    fut.cancel()
+                return
+
+    def stop(self) -> None:
+        self._done.set()
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        self.stop()
+
+
 _PLOT_LOCK = threading.Lock()  # pyplot is not thread-safe (jobs share a process with a Dask backend)
 
 
-def _run_video(job: dict, out_dir: str, progress, backend=None) -> dict:
+def _run_video(job: dict, out_dir: str, progress, backend=None, store: Store | None = None) -> dict:
     from engine.models import TrackParams
     from engine.pipeline import track_video
     from engine.plots import plot_ias, write_overlay
@@ -87,8 +137,16 @@ def _run_video(job: dict, out_dir: str, progress, backend=None) -> dict:
     if backend is None:
         result = track_video(job["input_path"], params, workers=1, progress=progress)
     else:  # the chunks run on the cluster; progress counts the frames of finished chunks
-        result = track_video(job["input_path"], params, workers=backend.parallelism(), progress=progress,
-                             executor=backend.executor())
+        watch = _CancelWatch(backend.executor(), store, job)
+        try:
+            result = track_video(job["input_path"], params, workers=backend.parallelism(), progress=progress,
+                                 executor=watch)
+        except CancelledError:
+            if watch.fired.is_set():  # our own cancel, not a lost scheduler's
+                raise Cancelled() from None
+            raise
+        finally:
+            watch.stop()
     if result.meta.video is not None:
         result.meta.video = job.get("input_filename") or result.meta.video
     out = {"result_path": os.path.join(out_dir, "result.json")}
@@ -170,7 +228,7 @@ def run_job(db_path: str, job: dict, jobs_dir: str, backend=None) -> dict:
 
     try:
         if job["kind"] == "video":
-            out = _run_video(job, out_dir, progress, backend)
+            out = _run_video(job, out_dir, progress, backend, store)
         elif job["kind"] == "orders":
             out = _run_orders(job, jobs_dir, out_dir, progress)
         else:

@@ -161,7 +161,7 @@ def test_cancel_running_dask_job(dask_server, cluster, clip16):
     assert r.status_code in (200, 202), r.text
     done = _wait(dask_server, job_id, timeout=10)
     assert done["status"] == "cancelled", done
-    assert time.monotonic() - t0 < 5.0, time.monotonic() - t0
+    assert time.monotonic() - t0 < 1.5, time.monotonic() - t0  # not when the current chunks end (~2 s here)
     assert done["progress"]["done"] < done["progress"]["total"]
     deadline = time.monotonic() + 5
     while time.monotonic() < deadline:  # the scheduler forgets the cancelled chunks
