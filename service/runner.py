@@ -348,12 +348,17 @@ class Runner:
         except OSError:
             os.close(fd)
             return False
+        try:
+            n = self.store.recover(self.owner_id)
+            if n:
+                log.warning("re-queued %d job(s) left running by a previous server", n)
+            self._pool = self._new_pool()
+            self._beat(force=True)
+        except BaseException:
+            os.close(fd)  # releases the flock for another try
+            raise
+        # publish ownership last: ``owner`` must never be seen without a pool
         self._lock_fd = fd
-        n = self.store.recover(self.owner_id)
-        if n:
-            log.warning("re-queued %d job(s) left running by a previous server", n)
-        self._pool = self._new_pool()
-        self._beat(force=True)
         return True
 
     def stop(self, timeout: float = 10.0) -> None:
