@@ -269,6 +269,14 @@ def _probe_slots() -> asyncio.Semaphore:
     return sem
 
 
+def _discard_upload(sink, *paths: str | None) -> None:
+    """A rejected upload leaves nothing behind: close its sink, remove its files."""
+    sink.close()
+    for path in paths:
+        if path:
+            _remove(path)
+
+
 def _remove(path: str) -> None:
     try:
         os.remove(path)
@@ -398,10 +406,7 @@ async def post_video(request: Request):
         if row is None:
             raise _queue_full()
     except BaseException:
-        sink.close()
-        _remove(part)
-        if final:
-            _remove(final)
+        _discard_upload(sink, part, final)
         raise
     request.app.state.runner.wake()
     return _status_response(row, 202, {"Location": f"/v1/jobs/{job_id}"})
@@ -618,10 +623,7 @@ async def post_order_spectrum(request: Request):
         if row is None:
             raise _queue_full()
     except BaseException:
-        sink.close()
-        _remove(part)
-        if final:
-            _remove(final)
+        _discard_upload(sink, part, final)
         shutil.rmtree(job_dir, ignore_errors=True)
         raise
     request.app.state.runner.wake()
