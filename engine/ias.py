@@ -263,6 +263,49 @@ def moving_average(x: np.ndarray, window) -> np.ndarray:
     return (c[hi] - c[lo]) / (hi - lo)
 
 
+def angle_from_speed(t_s: np.ndarray, rev_per_s: np.ndarray) -> np.ndarray:
+    """Angle (rad, 0 at the first sample) by trapezoidal integration of a speed; NaN speeds count as 0."""
+    t = np.asarray(t_s, dtype=np.float64)
+    f = np.nan_to_num(np.asarray(rev_per_s, dtype=np.float64))
+    return TWO_PI * np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(t))])
+
+
+def revolution_mean(x: np.ndarray, phase_rad: np.ndarray, n_rev: float = 1.0) -> np.ndarray:
+    """Mean of ``x`` over ``n_rev`` whole revolutions of ``phase_rad`` centred on each sample.
+
+    The mean is an integral over the phase, not over time: a component that
+    turns once per revolution cancels exactly even while the speed changes
+    within the window (a running mean over a fixed number of samples holds a
+    fraction of a turn more or less whenever the shaft accelerates, and that
+    fraction leaks into the mean). The phase is travelled distance: turns in
+    either direction count. Near the ends the window shrinks.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+    phase_rad : ndarray, shape (n,)
+        Rotation angle at each sample, rad (NaNs bridged linearly).
+    n_rev : float
+        Window length in revolutions.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    ph = np.asarray(phase_rad, dtype=np.float64)
+    ok = np.isfinite(ph)
+    if ok.sum() < 2:
+        return np.full_like(x, np.nan)
+    i = np.arange(ph.size)
+    ph = np.interp(i, i[ok], ph[ok])
+    p = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(ph)))])
+    c = np.concatenate([[0.0], np.cumsum(0.5 * (x[1:] + x[:-1]) * np.diff(p))])
+    half = np.pi * n_rev
+    lo = np.clip(p - half, p[0], p[-1])
+    hi = np.clip(p + half, p[0], p[-1])
+    span = hi - lo
+    with np.errstate(invalid="ignore", divide="ignore"):
+        m = (np.interp(hi, p, c) - np.interp(lo, p, c)) / span
+    return np.where(span > 1e-9, m, x)
+
+
 @dataclass
 class HilbertIAS:
     rev_per_s: np.ndarray
@@ -270,6 +313,7 @@ class HilbertIAS:
     amplitude_px: np.ndarray
     noise_px: float
     demodulable: np.ndarray | None = None  # wobble strong enough, at any speed
+    phase_rad: np.ndarray | None = None  # the wobble's unwrapped phase
 
 
 def ias_hilbert(
@@ -280,6 +324,7 @@ def ias_hilbert(
     min_snr: float = 4.0,
     min_amplitude_px: float = 0.4,
     max_turn_per_frame: float = 0.25,
+    phase_rad: np.ndarray | None = None,
 ) -> HilbertIAS:
     """IAS by phase demodulation of the wobbling outer-hexagon centre (eq. 15-17).
 
@@ -289,6 +334,11 @@ def ias_hilbert(
     positive) is the analytic signal whose phase turns once per revolution.
     The instantaneous frequency uses the discrete form of eq. (17) with the
     real time steps.
+
+    With ``phase_rad`` (the rotation angle, e.g. the tracked one or a first
+    demodulation's phase) the mean is instead removed over exactly one
+    revolution of it (:func:`revolution_mean`), which stays right while the
+    speed changes; ``mean_window`` then only sets the low-speed validity.
 
     Returns
     -------
@@ -305,8 +355,12 @@ def ias_hilbert(
         return HilbertIAS(np.full(n, np.nan), np.zeros(n, bool), np.zeros(n), float("nan"))
     xi = np.interp(t, t[ok], x[ok])
     yi = np.interp(t, t[ok], y[ok])
-    dx = xi - moving_average(xi, mean_window)
-    dy = yi - moving_average(yi, mean_window)
+    if phase_rad is None:
+        dx = xi - moving_average(xi, mean_window)
+        dy = yi - moving_average(yi, mean_window)
+    else:
+        dx = xi - revolution_mean(xi, phase_rad)
+        dy = yi - revolution_mean(yi, phase_rad)
     z = dx - 1j * dy
     num = np.imag(np.conj(z[:-1]) * z[1:])
     den = np.real(np.conj(z[:-1]) * z[1:])
@@ -332,4 +386,4 @@ def ias_hilbert(
     # (blur, rolling shutter) aliases onto the wobble's own frequency: still
     # good for telling 60 deg multiples apart, not for a speed to report
     valid &= np.abs(moving_average(f, 15)) <= max_turn_per_frame * fs
-    return HilbertIAS(f, valid, amp, noise, demodulable)
+    return HilbertIAS(f, valid, amp, noise, demodulable, np.unwrap(np.angle(z)))

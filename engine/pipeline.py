@@ -20,7 +20,7 @@ import numpy as np
 
 from . import __version__
 from .errors import InputError, TrackingError
-from .ias import ias_hilbert, ias_lowpassed, lowpass, resolve_angles
+from .ias import angle_from_speed, ias_hilbert, ias_lowpassed, lowpass, resolve_angles
 from .models import (
     FrameResult, Fitness, Hexagon, Ias, IasMethods, Logo, MethodSeries, Roi, TrackMeta, TrackParams, TrackResult,
 )
@@ -283,7 +283,18 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
     with np.errstate(divide="ignore", invalid="ignore"):
         window = np.where(np.abs(speed) > 0, np.round(2.0 * fs / np.abs(speed)), 51)
     window = np.clip(np.nan_to_num(window, nan=51), 9, 51).astype(int) | 1
-    hil = ias_hilbert(t, ox, oy, mean_window=window)
+    # third: remove the mean over exactly one revolution of the best angle
+    # known, so that it stays clean while the shaft speeds up or slows down
+    # (a fixed window then holds a fraction of a turn too many or too few:
+    # 1.3 -> 0.8 % RMS on a 60 fps stop-start). With stage 1 alone the angle
+    # is the integral of the second pass's filtered speed: its raw phase is
+    # too noisy near stops to count revolutions by.
+    if params.stages >= 2 and np.isfinite(angle).sum() >= 8:
+        phase = angle
+    else:
+        hil = ias_hilbert(t, ox, oy, mean_window=window)
+        phase = angle_from_speed(t, lowpass(hil.rev_per_s, order, cutoff))
+    hil = ias_hilbert(t, ox, oy, mean_window=window, phase_rad=phase)
     hil_f = lowpass(hil.rev_per_s, order, cutoff)
     hil_valid = hil.valid & np.isfinite(hil_f)
     # the quarter-turn limit judged on the better speed: an aliased wobble

@@ -1,7 +1,8 @@
 import numpy as np
 from scipy import signal
 
-from engine.ias import ias_differencing, ias_hilbert, lowpass, resolve_angles
+from engine.ias import (angle_from_speed, ias_differencing, ias_hilbert, lowpass, moving_average, resolve_angles,
+                        revolution_mean)
 
 SIXTY = np.pi / 3
 
@@ -77,6 +78,52 @@ def test_hilbert_recovers_speed_from_an_analytic_wobble():
     rng = np.random.default_rng(3)
     res0 = ias_hilbert(t, 500 + rng.normal(0, 0.1, t.size), 300 + rng.normal(0, 0.1, t.size))
     assert res0.valid.mean() < 0.1
+
+
+def _accelerating_wobble(fs=30.0, seconds=8.0):
+    t = np.arange(int(seconds * fs)) / fs
+    rev = 0.8 + 0.9 * t  # 0.8 -> 8 rev/s: the turns per sample change all the time
+    phase = angle_from_speed(t, rev)
+    drift = 500 + 0.4 * t  # a slow shift of the centre (e.g. the camera creeping)
+    return t, rev, phase, drift
+
+
+def test_revolution_mean_cancels_the_wobble_while_the_speed_changes():
+    t, rev, phase, drift = _accelerating_wobble()
+    x = drift + 2.0 * np.cos(phase + 0.3)
+    k = slice(60, -60)
+    m = revolution_mean(x, phase)
+    assert np.abs(m[k] - drift[k]).max() < 0.02
+    # a running mean of a fixed number of samples leaks the wobble
+    window = np.clip(np.round(30.0 / rev), 9, 51).astype(int) | 1
+    assert np.abs(moving_average(x, window)[k] - drift[k]).max() > 5 * np.abs(m[k] - drift[k]).max()
+    # direction does not matter: travelled angle counts
+    np.testing.assert_allclose(revolution_mean(x, -phase), m)
+
+
+def test_angle_from_speed_integrates_irregular_samples():
+    t = np.cumsum(np.r_[0.0, np.random.default_rng(4).uniform(0.02, 0.05, 300)])
+    np.testing.assert_allclose(angle_from_speed(t, 2.0 + 0 * t), 2 * np.pi * 2.0 * (t - t[0]), rtol=1e-12)
+
+
+def test_hilbert_with_the_rotation_phase_holds_at_slow_changing_speed():
+    # 0.5 - 1.5 rev/s at 30 fps: a running mean capped at 51 samples holds
+    # less than two turns, and a changing fraction of one
+    fs = 30.0
+    t = np.arange(240) / fs
+    rev = 1.0 + 0.5 * np.sin(2 * np.pi * 0.25 * t)
+    phase = angle_from_speed(t, rev)
+    rng = np.random.default_rng(5)
+    x = 500 + 0.4 * t + 1.5 * np.cos(phase) + rng.normal(0, 0.05, t.size)
+    y = 300 - 1.5 * np.sin(phase) + rng.normal(0, 0.05, t.size)
+    window = np.clip(np.round(2 * fs / rev), 9, 51).astype(int) | 1
+    k = slice(60, -60)
+    err = {}
+    for name, ph in (("time window", None), ("revolution", phase)):
+        res = ias_hilbert(t, x, y, mean_window=window, phase_rad=ph)
+        err[name] = np.sqrt(np.mean((lowpass(res.rev_per_s)[k] - rev[k]) ** 2)) / rev.max()
+    assert err["revolution"] < 0.01
+    assert err["revolution"] < 0.25 * err["time window"]
 
 
 def test_lowpass_frequency_response():
