@@ -53,6 +53,23 @@ class BandGrid:
     lam: np.ndarray  # (n_lam,)
     depth: np.ndarray  # (n_depth,)
     sign: np.ndarray  # (n_depth,) +1 inside, -1 outside
+    # derived, filled in by __post_init__: the band's sample directions at
+    # theta = 0, shape (2, 6 * n_lam) (rows: cos-part, sin-part), and the
+    # depth step each line stands for, in units of the thickness, (n_depth,)
+    unit: np.ndarray | None = None
+    depth_step: np.ndarray | None = None
+
+    def __post_init__(self):
+        beta0 = np.pi / 6 + np.arange(6)[:, None] * (np.pi / 3)
+        lam = self.lam[None, :] * TAN30
+        a0 = (np.cos(beta0) - lam * np.sin(beta0)).ravel()
+        b0 = (np.sin(beta0) + lam * np.cos(beta0)).ravel()
+        object.__setattr__(self, "unit", np.stack([a0, b0]).astype(np.float32))
+        n_in = int((self.sign > 0).sum())
+        n_out = self.sign.size - n_in
+        out_span = float(self.depth[self.sign < 0].max() * 2 * n_out / (2 * n_out - 1)) if n_out else 0.0
+        object.__setattr__(self, "depth_step",
+                           np.where(self.sign > 0, 1.0 / n_in, (out_span / n_out) if n_out else 0.0))
 
     @property
     def n_points(self) -> int:
@@ -85,8 +102,8 @@ def hex_band_samples(params: np.ndarray, thickness: np.ndarray | float, grid: Ba
 
     Returns
     -------
-    X, Y : ndarray, shape (P, 6 * n_lam, n_depth), float32
-        Image coordinates of the samples.
+    X, Y : ndarray, shape (P, n_depth, 6 * n_lam), float32
+        Image coordinates of the samples, one row per depth line.
     w : ndarray, shape (P, n_depth)
         Signed area weight of each sample on a depth line (all samples of one
         line weigh the same): positive inside the edge, negative outside.
@@ -95,21 +112,19 @@ def hex_band_samples(params: np.ndarray, thickness: np.ndarray | float, grid: Ba
     P = params.shape[0]
     x, y, r, th = (params[:, i] for i in range(4))
     t = np.broadcast_to(np.asarray(thickness, dtype=np.float64), (P,))
-    beta = th[:, None] + np.pi / 6 + np.arange(6)[None, :] * (np.pi / 3)  # (P, 6)
-    cb, sb = np.cos(beta)[:, :, None], np.sin(beta)[:, :, None]
-    lam = grid.lam[None, None, :] * TAN30
-    # a point is x + rho * (cos b - lam tan30 sin b), y - rho * (sin b + lam tan30 cos b)
-    A = (cb - lam * sb).reshape(P, -1, 1).astype(np.float32)
-    B = (sb + lam * cb).reshape(P, -1, 1).astype(np.float32)
-    rho = (r[:, None] * COS30 + grid.depth[None, :] * t[:, None])  # (P, n_depth)
-    rho32 = rho.astype(np.float32)[:, None, :]
-    X = x.astype(np.float32)[:, None, None] + rho32 * A
-    Y = y.astype(np.float32)[:, None, None] - rho32 * B
-    n_in = int((grid.sign > 0).sum())
-    n_out = grid.sign.size - n_in
-    out_span = float(grid.depth[grid.sign < 0].max() * 2 * n_out / (2 * n_out - 1)) if n_out else 0.0
-    dd = np.where(grid.sign > 0, 1.0 / n_in, (out_span / n_out) if n_out else 0.0)
-    w = grid.sign[None, :] * (2.0 * rho * TAN30 / grid.lam.size) * (dd[None, :] * t[:, None])
+    nd = grid.depth.size
+    rho = r[:, None] * COS30 + grid.depth[None, :] * t[:, None]  # (P, n_depth): apothem of each line
+    c, s_ = np.cos(th)[:, None], np.sin(th)[:, None]
+    # a point at edge direction beta = theta + beta0 is the theta = 0 point
+    # rotated by theta: x + rho (c a0 - s b0), y - rho (s a0 + c b0); one
+    # small matrix product gives all of them
+    coef = np.empty((2, P, nd, 2), np.float32)
+    coef[0, ..., 0], coef[0, ..., 1] = rho * c, -rho * s_
+    coef[1, ..., 0], coef[1, ..., 1] = -rho * s_, -rho * c
+    XY = (coef.reshape(-1, 2) @ grid.unit).reshape(2, P, nd, -1)
+    X = XY[0] + x.astype(np.float32)[:, None, None]
+    Y = XY[1] + y.astype(np.float32)[:, None, None]
+    w = grid.sign[None, :] * (2.0 * rho * TAN30 / grid.lam.size) * (grid.depth_step[None, :] * t[:, None])
     return X, Y, w
 
 
@@ -126,7 +141,7 @@ def hex_band_points(params: np.ndarray, thickness: np.ndarray | float, grid: Ban
     """
     X, Y, w = hex_band_samples(params, thickness, grid)
     P = X.shape[0]
-    W = np.broadcast_to(w[:, None, :], X.shape)
+    W = np.broadcast_to(w[:, :, None], X.shape)
     return X.reshape(P, -1).astype(np.float64), Y.reshape(P, -1).astype(np.float64), W.reshape(P, -1)
 
 
@@ -139,6 +154,11 @@ def bilinear(img: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     X = np.asarray(X, dtype=np.float32)
     Y = np.asarray(Y, dtype=np.float32)
     shape = X.shape
+    if X.ndim >= 2 and 0 < shape[-1] < 32767 and X.size // shape[-1] < 32767:
+        # rows of points are maps for remap as they are: no copy, no padding
+        out = cv2.remap(np.asarray(img, dtype=np.float32), X.reshape(-1, shape[-1]), Y.reshape(-1, shape[-1]),
+                        cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return out.reshape(shape)
     n = X.size
     # remap wants 2-D maps with sides below 32767: lay the points out in rows
     cols = _REMAP_COLS if n > _REMAP_COLS else max(n, 1)
@@ -181,6 +201,25 @@ class LogoGrid:
     dot_r: np.ndarray
     dot_a: np.ndarray
     dot_w: np.ndarray
+    # derived by __post_init__: every logo point is
+    # inner + ur (R'' + h s) + ut (-m1 w1 + m2 w2) + s off, with per-point
+    # constants h, m1, m2, off; rows (1, h, m1, m2, off_x) and (1, h, m1, m2, off_y)
+    basis_x: np.ndarray | None = None
+    basis_y: np.ndarray | None = None
+    weight: np.ndarray | None = None  # (N,) area weights in units of s^2
+
+    def __post_init__(self):
+        n_ring, n_dot = self.ring_r.size, self.dot_r.size
+        h = np.concatenate([np.full(n_ring, sg * CHAR_HALF_HEIGHT) for sg in (1, -1, 1, -1)]
+                           + [np.full(n_dot, -DOT_DROP)])
+        m1 = np.concatenate([np.ones(2 * n_ring), np.zeros(2 * n_ring + n_dot)])
+        m2 = np.concatenate([np.zeros(2 * n_ring), np.ones(2 * n_ring), np.zeros(n_dot)])
+        off_x = np.concatenate([np.tile(self.ring_r * np.cos(self.ring_a), 4), self.dot_r * np.cos(self.dot_a)])
+        off_y = np.concatenate([np.tile(-self.ring_r * np.sin(self.ring_a), 4), -self.dot_r * np.sin(self.dot_a)])
+        one = np.ones_like(h)
+        object.__setattr__(self, "basis_x", np.stack([one, h, m1, m2, off_x]))
+        object.__setattr__(self, "basis_y", np.stack([one, h, m1, m2, off_y]))
+        object.__setattr__(self, "weight", np.concatenate([np.tile(self.ring_w, 4), self.dot_w]))
 
 
 def _polar_grid(r0: float, r1: float, n_r: int, n_a: int):
@@ -217,29 +256,19 @@ def logo_points(inner: np.ndarray, axis_angle: float, params: np.ndarray, grid: 
     X, Y, w : ndarray, shape (P, N)
         Coordinates and (positive) area weights.
     """
-    params = np.atleast_2d(params)
-    s, wd, wr, rr, dth = (params[:, i][:, None] for i in range(5))
+    params = np.atleast_2d(np.asarray(params, dtype=np.float64))
+    s, wd, wr, rr, dth = (params[:, i] for i in range(5))
     phi = axis_angle + dth
-    ur = np.concatenate([np.cos(phi), -np.sin(phi)], axis=1)[:, None, :]  # radial unit (P,1,2)
-    ut = np.concatenate([-np.sin(phi), -np.cos(phi)], axis=1)[:, None, :]  # tangential unit
-    centre = np.asarray(inner, dtype=np.float64)[None, None, :] + rr[:, :, None] * ur
-    w1 = (wr * wd)[:, :, None]
-    w2 = ((1.0 - wr) * wd)[:, :, None]
-    s3 = s[:, :, None]
-    ring_centres = [
-        centre - w1 * ut + CHAR_HALF_HEIGHT * s3 * ur,
-        centre - w1 * ut - CHAR_HALF_HEIGHT * s3 * ur,
-        centre + w2 * ut + CHAR_HALF_HEIGHT * s3 * ur,
-        centre + w2 * ut - CHAR_HALF_HEIGHT * s3 * ur,
-    ]
-    ring_off = np.stack([grid.ring_r * np.cos(grid.ring_a), -grid.ring_r * np.sin(grid.ring_a)], axis=1)[None]
-    dot_off = np.stack([grid.dot_r * np.cos(grid.dot_a), -grid.dot_r * np.sin(grid.dot_a)], axis=1)[None]
-    dot_centre = centre - DOT_DROP * s3 * ur
-    pts = [c + s3 * ring_off for c in ring_centres] + [dot_centre + s3 * dot_off]
-    P_ = np.concatenate(pts, axis=1)
-    s2 = (s * s)
-    w = np.concatenate([np.tile(grid.ring_w, 4)[None, :] * s2, grid.dot_w[None, :] * s2], axis=1)
-    return P_[..., 0], P_[..., 1], w
+    c, sn = np.cos(phi), np.sin(phi)
+    ur_x, ur_y, ut_x, ut_y = c, -sn, -sn, -c  # radial and tangential unit vectors
+    w1, w2 = wr * wd, (1.0 - wr) * wd
+    cx = np.stack([ur_x * rr, ur_x * s, -ut_x * w1, ut_x * w2, s], axis=1)
+    cy = np.stack([ur_y * rr, ur_y * s, -ut_y * w1, ut_y * w2, s], axis=1)
+    inner = np.asarray(inner, dtype=np.float64)
+    X = inner[0] + cx @ grid.basis_x
+    Y = inner[1] + cy @ grid.basis_y
+    w = grid.weight[None, :] * (s * s)[:, None]
+    return X, Y, w
 
 
 def logo_circles(inner: np.ndarray, axis_angle: float, p: np.ndarray) -> list[tuple[float, float, float, float]]:

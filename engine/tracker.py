@@ -107,8 +107,8 @@ def _band_score(S: np.ndarray, params: np.ndarray, t_frac: float, grid) -> np.nd
     (1 - SAD / area).
     """
     X, Y, w = hex_band_samples(params, params[:, 2] * t_frac, grid)
-    per_line = bilinear(S, X, Y).sum(axis=1)  # (P, n_depth): samples of a line weigh the same
-    n_line = X.shape[1]
+    per_line = bilinear(S, X, Y).sum(axis=2)  # (P, n_depth): samples of a line weigh the same
+    n_line = X.shape[2]
     agree = (w * per_line).sum(axis=1) + n_line * np.where(w < 0, -w, 0.0).sum(axis=1)
     return agree / (n_line * np.abs(w).sum(axis=1))
 
