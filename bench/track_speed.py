@@ -22,9 +22,9 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import cv2  # noqa: E402
 
-from engine.models import TrackParams  # noqa: E402
-from engine.pipeline import track_video  # noqa: E402
-from engine.video import probe  # noqa: E402
+# The engine is imported inside main(): spawned pool workers re-run this
+# module's top level, and should import what the CLI's workers import
+# (engine.chunks), not the whole pipeline.
 
 
 def decode_fps(path: str) -> float:
@@ -46,6 +46,10 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=40.0)
     ap.add_argument("--paper-frames", type=int, default=30)
     args = ap.parse_args()
+    from engine.models import TrackParams
+    from engine.pipeline import track_video
+    from engine.video import probe
+
     tmp = None
     path = args.video
     if path is None:

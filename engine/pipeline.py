@@ -13,7 +13,6 @@ import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import asdict, dataclass
 from typing import Callable
 
 import numpy as np
@@ -21,12 +20,13 @@ import numpy as np
 from . import __version__
 from .errors import InputError, TrackingError
 from .ias import angle_from_speed, ias_hilbert, ias_lowpassed, lowpass, resolve_angles
+from .chunks import FrameRecord, _chunk_task, _init_worker, _warm_task, frame_rng, track_range  # noqa: F401
 from .models import (
     FrameResult, Fitness, Hexagon, Ias, IasMethods, Logo, MethodSeries, Roi, TrackMeta, TrackParams, TrackResult,
 )
 from .roi import auto_center, default_size
-from .tracker import FrameTracker, TrackerConfig
-from .video import Crop, crop_for, iter_frames, probe
+from .tracker import TrackerConfig
+from .video import Crop, crop_for, probe
 
 Progress = Callable[[int, int], None]
 
@@ -41,75 +41,21 @@ def tracker_config(params: TrackParams) -> TrackerConfig:
     )
 
 
-def frame_rng(seed: int, index: int) -> np.random.Generator:
-    """Each frame's random stream depends only on (seed, frame index)."""
-    return np.random.default_rng([seed, index])
+class WorkerPool:
+    """A started ``spawn`` pool with its shared progress counter (see :func:`start_pool`)."""
 
+    def __init__(self, workers: int, path: str | None = None):
+        ctx = mp.get_context("spawn")
+        self.counter = ctx.Value("q", 0)
+        self.workers = int(workers)
+        self.executor = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
+                                            initializer=_init_worker, initargs=(self.counter,))
+        if path is not None:
+            for _ in range(self.workers):
+                self.executor.submit(_warm_task, path)
 
-@dataclass
-class FrameRecord:
-    """What a worker sends back per frame (ROI coordinates already shifted)."""
-
-    index: int
-    t_s: float
-    outer: tuple | None
-    inner: tuple | None
-    logo: tuple | None
-    fitness: tuple
-    raw_angle: float | None
-    n_evals: int
-
-
-def _record(index: int, t_s: float, fit, crop: Crop) -> FrameRecord:
-    def hx(h):
-        return None if h is None else (h.x + crop.x0, h.y + crop.y0, h.r, h.theta)
-
-    lg = fit.logo
-    logo = None if lg is None else (lg.axis, lg.s, lg.w, lg.wr, lg.r, lg.dtheta)
-    fitness = (
-        None if fit.outer is None else fit.outer.fitness,
-        None if fit.inner is None else fit.inner.fitness,
-        None if lg is None else lg.fitness,
-        None if lg is None else lg.margin,
-    )
-    return FrameRecord(index, t_s, hx(fit.outer), hx(fit.inner), logo, fitness, fit.raw_angle_rad, fit.n_evals)
-
-
-def track_range(
-    path: str, crop: Crop, config: TrackerConfig, start: int = 0, stop: int | None = None,
-    warmup: int = 0, progress: Progress | None = None,
-) -> list[FrameRecord]:
-    """Track frames ``[start, stop)``; the ``warmup`` frames before ``start`` only prime the tracker."""
-    tracker = FrameTracker(crop.size, config)
-    first = max(0, start - warmup)
-    out: list[FrameRecord] = []
-    for fr in iter_frames(path, crop=crop, start=first, stop=stop):
-        fit = tracker.update(fr.t_s, fr.image, frame_rng(config.seed, fr.index), index=fr.index)
-        if fr.index >= start:
-            out.append(_record(fr.index, fr.t_s, fit, crop))
-            if progress is not None:
-                progress(len(out), -1)
-    return out
-
-
-_PROGRESS = None  # a worker's shared frame counter (set by the pool initializer)
-
-
-def _init_worker(counter) -> None:
-    global _PROGRESS
-    _PROGRESS = counter
-
-
-def _count_frame(done: int, _total: int) -> None:
-    if _PROGRESS is not None:
-        with _PROGRESS.get_lock():
-            _PROGRESS.value += 1
-
-
-def _chunk_task(path: str, crop: tuple, config: dict, start: int, stop: int, warmup: int) -> list[FrameRecord]:
-    # top-level so that a spawned worker can unpickle it
-    cfg = TrackerConfig(**config)
-    return track_range(path, Crop(*crop), cfg, start, stop, warmup, progress=_count_frame)
+    def shutdown(self) -> None:
+        self.executor.shutdown(wait=True, cancel_futures=True)
 
 
 def _config_dict(cfg: TrackerConfig) -> dict:
@@ -126,6 +72,7 @@ def chunk_bounds(n_frames: int, n_chunks: int) -> list[tuple[int, int]]:
 def track_frames_parallel(
     path: str, crop: Crop, config: TrackerConfig, n_frames: int, workers: int,
     progress: Progress | None = None, chunks_per_worker: int = 1, task=_chunk_task, executor=None,
+    pool: WorkerPool | None = None,
 ) -> list[FrameRecord]:
     """Track contiguous chunks on a ``spawn`` process pool (or on ``executor``).
 
@@ -142,6 +89,9 @@ def track_frames_parallel(
     chunks, the executor's own retries handle a lost worker, and an exception
     (a ``Cancelled`` raised by ``progress`` included) cancels the chunks not
     yet done.
+
+    ``pool``: an already started :class:`WorkerPool` for the first attempt
+    (it is shut down here); a retry always gets a fresh pool.
     """
     import threading
 
@@ -149,13 +99,14 @@ def track_frames_parallel(
     if executor is not None:
         return _chunks_on(executor, bounds, path, crop, config, n_frames, progress, task)
     results: dict[tuple[int, int], list[FrameRecord]] = {}
-    ctx = mp.get_context("spawn")
-    counter = ctx.Value("q", 0)
     done_before = 0
     for attempt in range(2):
         todo = [b for b in bounds if b not in results]
         if not todo:
             break
+        if attempt > 0 or pool is None:
+            pool = WorkerPool(min(workers, len(todo)))
+        counter = pool.counter
         counter.value = 0
         stop_poll = threading.Event()
 
@@ -167,18 +118,17 @@ def track_frames_parallel(
         poller = threading.Thread(target=poll, daemon=True)
         poller.start()
         try:
-            with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
-                                     initializer=_init_worker, initargs=(counter,)) as pool:
-                futs = {pool.submit(task, path, (crop.x0, crop.y0, crop.size), _config_dict(config),
-                                    a, b, WARMUP_FRAMES): (a, b) for a, b in todo}
-                for fut in as_completed(futs):
-                    results[futs[fut]] = fut.result()
+            futs = {pool.executor.submit(task, path, (crop.x0, crop.y0, crop.size), _config_dict(config),
+                                         a, b, WARMUP_FRAMES): (a, b) for a, b in todo}
+            for fut in as_completed(futs):
+                results[futs[fut]] = fut.result()
         except BrokenProcessPool:
             if attempt == 1:
                 raise TrackingError(f"{path}: a tracking worker died twice (killed or out of memory)") from None
         finally:
             stop_poll.set()
             poller.join()
+            pool.shutdown()
             done_before = sum(len(r) for r in results.values())
     if progress is not None:
         progress(done_before, n_frames)
@@ -223,19 +173,27 @@ def track_video(
     t0 = time.perf_counter()
     info = probe(path)
     size = params.size or default_size(info.height)
-    if params.center_x is None:
-        cx, cy = auto_center(path)
-    else:
-        cx, cy = params.center_x, params.center_y
-        if not (0 <= cx < info.width and 0 <= cy < info.height):
-            raise InputError(f"center {cx:g},{cy:g} lies outside the {info.width}x{info.height} frame")
-    crop = crop_for(cx, cy, size, info.width, info.height)
-    cfg = tracker_config(params)
     n_total = info.n_frames if max_frames is None else min(info.n_frames, max_frames)
     if executor is not None:  # as many chunks as the executor asks for, each at least 4 warm-ups long
         workers = min(workers, n_total // (4 * WARMUP_FRAMES))
-    if workers > 1 and n_total >= 4 * WARMUP_FRAMES * workers:
-        records = track_frames_parallel(path, crop, cfg, n_total, workers, progress, executor=executor)
+    parallel = workers > 1 and n_total >= 4 * WARMUP_FRAMES * workers
+    # the pool starts (and its workers import the engine) while the ROI is placed here
+    pool = WorkerPool(workers, path) if parallel and executor is None else None
+    try:
+        if params.center_x is None:
+            cx, cy = auto_center(path)
+        else:
+            cx, cy = params.center_x, params.center_y
+            if not (0 <= cx < info.width and 0 <= cy < info.height):
+                raise InputError(f"center {cx:g},{cy:g} lies outside the {info.width}x{info.height} frame")
+    except BaseException:
+        if pool is not None:
+            pool.shutdown()
+        raise
+    crop = crop_for(cx, cy, size, info.width, info.height)
+    cfg = tracker_config(params)
+    if parallel:
+        records = track_frames_parallel(path, crop, cfg, n_total, workers, progress, executor=executor, pool=pool)
     else:
         def prog(done, _):
             if progress is not None:

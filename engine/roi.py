@@ -15,8 +15,7 @@ import cv2
 import numpy as np
 
 from .errors import InputError
-from .preprocess import luminance
-from .video import Crop, iter_frames, probe
+from .video import iter_frames, probe
 
 DEFAULT_SIZE_AT_1080 = 191  # the paper's crop
 
@@ -63,17 +62,18 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     info = probe(path)
     n_use = int(min(info.n_frames, max(8, round(seconds * info.fps_nominal))))
     step = max(1, n_use // max_frames)
-    acc = acc2 = None
+    acc = acc2 = full = None
     count = 0
-    for fr in iter_frames(path, stop=n_use, step=step, gray=False):
-        # shrink first: only the small copy is converted to luminance
-        small = luminance(cv2.resize(fr.image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA))
-        small = small.astype(np.float64)
+    # one decoding pass: the small std map finds the axis roughly, the
+    # full-resolution mean (kept as a running sum) then refines it
+    for fr in iter_frames(path, stop=n_use, step=step):
+        small = cv2.resize(fr.image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA).astype(np.float64)
         if acc is None:
-            acc = np.zeros_like(small)
-            acc2 = np.zeros_like(small)
+            acc, acc2 = np.zeros_like(small), np.zeros_like(small)
+            full = np.zeros(fr.image.shape, np.float64)
         acc += small
         acc2 += small * small
+        full += fr.image
         count += 1
     if count < 2:
         raise InputError(f"{path}: too few frames to locate the rotating screw automatically; give --center")
@@ -90,11 +90,6 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     y0 = int(round(cy)) - half
     x0 = min(max(x0, 0), info.width - size)
     y0 = min(max(y0, 0), info.height - size)
-    acc = None
-    count = 0
-    for fr in iter_frames(path, crop=Crop(x0, y0, size), stop=n_use, step=step):
-        patch = fr.image.astype(np.float64)
-        acc = patch if acc is None else acc + patch
-        count += 1
+    acc = full[y0 : y0 + size, x0 : x0 + size]
     fx, fy, _ = symmetry_center(acc / count)
     return x0 + fx, y0 + fy

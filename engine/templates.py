@@ -57,6 +57,7 @@ class BandGrid:
     # theta = 0, shape (2, 6 * n_lam) (rows: cos-part, sin-part), and the
     # depth step each line stands for, in units of the thickness, (n_depth,)
     unit: np.ndarray | None = None
+    unit_f64: np.ndarray | None = None
     depth_step: np.ndarray | None = None
 
     def __post_init__(self):
@@ -64,7 +65,8 @@ class BandGrid:
         lam = self.lam[None, :] * TAN30
         a0 = (np.cos(beta0) - lam * np.sin(beta0)).ravel()
         b0 = (np.sin(beta0) + lam * np.cos(beta0)).ravel()
-        object.__setattr__(self, "unit", np.stack([a0, b0]).astype(np.float32))
+        object.__setattr__(self, "unit_f64", np.ascontiguousarray(np.stack([a0, b0])))
+        object.__setattr__(self, "unit", self.unit_f64.astype(np.float32))
         n_in = int((self.sign > 0).sum())
         n_out = self.sign.size - n_in
         out_span = float(self.depth[self.sign < 0].max() * 2 * n_out / (2 * n_out - 1)) if n_out else 0.0

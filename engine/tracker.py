@@ -28,7 +28,8 @@ import numpy as np
 
 from . import ga
 from .preprocess import binarize, ink_image, search_image
-from .templates import band_grid, bilinear, hex_band_samples, logo_grid, logo_points
+from .kernels import band_scores, logo_sums
+from .templates import band_grid, bilinear, logo_grid
 
 SIXTY = np.pi / 3
 TWO_PI = 2.0 * np.pi
@@ -104,13 +105,9 @@ def _band_score(S: np.ndarray, params: np.ndarray, t_frac: float, grid) -> np.nd
 
     This is the paper's binary-template match restricted to the band's own
     neighbourhood: the fraction of band pixels where template and image agree
-    (1 - SAD / area).
+    (1 - SAD / area); see :func:`engine.kernels.band_scores`.
     """
-    X, Y, w = hex_band_samples(params, params[:, 2] * t_frac, grid)
-    per_line = bilinear(S, X, Y).sum(axis=2)  # (P, n_depth): samples of a line weigh the same
-    n_line = X.shape[2]
-    agree = (w * per_line).sum(axis=1) + n_line * np.where(w < 0, -w, 0.0).sum(axis=1)
-    return agree / (n_line * np.abs(w).sum(axis=1))
+    return band_scores(S, params, t_frac, grid)
 
 
 class FrameTracker:
@@ -286,10 +283,7 @@ class FrameTracker:
 
         def sad_cost(axis_angle):
             def cost(P):
-                X, Y, w = logo_points(c, axis_angle, P, self.logo_grid)
-                k = bilinear(K, X, Y)
-                area_t = w.sum(axis=1)
-                ink_t = (w * k).sum(axis=1)
+                area_t, ink_t = logo_sums(K, c, axis_angle, P, self.logo_grid)
                 return (area_t - 2.0 * ink_t + mask_ink * mask_area) / mask_area
             return cost
 
@@ -303,13 +297,11 @@ class FrameTracker:
         hi = np.array([0.07 * r_in, 0.45 * r_in, 0.65, 0.8 * r_in, np.radians(8)])
         shape = np.clip(shape, lo, hi)
         # six hypotheses: vertex v = axis + 3 * (sign < 0); direction theta + v*60
-        hyp_costs = []
-        evals = 0
-        for v in range(6):
-            ang = inner.theta + v * SIXTY
-            hyp_costs.append(float(sad_cost(ang)(shape[None])[0]))
-            evals += 1
-        hyp_costs = np.asarray(hyp_costs)
+        # all six in one batch: hypothesis v is the shape turned by v * 60 deg
+        hyps = np.repeat(shape[None], 6, axis=0)
+        hyps[:, 4] += np.arange(6) * SIXTY
+        hyp_costs = sad_cost(inner.theta)(hyps)
+        evals = 6
         order = np.argsort(hyp_costs)
         best_v = int(order[0])
         if cfg.profile == "paper" or prev is None:

@@ -42,7 +42,7 @@ def sniff_container(path: str) -> bool:
     return any(head[off : off + len(sig)] == sig for off, sig in _MAGIC)
 
 
-def _open(path: str) -> cv2.VideoCapture:
+def _open(path: str, threads: int = 0) -> cv2.VideoCapture:
     if not os.path.exists(path):
         raise InputError(f"{path}: no such file")
     if os.path.isdir(path):
@@ -51,7 +51,9 @@ def _open(path: str) -> cv2.VideoCapture:
         raise InputError(f"{path}: file is empty")
     if not sniff_container(path):
         raise InputError(f"{path}: not a video file (unrecognised container bytes)")
-    cap = cv2.VideoCapture(path, cv2.CAP_FFMPEG)
+    # threads 0 = FFmpeg's choice (one per core); a pool worker asks for 1:
+    # the pool is the parallelism, and frame threads only add overhead there
+    cap = cv2.VideoCapture(path, cv2.CAP_FFMPEG, [cv2.CAP_PROP_N_THREADS, int(threads)] if threads else [])
     if not cap.isOpened():
         raise InputError(f"{path}: the decoder cannot open this file (corrupt or unsupported codec)")
     return cap
@@ -200,6 +202,7 @@ def iter_frames(
     stop: int | None = None,
     gray: bool = True,
     step: int = 1,
+    decode_threads: int = 0,
 ) -> Iterator[Frame]:
     """Stream frames ``start <= index < stop`` (every ``step``-th) in order.
 
@@ -207,10 +210,11 @@ def iter_frames(
     to BT.601 luminance; only the crop is ever converted (from the decoder's
     luma plane when :func:`luma_calibration` vouches for it, which spares
     the full-frame colour conversion). Seeking to ``start`` is frame
-    accurate (see :func:`open_at`).
+    accurate (see :func:`open_at`). ``decode_threads``: the decoder's
+    threads (0 = one per core).
     """
     luma = luma_calibration(path) if gray else None
-    cap, index = open_at(path, start)
+    cap, index = open_at(path, start, threads=decode_threads)
     if luma is not None and not cap.set(cv2.CAP_PROP_CONVERT_RGB, 0):
         luma = None
     gain, offset = (np.float32(luma.gain), np.float32(luma.offset)) if luma is not None else (None, None)
@@ -266,7 +270,8 @@ def packet_timestamps(path: str) -> np.ndarray | None:
     return (np.sort(np.asarray(pts, dtype=np.float64)) - start) * tb
 
 
-def open_at(path: str, index: int, timestamps: np.ndarray | None = None) -> tuple[cv2.VideoCapture, int]:
+def open_at(path: str, index: int, timestamps: np.ndarray | None = None,
+            threads: int = 0) -> tuple[cv2.VideoCapture, int]:
     """A capture whose next read returns frame ``index``; returns it and that index.
 
     Tries OpenCV's ``CAP_PROP_POS_FRAMES`` seek and verifies it: the frame it
@@ -275,7 +280,7 @@ def open_at(path: str, index: int, timestamps: np.ndarray | None = None) -> tupl
     OpenCV land elsewhere; then the file is reopened and decoded up to
     ``index`` (always exact, slower).
     """
-    cap = _open(path)
+    cap = _open(path, threads)
     if index <= 0:
         return cap, 0
     ts = timestamps if timestamps is not None else packet_timestamps(path)
@@ -288,7 +293,7 @@ def open_at(path: str, index: int, timestamps: np.ndarray | None = None) -> tupl
                 # frame ``index`` is grabbed already: hand it to the caller's first grab()
                 return _Regrabbed(cap), index
         cap.release()
-        cap = _open(path)
+        cap = _open(path, threads)
     return cap, seek(cap, index)
 
 

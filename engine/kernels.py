@@ -1,0 +1,182 @@
+"""Compiled inner loops of the template matcher (numba).
+
+The tracker scores a few hundred template candidates per frame, each a few
+hundred bilinear samples. Written with numpy, every candidate batch costs
+some twenty array operations of a few microseconds each, and that overhead,
+not arithmetic, dominated the frame time. These kernels fuse the sample
+geometry, the bilinear gather and the weighted sums of one batch into one
+loop. They compute exactly what the numpy reference does
+(:func:`engine.templates.hex_band_samples` / :func:`engine.templates.logo_points`
+followed by :func:`engine.templates.bilinear`; ``tests/test_kernels.py``
+holds them to it), except that the bilinear weights are exact where
+``cv2.remap`` rounds them to 1/32 px.
+
+Compiled code is cached on disk (``cache=True``; ``NUMBA_CACHE_DIR`` moves
+the cache where the package directory is read-only), so only the first
+process after an install pays the compilation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .templates import COS30, TAN30, BandGrid, LogoGrid, bilinear, hex_band_samples, logo_points
+
+try:
+    from numba import njit
+except ImportError:  # pragma: no cover - numba is a base dependency; the numpy path stays correct
+    njit = None
+
+
+def band_scores_reference(img, params, t_frac, grid: BandGrid) -> np.ndarray:
+    """The numpy formulation of :func:`band_scores` (the definition it is tested against)."""
+    params = np.atleast_2d(np.asarray(params, dtype=np.float64))
+    X, Y, w = hex_band_samples(params, params[:, 2] * t_frac, grid)
+    per_line = bilinear(img, X, Y).sum(axis=2)  # (P, n_depth): samples of a line weigh the same
+    n_line = X.shape[2]
+    agree = (w * per_line).sum(axis=1) + n_line * np.where(w < 0, -w, 0.0).sum(axis=1)
+    return agree / (n_line * np.abs(w).sum(axis=1))
+
+
+def logo_sums_reference(img, inner_xy, axis_angle, params, grid: LogoGrid):
+    """The numpy formulation of :func:`logo_sums`."""
+    X, Y, w = logo_points(np.asarray(inner_xy, dtype=np.float64), axis_angle, params, grid)
+    return w.sum(axis=1), (w * bilinear(img, X, Y)).sum(axis=1)
+
+
+if njit is not None:
+    _jit = njit(cache=True, nogil=True, fastmath=True)
+
+    @_jit
+    def _band_scores(img, params, t_frac, unit, depth, sign, depth_step, n_lam, out):
+        h, w = img.shape
+        # clamping to the image == border replicate; the 1e-9 keeps x0 + 1 inside
+        x_max, y_max = w - 1.0 - 1e-9, h - 1.0 - 1e-9
+        n = unit.shape[1]
+        for p in range(params.shape[0]):
+            x, y, r, th = params[p, 0], params[p, 1], params[p, 2], params[p, 3]
+            t = r * t_frac
+            c = math.cos(th)
+            s = math.sin(th)
+            agree = 0.0
+            total = 0.0
+            for d in range(depth.size):
+                rho = r * COS30 + depth[d] * t
+                wd = sign[d] * (2.0 * rho * TAN30 / n_lam) * depth_step[d] * t
+                rc, rs = rho * c, rho * s
+                line = 0.0
+                for i in range(n):
+                    a0 = unit[0, i]
+                    b0 = unit[1, i]
+                    X = min(max(x + (rc * a0 - rs * b0), 0.0), x_max)
+                    Y = min(max(y - (rs * a0 + rc * b0), 0.0), y_max)
+                    x0 = int(X)
+                    y0 = int(Y)
+                    fx = X - x0
+                    fy = Y - y0
+                    top = img[y0, x0] + (img[y0, x0 + 1] - img[y0, x0]) * fx
+                    bot = img[y0 + 1, x0] + (img[y0 + 1, x0 + 1] - img[y0 + 1, x0]) * fx
+                    line += top + (bot - top) * fy
+                agree += wd * line
+                if wd < 0.0:
+                    agree -= n * wd  # outside samples agree where the image is 0
+                total += abs(wd)
+            out[p] = agree / (n * total) if total > 0.0 else 0.0
+
+    @_jit
+    def _logo_sums(img, cx, cy, axis_angle, params, basis_x, basis_y, weight, area, ink):
+        h, w = img.shape
+        x_max, y_max = w - 1.0 - 1e-9, h - 1.0 - 1e-9
+        n = weight.size
+        for p in range(params.shape[0]):
+            s, wd, wr, rr, dth = params[p, 0], params[p, 1], params[p, 2], params[p, 3], params[p, 4]
+            phi = axis_angle + dth
+            c = math.cos(phi)
+            sn = math.sin(phi)
+            ur_x, ur_y, ut_x, ut_y = c, -sn, -sn, -c
+            w1 = wr * wd
+            w2 = (1.0 - wr) * wd
+            kx0, kx1, kx2, kx3 = ur_x * rr, ur_x * s, -ut_x * w1, ut_x * w2
+            ky0, ky1, ky2, ky3 = ur_y * rr, ur_y * s, -ut_y * w1, ut_y * w2
+            s2 = s * s
+            acc = 0.0
+            tot = 0.0
+            for i in range(n):
+                X = cx + kx0 * basis_x[0, i] + kx1 * basis_x[1, i] + kx2 * basis_x[2, i] \
+                    + kx3 * basis_x[3, i] + s * basis_x[4, i]
+                Y = cy + ky0 * basis_y[0, i] + ky1 * basis_y[1, i] + ky2 * basis_y[2, i] \
+                    + ky3 * basis_y[3, i] + s * basis_y[4, i]
+                X = min(max(X, 0.0), x_max)
+                Y = min(max(Y, 0.0), y_max)
+                x0 = int(X)
+                y0 = int(Y)
+                fx = X - x0
+                fy = Y - y0
+                top = img[y0, x0] + (img[y0, x0 + 1] - img[y0, x0]) * fx
+                bot = img[y0 + 1, x0] + (img[y0 + 1, x0 + 1] - img[y0 + 1, x0]) * fx
+                wi = weight[i] * s2
+                acc += wi * (top + (bot - top) * fy)
+                tot += wi
+            area[p] = tot
+            ink[p] = acc
+
+
+def band_scores(img: np.ndarray, params: np.ndarray, t_frac: float, grid: BandGrid) -> np.ndarray:
+    """Fitness in [0, 1] of two-sided hexagon bands on ``img`` (1 - SAD / area).
+
+    The fraction of band samples where template and image agree: 1 inside
+    the edge, 0 outside, each depth line weighted by its area.
+
+    Parameters
+    ----------
+    img : ndarray, shape (H, W), float32
+        Search image (1 inside the template's foreground, 0 outside).
+    params : ndarray, shape (P, 4)
+        Rows ``(x, y, r, theta)``, px and rad.
+    t_frac : float
+        Band thickness as a fraction of the circumradius.
+    grid : BandGrid
+
+    Returns
+    -------
+    ndarray, shape (P,)
+    """
+    if njit is None:
+        return band_scores_reference(img, params, t_frac, grid)
+    params = np.ascontiguousarray(np.atleast_2d(params), dtype=np.float64)
+    out = np.empty(params.shape[0], np.float64)
+    _band_scores(np.ascontiguousarray(img, dtype=np.float32), params, float(t_frac),
+                 grid.unit_f64, grid.depth, grid.sign, grid.depth_step, float(grid.lam.size), out)
+    return out
+
+
+def logo_sums(img: np.ndarray, inner_xy, axis_angle: float, params: np.ndarray,
+              grid: LogoGrid) -> tuple[np.ndarray, np.ndarray]:
+    """Area and ink-weighted area of "8.8" logo candidates on ``img``.
+
+    Parameters
+    ----------
+    img : ndarray, shape (H, W), float32
+        Ink image (1 on the strokes).
+    inner_xy : (float, float)
+        Inner-hexagon centre, px.
+    axis_angle : float
+        Direction of the chosen diagonal's end, rad.
+    params : ndarray, shape (P, 5)
+        Rows ``(s, w, wr, r, dtheta)`` as in :func:`engine.templates.logo_points`.
+
+    Returns
+    -------
+    area, ink : ndarray, shape (P,)
+        ``sum(w)`` and ``sum(w * img)`` over each candidate's sample points.
+    """
+    if njit is None:
+        return logo_sums_reference(img, inner_xy, axis_angle, params, grid)
+    params = np.ascontiguousarray(np.atleast_2d(params), dtype=np.float64)
+    area = np.empty(params.shape[0], np.float64)
+    ink = np.empty(params.shape[0], np.float64)
+    _logo_sums(np.ascontiguousarray(img, dtype=np.float32), float(inner_xy[0]), float(inner_xy[1]),
+               float(axis_angle), params, grid.basis_x, grid.basis_y, grid.weight, area, ink)
+    return area, ink

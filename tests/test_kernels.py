@@ -1,0 +1,50 @@
+"""The compiled scoring loops against their numpy definitions."""
+
+import cv2
+import numpy as np
+
+from engine import kernels
+from engine.templates import band_grid, logo_grid, render_hex_band
+
+
+def _smooth_image(seed=0, size=191):
+    rng = np.random.default_rng(seed)
+    return cv2.GaussianBlur((rng.random((size, size)) > 0.5).astype(np.float32), (0, 0), 2.0)
+
+
+def test_band_scores_equal_the_numpy_definition():
+    img = _smooth_image()
+    g = band_grid(n_lam=28, n_in=3, n_out=2, out_fraction=0.5)
+    rng = np.random.default_rng(1)
+    # candidates inside, and some reaching over the border (replicated)
+    P = np.vstack([rng.uniform([80, 80, 40, 0], [110, 110, 60, 1], (16, 4)),
+                   [[10.0, 15.0, 40.0, 0.2], [185.0, 180.0, 30.0, 0.9]]])
+    fast = kernels.band_scores(img, P, 0.2, g)
+    ref = kernels.band_scores_reference(img, P, 0.2, g)
+    # cv2.remap rounds bilinear weights to 1/32 px; the kernel does not
+    np.testing.assert_allclose(fast, ref, atol=2e-3)
+    assert np.corrcoef(fast, ref)[0, 1] > 0.999
+
+
+def test_band_score_is_one_on_its_own_raster_and_drops_off_it():
+    g = band_grid(n_lam=40, n_in=3, n_out=2, out_fraction=0.5)
+    x, y, r, th, t = 95.3, 96.8, 50.0, 0.35, 10.0
+    band = render_hex_band((191, 191), x, y, r, th, t).astype(np.float32)
+    # the tracker scores a filled template: inside the edge 1, outside 0
+    from engine.templates import render_hexagon
+
+    filled = render_hexagon((191, 191), x, y, r, th).astype(np.float32)
+    assert band.sum() < filled.sum()
+    s = kernels.band_scores(filled, np.array([[x, y, r, th], [x + 4, y, r, th], [x, y, r, th + 0.2]]), t / r, g)
+    assert s[0] > 0.97 and s[1] < s[0] - 0.05 and s[2] < s[0] - 0.05
+
+
+def test_logo_sums_equal_the_numpy_definition():
+    img = _smooth_image(2)
+    lg = logo_grid()
+    rng = np.random.default_rng(3)
+    P = rng.uniform([2, 10, 0.4, -30, -0.1], [4, 20, 0.6, 30, 0.1], (9, 5))
+    area, ink = kernels.logo_sums(img, (95.0, 96.0), 0.7, P, lg)
+    area_r, ink_r = kernels.logo_sums_reference(img, (95.0, 96.0), 0.7, P, lg)
+    np.testing.assert_allclose(area, area_r, rtol=1e-12)
+    np.testing.assert_allclose(ink, ink_r, rtol=2e-3)
