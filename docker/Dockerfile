@@ -33,6 +33,7 @@ ENV PATH=/opt/ordertrack/bin:$PATH \
     HOME=/data \
     TMPDIR=/data/tmp \
     MPLCONFIGDIR=/data/tmp/matplotlib \
+    NUMBA_CACHE_DIR=/data/tmp/numba-cache \
     ORDERTRACK_DATA_DIR=/data \
     ORDERTRACK_PORT=8000
 USER 10001:10001
@@ -43,5 +44,7 @@ EXPOSE 8000
 # No curl in slim images: the health check is a few lines of Python.
 HEALTHCHECK --interval=30s --timeout=5s --start-period=30s --retries=3 \
   CMD ["python", "-c", "import os, sys, urllib.request; port = os.environ.get('ORDERTRACK_PORT') or '8000'; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:' + port + '/healthz', timeout=4).status == 200 else 1)"]
+# The tracker's compiled kernels (numba) are cached under NUMBA_CACHE_DIR: the
+# first job after the volume is created compiles them once (a few seconds).
 # Settings from the environment: ORDERTRACK_API_KEY, ORDERTRACK_MAX_UPLOAD_MB, ORDERTRACK_WORKERS, ...
 CMD ["ordertrack", "serve", "--host", "0.0.0.0", "--data-dir", "/data"]

@@ -96,16 +96,19 @@ def _warm_task(path: str) -> int:
     """Runs first on each pool worker, while the parent still places the ROI.
 
     Importing the engine (and loading its compiled kernels) and reading the
-    file's timestamps and luma map cost a worker most of a second; done now,
+    file's timestamps cost a worker most of a second; done now,
     they overlap the parent's work instead of delaying the chunks.
     """
-    from .kernels import band_scores
-    from .templates import band_grid
-    from .video import luma_calibration, packet_timestamps
+    from .ga import GAConfig
+    from .kernels import ga_band, logo_sums, refine_band
+    from .templates import band_grid, logo_grid
+    from .video import packet_timestamps
 
-    band_scores(np.zeros((8, 8), np.float32), np.array([[4.0, 4.0, 2.0, 0.0]]), 0.2, band_grid(8, 2, 1))
+    img, lo, hi, grid = np.zeros((8, 8), np.float32), np.zeros(4), np.ones(4), band_grid(8, 2, 1)
+    x, _, _ = ga_band(img, lo, hi, np.random.default_rng(0), GAConfig(4, generations=1), 0.2, grid)
+    refine_band(img, x, hi * 0.1, lo, hi, 1, 0.5, 0.2, grid)
+    logo_sums(img, (4.0, 4.0), 0.0, np.array([[1.0, 2.0, 0.5, 1.0, 0.0]]), logo_grid())
     try:
-        luma_calibration(path)
         packet_timestamps(path)
     except Exception:  # the chunks report a bad file themselves
         pass

@@ -22,6 +22,7 @@ import math
 
 import numpy as np
 
+from .ga import minimize, refine
 from .templates import COS30, TAN30, BandGrid, LogoGrid, bilinear, hex_band_samples, logo_points
 
 try:
@@ -180,3 +181,169 @@ def logo_sums(img: np.ndarray, inner_xy, axis_angle: float, params: np.ndarray,
     _logo_sums(np.ascontiguousarray(img, dtype=np.float32), float(inner_xy[0]), float(inner_xy[1]),
                float(axis_angle), params, grid.basis_x, grid.basis_y, grid.weight, area, ink)
     return area, ink
+
+
+# --- the GA and the refiner on the band objective, compiled ------------------
+#
+# engine.ga's minimize()/refine() spend more time in numpy call overhead per
+# generation than the band kernel spends scoring. These are the same two
+# algorithms step for step, on the band objective only; the random numbers
+# are drawn in Python from the caller's Generator, in the very order
+# ga.minimize draws them, so both give the same result for the same stream
+# (tests/test_kernels.py checks it).
+
+
+def draw_ga_randoms(rng: np.random.Generator, n: int, d: int, n_cross: int, n_mut: int, generations: int):
+    """The random numbers :func:`engine.ga.minimize` would draw, in its order."""
+    init = rng.random((n, d))
+    m = 2 * n_cross + n_mut
+    u_sel = np.empty(generations + 1)
+    mask = np.empty((generations + 1, n_cross, d))
+    normal = np.empty((generations + 1, n_mut, d))
+    for g in range(1, generations + 1):
+        u_sel[g] = rng.uniform(0.0, 1.0 / m)
+        mask[g] = rng.random((n_cross, d))
+        normal[g] = rng.standard_normal((n_mut, d))
+    return init, u_sel, mask, normal
+
+
+if njit is not None:
+
+    @_jit
+    def _band_costs(img, P, t_frac, unit, depth, sign, depth_step, n_lam):
+        out = np.empty(P.shape[0])
+        _band_scores(img, P, t_frac, unit, depth, sign, depth_step, n_lam, out)
+        return 1.0 - out
+
+    @_jit
+    def _ga_band(img, lower, upper, pop, u_sel, mask, normal, sigma0, shrink, n_elite,
+                 t_frac, unit, depth, sign, depth_step, n_lam):
+        n, d = pop.shape
+        n_cross = mask.shape[1]
+        n_mut = normal.shape[1]
+        m = 2 * n_cross + n_mut
+        generations = u_sel.size - 1
+        span = upper - lower
+        costs = _band_costs(img, pop, t_frac, unit, depth, sign, depth_step, n_lam)
+        n_evals = n
+        sigma = sigma0
+        kids = np.empty((n_cross + n_mut, d))
+        for g in range(1, generations + 1):
+            sigma = sigma * max(0.0, 1.0 - shrink * g / generations)
+            order = np.argsort(costs, kind="mergesort")
+            # rank-scaled stochastic uniform selection
+            expectation = np.empty(n)
+            for k in range(n):
+                expectation[order[k]] = 1.0 / math.sqrt(k + 1.0)
+            cdf = np.cumsum(expectation / expectation.sum())
+            parents = np.empty(m, np.int64)
+            step = 1.0 / m
+            for k in range(m):
+                j = np.searchsorted(cdf, u_sel[g] + step * k)
+                parents[k] = min(j, n - 1)
+            for k in range(n_cross):
+                for j in range(d):
+                    a = pop[parents[k], j] if mask[g, k, j] < 0.5 else pop[parents[n_cross + k], j]
+                    kids[k, j] = min(max(a, lower[j]), upper[j])
+            for k in range(n_mut):
+                for j in range(d):
+                    a = pop[parents[2 * n_cross + k], j] + normal[g, k, j] * (sigma * span[j])
+                    kids[n_cross + k, j] = min(max(a, lower[j]), upper[j])
+            kid_costs = _band_costs(img, kids, t_frac, unit, depth, sign, depth_step, n_lam)
+            n_evals += kids.shape[0]
+            new_pop = np.empty_like(pop)
+            new_costs = np.empty(n)
+            for k in range(n_elite):
+                new_pop[k] = pop[order[k]]
+                new_costs[k] = costs[order[k]]
+            new_pop[n_elite:] = kids
+            new_costs[n_elite:] = kid_costs
+            pop = new_pop
+            costs = new_costs
+        best = np.argmin(costs)
+        return pop[best].copy(), costs[best], n_evals
+
+    @_jit
+    def _refine_band(img, x, step, lower, upper, iterations, shrink, t_frac, unit, depth, sign, depth_step, n_lam):
+        d = x.size
+        x = x.copy()
+        step = step.copy()
+        n_evals = 0
+        cost = np.nan
+        for _ in range(iterations):
+            probes = np.empty((2 * d + 1, d))
+            for k in range(2 * d + 1):
+                probes[k] = x
+            for i in range(d):
+                probes[1 + i, i] += step[i]
+                probes[1 + d + i, i] -= step[i]
+            for k in range(2 * d + 1):
+                for i in range(d):
+                    probes[k, i] = min(max(probes[k, i], lower[i]), upper[i])
+            c = _band_costs(img, probes, t_frac, unit, depth, sign, depth_step, n_lam)
+            n_evals += 2 * d + 1
+            cand = np.empty((2, d))
+            for i in range(d):
+                c0, cp, cm = c[0], c[1 + i], c[1 + d + i]
+                curv = cp + cm - 2.0 * c0
+                if curv > 1e-12:
+                    delta = 0.5 * (cm - cp) / curv
+                else:
+                    delta = 1.0 if cp < cm else -1.0
+                delta = min(max(delta, -1.0), 1.0) * step[i]
+                cand[0, i] = min(max(x[i] + delta, lower[i]), upper[i])
+            cand[1] = probes[np.argmin(c)]
+            cc = _band_costs(img, cand, t_frac, unit, depth, sign, depth_step, n_lam)
+            n_evals += 2
+            k = np.argmin(cc)
+            if cc[k] < c[0]:
+                x = cand[k].copy()
+                cost = cc[k]
+            else:
+                cost = c[0]
+            step = step * shrink
+        return x, cost, n_evals
+
+
+def ga_band(img, lower, upper, rng, config, t_frac: float, grid: BandGrid, initial=None):
+    """:func:`engine.ga.minimize` of ``1 - band_scores`` (same algorithm, same random stream).
+
+    Returns
+    -------
+    x : ndarray, shape (4,)
+    cost : float
+    n_evals : int
+    """
+    lower = np.asarray(lower, dtype=np.float64)
+    upper = np.asarray(upper, dtype=np.float64)
+    if njit is None:
+        res = minimize(lambda P: 1.0 - band_scores(img, P, t_frac, grid), lower, upper, rng, config, initial)
+        return res.x, res.cost, res.n_evals
+    n, d = int(config.population), lower.size
+    n_elite = max(1, int(np.ceil(config.elite_fraction * n)))
+    n_cross = int(round(config.crossover_fraction * (n - n_elite)))
+    n_mut = n - n_elite - n_cross
+    init, u_sel, mask, normal = draw_ga_randoms(rng, n, d, n_cross, n_mut, int(config.generations))
+    pop = lower + init * (upper - lower)
+    if initial is not None:
+        ini = np.clip(np.atleast_2d(initial)[:n], lower, upper)
+        pop[: len(ini)] = ini
+    x, cost, n_evals = _ga_band(np.ascontiguousarray(img, dtype=np.float32), lower, upper, pop, u_sel, mask, normal,
+                                float(config.sigma0), float(config.shrink), n_elite, float(t_frac), grid.unit_f64,
+                                grid.depth, grid.sign, grid.depth_step, float(grid.lam.size))
+    return x, float(cost), int(n_evals)
+
+
+def refine_band(img, x0, step, lower, upper, iterations: int, shrink: float, t_frac: float, grid: BandGrid):
+    """:func:`engine.ga.refine` of ``1 - band_scores``: ``(x, cost, n_evals)``."""
+    if njit is None:
+        return refine(lambda P: 1.0 - band_scores(img, P, t_frac, grid), x0, step, lower, upper, iterations, shrink)
+    x, cost, n_evals = _refine_band(np.ascontiguousarray(img, dtype=np.float32), np.asarray(x0, dtype=np.float64),
+                                    np.asarray(step, dtype=np.float64), np.asarray(lower, dtype=np.float64),
+                                    np.asarray(upper, dtype=np.float64), int(iterations), float(shrink),
+                                    float(t_frac), grid.unit_f64, grid.depth, grid.sign, grid.depth_step,
+                                    float(grid.lam.size))
+    if not np.isfinite(cost):  # no iteration: score the start
+        cost = float(1.0 - band_scores(img, x[None], t_frac, grid)[0])
+        n_evals += 1
+    return x, float(cost), int(n_evals)

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from .errors import InputError
+from .preprocess import luminance
 from .video import iter_frames, probe
 
 DEFAULT_SIZE_AT_1080 = 191  # the paper's crop
@@ -66,14 +67,17 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     count = 0
     # one decoding pass: the small std map finds the axis roughly, the
     # full-resolution mean (kept as a running sum) then refines it
-    for fr in iter_frames(path, stop=n_use, step=step):
-        small = cv2.resize(fr.image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA).astype(np.float64)
+    for fr in iter_frames(path, stop=n_use, step=step, gray=False):
+        # shrink first: only the small copy is converted to luminance; the
+        # colour sum is converted once, and only in the refinement window
+        small = luminance(cv2.resize(fr.image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA))
+        small = small.astype(np.float64)
         if acc is None:
             acc, acc2 = np.zeros_like(small), np.zeros_like(small)
             full = np.zeros(fr.image.shape, np.float64)
         acc += small
         acc2 += small * small
-        full += fr.image
+        cv2.accumulate(fr.image, full)
         count += 1
     if count < 2:
         raise InputError(f"{path}: too few frames to locate the rotating screw automatically; give --center")
@@ -90,6 +94,6 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     y0 = int(round(cy)) - half
     x0 = min(max(x0, 0), info.width - size)
     y0 = min(max(y0, 0), info.height - size)
-    acc = full[y0 : y0 + size, x0 : x0 + size]
-    fx, fy, _ = symmetry_center(acc / count)
+    mean_roi = luminance(full[y0 : y0 + size, x0 : x0 + size] / count)
+    fx, fy, _ = symmetry_center(mean_roi.astype(np.float64))
     return x0 + fx, y0 + fy

@@ -28,7 +28,7 @@ import numpy as np
 
 from . import ga
 from .preprocess import binarize, ink_image, search_image
-from .kernels import band_scores, logo_sums
+from .kernels import band_scores, ga_band, logo_sums, refine_band
 from .templates import band_grid, bilinear, logo_grid
 
 SIXTY = np.pi / 3
@@ -179,10 +179,10 @@ class FrameTracker:
 
         cost = cost_on(S)
         if cfg.profile == "paper":
-            res = ga.minimize(cost_on(S_coarse if S_coarse is not None else S), lower, upper, rng, ga.PAPER_GA)
+            x, c, e = ga_band(S_coarse if S_coarse is not None else S, lower, upper, rng, ga.PAPER_GA, t_frac, grid)
             if S_coarse is None:
-                return res.x, 1.0 - res.cost, res.n_evals
-            return res.x, 1.0 - float(cost(res.x[None])[0]), res.n_evals + 1
+                return x, 1.0 - c, e
+            return x, 1.0 - float(cost(x[None])[0]), e + 1
         n_evals = 0
         if not warm and S_coarse is not None:
             # cold start: the blurred image widens the basin so that a
@@ -190,19 +190,20 @@ class FrameTracker:
             # deterministic scan of rotation x radius seeds the population, so
             # the basin is found even on a blurred, fast-turning frame.
             seeds = _grid_seeds(cost_on(S_coarse), lower, upper)
-            res = ga.minimize(cost_on(S_coarse), lower, upper, rng, cfg.cold_ga, initial=seeds)
-            n_evals += res.n_evals
-            half = np.array([3.0, 3.0, 0.08 * res.x[2], np.radians(8.0)])
-            lower = np.maximum(res.x - half, lower)
-            upper = np.minimum(res.x + half, upper)
-            init = res.x
+            x0, _, e = ga_band(S_coarse, lower, upper, rng, cfg.cold_ga, t_frac, grid, initial=seeds)
+            n_evals += e
+            half = np.array([3.0, 3.0, 0.08 * x0[2], np.radians(8.0)])
+            lower = np.maximum(x0 - half, lower)
+            upper = np.minimum(x0 + half, upper)
+            init = x0
         # a cold start seeds every later warm start: spend more on pinning it down
+        # (ga_band / refine_band: engine.ga's minimize / refine, compiled for this objective)
         gcfg = cfg.warm_ga if warm else cfg.cold_ga
-        res = ga.minimize(cost, lower, upper, rng, gcfg, initial=None if init is None else init[None])
+        x0, _, e = ga_band(S, lower, upper, rng, gcfg, t_frac, grid, initial=None if init is None else init[None])
         step = (upper - lower) * 0.05
         iters = cfg.refine_iterations if warm else 2 * cfg.refine_iterations
-        x, c, n_ref = ga.refine(cost, res.x, step, lower, upper, iterations=iters, shrink=0.5 if warm else 0.6)
-        return x, 1.0 - c, n_evals + res.n_evals + n_ref
+        x, c, n_ref = refine_band(S, x0, step, lower, upper, iters, 0.5 if warm else 0.6, t_frac, grid)
+        return x, 1.0 - c, n_evals + e + n_ref
 
     def _outer(self, S, rng, theta_pred: float | None) -> tuple[HexFit, int]:
         n = self.size

@@ -10,7 +10,6 @@ phone videos get their real times.
 from __future__ import annotations
 
 import os
-from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from typing import Iterator
 
@@ -110,84 +109,6 @@ def crop_for(center_x: float, center_y: float, size: int, width: int, height: in
     return Crop(x0, y0, size)
 
 
-@dataclass(frozen=True)
-class LumaPlane:
-    """How the decoder's own luma plane maps to BT.601 luminance: ``gain * Y + offset``."""
-
-    gain: float
-    offset: float
-
-
-_LUMA_CACHE: dict[tuple, LumaPlane | None] = {}
-# limited ("TV", 16..235) and full ("PC", 0..255) range luma
-_LUMA_MAPS = ((1.0 / 219.0, -16.0 / 219.0), (1.0 / 255.0, 0.0))
-
-
-@contextmanager
-def _quiet_opencv():
-    """OpenCV warns (once, at some retrieve) that it hands out the raw plane: that is what we asked for."""
-    level = cv2.utils.logging.getLogLevel()
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
-    try:
-        yield
-    finally:
-        cv2.utils.logging.setLogLevel(level)
-
-
-def luma_calibration(path: str) -> LumaPlane | None:
-    """Whether the decoder's luma plane can stand for the BT.601 luminance of its RGB frames.
-
-    Converting every full frame to BGR costs more than decoding it, and the
-    tracker needs only the grey crop. With ``CAP_PROP_CONVERT_RGB`` off,
-    OpenCV's FFmpeg backend hands out 8-bit planar YUV as its Y plane; BT.601
-    luminance of the decoder's RGB (which it converts with the BT.601 matrix)
-    is about ``(Y - 16) / 219`` (limited range) or ``Y / 255`` (full range),
-    up to the decoder's rounding. Rather than trust a colour-range flag, the
-    first frame is decoded both ways and the affine map of Y onto its
-    luminance is fitted on the pixels the RGB conversion did not clip; it is
-    taken when it reproduces them within 1.5/255 RMS and lies near one of
-    the two standard maps. Otherwise, or when the frame is too flat to tell
-    (10-bit video, packed formats, other matrices, a backend without the
-    option), the BGR path is used. The result is cached per file version.
-    """
-    try:
-        st = os.stat(path)
-    except OSError:
-        return None
-    key = (os.path.realpath(path), st.st_size, st.st_mtime_ns)
-    if key in _LUMA_CACHE:
-        return _LUMA_CACHE[key]
-    result = None
-    cap_bgr, cap_y = _open(path), _open(path)
-    try:
-        ok_b, bgr = cap_bgr.read()
-        if ok_b and bgr is not None and bgr.ndim == 3 and cap_y.set(cv2.CAP_PROP_CONVERT_RGB, 0):
-            with _quiet_opencv():
-                ok_y, raw = cap_y.read()
-            h, w = bgr.shape[:2]
-            if ok_y and raw is not None and raw.ndim == 2 and raw.dtype == np.uint8 \
-                    and raw.shape[1] == w and raw.shape[0] >= h:
-                y = raw[:h:2, ::2].astype(np.float64).ravel()
-                lum = luminance(bgr[::2, ::2]).astype(np.float64).ravel()
-                # pixels the RGB conversion did not clip, over a range of levels
-                # wide enough to tell the two standard maps apart
-                ok = (lum > 1.5 / 255.0) & (lum < 253.5 / 255.0)
-                if ok.sum() >= 100 and np.ptp(np.percentile(y[ok], [5, 95])) >= 32:
-                    A = np.stack([y[ok], np.ones(int(ok.sum()))], axis=1)
-                    (gain, offset), *_ = np.linalg.lstsq(A, lum[ok], rcond=None)
-                    rms = float(np.sqrt(np.mean((A @ (gain, offset) - lum[ok]) ** 2)))
-                    near = any(abs(gain / g - 1.0) < 0.05 and abs(offset - o) < 4.0 / 255.0 for g, o in _LUMA_MAPS)
-                    if rms < 1.5 / 255.0 and near:
-                        result = LumaPlane(float(gain), float(offset))
-    finally:
-        cap_bgr.release()
-        cap_y.release()
-    if len(_LUMA_CACHE) > 64:
-        _LUMA_CACHE.clear()
-    _LUMA_CACHE[key] = result
-    return result
-
-
 @dataclass
 class Frame:
     index: int
@@ -207,17 +128,15 @@ def iter_frames(
     """Stream frames ``start <= index < stop`` (every ``step``-th) in order.
 
     Each frame is cropped to ``crop`` at once and, with ``gray``, converted
-    to BT.601 luminance; only the crop is ever converted (from the decoder's
-    luma plane when :func:`luma_calibration` vouches for it, which spares
-    the full-frame colour conversion). Seeking to ``start`` is frame
-    accurate (see :func:`open_at`). ``decode_threads``: the decoder's
-    threads (0 = one per core).
+    to BT.601 luminance; only the crop is ever converted. Seeking to
+    ``start`` is frame accurate (see :func:`open_at`). ``decode_threads``:
+    the decoder's threads (0 = one per core).
     """
-    luma = luma_calibration(path) if gray else None
+    # The decoder's own Y plane (CAP_PROP_CONVERT_RGB off) would spare the
+    # full-frame colour conversion, but measured worse on faint logos: the
+    # BGR round trip's rounding dithers the 219-level luma, which the
+    # threshold and the logo match profit from.
     cap, index = open_at(path, start, threads=decode_threads)
-    if luma is not None and not cap.set(cv2.CAP_PROP_CONVERT_RGB, 0):
-        luma = None
-    gain, offset = (np.float32(luma.gain), np.float32(luma.offset)) if luma is not None else (None, None)
     try:
         fps = float(cap.get(cv2.CAP_PROP_FPS) or 30.0) or 30.0
         while stop is None or index < stop:
@@ -226,8 +145,7 @@ def iter_frames(
             if not ok:
                 break
             if want:
-                with _quiet_opencv() if luma is not None else nullcontext():
-                    ok, img = cap.retrieve()
+                ok, img = cap.retrieve()
                 if not ok or img is None:
                     break
                 t_s = cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
@@ -235,13 +153,7 @@ def iter_frames(
                     t_s = index / fps
                 if crop is not None:
                     img = img[crop.y0 : crop.y0 + crop.size, crop.x0 : crop.x0 + crop.size]
-                if luma is not None:
-                    if crop is None:
-                        img = img[: int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))]
-                    out = np.clip(img.astype(np.float32) * gain + offset, 0.0, 1.0)
-                else:
-                    out = luminance(img) if gray else img
-                yield Frame(index, t_s, out)
+                yield Frame(index, t_s, luminance(img) if gray else img)
             index += 1
     finally:
         cap.release()

@@ -48,3 +48,27 @@ def test_logo_sums_equal_the_numpy_definition():
     area_r, ink_r = kernels.logo_sums_reference(img, (95.0, 96.0), 0.7, P, lg)
     np.testing.assert_allclose(area, area_r, rtol=1e-12)
     np.testing.assert_allclose(ink, ink_r, rtol=2e-3)
+
+
+def test_compiled_ga_and_refiner_replay_engine_ga_exactly():
+    from engine import ga
+    from engine.templates import render_hexagon
+
+    g = band_grid(n_lam=28, n_in=3, n_out=2, out_fraction=0.5)
+    img = cv2.GaussianBlur(render_hexagon((191, 191), 95.3, 96.1, 50.0, 0.3).astype(np.float32), (0, 0), 0.8)
+    lo, hi = np.array([92, 93, 47, 0.2]), np.array([98, 99, 53, 0.4])
+
+    def cost(P):
+        return 1.0 - kernels.band_scores(img, P, 0.2, g)
+
+    for seed, cfg in [(0, ga.GAConfig(population=16, generations=6, sigma0=0.35)), (1, ga.GAConfig(40, generations=10))]:
+        ref = ga.minimize(cost, lo, hi, np.random.default_rng(seed), cfg, initial=((lo + hi) / 2)[None])
+        x, c, n = kernels.ga_band(img, lo, hi, np.random.default_rng(seed), cfg, 0.2, g, initial=((lo + hi) / 2)[None])
+        np.testing.assert_array_equal(x, ref.x)
+        assert (c, n) == (ref.cost, ref.n_evals)
+        xr, cr, nr = ga.refine(cost, x, (hi - lo) * 0.05, lo, hi, iterations=3, shrink=0.5)
+        xk, ck, nk = kernels.refine_band(img, x, (hi - lo) * 0.05, lo, hi, 3, 0.5, 0.2, g)
+        np.testing.assert_array_equal(xk, xr)
+        assert (ck, nk) == (cr, nr)
+    # and it finds the rendered hexagon
+    assert np.abs(xk[:2] - [95.3, 96.1]).max() < 0.3 and abs(xk[3] - 0.3) < np.radians(1)

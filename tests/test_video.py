@@ -75,25 +75,3 @@ def test_truncated_and_missing_files(tmp_path, numbered_video):
     p.write_bytes(data[:200])
     with pytest.raises(InputError):
         probe(str(p))
-
-
-def test_luma_plane_stands_for_bt601_of_the_decoded_rgb(phone_clip):
-    from engine.preprocess import luminance
-    from engine.video import luma_calibration
-
-    path, cfg, _ = phone_clip
-    luma = luma_calibration(path)
-    assert luma is not None  # 8-bit 4:2:0 H.264: the fast path must be taken
-    np.testing.assert_allclose([luma.gain * 219, luma.offset * 219], [1, -16], rtol=0.05, atol=0.5)  # limited range
-    crop = crop_for(cfg.width / 2, cfg.height / 2, 101, cfg.width, cfg.height)
-    fast = np.array([f.image for f in iter_frames(path, crop=crop, start=20, stop=26)])
-    ref = np.array([luminance(f.image) for f in iter_frames(path, crop=crop, start=20, stop=26, gray=False)])
-    # the decoder's RGB is rounded to 8 bits per channel: within a level or two
-    assert np.abs(fast - ref).max() < 3 / 255 and np.abs(fast - ref).mean() < 0.6 / 255
-
-
-def test_luma_plane_is_refused_when_the_first_frame_cannot_tell(numbered_video):
-    from engine.video import luma_calibration
-
-    # frame 0 is one flat grey with a black square: too few levels to pick a map
-    assert luma_calibration(numbered_video) is None
