@@ -207,24 +207,36 @@ def draw_ga_randoms(rng: np.random.Generator, n: int, d: int, n_cross: int, n_mu
     return init, u_sel, mask, normal
 
 
+# The objective is picked by ``kind`` with its data in fixed slots (numba
+# caches functions, not closures over other compiled functions):
+#   BAND: A1 = unit, v1 = depth, v2 = sign, v3 = depth_step, f = (t_frac, n_lam)
+#   LOGO: A1 = basis_x, A2 = basis_y, v1 = weight, f = (cx, cy, axis_angle, mask_ink, mask_area);
+#         cost = (area - 2 ink + mask_ink mask_area) / mask_area, the SAD of the logo in its mask
+BAND, LOGO = 0, 1
+
 if njit is not None:
 
     @_jit
-    def _band_costs(img, P, t_frac, unit, depth, sign, depth_step, n_lam):
-        out = np.empty(P.shape[0])
-        _band_scores(img, P, t_frac, unit, depth, sign, depth_step, n_lam, out)
-        return 1.0 - out
+    def _costs(kind, img, P, A1, A2, v1, v2, v3, f):
+        n = P.shape[0]
+        out = np.empty(n)
+        if kind == BAND:
+            _band_scores(img, P, f[0], A1, v1, v2, v3, f[1], out)
+            return 1.0 - out
+        area = np.empty(n)
+        ink = np.empty(n)
+        _logo_sums(img, f[0], f[1], f[2], P, A1, A2, v1, area, ink)
+        return (area - 2.0 * ink + f[3] * f[4]) / f[4]
 
     @_jit
-    def _ga_band(img, lower, upper, pop, u_sel, mask, normal, sigma0, shrink, n_elite,
-                 t_frac, unit, depth, sign, depth_step, n_lam):
+    def _ga(kind, img, lower, upper, pop, u_sel, mask, normal, sigma0, shrink, n_elite, A1, A2, v1, v2, v3, f):
         n, d = pop.shape
         n_cross = mask.shape[1]
         n_mut = normal.shape[1]
         m = 2 * n_cross + n_mut
         generations = u_sel.size - 1
         span = upper - lower
-        costs = _band_costs(img, pop, t_frac, unit, depth, sign, depth_step, n_lam)
+        costs = _costs(kind, img, pop, A1, A2, v1, v2, v3, f)
         n_evals = n
         sigma = sigma0
         kids = np.empty((n_cross + n_mut, d))
@@ -249,7 +261,7 @@ if njit is not None:
                 for j in range(d):
                     a = pop[parents[2 * n_cross + k], j] + normal[g, k, j] * (sigma * span[j])
                     kids[n_cross + k, j] = min(max(a, lower[j]), upper[j])
-            kid_costs = _band_costs(img, kids, t_frac, unit, depth, sign, depth_step, n_lam)
+            kid_costs = _costs(kind, img, kids, A1, A2, v1, v2, v3, f)
             n_evals += kids.shape[0]
             new_pop = np.empty_like(pop)
             new_costs = np.empty(n)
@@ -264,7 +276,7 @@ if njit is not None:
         return pop[best].copy(), costs[best], n_evals
 
     @_jit
-    def _refine_band(img, x, step, lower, upper, iterations, shrink, t_frac, unit, depth, sign, depth_step, n_lam):
+    def _refine(kind, img, x, step, lower, upper, iterations, shrink, A1, A2, v1, v2, v3, f):
         d = x.size
         x = x.copy()
         step = step.copy()
@@ -280,7 +292,7 @@ if njit is not None:
             for k in range(2 * d + 1):
                 for i in range(d):
                     probes[k, i] = min(max(probes[k, i], lower[i]), upper[i])
-            c = _band_costs(img, probes, t_frac, unit, depth, sign, depth_step, n_lam)
+            c = _costs(kind, img, probes, A1, A2, v1, v2, v3, f)
             n_evals += 2 * d + 1
             cand = np.empty((2, d))
             for i in range(d):
@@ -293,7 +305,7 @@ if njit is not None:
                 delta = min(max(delta, -1.0), 1.0) * step[i]
                 cand[0, i] = min(max(x[i] + delta, lower[i]), upper[i])
             cand[1] = probes[np.argmin(c)]
-            cc = _band_costs(img, cand, t_frac, unit, depth, sign, depth_step, n_lam)
+            cc = _costs(kind, img, cand, A1, A2, v1, v2, v3, f)
             n_evals += 2
             k = np.argmin(cc)
             if cc[k] < c[0]:
@@ -305,20 +317,23 @@ if njit is not None:
         return x, cost, n_evals
 
 
-def ga_band(img, lower, upper, rng, config, t_frac: float, grid: BandGrid, initial=None):
-    """:func:`engine.ga.minimize` of ``1 - band_scores`` (same algorithm, same random stream).
+_NONE2 = np.zeros((1, 1))
+_NONE1 = np.zeros(1)
 
-    Returns
-    -------
-    x : ndarray, shape (4,)
-    cost : float
-    n_evals : int
-    """
+
+def _band_slots(grid: BandGrid, t_frac: float):
+    return (grid.unit_f64, _NONE2, grid.depth, grid.sign, grid.depth_step,
+            np.array([float(t_frac), float(grid.lam.size)]))
+
+
+def _logo_slots(grid: LogoGrid, inner_xy, axis_angle: float, mask_ink: float, mask_area: float):
+    return (grid.basis_x, grid.basis_y, grid.weight, _NONE1, _NONE1,
+            np.array([float(inner_xy[0]), float(inner_xy[1]), float(axis_angle), float(mask_ink), float(mask_area)]))
+
+
+def _run_ga(kind, slots, img, lower, upper, rng, config, initial):
     lower = np.asarray(lower, dtype=np.float64)
     upper = np.asarray(upper, dtype=np.float64)
-    if njit is None:
-        res = minimize(lambda P: 1.0 - band_scores(img, P, t_frac, grid), lower, upper, rng, config, initial)
-        return res.x, res.cost, res.n_evals
     n, d = int(config.population), lower.size
     n_elite = max(1, int(np.ceil(config.elite_fraction * n)))
     n_cross = int(round(config.crossover_fraction * (n - n_elite)))
@@ -328,22 +343,64 @@ def ga_band(img, lower, upper, rng, config, t_frac: float, grid: BandGrid, initi
     if initial is not None:
         ini = np.clip(np.atleast_2d(initial)[:n], lower, upper)
         pop[: len(ini)] = ini
-    x, cost, n_evals = _ga_band(np.ascontiguousarray(img, dtype=np.float32), lower, upper, pop, u_sel, mask, normal,
-                                float(config.sigma0), float(config.shrink), n_elite, float(t_frac), grid.unit_f64,
-                                grid.depth, grid.sign, grid.depth_step, float(grid.lam.size))
+    x, cost, n_evals = _ga(kind, np.ascontiguousarray(img, dtype=np.float32), lower, upper, pop, u_sel, mask, normal,
+                           float(config.sigma0), float(config.shrink), n_elite, *slots)
     return x, float(cost), int(n_evals)
+
+
+def _run_refine(kind, slots, img, x0, step, lower, upper, iterations, shrink):
+    x, cost, n_evals = _refine(kind, np.ascontiguousarray(img, dtype=np.float32), np.asarray(x0, dtype=np.float64),
+                               np.asarray(step, dtype=np.float64), np.asarray(lower, dtype=np.float64),
+                               np.asarray(upper, dtype=np.float64), int(iterations), float(shrink), *slots)
+    if not np.isfinite(cost):  # no iteration: score the start
+        cost = float(_costs(kind, np.ascontiguousarray(img, dtype=np.float32), x[None], *slots)[0])
+        n_evals += 1
+    return x, float(cost), int(n_evals)
+
+
+def ga_band(img, lower, upper, rng, config, t_frac: float, grid: BandGrid, initial=None):
+    """:func:`engine.ga.minimize` of ``1 - band_scores`` (same algorithm, same random stream).
+
+    Returns
+    -------
+    x : ndarray, shape (4,)
+    cost : float
+    n_evals : int
+    """
+    if njit is None:
+        res = minimize(lambda P: 1.0 - band_scores(img, P, t_frac, grid), lower, upper, rng, config, initial)
+        return res.x, res.cost, res.n_evals
+    return _run_ga(BAND, _band_slots(grid, t_frac), img, lower, upper, rng, config, initial)
 
 
 def refine_band(img, x0, step, lower, upper, iterations: int, shrink: float, t_frac: float, grid: BandGrid):
     """:func:`engine.ga.refine` of ``1 - band_scores``: ``(x, cost, n_evals)``."""
     if njit is None:
         return refine(lambda P: 1.0 - band_scores(img, P, t_frac, grid), x0, step, lower, upper, iterations, shrink)
-    x, cost, n_evals = _refine_band(np.ascontiguousarray(img, dtype=np.float32), np.asarray(x0, dtype=np.float64),
-                                    np.asarray(step, dtype=np.float64), np.asarray(lower, dtype=np.float64),
-                                    np.asarray(upper, dtype=np.float64), int(iterations), float(shrink),
-                                    float(t_frac), grid.unit_f64, grid.depth, grid.sign, grid.depth_step,
-                                    float(grid.lam.size))
-    if not np.isfinite(cost):  # no iteration: score the start
-        cost = float(1.0 - band_scores(img, x[None], t_frac, grid)[0])
-        n_evals += 1
-    return x, float(cost), int(n_evals)
+    return _run_refine(BAND, _band_slots(grid, t_frac), img, x0, step, lower, upper, iterations, shrink)
+
+
+def logo_costs(img, inner_xy, axis_angle, params, grid: LogoGrid, mask_ink: float, mask_area: float) -> np.ndarray:
+    """SAD cost of logo candidates in their mask: ``(area - 2 ink + mask_ink mask_area) / mask_area``."""
+    area, ink = logo_sums(img, inner_xy, axis_angle, params, grid)
+    return (area - 2.0 * ink + mask_ink * mask_area) / mask_area
+
+
+def ga_logo(img, lower, upper, rng, config, inner_xy, axis_angle, grid: LogoGrid, mask_ink, mask_area, initial=None):
+    """:func:`engine.ga.minimize` of :func:`logo_costs` (same algorithm, same random stream)."""
+    if njit is None:
+        res = minimize(lambda P: logo_costs(img, inner_xy, axis_angle, P, grid, mask_ink, mask_area),
+                       lower, upper, rng, config, initial)
+        return res.x, res.cost, res.n_evals
+    return _run_ga(LOGO, _logo_slots(grid, inner_xy, axis_angle, mask_ink, mask_area), img, lower, upper, rng,
+                   config, initial)
+
+
+def refine_logo(img, x0, step, lower, upper, iterations, shrink, inner_xy, axis_angle, grid: LogoGrid,
+                mask_ink, mask_area):
+    """:func:`engine.ga.refine` of :func:`logo_costs`: ``(x, cost, n_evals)``."""
+    if njit is None:
+        return refine(lambda P: logo_costs(img, inner_xy, axis_angle, P, grid, mask_ink, mask_area),
+                      x0, step, lower, upper, iterations, shrink)
+    return _run_refine(LOGO, _logo_slots(grid, inner_xy, axis_angle, mask_ink, mask_area), img, x0, step,
+                       lower, upper, iterations, shrink)

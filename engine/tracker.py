@@ -28,7 +28,7 @@ import numpy as np
 
 from . import ga
 from .preprocess import binarize, ink_image, search_image
-from .kernels import band_scores, ga_band, logo_sums, refine_band
+from .kernels import band_scores, ga_band, ga_logo, logo_costs, refine_band, refine_logo
 from .templates import band_grid, bilinear, logo_grid
 
 SIXTY = np.pi / 3
@@ -283,10 +283,11 @@ class FrameTracker:
         mask_area = 2.0 * np.sqrt(3.0) * a_mask * a_mask
 
         def sad_cost(axis_angle):
-            def cost(P):
-                area_t, ink_t = logo_sums(K, c, axis_angle, P, self.logo_grid)
-                return (area_t - 2.0 * ink_t + mask_ink * mask_area) / mask_area
-            return cost
+            return lambda P: logo_costs(K, c, axis_angle, P, self.logo_grid, mask_ink, mask_area)
+
+        def fit(axis_angle, lower, upper, gcfg, init):
+            # engine.ga's minimize on sad_cost(axis_angle), compiled
+            return ga_logo(K, lower, upper, rng, gcfg, c, axis_angle, self.logo_grid, mask_ink, mask_area, init)
 
         prev = self.prev.logo if self.prev is not None and self.prev.logo is not None else None
         # shape parameters (s, w, wr, |R''|, dtheta) relative to the inner radius
@@ -309,20 +310,20 @@ class FrameTracker:
             # full search on the best hypothesis' direction and its opposite
             best = None
             for v in (best_v, (best_v + 3) % 6):
-                res = ga.minimize(sad_cost(inner.theta + v * SIXTY), lo, hi, rng,
-                                  ga.PAPER_GA if cfg.profile == "paper" else cfg.cold_ga,
-                                  initial=shape[None])
-                evals += res.n_evals
-                if best is None or res.cost < best[1]:
-                    best = (res.x, res.cost, v)
+                xv, cv, e = fit(inner.theta + v * SIXTY, lo, hi, ga.PAPER_GA if cfg.profile == "paper" else cfg.cold_ga,
+                                shape[None])
+                evals += e
+                if best is None or cv < best[1]:
+                    best = (xv, cv, v)
             x, cst, best_v = best
         else:
-            cost = sad_cost(inner.theta + best_v * SIXTY)
+            axis_angle = inner.theta + best_v * SIXTY
             half = (hi - lo) * 0.15
-            res = ga.minimize(cost, np.maximum(shape - half, lo), np.minimum(shape + half, hi), rng,
-                              cfg.logo_ga, initial=shape[None])
-            x, cst, n_ref = ga.refine(cost, res.x, half * 0.3, lo, hi, iterations=1)
-            evals += res.n_evals + n_ref
+            x0, _, e = fit(axis_angle, np.maximum(shape - half, lo), np.minimum(shape + half, hi), cfg.logo_ga,
+                           shape[None])
+            x, cst, n_ref = refine_logo(K, x0, half * 0.3, lo, hi, 1, 0.5, c, axis_angle, self.logo_grid,
+                                        mask_ink, mask_area)
+            evals += e + n_ref
         # confidence: how much better the chosen end is than any other
         others = [hyp_costs[v] for v in range(6) if v != best_v]
         margin = float(min(others) - hyp_costs[best_v])

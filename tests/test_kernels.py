@@ -72,3 +72,25 @@ def test_compiled_ga_and_refiner_replay_engine_ga_exactly():
         assert (ck, nk) == (cr, nr)
     # and it finds the rendered hexagon
     assert np.abs(xk[:2] - [95.3, 96.1]).max() < 0.3 and abs(xk[3] - 0.3) < np.radians(1)
+
+
+def test_compiled_logo_ga_replays_engine_ga_exactly():
+    from engine import ga
+
+    img = _smooth_image(4)
+    lg = logo_grid()
+    lo, hi = np.array([1.5, 8, 0.35, 10, -0.14]), np.array([3.5, 22, 0.65, 30, 0.14])
+    args = ((95.0, 96.0), 0.7, lg, 0.3, 900.0)
+
+    def cost(P):
+        return kernels.logo_costs(img, args[0], args[1], P, lg, args[3], args[4])
+
+    cfg = ga.GAConfig(population=8, generations=3, sigma0=0.35)
+    ref = ga.minimize(cost, lo, hi, np.random.default_rng(7), cfg, initial=((lo + hi) / 2)[None])
+    x, c, n = kernels.ga_logo(img, lo, hi, np.random.default_rng(7), cfg, *args, initial=((lo + hi) / 2)[None])
+    np.testing.assert_array_equal(x, ref.x)
+    assert n == ref.n_evals and abs(c - ref.cost) < 1e-12
+    xr, cr, nr = ga.refine(cost, x, (hi - lo) * 0.05, lo, hi, iterations=2, shrink=0.5)
+    xk, ck, nk = kernels.refine_logo(img, x, (hi - lo) * 0.05, lo, hi, 2, 0.5, *args)
+    np.testing.assert_allclose(xk, xr, rtol=1e-10)
+    assert nk == nr and abs(ck - cr) < 1e-12  # the compiled cost may round its last bit otherwise
