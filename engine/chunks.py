@@ -99,15 +99,10 @@ def _warm_task(path: str) -> int:
     file's timestamps cost a worker most of a second; done now,
     they overlap the parent's work instead of delaying the chunks.
     """
-    from .ga import GAConfig
-    from .kernels import ga_band, logo_sums, refine_band
-    from .templates import band_grid, logo_grid
+    from .kernels import warm
     from .video import packet_timestamps
 
-    img, lo, hi, grid = np.zeros((8, 8), np.float32), np.zeros(4), np.ones(4), band_grid(8, 2, 1)
-    x, _, _ = ga_band(img, lo, hi, np.random.default_rng(0), GAConfig(4, generations=1), 0.2, grid)
-    refine_band(img, x, hi * 0.1, lo, hi, 1, 0.5, 0.2, grid)
-    logo_sums(img, (4.0, 4.0), 0.0, np.array([[1.0, 2.0, 0.5, 1.0, 0.0]]), logo_grid())
+    warm()
     try:
         packet_timestamps(path)
     except Exception:  # the chunks report a bad file themselves

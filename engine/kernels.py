@@ -229,6 +229,20 @@ if njit is not None:
         return (area - 2.0 * ink + f[3] * f[4]) / f[4]
 
     @_jit
+    def _stable_argsort(a):
+        # insertion sort: populations are small, and it must be stable like numpy's
+        n = a.size
+        order = np.arange(n)
+        for i in range(1, n):
+            k = order[i]
+            j = i - 1
+            while j >= 0 and a[order[j]] > a[k]:
+                order[j + 1] = order[j]
+                j -= 1
+            order[j + 1] = k
+        return order
+
+    @_jit
     def _ga(kind, img, lower, upper, pop, u_sel, mask, normal, sigma0, shrink, n_elite, A1, A2, v1, v2, v3, f):
         n, d = pop.shape
         n_cross = mask.shape[1]
@@ -242,16 +256,26 @@ if njit is not None:
         kids = np.empty((n_cross + n_mut, d))
         for g in range(1, generations + 1):
             sigma = sigma * max(0.0, 1.0 - shrink * g / generations)
-            order = np.argsort(costs, kind="mergesort")
+            order = _stable_argsort(costs)
             # rank-scaled stochastic uniform selection
             expectation = np.empty(n)
             for k in range(n):
                 expectation[order[k]] = 1.0 / math.sqrt(k + 1.0)
-            cdf = np.cumsum(expectation / expectation.sum())
+            total = 0.0
+            for k in range(n):
+                total += expectation[k]
+            cdf = np.empty(n)
+            run = 0.0
+            for k in range(n):
+                run += expectation[k] / total
+                cdf[k] = run
             parents = np.empty(m, np.int64)
             step = 1.0 / m
-            for k in range(m):
-                j = np.searchsorted(cdf, u_sel[g] + step * k)
+            j = 0
+            for k in range(m):  # pointers increase: one merge pass (searchsorted, side left)
+                p = u_sel[g] + step * k
+                while j < n and cdf[j] < p:
+                    j += 1
                 parents[k] = min(j, n - 1)
             for k in range(n_cross):
                 for j in range(d):
@@ -404,3 +428,18 @@ def refine_logo(img, x0, step, lower, upper, iterations, shrink, inner_xy, axis_
                       x0, step, lower, upper, iterations, shrink)
     return _run_refine(LOGO, _logo_slots(grid, inner_xy, axis_angle, mask_ink, mask_area), img, x0, step,
                        lower, upper, iterations, shrink)
+
+
+def warm() -> float:
+    """Compile (first run after an install) or load (later) every kernel; returns the seconds it took."""
+    import time
+
+    from .ga import GAConfig
+    from .templates import band_grid, logo_grid
+
+    t0 = time.perf_counter()
+    img, lo, hi, grid = np.zeros((8, 8), np.float32), np.zeros(4), np.ones(4), band_grid(8, 2, 1)
+    x, _, _ = ga_band(img, lo, hi, np.random.default_rng(0), GAConfig(4, generations=1), 0.2, grid)
+    refine_band(img, x, hi * 0.1, lo, hi, 1, 0.5, 0.2, grid)
+    logo_sums(img, (4.0, 4.0), 0.0, np.array([[1.0, 2.0, 0.5, 1.0, 0.0]]), logo_grid())
+    return time.perf_counter() - t0

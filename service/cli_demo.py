@@ -124,6 +124,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"rendering {args.seconds:g} s synthetic phone video {args.width}x{args.height} -> {video}")
     render_video(video, cfg)
     truth = read_truth(video + ".truth.csv")
+    from engine.kernels import warm
+
+    took_s = warm()  # compiled here once, the tracking process then loads them from the cache
+    if took_s > 2.0:
+        print(f"compiled the tracker's kernels in {took_s:.0f} s (once after an install; cached from now on)")
     readout_s = cfg.readout_s if cfg.readout_s is not None else 0.6 / cfg.fps
     direct = args.direct
     if not direct and not _server_available():
