@@ -86,6 +86,9 @@ if njit is not None:
                 total += abs(wd)
             out[p] = agree / (n * total) if total > 0.0 else 0.0
 
+    # The bilinear sample below is written out again in _logo_sums on
+    # purpose: as a shared helper (inline="always") both kernels measured
+    # twice as slow.
     @_jit
     def _logo_sums(img, cx, cy, axis_angle, params, basis_x, basis_y, weight, area, ink):
         h, w = img.shape
