@@ -109,6 +109,8 @@ def test_dockerfile_stages_user_cmd(dockerfile):
     assert data_dir in volumes
     env = _env(final)
     assert os.path.commonpath([env["TMPDIR"], data_dir]) == data_dir, "TMPDIR on the data volume"
+    # the non-root user cannot write site-packages: the compiled kernels' cache must live where it can
+    assert os.path.commonpath([env["NUMBA_CACHE_DIR"], data_dir]) == data_dir, "numba cache on the data volume"
     port = env.get("ORDERTRACK_PORT", "8000")
     assert _one(final, "EXPOSE").split("/")[0] == port
     argv = _healthcheck_argv(final)
