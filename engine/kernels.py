@@ -131,7 +131,8 @@ def band_scores(img: np.ndarray, params: np.ndarray, t_frac: float, grid: BandGr
     """Fitness in [0, 1] of two-sided hexagon bands on ``img`` (1 - SAD / area).
 
     The fraction of band samples where template and image agree: 1 inside
-    the edge, 0 outside, each depth line weighted by its area.
+    the edge, 0 outside, each depth line weighted by its area — the paper's
+    binary-template match restricted to the band's own neighbourhood.
 
     Parameters
     ----------

@@ -13,14 +13,13 @@ import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from typing import Callable
 
 import numpy as np
 
 from . import __version__
 from .errors import InputError, TrackingError
 from .ias import angle_from_speed, ias_hilbert, ias_lowpassed, lowpass, resolve_angles
-from .chunks import FrameRecord, _chunk_task, _init_worker, _warm_task, frame_rng, track_range  # noqa: F401
+from .chunks import FrameRecord, Progress, _chunk_task, _init_worker, _warm_task, frame_rng, track_range  # noqa: F401
 from .models import (
     FrameResult, Fitness, Hexagon, Ias, IasMethods, Logo, MethodSeries, Roi, TrackMeta, TrackParams, TrackResult,
 )
@@ -28,7 +27,6 @@ from .roi import auto_center, default_size
 from .tracker import TrackerConfig
 from .video import Crop, crop_for, probe
 
-Progress = Callable[[int, int], None]
 
 HILBERT_MAX_TURN_PER_FRAME = 0.25  # beyond it the wobble is not demodulated reliably
 WARMUP_FRAMES = 24  # frames a chunk tracks before its first kept frame (enough for warm-start boxes to coincide)
@@ -235,8 +233,8 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         resolved = resolve_angles(t_angle, inner_theta, raw, margin, fallback_speed=fallback)
         angle, flags = resolved.angle_rad, resolved.flags
     diff = ias_lowpassed(t_angle, angle, order, cutoff) if params.stages >= 2 else np.full(n, nan)
-    # second Hilbert pass: remove the running mean over about two revolutions,
-    # so that autofocus shifts of the centre leave the wobble sooner
+    # a running-mean window of about two revolutions: it sets the low-speed
+    # validity, and (stage 1) the first demodulation whose speed gives the phase
     speed = np.where(np.isfinite(diff), diff, hil_f)
     with np.errstate(divide="ignore", invalid="ignore"):
         window = np.where(np.abs(speed) > 0, np.round(2.0 * fs / np.abs(speed)), 51)

@@ -100,16 +100,6 @@ class FrameFit:
     n_evals: int = 0
 
 
-def _band_score(S: np.ndarray, params: np.ndarray, t_frac: float, grid) -> np.ndarray:
-    """Fitness in [0, 1] of two-sided hexagon bands: 1 inside, 0 outside the edge.
-
-    This is the paper's binary-template match restricted to the band's own
-    neighbourhood: the fraction of band pixels where template and image agree
-    (1 - SAD / area); see :func:`engine.kernels.band_scores`.
-    """
-    return band_scores(S, params, t_frac, grid)
-
-
 class FrameTracker:
     """Tracks one ROI stream frame after frame; holds the warm-start state.
 
@@ -175,7 +165,7 @@ class FrameTracker:
         cfg = self.cfg
 
         def cost_on(img):
-            return lambda P: 1.0 - _band_score(img, P, t_frac, grid)
+            return lambda P: 1.0 - band_scores(img, P, t_frac, grid)
 
         cost = cost_on(S)
         if cfg.profile == "paper":
@@ -248,7 +238,7 @@ class FrameTracker:
                 d = 0.04 * outer.r
                 lo = np.array([cx - d, cy - d, 0.9 * prev.r, 0.0])
                 hi = np.array([cx + d, cy + d, 1.1 * prev.r, SIXTY])
-                cost = lambda P: 1.0 - _band_score(self._coarse(S), P, self.cfg.inner_thickness, self.inner_grid)  # noqa: E731
+                cost = lambda P: 1.0 - band_scores(self._coarse(S), P, self.cfg.inner_thickness, self.inner_grid)  # noqa: E731
                 seed = _grid_seeds(cost, lo, hi, n_theta=30, n_r=5, keep=1)[0]
                 evals += 150
                 if abs(float(wrap(seed[3] - x[3], SIXTY))) < np.radians(4.0):
