@@ -17,19 +17,16 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 
 import numpy as np
 from scipy.signal.windows import flattop
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.dirname(HERE))
-sys.path.insert(0, HERE)
 
-from engine.order_models import OrderParams  # noqa: E402
-from engine.orders import order_spectrum, shaft_from_speed, shaft_from_tacho  # noqa: E402
-from engine.orders_synth import DEFAULT_ORDERS, profile, render_tacho, synth_signal  # noqa: E402
+from engine.orders.models import OrderParams  # noqa: E402
+from engine.orders.analysis import order_spectrum, shaft_from_speed, shaft_from_tacho  # noqa: E402
+from engine.synth.signals import DEFAULT_ORDERS, profile, render_tacho, synth_signal  # noqa: E402
 from orders_speed import reference_order_spectrum  # noqa: E402
 
 RMS = 1 / np.sqrt(2)

@@ -14,19 +14,17 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 
 import numpy as np
 from scipy import signal
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from engine.order_models import OrderParams  # noqa: E402
-from engine.orders import order_spectrum, shaft_from_speed  # noqa: E402
-from engine.orders_resample import default_samples_per_rev  # noqa: E402
-from engine.orders_spectrum import averaged_order_spectrum, segment_power  # noqa: E402
-from engine.orders_synth import profile, synth_signal  # noqa: E402
+from engine.orders.models import OrderParams  # noqa: E402
+from engine.orders.analysis import order_spectrum, shaft_from_speed  # noqa: E402
+from engine.orders.resample import default_samples_per_rev  # noqa: E402
+from engine.orders.spectrum import averaged_order_spectrum, segment_power  # noqa: E402
+from engine.synth.signals import profile, synth_signal  # noqa: E402
 
 
 def reference_order_spectrum(

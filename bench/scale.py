@@ -12,12 +12,10 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
 os.environ["PYTHONPATH"] = ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")  # Dask workers import engine
 
 
@@ -36,9 +34,9 @@ def main() -> None:
     import numpy as np
     from distributed import Client, LocalCluster
 
-    from engine.models import TrackParams
-    from engine.pipeline import WARMUP_FRAMES, track_video
-    from engine.synth import preset, render_video
+    from engine.tacho.models import TrackParams
+    from engine.tacho.pipeline import WARMUP_FRAMES, track_video
+    from engine.synth.video import preset, render_video
     from service.executors import DASK_CHUNKS_PER_THREAD, DASK_RETRIES
 
     tmp = tempfile.mkdtemp(prefix="ordertrack-scale-")

@@ -98,7 +98,7 @@ def _cpu_s(proc: psutil.Process) -> tuple[float, float]:
 
 
 def small_clip(path: str) -> bytes:
-    from engine.synth import preset, render_video
+    from engine.synth.video import preset, render_video
 
     render_video(path, preset("phone", width=640, height=360, seconds=1.0, profile="steady", seed=7))
     with open(path, "rb") as fh:

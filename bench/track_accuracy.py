@@ -1,12 +1,12 @@
 """Tracking accuracy of the video tachometer against rendered truth, GA vs a non-GA baseline.
 
-Renders synthetic fan videos (engine.synth) covering every speed profile
+Renders synthetic fan videos (engine.synth.video) covering every speed profile
 (runup, steady, rundown, stopstart, constant 5 rev/s = 60 deg/frame at 30 fps,
 steady near 14 rev/s at 30 fps), 1080p and 720p, 30 and 60 fps, both
 directions, and the spot_faint, blurred_runup and vfr presets; tracks each
 with the product (``track_video``, profile "fast", auto-ROI, 2 workers), one
 also with profile "paper" (optionally on its first ``--paper-frames``
-frames only), and runs the correlation baseline (engine.baseline) on each
+frames only), and runs the correlation baseline (engine.tacho.baseline) on each
 with the truth centre of the first frame.
 
 One row per video and method:
@@ -55,13 +55,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.dirname(HERE))
 
-from engine import synth  # noqa: E402
-from engine.baseline import track_baseline  # noqa: E402
-from engine.models import TrackParams  # noqa: E402
-from engine.pipeline import track_video  # noqa: E402
-from engine.synth_scene import R_INNER_1080  # noqa: E402
+from engine.synth import video as synth  # noqa: E402
+from engine.tacho.baseline import track_baseline  # noqa: E402
+from engine.tacho.models import TrackParams  # noqa: E402
+from engine.tacho.pipeline import track_video  # noqa: E402
+from engine.synth.scene import R_INNER_1080  # noqa: E402
 
 TARGET_IAS_RMS = 0.3  # % of max |speed|
 TARGET_IAS_MAX = 2.0

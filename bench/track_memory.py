@@ -17,12 +17,11 @@ import sys
 import tempfile
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
 
 _PROBE = r"""
 import resource, sys, runpy
 sys.argv = ["ordertrack"] + sys.argv[1:]
-from service.cli import main
+from service.cli.main import main
 rc = main()
 me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
@@ -47,7 +46,7 @@ def main() -> int:
     ap.add_argument("--long", type=float, default=43.0)
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
-    from engine.synth import preset, render_video
+    from engine.synth.video import preset, render_video
 
     with tempfile.TemporaryDirectory() as tmp:
         rows = []

@@ -14,17 +14,15 @@ from __future__ import annotations
 import argparse
 import os
 import resource
-import sys
 import tempfile
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import cv2  # noqa: E402
 
 # The engine is imported inside main(): spawned pool workers re-run this
 # module's top level, and should import what the CLI's workers import
-# (engine.chunks), not the whole pipeline.
+# (engine.tacho.chunks), not the whole pipeline.
 
 
 def decode_fps(path: str) -> float:
@@ -46,14 +44,14 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=40.0)
     ap.add_argument("--paper-frames", type=int, default=30)
     args = ap.parse_args()
-    from engine.models import TrackParams
-    from engine.pipeline import track_video
-    from engine.video import probe
+    from engine.tacho.models import TrackParams
+    from engine.tacho.pipeline import track_video
+    from engine.tacho.video import probe
 
     tmp = None
     path = args.video
     if path is None:
-        from engine.synth import preset, render_video
+        from engine.synth.video import preset, render_video
 
         tmp = tempfile.TemporaryDirectory()
         path = os.path.join(tmp.name, "runup1080.mp4")
@@ -79,7 +77,7 @@ def main() -> int:
     paper = res.meta.n_frames / (time.perf_counter() - t0)
     print(f"{f'paper, stages 3, 1 worker, {args.paper_frames} frames':44s} {paper:8.2f} frames/s")
     try:
-        from engine.baseline import track_baseline  # the non-GA comparison
+        from engine.tacho.baseline import track_baseline  # the non-GA comparison
 
         t0 = time.perf_counter()
         r_inner = res.frames[-1].inner.r if res.frames[-1].inner else 0.26 * res.meta.roi.size

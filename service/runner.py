@@ -55,7 +55,7 @@ def _write_atomic(path: str, text: str) -> None:
 
 
 def _error(slug: str, title: str, detail: str, status: int = 422) -> dict:
-    from .problems import problem_body
+    from .api.problems import problem_body
 
     return problem_body(status, detail, slug=slug, title=title)
 
@@ -129,9 +129,9 @@ _PLOT_LOCK = threading.Lock()  # pyplot is not thread-safe (jobs share a process
 
 
 def _run_video(job: dict, out_dir: str, progress, backend=None, store: Store | None = None) -> dict:
-    from engine.models import TrackParams
-    from engine.pipeline import track_video
-    from engine.plots import plot_ias, write_overlay
+    from engine.tacho.models import TrackParams
+    from engine.tacho.pipeline import track_video
+    from engine.plots.tacho import plot_ias, write_overlay
 
     params = TrackParams(**job["params"])
     if backend is None:
@@ -164,10 +164,10 @@ def _run_video(job: dict, out_dir: str, progress, backend=None, store: Store | N
 
 def _run_orders(job: dict, jobs_dir: str, out_dir: str, progress) -> dict:
     from engine.errors import InputError
-    from engine.order_models import IasSpeed, OrderParams
-    from engine.orders import order_spectrum, shaft_from_params
-    from engine.orders_io import read_signal
-    from engine.plots_orders import plot_order_spectrum
+    from engine.orders.models import IasSpeed, OrderParams
+    from engine.orders.analysis import order_spectrum, shaft_from_params
+    from engine.orders.io import read_signal
+    from engine.plots.orders import plot_order_spectrum
 
     params = OrderParams.model_validate(job["params"])
     progress(0, 3)
@@ -289,10 +289,10 @@ def _worker_init(nice: int) -> None:
 
 def _warm() -> None:
     """Import what jobs need (numpy, OpenCV, SciPy, matplotlib) before the first job arrives."""
-    import engine.orders  # noqa: F401
-    import engine.pipeline  # noqa: F401
-    import engine.plots  # noqa: F401
-    import engine.plots_orders  # noqa: F401
+    import engine.orders.analysis  # noqa: F401
+    import engine.tacho.pipeline  # noqa: F401
+    import engine.plots.tacho  # noqa: F401
+    import engine.plots.orders  # noqa: F401
     import matplotlib
 
     matplotlib.use("Agg")

@@ -1,0 +1,43 @@
+"""Computed order tracking: speed sources, angle-domain resampling, order spectra.
+
+Modules: ``speed`` (IAS result, tacho, rpm profile -> shaft angle), ``resample``,
+``spectrum`` (segments, map, tracks, TSA), ``analysis`` (the pipeline),
+``io`` (signal files), ``models`` (the contract).
+"""
+
+from importlib import import_module
+
+# public name -> submodule; loaded on first use so that importing one submodule
+# (e.g. a pool worker importing the chunk task) does not import the rest
+_PUBLIC = {
+    "order_spectrum": "analysis",
+    "analyse_orders": "analysis",
+    "shaft_from_params": "analysis",
+    "OrderAnalysis": "analysis",
+    "ShaftAngle": "speed",
+    "shaft_from_speed": "speed",
+    "shaft_from_track_result": "speed",
+    "shaft_from_tacho": "speed",
+    "shaft_from_pulses": "speed",
+    "resample_to_angle": "resample",
+    "AngleSignal": "resample",
+    "read_signal": "io",
+    "read_table": "io",
+    "read_rpm_profile": "io",
+    "OrderParams": "models",
+    "OrderSpectrumResult": "models",
+}
+
+__all__ = sorted(_PUBLIC)
+
+
+def __getattr__(name: str):
+    if name in _PUBLIC:
+        value = getattr(import_module(f".{_PUBLIC[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_PUBLIC))

@@ -1,0 +1,432 @@
+"""Speed sources for computed order tracking: everything becomes a shaft angle.
+
+Every source (an explicit speed profile, a video IAS result, a tacho pulse
+train) returns one :class:`ShaftAngle`: the shaft angle theta(t) in
+revolutions as a smooth piecewise polynomial on the *accelerometer* clock, its
+derivative (the speed, rev/s) and the time span over which it is known. The
+angle is never evaluated outside that span: the order tracker trims the
+analysed signal to the overlap instead of extrapolating.
+
+Angles are in revolutions (orders are cycles per revolution, so that is the
+natural unit); ``angle_rad`` converts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import interpolate, ndimage
+
+from engine.errors import InputError
+
+__all__ = [
+    "ShaftAngle",
+    "SpeedCurve",
+    "shaft_from_speed",
+    "shaft_from_track_result",
+    "tacho_pulse_times",
+    "shaft_from_pulses",
+    "shaft_from_tacho",
+]
+
+
+@dataclass(frozen=True)
+class ShaftAngle:
+    """Shaft angle theta(t) (rev) and speed (rev/s) over a known time span.
+
+    Attributes
+    ----------
+    angle_pp : scipy.interpolate.PPoly
+        theta(t) in revolutions, t in seconds on the accelerometer clock.
+    t_start_s, t_end_s : float
+        Span over which the angle is known; never evaluated outside it.
+    source : str
+        ``"profile"``, ``"ias"`` or ``"tacho"``.
+    t_knots_s, rev_per_s_knots : ndarray, shape (k,)
+        The samples the curve was built from (speed at the knots), for
+        plots and reports.
+    info : dict
+        Source-specific facts for the result's ``meta`` (samples dropped,
+        pulses missed or merged, gaps...).
+    """
+
+    angle_pp: interpolate.PPoly
+    t_start_s: float
+    t_end_s: float
+    source: str
+    t_knots_s: np.ndarray
+    rev_per_s_knots: np.ndarray
+    info: dict = field(default_factory=dict)
+    speed_pp: interpolate.PPoly | None = None
+
+    def __post_init__(self) -> None:
+        if self.speed_pp is None:
+            object.__setattr__(self, "speed_pp", self.angle_pp.derivative())
+
+    def _check(self, t_s: np.ndarray) -> np.ndarray:
+        t_s = np.asarray(t_s, dtype=float)
+        tol = 1e-9 * max(1.0, abs(self.t_end_s))
+        if t_s.size and (t_s.min() < self.t_start_s - tol or t_s.max() > self.t_end_s + tol):
+            raise InputError(
+                f"speed: time {t_s.min():.6g}..{t_s.max():.6g} s is outside the speed span "
+                f"{self.t_start_s:.6g}..{self.t_end_s:.6g} s (no extrapolation)"
+            )
+        return t_s
+
+    def angle_rev(self, t_s: np.ndarray) -> np.ndarray:
+        """Shaft angle (rev) at times ``t_s`` (s) inside the span."""
+        return self.angle_pp(self._check(t_s))
+
+    def angle_rad(self, t_s: np.ndarray) -> np.ndarray:
+        """Shaft angle (rad) at times ``t_s`` (s) inside the span."""
+        return 2.0 * np.pi * self.angle_rev(t_s)
+
+    def rev_per_s(self, t_s: np.ndarray) -> np.ndarray:
+        """Shaft speed (rev/s) at times ``t_s`` (s) inside the span."""
+        return self.speed_pp(self._check(t_s))
+
+    @property
+    def duration_s(self) -> float:
+        return self.t_end_s - self.t_start_s
+
+
+#: Alias: the brief calls the common speed-source object a "speed curve".
+SpeedCurve = ShaftAngle
+
+
+def _as_1d(name: str, a) -> np.ndarray:
+    try:
+        arr = np.asarray(a, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name}: not numeric ({exc})") from None
+    if arr.ndim != 1:
+        raise InputError(f"{name}: expected a 1-D array, got shape {arr.shape}")
+    return arr
+
+
+def _check_ratio(ratio: float) -> float:
+    ratio = float(ratio)
+    if not np.isfinite(ratio) or ratio <= 0:
+        raise InputError(f"ratio: must be a positive number, got {ratio}")
+    return ratio
+
+
+def shaft_from_speed(
+    t_s,
+    rev_per_s,
+    *,
+    time_offset_s: float = 0.0,
+    ratio: float = 1.0,
+    method: str = "cubic",
+    source: str = "profile",
+    info: dict | None = None,
+) -> ShaftAngle:
+    """Shaft angle from a sampled speed profile, by analytic integration.
+
+    The speed is interpolated on its own time grid (a not-a-knot cubic spline,
+    or PCHIP which never overshoots between samples) and the interpolant is
+    integrated exactly (``antiderivative``), so the angle error is only the
+    interpolation error of the speed, not an accumulated quadrature error.
+
+    Parameters
+    ----------
+    t_s : array_like, shape (k,)
+        Sample times (s), strictly increasing, k >= 2.
+    rev_per_s : array_like, shape (k,)
+        Speed (rev/s) at ``t_s``. Non-positive values are allowed here; the
+        order tracker skips spans where the speed is not positive.
+    time_offset_s : float
+        Added to ``t_s`` to put the profile on the signal clock.
+    ratio : float
+        Multiplies the speed (gear ratio to the analysed shaft), > 0.
+    method : {"cubic", "pchip", "linear"}
+        Speed interpolant. ``"linear"`` makes the angle piecewise quadratic.
+    """
+    t = _as_1d("speed t_s", t_s) + float(time_offset_s)
+    v = _as_1d("speed rev_per_s", rev_per_s) * _check_ratio(ratio)
+    if t.size != v.size:
+        raise InputError(f"speed: t_s has {t.size} samples but rev_per_s has {v.size}")
+    if t.size < 2:
+        raise InputError(f"speed: need at least 2 speed samples, got {t.size}")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(v))):
+        raise InputError("speed: time or speed contains NaN or infinity")
+    if np.any(np.diff(t) <= 0):
+        i = int(np.argmax(np.diff(t) <= 0))
+        raise InputError(f"speed: time is not strictly increasing (at sample {i + 1}, t={t[i + 1]:.6g} s)")
+    if method == "linear" or t.size < 4:
+        spline = interpolate.PPoly.from_spline(interpolate.make_interp_spline(t, v, k=1))
+    elif method == "pchip":
+        spline = interpolate.PchipInterpolator(t, v, extrapolate=False)
+    elif method == "cubic":
+        spline = interpolate.CubicSpline(t, v, bc_type="not-a-knot", extrapolate=False)
+    else:
+        raise InputError(f"speed method: unknown {method!r} (cubic, pchip, linear)")
+    angle = spline.antiderivative()
+    if not isinstance(angle, interpolate.PPoly):
+        angle = interpolate.PPoly(angle.c, angle.x)
+    angle.extrapolate = False
+    return ShaftAngle(
+        angle_pp=angle,
+        t_start_s=float(t[0]),
+        t_end_s=float(t[-1]),
+        source=source,
+        t_knots_s=t,
+        rev_per_s_knots=v,
+        info=dict(info or {}),
+    )
+
+
+def shaft_from_track_result(
+    result,
+    *,
+    time_offset_s: float = 0.0,
+    ratio: float = 1.0,
+    method: str = "cubic",
+) -> ShaftAngle:
+    """Shaft angle from a video tracking result (its IAS series).
+
+    Only samples with ``ias.valid`` true and a non-null ``ias.rev_per_s`` are
+    used; the spline bridges the invalid ones (the largest bridged gap is
+    reported in ``info``). The video shows the shaft turning either way; the
+    order spectrum does not depend on direction, so a negative (clockwise)
+    speed is flipped and reported.
+
+    Parameters
+    ----------
+    result : engine.tacho.models.TrackResult | str | bytes | dict
+        The result model, its JSON text, or its dict.
+    time_offset_s : float
+        Video clock to accelerometer clock: t_acc = t_video + offset.
+    ratio : float
+        Video shaft speed to analysed shaft speed (rev_per_s x ratio), > 0.
+    """
+    from engine.tacho.models import TrackResult  # local: keeps this module light
+    from pydantic import ValidationError
+
+    try:
+        if isinstance(result, TrackResult):
+            tr = result
+        elif isinstance(result, (str, bytes, bytearray)):
+            tr = TrackResult.model_validate_json(result)
+        else:
+            tr = TrackResult.model_validate(result)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        loc = ".".join(str(p) for p in first.get("loc", ()))
+        raise InputError(f"speed result: not a tracking result ({loc}: {first.get('msg')})") from None
+    ias = tr.ias
+    n = len(ias.t_s)
+    if len(ias.rev_per_s) != n or len(ias.valid) != n:
+        raise InputError("speed result: ias.t_s, ias.rev_per_s and ias.valid differ in length")
+    t = np.asarray(ias.t_s, dtype=float)
+    v = np.array([np.nan if s is None else s for s in ias.rev_per_s], dtype=float)
+    ok = np.asarray(ias.valid, dtype=bool) & np.isfinite(v) & np.isfinite(t)
+    if ok.sum() < 2:
+        raise InputError(f"speed result: only {int(ok.sum())} valid IAS samples (need >= 2)")
+    t_ok, v_ok = t[ok], v[ok]
+    info: dict = {"n_samples": n, "n_valid": int(ok.sum()), "time_offset_s": float(time_offset_s), "ratio": float(ratio)}
+    if np.median(v_ok) < 0:
+        v_ok = -v_ok
+        info["direction"] = "clockwise (speed sign flipped)"
+    if t_ok.size > 2:
+        dt = np.diff(t_ok)
+        info["max_gap_s"] = float(dt.max())
+        info["median_dt_s"] = float(np.median(dt))
+    return shaft_from_speed(
+        t_ok, v_ok, time_offset_s=time_offset_s, ratio=ratio, method=method, source="ias", info=info
+    )
+
+
+def tacho_pulse_times(
+    x,
+    fs_hz: float,
+    *,
+    trigger: float | None = None,
+    hysteresis: float | None = None,
+    t0_s: float = 0.0,
+) -> np.ndarray:
+    """Times of the rising trigger crossings of a tacho signal, sub-sample.
+
+    A Schmitt trigger arms below ``trigger - hysteresis/2`` and fires above
+    ``trigger + hysteresis/2`` (so noise on a slow edge gives one pulse, not
+    several); each firing is timed where the signal crosses ``trigger`` itself,
+    linearly interpolated between the two samples around the crossing.
+
+    Parameters
+    ----------
+    x : array_like, shape (n,)
+        Tacho signal.
+    fs_hz : float
+        Sample rate (Hz).
+    trigger : float, optional
+        Trigger level; default halfway between the 2nd and 98th percentiles.
+    hysteresis : float, optional
+        Full hysteresis width; default 20 % of that percentile range.
+    t0_s : float
+        Time of sample 0 (s).
+
+    Returns
+    -------
+    ndarray, shape (p,)
+        Crossing times (s), increasing.
+    """
+    x = _as_1d("tacho", x)
+    if not np.all(np.isfinite(x)):
+        raise InputError("tacho: signal contains NaN or infinity")
+    lo_p, hi_p = np.percentile(x, [2.0, 98.0])
+    span = hi_p - lo_p
+    if span <= 0:
+        raise InputError("tacho: signal is constant, no pulses")
+    trig = 0.5 * (lo_p + hi_p) if trigger is None else float(trigger)
+    hyst = 0.2 * span if hysteresis is None else abs(float(hysteresis))
+    lo, hi = trig - 0.5 * hyst, trig + 0.5 * hyst
+    # Schmitt state: +1 above hi, -1 below lo, carried forward in between.
+    state = np.where(x > hi, 1, np.where(x < lo, -1, 0)).astype(np.int8)
+    nz = np.flatnonzero(state)
+    if nz.size == 0:
+        return np.empty(0)
+    s = state[nz]
+    fire = nz[1:][(s[1:] == 1) & (s[:-1] == -1)]  # first sample above hi after being below lo
+    if fire.size == 0:
+        return np.empty(0)
+    # the crossing of trig itself: last up-crossing i (x[i] < trig <= x[i+1]) with i+1 <= fire
+    up = np.flatnonzero((x[:-1] < trig) & (x[1:] >= trig))
+    k = np.searchsorted(up, fire - 1, side="right") - 1
+    k = k[k >= 0]
+    i = np.unique(up[k])
+    frac = (trig - x[i]) / (x[i + 1] - x[i])
+    return float(t0_s) + (i + frac) / float(fs_hz)
+
+
+def _fix_pulses(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """Merge extra pulses and count missed ones.
+
+    Returns the kept pulse times, their pulse index (0, 1, 2, ... with a jump
+    where pulses were missed), the number merged and the number missed.
+    """
+    n = t.size
+    size = int(min(15, max(3, n - 1) | 1))
+    med = ndimage.median_filter(np.diff(t), size=size, mode="nearest")
+    med = np.append(med, med[-1])  # med[j]: local interval ending at pulse j (approx.)
+    out = [t[0]]
+    n_extra = 0
+    j = 1
+    while j < n:
+        m = med[j - 1]
+        if t[j] - out[-1] < 0.5 * m:
+            # an extra pulse: either t[j] or the previously kept one is spurious;
+            # drop the one whose removal leaves the interval closest to the median
+            n_extra += 1
+            if len(out) >= 2 and j + 1 < n:
+                if abs((t[j] - out[-2]) - m) < abs((t[j + 1] - out[-1]) - m):
+                    out[-1] = t[j]
+            j += 1
+            continue
+        out.append(t[j])
+        j += 1
+    tk = np.asarray(out)
+    d = np.diff(tk)
+    med2 = ndimage.median_filter(d, size=int(min(15, max(3, d.size) | 1)), mode="nearest")
+    r = d / med2
+    step = np.where(r > 1.5, np.rint(r), 1.0).astype(int)
+    idx = np.concatenate([[0], np.cumsum(step)])
+    return tk, idx, n_extra, int((step - 1).sum())
+
+
+def shaft_from_pulses(
+    t_pulse_s,
+    pulses_per_rev: int = 1,
+    *,
+    smooth_pulses: int | None = None,
+    ratio: float = 1.0,
+) -> ShaftAngle:
+    """Shaft angle from tacho pulse times.
+
+    Pulse k is at angle k / pulses_per_rev (rev); a missed pulse (an interval
+    about twice the local median) advances k by two, an extra pulse (an
+    interval well under half the median) is merged. theta(t) is the
+    least-squares cubic spline with a knot every ``smooth_pulses`` = m pulses
+    (default: one knot per revolution, at least every 4 pulses), which
+    averages trigger jitter out of the speed -- an interpolating spline
+    through jittered pulses overshoots between them (5 us jitter at 100
+    pulses/s: 0.27 % peak speed error instead of 0.03 %). ``smooth_pulses=0``
+    interpolates exactly (the angle passes through every pulse).
+
+    Parameters
+    ----------
+    t_pulse_s : array_like, shape (p,)
+        Pulse times (s), increasing, p >= 4.
+    pulses_per_rev : int
+        Pulses per revolution of the tacho shaft.
+    smooth_pulses : int, optional
+        None: max(4, pulses_per_rev); 0: interpolate; m >= 4: least-squares
+        spline, knots every m pulses (1..3 mean 4).
+    ratio : float
+        Tacho shaft to analysed shaft (angle x ratio), > 0.
+    """
+    t = _as_1d("tacho pulses", t_pulse_s)
+    ppr = int(pulses_per_rev)
+    if ppr < 1:
+        raise InputError(f"pulses_per_rev: must be >= 1, got {pulses_per_rev}")
+    ratio = _check_ratio(ratio)
+    if t.size < 4:
+        raise InputError(f"tacho: found {t.size} pulses, need at least 4 (check --trigger)")
+    if np.any(np.diff(t) <= 0):
+        raise InputError("tacho: pulse times are not strictly increasing")
+    tk, idx, n_extra, n_missed = _fix_pulses(t)
+    if tk.size < 4:
+        raise InputError(f"tacho: only {tk.size} usable pulses after merging extras")
+    theta = idx * (ratio / ppr)
+    m = max(4, ppr) if smooth_pulses is None else int(smooth_pulses)
+    if 0 < m < 4:
+        m = 4
+    if m < 0:
+        raise InputError(f"smooth_pulses: must be >= 0, got {smooth_pulses}")
+    if m >= 4 and tk.size >= 2 * m:
+        inner = tk[m:-m:m] if tk.size > 2 * m else np.empty(0)
+        knots = np.concatenate([[tk[0]] * 4, inner, [tk[-1]] * 4])
+        spl = interpolate.make_lsq_spline(tk, theta, knots, k=3)
+        angle = interpolate.PPoly.from_spline(spl)
+    else:
+        angle = interpolate.CubicSpline(tk, theta, bc_type="not-a-knot")
+        angle = interpolate.PPoly(angle.c, angle.x)
+    angle.extrapolate = False
+    mid = 0.5 * (tk[1:] + tk[:-1])
+    v_mid = np.diff(theta) / np.diff(tk)
+    info = {
+        "n_pulses": int(t.size),
+        "pulses_per_rev": ppr,
+        "n_missed": n_missed,
+        "n_extra": n_extra,
+        "smooth_pulses": m,
+        "ratio": ratio,
+    }
+    return ShaftAngle(
+        angle_pp=angle,
+        t_start_s=float(tk[0]),
+        t_end_s=float(tk[-1]),
+        source="tacho",
+        t_knots_s=mid,
+        rev_per_s_knots=v_mid,
+        info=info,
+    )
+
+
+def shaft_from_tacho(
+    x,
+    fs_hz: float,
+    pulses_per_rev: int = 1,
+    *,
+    trigger: float | None = None,
+    hysteresis: float | None = None,
+    smooth_pulses: int | None = None,
+    ratio: float = 1.0,
+    t0_s: float = 0.0,
+) -> ShaftAngle:
+    """Shaft angle from a sampled tacho signal (see :func:`tacho_pulse_times`
+    and :func:`shaft_from_pulses`)."""
+    tp = tacho_pulse_times(x, fs_hz, trigger=trigger, hysteresis=hysteresis, t0_s=t0_s)
+    shaft = shaft_from_pulses(tp, pulses_per_rev, smooth_pulses=smooth_pulses, ratio=ratio)
+    shaft.info["trigger"] = None if trigger is None else float(trigger)
+    return shaft

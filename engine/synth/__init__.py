@@ -1,0 +1,37 @@
+"""Synthetic test data with known truth: rendered phone videos of a fan, analytic signals.
+
+Modules: ``video`` (config, presets, render, truth), ``scene`` (the drawing),
+``profiles`` (speed profiles), ``writer`` (H.264/HEVC, VFR), ``signals``
+(accelerometer and tacho signals for order tracking).
+"""
+
+from importlib import import_module
+
+# public name -> submodule; loaded on first use so that importing one submodule
+# (e.g. a pool worker importing the chunk task) does not import the rest
+_PUBLIC = {
+    "SynthConfig": "video",
+    "preset": "video",
+    "render_video": "video",
+    "render_frame": "video",
+    "read_truth": "video",
+    "SynthTruth": "video",
+    "SpeedProfile": "profiles",
+    "make_profile": "profiles",
+    "synth_signal": "signals",
+    "render_tacho": "signals",
+}
+
+__all__ = sorted(_PUBLIC)
+
+
+def __getattr__(name: str):
+    if name in _PUBLIC:
+        value = getattr(import_module(f".{_PUBLIC[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_PUBLIC))

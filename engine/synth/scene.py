@@ -1,0 +1,476 @@
+"""Scene model and per-frame rasteriser of the synthetic fan video.
+
+Coordinates are full-frame pixels, x to the right, y down, pixel centres at
+integer coordinates (OpenCV convention).  Angles are counter-clockwise positive
+as seen in the video (y up), so an image direction ``(dx, dy)`` has angle
+``atan2(-dy, dx)``.
+
+Two resolutions are used because only the screw region must be exact:
+
+* the whole frame (wall, blades, hub, light) is rendered at 1/4 resolution and
+  upscaled; blade motion blur there is the analytic time average of a periodic
+  box pattern (no sub-samples needed);
+* a box around the nut (~2.6 R_outer) is rendered per pixel with signed
+  distances, a 1-px linear ramp for anti-aliasing, per-row times for the
+  rolling shutter and time sub-samples over the exposure for motion blur.
+
+Sizes are given at 1080p and scale with the frame height.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from engine.synth.profiles import SpeedProfile
+
+# --- geometry at 1080p, px -------------------------------------------------
+R_OUTER_1080 = 78.0      # nut (outer hexagon) circumradius
+R_INNER_1080 = 50.0      # screw head (inner hexagon) circumradius
+HUB_1080 = 1.5 * R_OUTER_1080
+GAP_1080 = 3.5           # shadow ring around the screw head
+BLADE_TIP_FRAC_H = 0.42  # blade tip radius / frame height
+SHROUD_FRAC_H = 0.445
+N_BLADES = 10
+LOGO_RADIAL = 0.55       # logo centre distance from the screw centre / R'
+EIGHT_HEIGHT_1080 = 13.0  # height of one "8", px
+
+# --- materials (linear grey 0..1, RGB tints) --------------------------------
+WALL_RGB = np.array([0.40, 0.42, 0.41], np.float32)
+BLADE_RGB = np.array([0.20, 0.24, 0.31], np.float32)
+SHROUD_RGB = np.array([0.10, 0.10, 0.11], np.float32)
+HUB_G = 0.15
+NUT_G = 0.62
+SHADOW_G = 0.07
+SCREW_G = 0.82
+METAL_TINT = np.array([1.0, 0.985, 0.95], np.float32)
+LOGO_DEPTH = 0.6  # fraction of face brightness removed by a strong logo stroke
+
+LOWRES = 4  # background downscale factor
+
+
+@dataclass(frozen=True)
+class SceneParams:
+    """Everything that fixes the rendered scene (derived from a SynthConfig).
+
+    Attributes
+    ----------
+    width, height : int
+        Frame size, px.
+    profile : SpeedProfile
+        Truth rotation.
+    center_xy : tuple of float
+        Rotation-axis image position (mean outer-hexagon centre), px.
+    readout_s, exposure_s : float
+        Rolling-shutter readout of a full frame and exposure time, s.
+    wobble_px, wobble_phase_rad : float
+        Radius (px) and phase of the once-per-rev circle of the outer centre.
+    inner_wobble_ratio : float
+        Inner-centre wobble radius / outer.
+    parallax_xy : tuple of float
+        Constant inner-centre offset, px.
+    logo_contrast : float
+        Logo stroke strength, 0..1.
+    """
+
+    width: int
+    height: int
+    profile: SpeedProfile
+    center_xy: tuple[float, float]
+    readout_s: float
+    exposure_s: float
+    wobble_px: float
+    wobble_phase_rad: float
+    inner_wobble_ratio: float
+    parallax_xy: tuple[float, float]
+    logo_contrast: float
+    # light: gain(t) = 1 + sum a_i sin(2 pi f_i t + p_i)
+    gain_terms: tuple[tuple[float, float, float], ...] = ()
+    gradient_xy: tuple[float, float] = (0.0, 0.0)   # relative gain per frame height
+    spot_xy: tuple[float, float] | None = None      # highlight centre offset from the screw, px
+    spot_radius_px: float = 1.0
+    spot_strength: float = 0.0
+    # autofocus episodes: (t_start_s, duration_s, peak_sigma_px, peak_scale)
+    af_episodes: tuple[tuple[float, float, float, float], ...] = ()
+    max_subsamples: int = 24
+
+    @property
+    def k(self) -> float:
+        """Scale of the 1080p sizes."""
+        return self.height / 1080.0
+
+
+# --- time-dependent quantities --------------------------------------------
+
+def gain_at(p: SceneParams, t_s: float) -> float:
+    """Global illumination gain at ``t_s`` (s)."""
+    g = 1.0
+    for a, f_hz, ph in p.gain_terms:
+        g += a * np.sin(2.0 * np.pi * f_hz * t_s + ph)
+    return float(g)
+
+
+def autofocus_at(p: SceneParams, t_s: float) -> tuple[float, float]:
+    """Gaussian blur sigma (px) and zoom factor of the autofocus at ``t_s``."""
+    sigma, zoom = 0.0, 1.0
+    for t0, dur, s_max, z_max in p.af_episodes:
+        if t0 <= t_s <= t0 + dur:
+            env = np.sin(np.pi * (t_s - t0) / dur) ** 2
+            sigma = max(sigma, s_max * env)
+            zoom += z_max * env
+    return float(sigma), float(zoom)
+
+
+def _zoomed(p: SceneParams, xy: np.ndarray, zoom: float) -> np.ndarray:
+    fc = np.array([(p.width - 1) / 2.0, (p.height - 1) / 2.0])
+    return fc + zoom * (np.asarray(xy, np.float64) - fc)
+
+
+def centers_at(p: SceneParams, angle_rad: np.ndarray, zoom: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Outer and inner hexagon image centres for rotation angles.
+
+    Parameters
+    ----------
+    angle_rad : ndarray, shape (n,)
+    zoom : float
+        Autofocus scale about the frame centre.
+
+    Returns
+    -------
+    outer_xy, inner_xy : ndarray, shape (n, 2), px
+    """
+    a = np.asarray(angle_rad, np.float64) + p.wobble_phase_rad
+    circ = np.stack([np.cos(a), -np.sin(a)], axis=-1)
+    c0 = np.asarray(p.center_xy, np.float64)
+    outer = c0 + p.wobble_px * circ
+    inner = c0 + np.asarray(p.parallax_xy) + p.inner_wobble_ratio * p.wobble_px * circ
+    return _zoomed(p, outer, zoom), _zoomed(p, inner, zoom)
+
+
+def n_subsamples(p: SceneParams, t_s: float) -> int:
+    """Exposure sub-samples so that the nut corners move <= ~2 px between them."""
+    if p.exposure_s <= 0:
+        return 1
+    t = np.array([t_s, t_s + p.readout_s * 0.5, t_s + p.readout_s])
+    rev = float(np.abs(p.profile.rev_per_s(t)).max()) * 1.05
+    travel_px = 2.0 * np.pi * rev * p.exposure_s * R_OUTER_1080 * p.k
+    return int(np.clip(np.ceil(travel_px / 2.0), 1, p.max_subsamples))
+
+
+# --- signed distances (px, negative inside) ----------------------------------
+
+def sd_hexagon(u: np.ndarray, v: np.ndarray, circumradius: float) -> np.ndarray:
+    """Exact signed distance to a regular hexagon with a vertex on the +u axis."""
+    r = circumradius * 0.8660254037844386  # apothem
+    kx, ky, kz = -0.8660254037844386, 0.5, 0.5773502691896258
+    px, py = np.abs(u), np.abs(v)  # flat edges at |v| = apothem, vertices at (+-R, 0)
+    d = 2.0 * np.minimum(kx * px + ky * py, 0.0)
+    px = px - d * kx
+    py = py - d * ky
+    px = px - np.clip(px, -kz * r, kz * r)
+    py = py - r
+    return np.sqrt(px * px + py * py) * np.sign(py)
+
+
+def _sd_ring(x, y, cx, cy, r_mid, half_t):
+    return np.abs(np.sqrt((x - cx) ** 2 + (y - cy) ** 2) - r_mid) - half_t
+
+
+def _sd_disc(x, y, cx, cy, r):
+    return np.sqrt((x - cx) ** 2 + (y - cy) ** 2) - r
+
+
+def _sd_segment(x, y, ax, ay, bx, by, half_t):
+    dx, dy = bx - ax, by - ay
+    h = np.clip(((x - ax) * dx + (y - ay) * dy) / (dx * dx + dy * dy), 0.0, 1.0)
+    return np.sqrt((x - ax - h * dx) ** 2 + (y - ay - h * dy) ** 2) - half_t
+
+
+def _sd_half_ring(x, y, cx, cy, r_mid, half_t, axis: str, sign: float):
+    """Half of a ring: the side where ``sign * (coord - c) >= 0`` on ``axis``."""
+    ring = _sd_ring(x, y, cx, cy, r_mid, half_t)
+    if axis == "x":
+        keep = sign * (x - cx) >= 0
+        ends = np.minimum(_sd_disc(x, y, cx, cy + r_mid, half_t), _sd_disc(x, y, cx, cy - r_mid, half_t))
+    else:
+        keep = sign * (y - cy) >= 0
+        ends = np.minimum(_sd_disc(x, y, cx + r_mid, cy, half_t), _sd_disc(x, y, cx - r_mid, cy, half_t))
+    return np.where(keep, ring, ends)
+
+
+def sd_logo_88(tx: np.ndarray, ty: np.ndarray, h8: float) -> np.ndarray:
+    """Signed distance to "8.8" in text coordinates (x right, y up, centred on the 8s).
+
+    Each "8" is two stacked rings (outer radius ``ro``), the dot sits on the
+    baseline between them (the paper's 5-circle logo model, Table 1).
+    """
+    ro = h8 / 3.9
+    ht = 0.19 * ro
+    rm = ro - ht
+    w8 = 1.9 * ro
+    d = _sd_disc(tx, ty, 0.0, -h8 / 2 + 0.42 * ro, 0.42 * ro)
+    for sx in (-w8, w8):
+        for sy in (-0.95 * ro, 0.95 * ro):
+            d = np.minimum(d, _sd_ring(tx, ty, sx, sy, rm, ht))
+    return d
+
+
+def sd_logo_jd(tx: np.ndarray, ty: np.ndarray, h8: float) -> np.ndarray:
+    """Signed distance to "JD" in text coordinates (x right, y up, centred)."""
+    ro = h8 / 3.9
+    ht = 0.21 * ro
+    top, bot = h8 / 2 - ht, -h8 / 2 + ht
+    # J: stem and a hook (lower half ring)
+    jx = -1.1 * ro
+    rh = 0.55 * ro
+    hook_cy = bot + rh
+    d = _sd_segment(tx, ty, jx, top, jx, hook_cy, ht)
+    d = np.minimum(d, _sd_segment(tx, ty, jx - 0.5 * ro, top, jx + 0.35 * ro, top, ht))
+    d = np.minimum(d, _sd_half_ring(tx, ty, jx - rh, hook_cy, rh, ht, "y", -1.0))
+    # D: stem, bars and a right half ring
+    dx0 = 0.45 * ro
+    rd = (top - bot) / 2
+    d = np.minimum(d, _sd_segment(tx, ty, dx0, top, dx0, bot, ht))
+    d = np.minimum(d, _sd_segment(tx, ty, dx0, top, dx0 + 0.5 * ro, top, ht))
+    d = np.minimum(d, _sd_segment(tx, ty, dx0, bot, dx0 + 0.5 * ro, bot, ht))
+    d = np.minimum(d, _sd_half_ring(tx, ty, dx0 + 0.5 * ro, 0.0, rd, ht, "x", 1.0))
+    return d
+
+
+def _cov(sd: np.ndarray) -> np.ndarray:
+    """Pixel coverage from a signed distance: 1-px linear ramp."""
+    return np.clip(0.5 - sd, 0.0, 1.0)
+
+
+# --- background at low resolution ------------------------------------------
+
+class _Background:
+    """Low-resolution wall/blades/hub renderer with cached static layers."""
+
+    def __init__(self, p: SceneParams):
+        self.p = p
+        self.h4 = -(-p.height // LOWRES)
+        self.w4 = -(-p.width // LOWRES)
+        # Low-res pixel j covers full-res x in [4j, 4j+4): its centre is 4j+1.5,
+        # which is also how cv2.resize (INTER_LINEAR) aligns the upscaled grid.
+        self.xs = (np.arange(self.w4, dtype=np.float32) * LOWRES + (LOWRES - 1) / 2.0)
+        self.ys = (np.arange(self.h4, dtype=np.float32) * LOWRES + (LOWRES - 1) / 2.0)
+        self._cache_zoom = None
+
+    def _static(self, zoom: float) -> None:
+        if self._cache_zoom == zoom:
+            return
+        p, k = self.p, self.p.k
+        c = _zoomed(p, p.center_xy, zoom)
+        dx = self.xs[None, :] - np.float32(c[0])
+        dy = self.ys[:, None] - np.float32(c[1])
+        r = np.sqrt(dx * dx + dy * dy)
+        phi = np.arctan2(-dy, dx)
+        r_tip = BLADE_TIP_FRAC_H * p.height * zoom
+        r_root = 0.8 * HUB_1080 * k * zoom
+        x = np.clip((r - r_root) / (r_tip - r_root), 0.0, 1.0)
+        scale = N_BLADES / (2 * np.pi)
+        self.blade_w = (0.52 - 0.16 * x).astype(np.float32)             # fraction of a period
+        self.q_static = (phi * scale - 0.10 * x * x).astype(np.float32)  # swept-back blades
+        self.half_px_q = (0.5 * LOWRES * scale / np.maximum(r, 1.0)).astype(np.float32)
+        radial = np.clip((r_tip - r) / LOWRES + 0.5, 0, 1) * (0.85 + 0.3 * x)  # tips catch more light
+        fx = self.xs[None, :] / p.width - 0.5
+        fy = self.ys[:, None] / p.height - 0.5
+        wall = (1.0 - 0.35 * (fx * fx + fy * fy))[..., None] * WALL_RGB  # mild vignette
+        shroud = np.clip(0.5 - (np.abs(r - SHROUD_FRAC_H * p.height * zoom) - 0.012 * p.height * zoom) / LOWRES, 0, 1)[..., None]
+        wall = wall * (1 - shroud) + SHROUD_RGB * shroud
+        hub = _cov((r - HUB_1080 * k * zoom) / LOWRES)[..., None]
+        grad = light_gradient(p, self.xs[None, :], self.ys[:, None])[..., None]
+        # frame = gain * (base + blade_delta * blade_coverage)
+        self.base = ((wall * (1 - hub) + HUB_G * METAL_TINT * hub) * grad).astype(np.float32)
+        self.blade_delta = ((BLADE_RGB - wall) * ((1 - hub) * radial[..., None]) * grad).astype(np.float32)
+        spot = spot_field(p, self.xs[None, :], self.ys[:, None], zoom)
+        if spot is not None:
+            self.base += spot[..., None]
+        self._cache_zoom = zoom
+
+    def render(self, t_s: float, zoom: float, gain: float, sigma_px: float) -> np.ndarray:
+        """Full-size uint8 RGB background, shape (height, width, 3)."""
+        p = self.p
+        self._static(zoom)
+        t_rows = t_s + p.readout_s * self.ys.astype(np.float64) / p.height
+        half = p.exposure_s / 2.0
+        a_lo = p.profile.angle_rad(t_rows - half)
+        a_hi = p.profile.angle_rad(t_rows + half)
+        scale = N_BLADES / (2 * np.pi)
+        # Blade coverage averaged over the exposure: the pattern is a periodic box
+        # in q (blade periods), the exposure sweeps q over [q_c - hw, q_c + hw],
+        # and the mean of a box is a difference of its closed-form integral.
+        q_c = self.q_static - (0.5 * scale * (a_lo + a_hi)).astype(np.float32)[:, None]
+        dq = (np.abs(a_hi - a_lo) * 0.5 * scale).astype(np.float32)[:, None]
+        hw = np.maximum(self.half_px_q, dq)  # at least one low-res pixel: anti-aliasing
+        w = self.blade_w
+
+        def prim(q):
+            fl = np.floor(q)
+            return fl * w + np.minimum(q - fl, w)
+
+        blade = (prim(q_c + hw) - prim(q_c - hw)) / (2.0 * hw)
+        img = self.base + self.blade_delta * blade[..., None]
+        img8 = cv2.convertScaleAbs(img, alpha=255.0 * gain)  # saturating, values are >= 0
+        if sigma_px > 0.05:
+            img8 = cv2.GaussianBlur(img8, (0, 0), sigma_px / LOWRES)
+        return cv2.resize(img8, (p.width, p.height), interpolation=cv2.INTER_LINEAR)
+
+
+def light_gradient(p: SceneParams, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Fixed relative light gradient at image positions (px), broadcast shape."""
+    gx, gy = p.gradient_xy
+    return (1.0 + gx * (x - (p.width - 1) / 2.0) / p.height + gy * (y - (p.height - 1) / 2.0) / p.height).astype(np.float32)
+
+
+def spot_field(p: SceneParams, x: np.ndarray, y: np.ndarray, zoom: float) -> np.ndarray | None:
+    """Additive specular highlight (fixed on screen) at image positions, or None."""
+    if p.spot_xy is None or p.spot_strength <= 0:
+        return None
+    s = _zoomed(p, np.asarray(p.center_xy) + np.asarray(p.spot_xy), zoom)
+    rs = p.spot_radius_px * zoom
+    return (p.spot_strength * np.exp(-((x - s[0]) ** 2 + (y - s[1]) ** 2) / (2 * rs * rs))).astype(np.float32)
+
+
+# --- the screw region at full resolution --------------------------------------
+
+def _roi_box(p: SceneParams, zoom: float, sigma_px: float) -> tuple[int, int, int, int]:
+    """Full-resolution box: the nut with its wobble, plus the blur margin."""
+    c = _zoomed(p, p.center_xy, zoom)
+    half = zoom * (R_OUTER_1080 * p.k + 1.1 * p.wobble_px + 3.0) + np.ceil(3.0 * sigma_px) + 1.0
+    x0 = max(int(np.floor(c[0] - half)), 0)
+    y0 = max(int(np.floor(c[1] - half)), 0)
+    x1 = min(int(np.ceil(c[0] + half)) + 1, p.width)
+    y1 = min(int(np.ceil(c[1] + half)) + 1, p.height)
+    return x0, y0, x1, y1
+
+
+def _sub(lo: float, hi: float, n: int) -> slice:
+    return slice(int(np.clip(np.floor(lo), 0, n)), int(np.clip(np.ceil(hi) + 1, 0, n)))
+
+
+def _render_roi(p: SceneParams, t_s: float, zoom: float, box) -> tuple[np.ndarray, np.ndarray | None]:
+    """Time-averaged metal grey (times hub alpha) and hub alpha over the box.
+
+    Returns
+    -------
+    grey_alpha : ndarray, shape (h, w), float32
+    alpha : ndarray, shape (h, w), float32, or None when the hub covers the whole box
+    """
+    x0, y0, x1, y1 = box
+    k = p.k * zoom
+    xs = np.arange(x0, x1, dtype=np.float32)
+    ys = np.arange(y0, y1, dtype=np.float64)
+    nx, ny = len(xs), len(ys)
+    n = n_subsamples(p, t_s)
+    offsets = (np.arange(n) + 0.5) / n - 0.5
+    R_o, R_i = R_OUTER_1080 * k, R_INNER_1080 * k
+    R_hub, gap = HUB_1080 * k, GAP_1080 * k
+    h8 = EIGHT_HEIGHT_1080 * k
+    u_logo = LOGO_RADIAL * R_i
+    logo_half = 0.26 * R_i + 2.0
+    depth = np.float32(LOGO_DEPTH * p.logo_contrast)
+    c_mid = _zoomed(p, p.center_xy, zoom)
+    corner = np.hypot(max(c_mid[0] - x0, x1 - 1 - c_mid[0]), max(c_mid[1] - y0, y1 - 1 - c_mid[1]))
+    need_alpha = corner > R_hub - zoom * p.wobble_px - 2.0
+    acc_ga = np.zeros((ny, nx), np.float32)
+    acc_a = np.zeros_like(acc_ga) if need_alpha else None
+    t_rows = t_s + p.readout_s * ys / p.height
+    y_mid = 0.5 * (y0 + y1 - 1)
+    for off in offsets:
+        t = t_rows + off * p.exposure_s
+        a = p.profile.angle_rad(t)
+        c_out, c_in = centers_at(p, a, zoom)
+        ca = np.cos(a).astype(np.float32)[:, None]
+        sa = np.sin(a).astype(np.float32)[:, None]
+        dx = xs[None, :] - c_out[:, 0].astype(np.float32)[:, None]
+        dy = (ys - c_out[:, 1]).astype(np.float32)[:, None]
+        # local frame: u towards the reference vertex, v 90 deg counter-clockwise
+        u = dx * ca - dy * sa
+        v = -dx * sa - dy * ca
+        r_o = np.sqrt(u * u + v * v)
+        nut = NUT_G * (1.0 - 0.12 * _cov(0.93 * R_o - r_o))  # chamfered corners
+        g = HUB_G + (nut - HUB_G) * _cov(sd_hexagon(u, v, R_o))
+        # The screw head only needs a sub-box around its centre at this sub-sample.
+        j = int(np.clip(round(y_mid - y0), 0, ny - 1))
+        cix, ciy = c_in[j]
+        li = R_i + gap + 2.0
+        sy, sx = _sub(ciy - li - y0, ciy + li - y0, ny), _sub(cix - li - x0, cix + li - x0, nx)
+        cs, ss = ca[sy], sa[sy]
+        dxi = xs[None, sx] - c_in[sy, 0].astype(np.float32)[:, None]
+        dyi = (ys[sy] - c_in[sy, 1]).astype(np.float32)[:, None]
+        ui = dxi * cs - dyi * ss
+        vi = -dxi * ss - dyi * cs
+        sd_i = sd_hexagon(ui, vi, R_i)
+        gi = g[sy, sx]
+        gi = gi + (SHADOW_G - gi) * _cov(sd_i - gap)
+        face = SCREW_G * (1.0 - 0.10 * _cov(0.92 * R_i - np.sqrt(ui * ui + vi * vi)))
+        if depth > 0:
+            # Logos only in their own small boxes; text "up" points radially outwards.
+            for sign, sd_fn in ((1.0, sd_logo_88), (-1.0, sd_logo_jd)):
+                lx = cix + sign * u_logo * np.cos(a[j]) - x0
+                ly = ciy - sign * u_logo * np.sin(a[j]) - y0
+                by = _sub(ly - logo_half - sy.start, ly + logo_half - sy.start, sy.stop - sy.start)
+                bx = _sub(lx - logo_half - sx.start, lx + logo_half - sx.start, sx.stop - sx.start)
+                ul, vl = ui[by, bx], vi[by, bx]
+                sd = sd_fn(-sign * vl, sign * ul - u_logo, h8)
+                face[by, bx] *= 1.0 - depth * _cov(sd)
+        g[sy, sx] = gi + (face - gi) * _cov(sd_i)
+        if need_alpha:
+            alpha = _cov(np.sqrt(dx * dx + dy * dy) - R_hub)
+            acc_ga += g * alpha
+            acc_a += alpha
+        else:
+            acc_ga += g
+    inv = np.float32(1.0 / n)
+    acc_ga *= inv
+    if acc_a is not None:
+        acc_a *= inv
+    return acc_ga, acc_a
+
+
+class FrameRenderer:
+    """Renders noise-free RGB frames of a scene; keeps cached static layers."""
+
+    def __init__(self, p: SceneParams):
+        self.p = p
+        self.bg = _Background(p)
+
+    def render(self, t_s: float) -> np.ndarray:
+        """RGB uint8 frame, shape (height, width, 3), whose row 0 is exposed at ``t_s``."""
+        p = self.p
+        sigma, zoom = autofocus_at(p, t_s)
+        gain = gain_at(p, t_s)
+        frame = self.bg.render(t_s, zoom, gain, sigma)
+        box = _roi_box(p, zoom, sigma)
+        x0, y0, x1, y1 = box
+        ga, alpha = _render_roi(p, t_s, zoom, box)
+        xs = np.arange(x0, x1, dtype=np.float32)[None, :]
+        ys = np.arange(y0, y1, dtype=np.float32)[:, None]
+        metal = (ga * light_gradient(p, xs, ys))[..., None] * METAL_TINT
+        spot = spot_field(p, xs, ys, zoom)
+        if spot is not None:
+            metal += (spot if alpha is None else spot * alpha)[..., None]
+        if alpha is None:
+            roi = metal
+        else:
+            bg = frame[y0:y1, x0:x1].astype(np.float32) * np.float32(1.0 / (255.0 * gain))
+            roi = bg * (1.0 - alpha)[..., None] + metal
+        if sigma > 0.05:
+            m = int(np.ceil(3.0 * sigma))
+            roi = cv2.GaussianBlur(roi, (0, 0), sigma)
+            # Only the interior saw all its neighbours; the margin keeps the background's own blur.
+            frame[y0 + m:y1 - m, x0 + m:x1 - m] = cv2.convertScaleAbs(roi[m:-m, m:-m], alpha=255.0 * gain)
+        else:
+            frame[y0:y1, x0:x1] = cv2.convertScaleAbs(roi, alpha=255.0 * gain)
+        return frame
+
+    def truth(self, t_s: float) -> tuple[float, float, np.ndarray, np.ndarray]:
+        """Angle (rad), speed (rev/s), outer and inner centre (px) at ``t_s``."""
+        _, zoom = autofocus_at(self.p, t_s)
+        a = self.p.profile.angle_rad(np.array([t_s]))
+        o, i = centers_at(self.p, a, zoom)
+        return float(a[0]), float(self.p.profile.rev_per_s(np.array([t_s]))[0]), o[0], i[0]

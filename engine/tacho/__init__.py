@@ -1,0 +1,53 @@
+"""Video tachometer: video -> ROI -> per-frame template fits -> angle -> IAS.
+
+Modules: ``video`` (probe, streamed cropped frames), ``roi`` (rotation centre),
+``preprocess``, ``templates``, ``ga``, ``kernels`` (compiled GA and scores),
+``tracker`` (three stages), ``chunks`` (what a pool worker runs), ``ias``,
+``pipeline`` (file -> :class:`TrackResult`), ``baseline`` (non-GA comparison),
+``models`` (the result contract).
+"""
+
+from importlib import import_module
+
+# public name -> submodule; loaded on first use so that importing one submodule
+# (e.g. a pool worker importing the chunk task) does not import the rest
+_PUBLIC = {
+    "track_video": "pipeline",
+    "assemble_result": "pipeline",
+    "track_frames_parallel": "pipeline",
+    "WorkerPool": "pipeline",
+    "TrackParams": "models",
+    "TrackResult": "models",
+    "TrackMeta": "models",
+    "FrameResult": "models",
+    "Ias": "models",
+    "VideoInfo": "models",
+    "probe": "video",
+    "iter_frames": "video",
+    "crop_for": "video",
+    "Crop": "video",
+    "sniff_container": "video",
+    "auto_center": "roi",
+    "default_size": "roi",
+    "FrameTracker": "tracker",
+    "TrackerConfig": "tracker",
+    "track_baseline": "baseline",
+    "resolve_angles": "ias",
+    "ias_hilbert": "ias",
+    "ias_lowpassed": "ias",
+    "lowpass": "ias",
+}
+
+__all__ = sorted(_PUBLIC)
+
+
+def __getattr__(name: str):
+    if name in _PUBLIC:
+        value = getattr(import_module(f".{_PUBLIC[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_PUBLIC))

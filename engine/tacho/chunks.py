@@ -1,0 +1,110 @@
+"""What a pool worker runs: tracking one contiguous chunk of frames.
+
+Kept apart from :mod:`engine.tacho.pipeline` so that a spawned worker imports only
+the tracker and the video reader, not SciPy, pydantic and the IAS code the
+parent needs afterwards: that import alone cost each worker over a second
+of CPU, time the chunks then waited for.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from .tracker import FrameTracker, TrackerConfig
+from .video import Crop, iter_frames
+
+Progress = Callable[[int, int], None]
+
+
+def frame_rng(seed: int, index: int) -> np.random.Generator:
+    """Each frame's random stream depends only on (seed, frame index)."""
+    return np.random.default_rng([seed, index])
+
+
+@dataclass
+class FrameRecord:
+    """What a worker sends back per frame (ROI coordinates already shifted)."""
+
+    index: int
+    t_s: float
+    outer: tuple | None
+    inner: tuple | None
+    logo: tuple | None
+    fitness: tuple
+    raw_angle: float | None
+    n_evals: int
+
+
+def _record(index: int, t_s: float, fit, crop: Crop) -> FrameRecord:
+    def hx(h):
+        return None if h is None else (h.x + crop.x0, h.y + crop.y0, h.r, h.theta)
+
+    lg = fit.logo
+    logo = None if lg is None else (lg.axis, lg.s, lg.w, lg.wr, lg.r, lg.dtheta)
+    fitness = (
+        None if fit.outer is None else fit.outer.fitness,
+        None if fit.inner is None else fit.inner.fitness,
+        None if lg is None else lg.fitness,
+        None if lg is None else lg.margin,
+    )
+    return FrameRecord(index, t_s, hx(fit.outer), hx(fit.inner), logo, fitness, fit.raw_angle_rad, fit.n_evals)
+
+
+def track_range(
+    path: str, crop: Crop, config: TrackerConfig, start: int = 0, stop: int | None = None,
+    warmup: int = 0, progress: Progress | None = None, decode_threads: int = 0,
+) -> list[FrameRecord]:
+    """Track frames ``[start, stop)``; the ``warmup`` frames before ``start`` only prime the tracker."""
+    tracker = FrameTracker(crop.size, config)
+    first = max(0, start - warmup)
+    out: list[FrameRecord] = []
+    for fr in iter_frames(path, crop=crop, start=first, stop=stop, decode_threads=decode_threads):
+        fit = tracker.update(fr.t_s, fr.image, frame_rng(config.seed, fr.index), index=fr.index)
+        if fr.index >= start:
+            out.append(_record(fr.index, fr.t_s, fit, crop))
+            if progress is not None:
+                progress(len(out), -1)
+    return out
+
+
+_PROGRESS = None  # a worker's shared frame counter (set by the pool initializer)
+
+
+def _init_worker(counter) -> None:
+    global _PROGRESS
+    _PROGRESS = counter
+
+
+def _count_frame(done: int, _total: int) -> None:
+    if _PROGRESS is not None:
+        with _PROGRESS.get_lock():
+            _PROGRESS.value += 1
+
+
+def _chunk_task(path: str, crop: tuple, config: dict, start: int, stop: int, warmup: int) -> list[FrameRecord]:
+    # top-level so that a spawned worker can unpickle it; one decoder thread:
+    # the workers are the parallelism
+    cfg = TrackerConfig(**config)
+    return track_range(path, Crop(*crop), cfg, start, stop, warmup, progress=_count_frame, decode_threads=1)
+
+
+def _warm_task(path: str) -> int:
+    """Runs first on each pool worker, while the parent still places the ROI.
+
+    Importing the engine (and loading its compiled kernels) and reading the
+    file's timestamps cost a worker most of a second; done now,
+    they overlap the parent's work instead of delaying the chunks.
+    """
+    from .kernels import warm
+    from .video import packet_timestamps
+
+    warm()
+    try:
+        packet_timestamps(path)
+    except Exception:  # the chunks report a bad file themselves
+        pass
+    return os.getpid()

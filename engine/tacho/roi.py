@@ -1,0 +1,99 @@
+"""Region of interest: where the rotating screw head is.
+
+An explicit centre and size can be given; otherwise :func:`auto_center`
+finds the rotation centre from the first seconds of video. The temporal
+standard deviation of a rotating scene is rotationally symmetric about the
+axis while the static background is not, so the axis is the point about
+which that map best matches its own 180-degree rotation; a second pass on the
+mean image of a window around it (the turning hexagons average to concentric
+rings) refines it below a pixel.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from ..errors import InputError
+from .preprocess import luminance
+from .video import iter_frames, probe
+
+DEFAULT_SIZE_AT_1080 = 191  # the paper's crop
+
+
+def default_size(height: int) -> int:
+    """The paper's 191 px crop scaled to the frame height (odd)."""
+    s = int(round(DEFAULT_SIZE_AT_1080 * height / 1080.0))
+    return max(49, s | 1)
+
+
+def symmetry_center(img: np.ndarray, weight: np.ndarray | None = None) -> tuple[float, float, float]:
+    """Point about which ``img`` best matches its 180-degree rotation.
+
+    Uses phase correlation of the image with its point reflection: a shift
+    ``d`` between them means the symmetry centre is at ``((w-1) + d_x) / 2``.
+
+    Returns
+    -------
+    cx, cy : float
+        Centre in the image's pixel coordinates.
+    response : float
+        Phase-correlation peak (0..1), a confidence.
+    """
+    a = img.astype(np.float32)
+    if weight is not None:
+        a = a * weight.astype(np.float32)
+    a = a - a.mean()
+    b = a[::-1, ::-1].copy()
+    win = cv2.createHanningWindow((a.shape[1], a.shape[0]), cv2.CV_32F)
+    (dx, dy), response = cv2.phaseCorrelate(b, a, win)
+    h, w = a.shape
+    # a(p) ~ b(p - d) with b(q) = a(W-1-qx, H-1-qy)  =>  centre = (W-1+dx)/2
+    return ((w - 1) + dx) / 2.0, ((h - 1) + dy) / 2.0, float(response)
+
+
+def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: float = 0.25) -> tuple[float, float]:
+    """Rotation centre (full-frame px) from the first ``seconds`` of video.
+
+    Raises
+    ------
+    InputError
+        When nothing in the video turns (no rotation centre to find).
+    """
+    info = probe(path)
+    n_use = int(min(info.n_frames, max(8, round(seconds * info.fps_nominal))))
+    step = max(1, n_use // max_frames)
+    acc = acc2 = full = None
+    count = 0
+    # one decoding pass: the small std map finds the axis roughly, the
+    # full-resolution mean (kept as a running sum) then refines it
+    for fr in iter_frames(path, stop=n_use, step=step, gray=False):
+        # shrink first: only the small copy is converted to luminance; the
+        # colour sum is converted once, and only in the refinement window
+        small = luminance(cv2.resize(fr.image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA))
+        small = small.astype(np.float64)
+        if acc is None:
+            acc, acc2 = np.zeros_like(small), np.zeros_like(small)
+            full = np.zeros(fr.image.shape, np.float64)
+        acc += small
+        acc2 += small * small
+        cv2.accumulate(fr.image, full)
+        count += 1
+    if count < 2:
+        raise InputError(f"{path}: too few frames to locate the rotating screw automatically; give --center")
+    mean = acc / count
+    std = np.sqrt(np.maximum(acc2 / count - mean**2, 0.0))
+    if float(std.max()) < 0.02:
+        raise InputError(f"{path}: nothing turns in the first {seconds:g} s; give --center X,Y")
+    cx, cy, _ = symmetry_center(std)
+    cx, cy = (cx + 0.5) / scale - 0.5, (cy + 0.5) / scale - 0.5
+    # refine on the full-resolution mean image around the coarse centre
+    size = default_size(info.height)
+    half = size // 2
+    x0 = int(round(cx)) - half
+    y0 = int(round(cy)) - half
+    x0 = min(max(x0, 0), info.width - size)
+    y0 = min(max(y0, 0), info.height - size)
+    mean_roi = luminance(full[y0 : y0 + size, x0 : x0 + size] / count)
+    fx, fy, _ = symmetry_center(mean_roi.astype(np.float64))
+    return x0 + fx, y0 + fy

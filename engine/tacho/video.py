@@ -1,0 +1,249 @@
+"""Video input: probe, stream frames with their presentation timestamps, seek.
+
+Frames come from OpenCV's decoder one at a time and are cropped to the ROI
+as they arrive, so no video is ever held whole in memory. Timestamps are the
+container's presentation times (``CAP_PROP_POS_MSEC`` after each read, which
+OpenCV's FFmpeg backend derives from the frame's pts), so variable-frame-rate
+phone videos get their real times.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Iterator
+
+import cv2
+import numpy as np
+
+from ..errors import InputError
+from .models import VideoInfo
+from .preprocess import luminance
+
+VIDEO_EXTENSIONS = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm", ".3gp")
+
+# Leading bytes of the containers we accept (offset, signature).
+_MAGIC = (
+    (4, b"ftyp"),  # ISO BMFF: mp4, mov, m4v, 3gp
+    (4, b"moov"),
+    (4, b"mdat"),
+    (4, b"wide"),
+    (4, b"free"),
+    (0, b"RIFF"),  # avi
+    (0, b"\x1a\x45\xdf\xa3"),  # Matroska / WebM
+)
+
+
+def sniff_container(path: str) -> bool:
+    """True when the file's first bytes look like a video container we decode."""
+    with open(path, "rb") as fh:
+        head = fh.read(16)
+    return any(head[off : off + len(sig)] == sig for off, sig in _MAGIC)
+
+
+def _open(path: str, threads: int = 0) -> cv2.VideoCapture:
+    if not os.path.exists(path):
+        raise InputError(f"{path}: no such file")
+    if os.path.isdir(path):
+        raise InputError(f"{path}: is a directory, not a video file")
+    if os.path.getsize(path) == 0:
+        raise InputError(f"{path}: file is empty")
+    if not sniff_container(path):
+        raise InputError(f"{path}: not a video file (unrecognised container bytes)")
+    # threads 0 = FFmpeg's choice (one per core); a pool worker asks for 1:
+    # the pool is the parallelism, and frame threads only add overhead there
+    cap = cv2.VideoCapture(path, cv2.CAP_FFMPEG, [cv2.CAP_PROP_N_THREADS, int(threads)] if threads else [])
+    if not cap.isOpened():
+        raise InputError(f"{path}: the decoder cannot open this file (corrupt or unsupported codec)")
+    return cap
+
+
+def probe(path: str) -> VideoInfo:
+    """Open a video, decode its first frame and report its metadata.
+
+    Raises
+    ------
+    InputError
+        Missing, empty, non-video, undecodable or frameless files, with the
+        file name and the reason.
+    """
+    cap = _open(path)
+    try:
+        ok, frame = cap.read()
+        if not ok or frame is None:
+            raise InputError(f"{path}: no decodable video frame (truncated or not a video)")
+        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        fourcc = int(cap.get(cv2.CAP_PROP_FOURCC) or 0)
+        codec = "".join(chr((fourcc >> (8 * i)) & 0xFF) for i in range(4)).strip("\x00 ") or "unknown"
+        h, w = frame.shape[:2]
+    finally:
+        cap.release()
+    if not np.isfinite(fps) or fps <= 0 or fps > 1000:
+        fps = 30.0
+    n = max(n, 1)
+    return VideoInfo(path=path, n_frames=n, fps_nominal=fps, width=w, height=h, duration_s=n / fps, codec=codec)
+
+
+@dataclass(frozen=True)
+class Crop:
+    """A square crop window ``[x0, x0+size) x [y0, y0+size)`` in full-frame px."""
+
+    x0: int
+    y0: int
+    size: int
+
+    @property
+    def center(self) -> tuple[float, float]:
+        """Centre in full-frame pixel coordinates (pixel centres at integers)."""
+        return (self.x0 + (self.size - 1) / 2.0, self.y0 + (self.size - 1) / 2.0)
+
+
+def crop_for(center_x: float, center_y: float, size: int, width: int, height: int) -> Crop:
+    """The crop window of side ``size`` centred on a point, kept inside the frame."""
+    size = int(min(size, width, height))
+    x0 = int(round(center_x - (size - 1) / 2.0))
+    y0 = int(round(center_y - (size - 1) / 2.0))
+    x0 = min(max(x0, 0), width - size)
+    y0 = min(max(y0, 0), height - size)
+    return Crop(x0, y0, size)
+
+
+@dataclass
+class Frame:
+    index: int
+    t_s: float
+    image: np.ndarray  # cropped luminance, float32 [0, 1], or full BGR when no crop
+
+
+def iter_frames(
+    path: str,
+    crop: Crop | None = None,
+    start: int = 0,
+    stop: int | None = None,
+    gray: bool = True,
+    step: int = 1,
+    decode_threads: int = 0,
+) -> Iterator[Frame]:
+    """Stream frames ``start <= index < stop`` (every ``step``-th) in order.
+
+    Each frame is cropped to ``crop`` at once and, with ``gray``, converted
+    to BT.601 luminance; only the crop is ever converted. Seeking to
+    ``start`` is frame accurate (see :func:`open_at`). ``decode_threads``:
+    the decoder's threads (0 = one per core).
+    """
+    # The decoder's own Y plane (CAP_PROP_CONVERT_RGB off) would spare the
+    # full-frame colour conversion, but measured worse on faint logos: the
+    # BGR round trip's rounding dithers the 219-level luma, which the
+    # threshold and the logo match profit from.
+    cap, index = open_at(path, start, threads=decode_threads)
+    try:
+        fps = float(cap.get(cv2.CAP_PROP_FPS) or 30.0) or 30.0
+        while stop is None or index < stop:
+            want = (index - start) % step == 0
+            ok = cap.grab()
+            if not ok:
+                break
+            if want:
+                ok, img = cap.retrieve()
+                if not ok or img is None:
+                    break
+                t_s = cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
+                if not np.isfinite(t_s):
+                    t_s = index / fps
+                if crop is not None:
+                    img = img[crop.y0 : crop.y0 + crop.size, crop.x0 : crop.x0 + crop.size]
+                yield Frame(index, t_s, luminance(img) if gray else img)
+            index += 1
+    finally:
+        cap.release()
+
+
+def packet_timestamps(path: str) -> np.ndarray | None:
+    """Presentation times (s) of every video frame from the container, without decoding.
+
+    Reads only packet headers (PyAV demuxer), so it costs a fraction of a
+    decode pass. Returns None when the container gives no usable pts.
+    """
+    try:
+        import av
+    except ImportError:  # pragma: no cover - av is a base dependency
+        return None
+    try:
+        with av.open(path) as container:
+            stream = container.streams.video[0]
+            pts = [p.pts for p in container.demux(stream) if p.pts is not None and p.size > 0]
+            tb = float(stream.time_base)
+            start = stream.start_time if stream.start_time is not None else (min(pts) if pts else 0)
+    except Exception:
+        return None
+    if not pts:
+        return None
+    return (np.sort(np.asarray(pts, dtype=np.float64)) - start) * tb
+
+
+def open_at(path: str, index: int, timestamps: np.ndarray | None = None,
+            threads: int = 0) -> tuple[cv2.VideoCapture, int]:
+    """A capture whose next read returns frame ``index``; returns it and that index.
+
+    Tries OpenCV's ``CAP_PROP_POS_FRAMES`` seek and verifies it: the frame it
+    lands on must carry frame ``index``'s presentation time (from
+    :func:`packet_timestamps`). Some codecs and variable-frame-rate files make
+    OpenCV land elsewhere; then the file is reopened and decoded up to
+    ``index`` (always exact, slower).
+    """
+    cap = _open(path, threads)
+    if index <= 0:
+        return cap, 0
+    ts = timestamps if timestamps is not None else packet_timestamps(path)
+    if ts is not None and index < ts.size:
+        cap.set(cv2.CAP_PROP_POS_FRAMES, index)
+        if cap.grab():
+            got = cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
+            tol = 0.25 * float(np.median(np.diff(ts))) if ts.size > 1 else 1e-3
+            if abs(got - ts[index]) <= tol:
+                # frame ``index`` is grabbed already: hand it to the caller's first grab()
+                return _Regrabbed(cap), index
+        cap.release()
+        cap = _open(path, threads)
+    return cap, seek(cap, index)
+
+
+def seek(cap: cv2.VideoCapture, index: int) -> int:
+    """Decode and skip frames until the next read returns frame ``index`` (exact, slow).
+
+    Returns the index of the next frame to be read (smaller when the file ends first).
+    """
+    done = 0
+    while done < index and cap.grab():
+        done += 1
+    return done
+
+
+class _Regrabbed:
+    """A capture whose current (already grabbed) frame is handed out by the next grab()."""
+
+    def __init__(self, cap: cv2.VideoCapture):
+        self._cap = cap
+        self._pending = True
+
+    def grab(self) -> bool:
+        if self._pending:
+            self._pending = False
+            return True
+        return self._cap.grab()
+
+    def __getattr__(self, name):
+        return getattr(self._cap, name)
+
+
+def read_timestamps(path: str) -> np.ndarray:
+    """Presentation timestamps of every frame (s), by a grab-only pass."""
+    cap = _open(path)
+    out = []
+    try:
+        while cap.grab():
+            out.append(cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0)
+    finally:
+        cap.release()
+    return np.asarray(out)

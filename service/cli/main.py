@@ -1,0 +1,55 @@
+"""``ordertrack`` command line.
+
+Each subcommand lives in its own module exposing ``add_parser(subparsers)``;
+the parser sets ``func``, which returns an exit status. Bad input of any kind
+(:class:`engine.errors.InputError`, argparse errors) ends with a one-line
+message on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from engine.errors import InputError
+
+# Subcommand modules, in the order ``ordertrack --help`` lists them.
+_SUBCOMMANDS = ("service.cli.demo", "service.cli.track", "service.cli.synth", "service.cli.orders", "service.cli.serve")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2
+        sys.stderr.write(f"ordertrack: error: {message}\n")
+        raise SystemExit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="ordertrack", description="Video tachometer and computed order tracking.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for name in _SUBCOMMANDS:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:  # subcommand not built yet
+                continue
+            raise
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except InputError as exc:
+        sys.stderr.write(f"ordertrack: error: {exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("ordertrack: interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,515 @@
+"""The browser page end to end: real headless Chromium (Debian's ``chromium``
+driven by Playwright) against a real ``ordertrack serve`` on loopback.
+
+Flow as a plant engineer would use it: a bad file shows the server's problem
+title and detail; a rendered clip is previewed, the screw is clicked, the job
+runs with live progress, and the speed plot and the numbers shown match the
+API's result; an accelerometer signal for that video job gives the order
+spectrum (and the rpm-order map); jobs are deleted from the list; an API key
+is asked once. Screenshots of the main states go to ``tests/artifacts/``.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import re
+import shutil
+
+import httpx
+import numpy as np
+import pytest
+
+from tests.api.test_api import Server, runup_clip
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+ARTIFACTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "artifacts")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+VIEWPORT = {"width": 1366, "height": 900}  # a laptop screen
+FS = 5000.0
+ORDERS = {1.0: 1.0, 3.0: 0.5}
+
+
+def _playwright():
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        sync_playwright = None
+    missing = sync_playwright is None or not os.path.exists(CHROMIUM)
+    if missing:
+        why = "playwright (pip, the dev extra) and Debian's chromium (.ci/run installs it) are needed"
+        if os.environ.get("CI"):
+            pytest.fail(why)
+        pytest.skip(why)
+    return sync_playwright
+
+
+@pytest.fixture(scope="module")
+def browser():
+    sync_playwright = _playwright()
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def web(tmp_path_factory):
+    srv = Server(str(tmp_path_factory.mktemp("web") / "data"), "--max-upload-mb", "64")
+    yield srv
+    srv.stop()
+
+
+class Page:
+    """A browser tab on the server that only reaches loopback and records console errors."""
+
+    def __init__(self, browser, url: str):
+        self.ctx = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
+        self.page = self.ctx.new_page()
+        self.page.set_default_timeout(20_000)
+        self.errors: list[str] = []
+        self.outside: list[str] = []
+        self.page.on("pageerror", lambda e: self.errors.append(f"pageerror: {e}"))
+        self.page.on("console", self._console)
+
+        def guard(route):
+            u = route.request.url
+            if re.match(r"^(https?|wss?)://(127\.0\.0\.1|localhost)(:\d+)?/", u) or u.startswith(("data:", "blob:")):
+                route.continue_()
+            else:
+                self.outside.append(u)
+                route.abort()
+
+        self.page.route("**/*", guard)
+        self.page.goto(url + "/")
+
+    def _console(self, msg):
+        # a failed fetch/XHR is logged by Chromium as "Failed to load resource"; the page shows those itself
+        if msg.type == "error" and "Failed to load resource" not in msg.text:
+            self.errors.append(msg.text)
+
+    def shot(self, name: str, full: bool = False) -> str:
+        os.makedirs(ARTIFACTS, exist_ok=True)
+        path = os.path.join(ARTIFACTS, f"web-{name}.png")
+        if full:  # the sticky header would be drawn in the middle of a full-page capture
+            self.page.add_style_tag(content=".top { position: static !important; }")
+        self.page.screenshot(path=path, full_page=full)
+        if full:
+            self.page.evaluate("document.querySelectorAll('style').forEach(s => s.textContent.includes('.top {') && s.remove())")
+        return path
+
+    def close(self):
+        assert not self.errors, self.errors
+        assert not self.outside, f"the page reached beyond the server: {self.outside}"
+        self.ctx.close()
+
+
+@pytest.fixture(scope="module")
+def tab(browser, web):
+    t = Page(browser, web.url)
+    yield t
+    t.close()
+
+
+def _ink(page, selector: str, rgb: tuple[int, int, int], tol: int = 60) -> int:
+    """Pixels of a canvas within ``tol`` of a colour (so: was that series drawn?)."""
+    return page.evaluate(
+        """([sel, rgb, tol]) => {
+            const c = document.querySelector(sel);
+            const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+            let n = 0;
+            for (let i = 0; i < d.length; i += 4)
+                if (Math.abs(d[i] - rgb[0]) + Math.abs(d[i + 1] - rgb[1]) + Math.abs(d[i + 2] - rgb[2]) < tol) n++;
+            return n;
+        }""", [selector, list(rgb), tol])
+
+
+def _ink_rows(page, selector: str, rgb: tuple[int, int, int], tol: int = 60) -> tuple[int, int]:
+    """First and last canvas row holding a colour."""
+    return tuple(page.evaluate(
+        """([sel, rgb, tol]) => {
+            const c = document.querySelector(sel);
+            const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+            let first = -1, last = -1;
+            for (let i = 0; i < d.length; i += 4)
+                if (Math.abs(d[i] - rgb[0]) + Math.abs(d[i + 1] - rgb[1]) + Math.abs(d[i + 2] - rgb[2]) < tol) {
+                    const row = Math.floor(i / 4 / c.width);
+                    if (first < 0) first = row;
+                    last = row;
+                }
+            return [first, last];
+        }""", [selector, list(rgb), tol]))
+
+
+def _stat(page, key: str, scope: str = "#ias-summary") -> str:
+    return page.inner_text(f"{scope} dd[data-stat='{key}']").strip()
+
+
+def _problem(page, section: str) -> tuple[str, str]:
+    box = page.locator(f"{section} .problem")
+    box.wait_for(state="visible")
+    return box.locator(".problem-title").inner_text().strip(), box.locator(".problem-detail").inner_text().strip()
+
+
+_CLIP: dict = {}
+
+
+def runup_clip_path() -> str:
+    return _CLIP["path"]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def clip(tmp_path_factory):
+    _CLIP["path"] = runup_clip(tmp_path_factory)
+    return _CLIP["path"]
+
+
+# -------------------------------------------------------------------------------------------------
+def test_page_is_served_and_self_contained(web, tab):
+    r = httpx.get(web.url + "/")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
+    html = r.text
+    for ref in re.findall(r'(?:src|href)="([^"]+)"', html):
+        assert not re.match(r"^(https?:)?//", ref), f"external reference {ref}"
+    for asset in ("/static/app.js", "/static/style.css"):
+        assert httpx.get(web.url + asset).status_code == 200
+    page = tab.page
+    page.wait_for_selector("#server-status.ok")
+    assert page.inner_text("#server-status") == "server ready"
+    # every form control has an accessible name
+    unnamed = page.evaluate("""() => Array.from(document.querySelectorAll('input, select, textarea, button'))
+        .filter(el => el.type !== 'hidden' && !el.closest('[hidden]') &&
+                !(el.labels && el.labels.length) && !el.getAttribute('aria-label') && !el.textContent.trim())
+        .map(el => el.id || el.outerHTML.slice(0, 80))""")
+    assert unnamed == []
+    # the page is not in the API description, its support endpoints are
+    spec = httpx.get(web.url + "/openapi.json").json()
+    assert "/" not in spec["paths"] and "/v1/videos/preview" in spec["paths"]
+    tab.shot("01-start")
+
+
+def test_bad_file_shows_the_server_problem(web, tab, tmp_path):
+    bad = tmp_path / "notes.mp4"
+    bad.write_bytes(b"this is a text file, not a video\n" * 10)
+    expected = httpx.post(web.url + "/v1/videos/preview", content=bad.read_bytes(),
+                          headers={"Content-Type": "application/octet-stream"})
+    assert expected.status_code == 415 and expected.headers["content-type"].startswith("application/problem+json")
+    page = tab.page
+    page.set_input_files("#video-file", str(bad))
+    title, detail = _problem(page, "#video-section")
+    assert (title, detail) == (expected.json()["title"], expected.json()["detail"])
+    assert page.is_disabled("#track-start")
+    tab.shot("02-bad-file")
+    # a truncated video: the decoder's own words
+    trunc = tmp_path / "cut.mp4"
+    trunc.write_bytes(open(runup_clip_path(), "rb").read()[:3000])
+    expected = httpx.post(web.url + "/v1/videos/preview", content=trunc.read_bytes(),
+                          headers={"Content-Disposition": 'attachment; filename="cut.mp4"'}).json()
+    assert expected["detail"].startswith("cut.mp4: ")  # the client's name, never the server's path
+    page.set_input_files("#video-file", str(trunc))
+    page.wait_for_function("""(t) => document.querySelector('#video-section .problem-title')?.textContent === t""",
+                           arg=expected["title"])
+    assert _problem(page, "#video-section") == (expected["title"], expected["detail"])
+    assert os.listdir(os.path.join(web.data_dir, "uploads")) == []  # previews leave nothing behind
+
+
+def test_video_preview_click_track_and_numbers(web, tab, clip):
+    from engine.synth.video import preset, scene_params
+
+    cx, cy = scene_params(preset("phone", width=1280, height=720, seconds=2.5, profile="runup", seed=1)).center_xy
+    page = tab.page
+    page.set_input_files("#video-file", clip)
+    page.wait_for_selector("#preview-figure:not([hidden])")
+    assert not page.locator("#video-section .problem").is_visible()
+    status = page.inner_text("#preview-status")
+    assert "1280×720" in status and "75 frames" in status
+    # the automatic ROI is what the server found, drawn as a square
+    auto = httpx.post(web.url + "/v1/videos/preview", content=open(clip, "rb").read()).json()["auto_roi"]
+    assert float(page.input_value("#roi-x")) == pytest.approx(auto["center_x"], abs=0.06)
+    assert float(page.input_value("#roi-y")) == pytest.approx(auto["center_y"], abs=0.06)
+    assert int(page.input_value("#roi-size")) == auto["size"]
+    assert _ink(page, "#preview-canvas", (255, 212, 0), tol=40) > 200  # the yellow ROI square
+
+    # click the screw head (its true centre in the rendered scene)
+    box = page.locator("#preview-canvas").bounding_box()
+    page.mouse.click(box["x"] + (cx + 0.5) / 1280 * box["width"], box["y"] + (cy + 0.5) / 720 * box["height"])
+    px_per_css = 1280 / box["width"]
+    x, y = float(page.input_value("#roi-x")), float(page.input_value("#roi-y"))
+    assert abs(x - cx) <= px_per_css and abs(y - cy) <= px_per_css, (x, y, cx, cy)
+    assert "clicked" in page.inner_text("#roi-source")
+    tab.shot("03-preview")
+
+    page.fill("#opt-seed", "1")
+    page.click("#track-start")
+    # live progress from SSE while it runs
+    page.wait_for_function("() => document.querySelector('#track-text').textContent.includes('running')",
+                           timeout=60_000)
+    tab.shot("04-tracking")
+    page.wait_for_selector("#speed-section:not([hidden])", timeout=120_000)
+    job_id = page.get_attribute("#speed-section", "data-job-id")
+    job = web.client.get(f"/v1/jobs/{job_id}").json()
+    assert job["status"] == "succeeded" and job["params"]["seed"] == 1
+    assert job["params"]["center_x"] == pytest.approx(x) and job["params"]["center_y"] == pytest.approx(y)
+    assert page.inner_text("#track-text") == f"succeeded: {job['progress']['done']} / {job['progress']['total']} frames"
+    assert page.evaluate("document.querySelector('#upload-progress').value") == 1
+    result = web.client.get(f"/v1/jobs/{job_id}/result").json()
+
+    # the numbers shown are the API's
+    ias, meta = result["ias"], result["meta"]
+    good = [v for v, ok in zip(ias["rev_per_s"], ias["valid"]) if ok and v is not None]
+    assert len(good) > 30
+    mean, lo, hi = np.mean(good), min(good), max(good)
+    assert float(_stat(page, "mean")) == pytest.approx(mean * 60, abs=0.051)
+    assert float(_stat(page, "min")) == pytest.approx(lo * 60, abs=0.051)
+    assert float(_stat(page, "max")) == pytest.approx(hi * 60, abs=0.051)
+    assert _stat(page, "valid") == f"{len(good)} / {len(ias['t_s'])}"
+    assert _stat(page, "frames") == str(meta["n_frames"])
+    assert _stat(page, "roi") == f"{meta['roi']['center_x']:.1f}, {meta['roi']['center_y']:.1f}, {meta['roi']['size']}"
+    assert _stat(page, "method") == ias["recommended"]
+    tab.shot("05-speed-rpm", full=True)
+    # the speed plot is drawn: the recommended series (dark blue, over the two methods) spans the run-up
+    assert _ink(page, "#ias-canvas", (31, 78, 156), tol=50) > 300
+    rows = _ink_rows(page, "#ias-canvas", (31, 78, 156), tol=50)
+    height = page.evaluate("document.querySelector('#ias-canvas').height")
+    assert rows[1] - rows[0] > 0.6 * height, (rows, height)  # from near 0 to the top speed
+    legend = page.inner_text("#ias-legend")
+    assert "recommended" in legend and "differencing" in legend and "Hilbert" in legend
+    # the fitted templates over a decoded frame
+    page.wait_for_function("() => document.querySelector('#frame-info').textContent.startsWith('t = ')")
+    assert _ink(page, "#frame-canvas", (224, 49, 43), tol=60) > 30  # the red outer hexagon
+    page.locator("#frame-slider").fill(str(len(result["frames"]) // 2))
+    idx = result["frames"][len(result["frames"]) // 2]["index"]
+    page.wait_for_function(f"() => document.querySelector('#frame-label').textContent.startsWith('{idx} of')")
+
+    # rpm -> rev/s
+    page.check("input[name=unit][value=revs]")
+    assert float(_stat(page, "mean")) == pytest.approx(mean, abs=0.00051)
+    assert "rev/s" in page.inner_text("#ias-summary")
+    assert _ink(page, "#ias-canvas", (31, 78, 156), tol=50) > 300
+    tab.shot("06-speed-revs")
+    page.check("input[name=unit][value=rpm]")
+
+    # downloads: the result JSON is the API's, the CSV has a row per sample
+    with page.expect_download() as dl:
+        page.click("#dl-ias-json")
+    assert json.loads(open(dl.value.path()).read()) == result
+    with page.expect_download() as dl:
+        page.click("#dl-ias-csv")
+    rows = open(dl.value.path()).read().strip().splitlines()
+    assert rows[0].startswith("t_s,rev_per_s,rpm,valid") and len(rows) == len(ias["t_s"]) + 1
+    with page.expect_download() as dl:
+        page.click("#dl-ias-png")
+    assert open(dl.value.path(), "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    _CLIP["job"] = job_id
+
+
+def _accelerometer() -> bytes:
+    from engine.synth.video import preset, scene_params
+
+    cfg = preset("phone", width=1280, height=720, seconds=2.5, profile="runup", seed=1)
+    theta = scene_params(cfg).profile.angle_rad(np.arange(int(cfg.seconds * FS)) / FS)
+    x = sum(a * np.sin(o * theta) for o, a in ORDERS.items())
+    x = x + 0.01 * np.random.default_rng(0).standard_normal(theta.size)
+    buf = io.BytesIO()
+    np.save(buf, x)
+    return buf.getvalue()
+
+
+def test_order_spectrum_of_the_video_job(web, tab, tmp_path):
+    video_job = _CLIP.get("job")
+    if not video_job:
+        pytest.skip("needs the video job of the previous test")
+    page = tab.page
+    acc = tmp_path / "acc.npy"
+    acc.write_bytes(_accelerometer())
+    page.locator("#orders-section").scroll_into_view_if_needed()
+    assert page.input_value("#speed-job-select") == video_job
+    page.set_input_files("#sig-file", str(acc))
+    page.fill("#sig-fs", str(FS))
+    page.fill("#ord-max", "8")
+    page.fill("#ord-res", "0.2")
+    page.select_option("#ord-window", "hann")
+    page.click("#orders-start")
+    page.wait_for_selector("#orders-result:not([hidden])", timeout=60_000)
+    job_id = page.get_attribute("#orders-result", "data-job-id")
+    job = web.client.get(f"/v1/jobs/{job_id}").json()
+    assert job["kind"] == "orders" and job["params"]["speed"]["job_id"] == video_job
+    assert job["input"]["filename"] == "acc.npy"
+    spec = web.client.get(f"/v1/jobs/{job_id}/result").json()
+    assert spec["speed_source"] == "ias"
+    orders, amp = np.asarray(spec["orders"]), np.asarray(spec["amplitude"])
+    # the largest peaks shown are the API's bins: orders 1 and 3 of the synthetic signal
+    res = spec["resolution_orders"]
+    assert res == pytest.approx(0.2)
+    cells = page.locator("#peaks-table tbody tr")
+    shown = [(float(cells.nth(i).locator("td").nth(0).inner_text()), float(cells.nth(i).locator("td").nth(1).inner_text()))
+             for i in range(2)]
+    for (order, a), true_order in zip(shown, sorted(ORDERS, key=ORDERS.get, reverse=True)):
+        k = int(np.argmin(np.abs(orders - order)))
+        assert order == pytest.approx(orders[k], abs=0.006) and a == pytest.approx(amp[k], rel=1e-3)
+        assert abs(order - true_order) <= res + 1e-9, (shown, true_order)
+    assert shown[0][1] == pytest.approx(amp.max(), rel=1e-3)
+    assert _stat(page, "resolution", "#orders-summary") == f"{float(f'{res:.4g}'):g}"
+    assert _stat(page, "source", "#orders-summary") == "ias"
+    assert _ink(page, "#spectrum-canvas", (31, 78, 156), tol=50) > 150
+    assert page.is_hidden("#map-block")  # not asked for
+    page.locator("#orders-section").scroll_into_view_if_needed()
+    tab.shot("07-order-spectrum", full=True)
+    with page.expect_download() as dl:
+        page.click("#dl-ord-csv")
+    rows = open(dl.value.path()).read().strip().splitlines()
+    assert rows[0] == f"order,amplitude_{spec['amplitude_kind']}" and len(rows) == len(orders) + 1
+
+    # bad order parameters: the server's validation problem, with its errors[]
+    page.fill("#sig-column", "3")
+    page.click("#orders-start")
+    title, detail = _problem(page, "#orders-section")
+    assert title == "Invalid order parameters" and "column" in detail
+    page.fill("#sig-column", "0")
+
+
+def test_order_map_from_a_tacho_column(web, tab, tmp_path):
+    from engine.synth.signals import profile, render_tacho, synth_signal
+
+    prof = profile("runup", duration_s=8.0)  # 10 -> 50 rev/s
+    fs = 4000.0
+    _, x = synth_signal(prof, fs, orders=((1.0, 1.0), (4.0, 0.4)), fixed_hz=None, seed=2)
+    tacho, _ = render_tacho(prof, fs, pulses_per_rev=1)
+    sig = tmp_path / "bench-run.csv"
+    np.savetxt(sig, np.column_stack([x, tacho]), delimiter=",", header="acc,tacho", fmt="%.6g")
+    page = tab.page
+    page.set_input_files("#sig-file", str(sig))
+    page.check("input[name=speed-src][value=tacho]")
+    assert page.is_visible("#tacho-column") and page.is_hidden("#speed-job-select")
+    page.fill("#tacho-column", "1")
+    page.fill("#sig-fs", str(fs))
+    page.fill("#ord-res", "")
+    page.fill("#ord-max", "6")
+    page.check("#ord-map")
+    before = page.get_attribute("#orders-result", "data-job-id")
+    page.click("#orders-start")
+    page.wait_for_function("(b) => document.querySelector('#orders-result').dataset.jobId !== b", arg=before,
+                           timeout=60_000)
+    job_id = page.get_attribute("#orders-result", "data-job-id")
+    spec = web.client.get(f"/v1/jobs/{job_id}/result").json()
+    assert spec["speed_source"] == "tacho" and "map" in spec
+    page.wait_for_selector("#map-block:not([hidden])")
+    assert _ink(page, "#map-canvas", (253, 231, 37), tol=60) > 100  # the bright orders of the map
+    assert _ink(page, "#map-canvas", (68, 1, 84), tol=30) > 500  # its low end
+    first = float(page.locator("#peaks-table tbody tr").first.locator("td").first.inner_text())
+    assert abs(first - 1.0) <= 2 * spec["resolution_orders"]
+    page.locator("#orders-result").scroll_into_view_if_needed()
+    tab.shot("08-order-map", full=True)
+    page.check("input[name=speed-src][value=job]")
+    _CLIP["orders_job"] = job_id  # the one shown
+
+
+def test_job_list_open_and_delete(web, tab):
+    page = tab.page
+    order_job = _CLIP.get("orders_job")
+    if not order_job:
+        pytest.skip("needs the jobs of the previous tests")
+    page.click("#jobs-refresh")
+    row = page.locator(f"#jobs-table tr[data-job-id='{order_job}']")
+    row.wait_for()
+    assert "succeeded" in row.inner_text() and "orders" in row.inner_text()
+    page.locator("#jobs-section").scroll_into_view_if_needed()
+    tab.shot("09-jobs")
+    delete = row.get_by_role("button", name=re.compile("^Delete"))
+    delete.click()
+    assert delete.inner_text() == "Confirm delete"
+    delete.click()
+    row.wait_for(state="detached")
+    assert web.client.get(f"/v1/jobs/{order_job}").status_code == 404
+    assert page.is_hidden("#orders-result")
+    # open the video job again from the list
+    vrow = page.locator(f"#jobs-table tr[data-job-id='{_CLIP['job']}']")
+    vrow.get_by_role("button", name=re.compile("^Open")).click()
+    page.wait_for_function(f"() => document.querySelector('#speed-section').dataset.jobId === '{_CLIP['job']}'")
+
+
+def test_cancel_a_running_job(web, tab, clip):
+    page = tab.page
+    r = web.client.post("/v1/videos", params={"profile": "paper"}, content=open(clip, "rb").read(),
+                        headers={"Content-Type": "video/mp4"})
+    assert r.status_code == 202
+    job_id = r.json()["id"]
+    page.click("#jobs-refresh")
+    row = page.locator(f"#jobs-table tr[data-job-id='{job_id}']")
+    row.get_by_role("button", name=re.compile("^Cancel")).click()
+    page.wait_for_function(
+        f"""() => document.querySelector("#jobs-table tr[data-job-id='{job_id}'] .badge")?.textContent === 'cancelled'""",
+        timeout=30_000)
+    assert web.client.get(f"/v1/jobs/{job_id}").json()["status"] == "cancelled"
+
+
+def test_api_key_is_asked_once(browser, tmp_path_factory):
+    srv = Server(str(tmp_path_factory.mktemp("web_key") / "data"), env={"ORDERTRACK_API_KEY": "s3cret-key"})
+    t = Page(browser, srv.url)
+    try:
+        page = t.page
+        page.wait_for_selector("#key-dialog[open]")
+        assert "Unauthorized" in page.inner_text("#key-why")
+        t.shot("10-api-key")
+        page.fill("#key-input", "wrong")
+        page.click("#key-dialog button[value=ok]")
+        page.wait_for_selector("#key-dialog[open]")  # asked again: that key was refused
+        page.fill("#key-input", "s3cret-key")
+        page.click("#key-dialog button[value=ok]")
+        page.wait_for_selector("#jobs-empty:not([hidden])")
+        assert page.is_hidden("#jobs-section .problem")
+        assert page.evaluate("sessionStorage.getItem('ordertrack.apiKey')") == "s3cret-key"
+        page.reload()
+        page.wait_for_selector("#server-status.ok")
+        page.wait_for_selector("#jobs-empty:not([hidden])")
+        assert not page.is_visible("#key-dialog")  # kept for the tab: not asked again
+        # and the key goes with the uploads too
+        page.set_input_files("#video-file", runup_clip_path())
+        page.wait_for_selector("#preview-figure:not([hidden])")
+    finally:
+        t.close()
+        srv.stop()
+
+
+def test_page_support_endpoints(web, clip):
+    """POST /v1/videos/preview and GET /v1/jobs/{id}/frames/{index} over plain HTTP."""
+    import base64
+
+    import cv2
+
+    data = open(clip, "rb").read()
+    r = web.client.post("/v1/videos/preview", content=data, headers={"Content-Type": "video/mp4"})
+    assert r.status_code == 200, r.text
+    p = r.json()
+    assert (p["width"], p["height"], p["n_frames"], p["codec"]) == (1280, 720, 75, "h264")
+    assert p["auto_roi"]["size"] == p["default_size"] and p["auto_roi_error"] is None
+    img = cv2.imdecode(np.frombuffer(base64.b64decode(p["image"].split(",", 1)[1]), np.uint8), cv2.IMREAD_COLOR)
+    assert img.shape == (720, 1280, 3)
+    # a leading part of a file whose index is at the end (as here) is a 422 (the page then sends it
+    # all); nothing is ever queued or kept
+    jobs_before = web.client.get("/v1/jobs").json()["jobs"]
+    head = web.client.post("/v1/videos/preview", content=data[: len(data) // 2])
+    assert head.status_code == 422 and head.json()["title"] == "Video cannot be decoded"
+    assert web.client.get("/v1/jobs").json()["jobs"] == jobs_before
+    assert not [n for n in os.listdir(os.path.join(web.data_dir, "uploads")) if n.startswith("preview-")]
+    for body, status in ((b"", 422), (b"\x89PNG\r\n\x1a\n" + bytes(200), 415)):
+        e = web.client.post("/v1/videos/preview", content=body)
+        assert e.status_code == status and e.headers["content-type"].startswith("application/problem+json")
+
+    job = next(j for j in web.client.get("/v1/jobs", params={"kind": "video", "status": "succeeded"}).json()["jobs"])
+    roi = web.client.get(f"/v1/jobs/{job['id']}/result").json()["meta"]["roi"]
+    f = web.client.get(f"/v1/jobs/{job['id']}/frames/10", params=roi)
+    assert f.status_code == 200 and f.headers["content-type"] == "image/jpeg"
+    crop = cv2.imdecode(np.frombuffer(f.content, np.uint8), cv2.IMREAD_COLOR)
+    assert crop.shape == (roi["size"], roi["size"], 3) and int(f.headers["x-crop-size"]) == roi["size"]
+    assert abs(int(f.headers["x-crop-x0"]) + (roi["size"] - 1) / 2 - roi["center_x"]) <= 0.5
+    whole = web.client.get(f"/v1/jobs/{job['id']}/frames/0")
+    assert cv2.imdecode(np.frombuffer(whole.content, np.uint8), cv2.IMREAD_COLOR).shape == (720, 1280, 3)
+    for path, params, status in ((f"/v1/jobs/{job['id']}/frames/75", {}, 404),
+                                 (f"/v1/jobs/{job['id']}/frames/3", {"center_x": 5}, 422),
+                                 ("/v1/jobs/00000000-0000-4000-8000-000000000000/frames/0", {}, 404),
+                                 (f"/v1/jobs/{job['id']}/frames/-1", {}, 422)):
+        e = web.client.get(path, params=params)
+        assert e.status_code == status and e.headers["content-type"].startswith("application/problem+json"), path

@@ -1,0 +1,101 @@
+"""Chunked tracking on a process pool: seeks, overlap, 1-vs-N agreement, worker death, progress."""
+
+import os
+
+import numpy as np
+import pytest
+
+from engine.errors import TrackingError
+from engine.tacho.models import TrackParams
+from engine.tacho.pipeline import WARMUP_FRAMES, chunk_bounds, track_frames_parallel, track_range, tracker_config
+from engine.tacho.video import crop_for, iter_frames, open_at, packet_timestamps, read_timestamps
+
+
+def test_chunk_bounds_cover_every_frame_once():
+    for n, k in [(10, 3), (100, 4), (5, 8), (1, 2)]:
+        b = chunk_bounds(n, k)
+        assert b[0][0] == 0 and b[-1][1] == n
+        assert all(x[1] == y[0] for x, y in zip(b, b[1:]))
+
+
+@pytest.mark.parametrize("vfr", [False, True])
+def test_seek_lands_on_the_same_frame_as_a_linear_read(tmp_path, vfr):
+    from engine.synth.video import preset, render_video
+
+    path = str(tmp_path / "seek.mp4")
+    render_video(path, preset("phone", width=320, height=240, seconds=3.0, seed=5,
+                              vfr_jitter=0.3 if vfr else 0.0, drop_fraction=0.05 if vfr else 0.0))
+    linear = list(iter_frames(path))
+    np.testing.assert_allclose(packet_timestamps(path), read_timestamps(path), atol=1e-6)
+    for k in (1, 7, 31, 64, len(linear) - 1):
+        first = next(iter_frames(path, start=k))
+        assert first.index == k
+        assert first.t_s == pytest.approx(linear[k].t_s, abs=1e-6)
+        np.testing.assert_array_equal(first.image, linear[k].image)
+
+
+def test_a_failed_seek_falls_back_to_decoding(tmp_path, phone_clip):
+    # timestamps that do not match what the seek lands on force the exact path
+    path = phone_clip[0]
+    fake = np.arange(200) * 10.0
+    cap, index = open_at(path, 9, timestamps=fake)
+    assert index == 9 and type(cap).__name__ == "VideoCapture"
+    ok, img = cap.read()
+    cap.release()
+    linear = [f for f in iter_frames(path, gray=False, stop=10)]
+    np.testing.assert_array_equal(img, linear[9].image)
+
+
+def test_one_and_two_workers_agree(phone_clip):
+    from engine.tacho.pipeline import track_video
+
+    path, cfg, _ = phone_clip
+    params = TrackParams(readout_s=0.02)
+    seen = []
+    a = track_video(path, params, workers=1)
+    b = track_video(path, params, workers=2, progress=lambda d, t: seen.append((d, t)))
+    va = np.array(a.ias.rev_per_s, float)
+    vb = np.array(b.ias.rev_per_s, float)
+    assert np.nanmax(np.abs(va - vb)) <= 0.0005 * np.nanmax(np.abs(va))
+    d = np.degrees(np.array([f.angle_rad for f in a.frames]) - np.array([f.angle_rad for f in b.frames]))
+    assert np.abs(d).max() <= 0.1
+    assert [f.index for f in b.frames] == list(range(len(a.frames)))
+    # progress reached the end and never went backwards
+    done = [x for x, _ in seen]
+    assert done[-1] == len(a.frames) and done == sorted(done)
+
+
+def _dies_once(path, crop, config, start, stop, warmup):
+    # a chunk function whose worker is killed the first time the second chunk runs
+    marker = path + ".killed"
+    if start > 0 and not os.path.exists(marker):
+        open(marker, "w").close()
+        os.kill(os.getpid(), 9)
+    from engine.tacho.pipeline import _chunk_task
+
+    return _chunk_task(path, crop, config, start, stop, warmup)
+
+
+def _always_dies(path, crop, config, start, stop, warmup):
+    if start > 0:
+        os.kill(os.getpid(), 9)
+    from engine.tacho.pipeline import _chunk_task
+
+    return _chunk_task(path, crop, config, start, stop, warmup)
+
+
+def test_a_killed_worker_is_retried_then_fails_clearly(phone_clip, tmp_path):
+    import shutil
+
+    path = str(tmp_path / "clip.mp4")
+    shutil.copy(phone_clip[0], path)
+    crop = crop_for(640, 360, 127, 1280, 720)
+    cfg = tracker_config(TrackParams())
+    n = 4 * WARMUP_FRAMES
+    recs = track_frames_parallel(path, crop, cfg, n, workers=2, task=_dies_once)
+    assert [r.index for r in recs] == list(range(n))
+    assert os.path.exists(path + ".killed")
+    ref = track_range(path, crop, cfg, 0, n)
+    assert [r.inner for r in recs[: n // 2]] == [r.inner for r in ref[: n // 2]]
+    with pytest.raises(TrackingError, match="died twice"):
+        track_frames_parallel(path, crop, cfg, n, workers=2, task=_always_dies)

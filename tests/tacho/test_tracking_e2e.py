@@ -1,0 +1,107 @@
+"""End to end: rendered clips tracked by the product, checked against their truth."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from engine.tacho.models import TrackParams, TrackResult
+from engine.tacho.pipeline import track_video
+from engine.tacho.roi import auto_center
+
+from ..conftest import ROOT
+
+
+def _ias_error_pct(result, truth):
+    t = np.asarray(result.ias.t_s)
+    v = np.array([np.nan if x is None else x for x in result.ias.rev_per_s])
+    true_v = np.interp(t, truth.t_s, truth.rev_per_s)
+    keep = (t > t[0] + 1.0) & (t < t[-1] - 1.0)
+    err = v[keep] - true_v[keep]
+    vmax = np.abs(truth.rev_per_s).max()
+    return 100 * np.sqrt(np.nanmean(err**2)) / vmax, 100 * np.nanmax(np.abs(err)) / vmax, np.isfinite(err).mean()
+
+
+def test_phone_runup_ias_matches_truth(phone_clip):
+    path, cfg, truth = phone_clip
+    res = track_video(path, TrackParams(readout_s=0.6 / cfg.fps), workers=1)
+    rms, mx, valid = _ias_error_pct(res, truth)
+    assert valid == 1.0
+    assert rms < 0.3 and mx < 2.0, (rms, mx)
+    # angles match the truth up to a constant, with no 60/180 degree flips left
+    ta = np.array([f.t_angle_s for f in res.frames])
+    inside = ta <= truth.t_s[-1]  # the truth CSV ends at the last frame's row 0
+    ang = np.array([f.angle_rad for f in res.frames])[inside]
+    true_a = np.interp(ta[inside], truth.t_s, truth.angle_rad)
+    d = np.degrees(ang - true_a)
+    d -= 360 * np.round(np.median(d) / 360)
+    # a cold start needs a couple of frames to settle below a degree
+    assert np.abs(d[3:] - np.median(d)).max() < 3.0 and np.abs(d[:3] - np.median(d)).max() < 10.0
+    assert abs(np.median(d)) < 3.0  # the logo fixes the absolute zero too
+
+
+def test_auto_roi_lands_on_the_screw(phone_clip):
+    path, cfg, truth = phone_clip
+    cx, cy = auto_center(path)
+    assert np.hypot(cx - truth.outer_x.mean(), cy - truth.outer_y.mean()) < 3.0
+
+
+def test_sixty_degrees_per_frame_from_the_first_frame(tmp_path):
+    from engine.synth.video import preset, read_truth, render_video
+
+    path = str(tmp_path / "sixty.mp4")
+    render_video(path, preset("phone", width=1280, height=720, seconds=2.0, profile="constant", max_rev_per_s=5.0,
+                              fps=30, seed=4))
+    truth = read_truth(path + ".truth.csv")
+    res = track_video(path, TrackParams(readout_s=0.02), workers=1)
+    ang = np.array([f.angle_rad for f in res.frames])
+    inc = np.degrees(np.diff(ang))
+    np.testing.assert_allclose(inc, 60.0, atol=1.5)
+    v = np.array(res.ias.methods.differencing.rev_per_s, dtype=float)
+    assert np.abs(v[10:-10] - 5.0).max() < 0.05  # the ends carry the low-pass edge transient
+    assert np.abs(truth.rev_per_s - 5.0).max() < 1e-9
+
+
+def test_same_seed_same_result(phone_clip):
+    path, cfg, _ = phone_clip
+    a = track_video(path, TrackParams(seed=3), max_frames=15)
+    b = track_video(path, TrackParams(seed=3), max_frames=15)
+    assert [f.inner for f in a.frames] == [f.inner for f in b.frames]
+
+
+def _cli(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "service.cli", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=300, **kw)
+
+
+def test_cli_track_writes_result_plot_and_overlay(phone_clip, tmp_path):
+    path, cfg, truth = phone_clip
+    out, plot, overlay = tmp_path / "r.json", tmp_path / "ias.png", tmp_path / "ov.png"
+    p = _cli("track", path, "--max-frames", "40", "--workers", "1", "--out", str(out), "--plot", str(plot),
+             "--overlay", str(overlay), "--seed", "1")
+    assert p.returncode == 0, p.stderr
+    res = TrackResult.model_validate_json(out.read_text())
+    assert res.meta.n_frames == 40 and res.meta.seed == 1 and res.meta.profile == "fast"
+    assert set(json.loads(out.read_text())) == {"meta", "frames", "ias"}
+    assert plot.read_bytes()[:4] == b"\x89PNG" and overlay.read_bytes()[:4] == b"\x89PNG"
+    assert "frames" in p.stderr  # progress bar
+
+
+def test_cli_errors_exit_2_with_one_line(tmp_path, phone_clip):
+    bad = tmp_path / "text.mp4"
+    bad.write_text("not a video")
+    cases = [
+        ("track", str(bad)),
+        ("track", str(tmp_path / "missing.mp4")),
+        ("track", phone_clip[0], "--stages", "4"),
+        ("track", phone_clip[0], "--center", "abc"),
+        ("track", phone_clip[0], "--center", "5000,10"),
+        ("track", phone_clip[0], "--size", "5"),
+        ("track", phone_clip[0], "--out", str(tmp_path / "r.txt")),
+    ]
+    for args in cases:
+        p = _cli(*args)
+        assert p.returncode == 2, (args, p.stderr)
+        lines = [ln for ln in p.stderr.strip().splitlines() if ln.strip()]
+        assert len(lines) == 1 and lines[0].startswith("ordertrack: error:"), (args, p.stderr)
