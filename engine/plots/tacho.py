@@ -41,15 +41,32 @@ def plot_ias(result: TrackResult, path: str, truth: tuple[np.ndarray, np.ndarray
     ias = result.ias
     t = np.asarray(ias.t_s)
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
-    ax1.plot(t, _arr(ias.methods.differencing.rev_per_s), lw=1.0, label="angle differencing")
-    ax1.plot(t, _arr(ias.methods.hilbert.rev_per_s), lw=1.0, label="Hilbert (centre wobble)")
-    ax1.plot(t, _arr(ias.rev_per_s), lw=2.0, color="k", alpha=0.6, label="recommended")
+    # a sample the tracker could not confirm is drawn faint grey, never as a speed to read off
+    series = (
+        (ias.methods.differencing, dict(lw=1.0, color="tab:blue"), "angle differencing"),
+        (ias.methods.hilbert, dict(lw=1.0, color="tab:orange"), "Hilbert (centre wobble)"),
+    )
+    for meth, style, label in series:
+        v = _arr(meth.rev_per_s)
+        ok = np.asarray(meth.valid if meth.valid is not None else np.isfinite(v), bool)
+        ax1.plot(t, np.where(ok, np.nan, v), lw=0.6, color="0.8")
+        ax1.plot(t, np.where(ok, v, np.nan), label=label, **style)
+    rec = _arr(ias.rev_per_s)
+    ax1.plot(t, np.where(np.asarray(ias.valid, bool), rec, np.nan), lw=2.0, color="k", alpha=0.6,
+             label="recommended (valid samples)")
+    ax1.plot([], [], lw=0.6, color="0.8", label="not confirmed (invalid)")
     if truth is not None:
         ax1.plot(truth[0], truth[1], "--", lw=1.0, color="tab:red", label="truth")
     ax1.set_ylabel("speed (rev/s)")
     ax1.grid(alpha=0.3)
     ax1.legend(loc="best", fontsize=8)
-    ax1.set_title(f"IAS - {result.meta.video or ''}  ({result.meta.profile}, {result.meta.stages} stages)")
+    title = f"IAS - {result.meta.video or ''}  ({result.meta.profile}, {result.meta.stages} stages)"
+    q = getattr(result.meta, "quality", None)
+    if q is not None:
+        title += f"\nverdict: {q.verdict}, {100 * q.valid_fraction:.0f} % valid"
+        if q.reasons:
+            title += f" - {q.reasons[0]}"
+    ax1.set_title(title, fontsize=9, color="tab:red" if q is not None and q.verdict != "good" else "k")
     ang = _arr([f.angle_rad for f in result.frames])
     tf = np.array([f.t_angle_s if f.t_angle_s is not None else f.t_s for f in result.frames])
     if np.isfinite(ang).sum() > 1:

@@ -14,6 +14,7 @@ from typing import Callable
 
 import numpy as np
 
+from .evidence import N_PEAKS, RotationEvidence, gradients, hexagon_contrast
 from .tracker import FrameTracker, TrackerConfig
 from .video import Crop, iter_frames
 
@@ -37,9 +38,15 @@ class FrameRecord:
     fitness: tuple
     raw_angle: float | None
     n_evals: int
+    # evidence without a hexagon model (engine.tacho.evidence): edge contrast of
+    # the fitted outer / inner outlines, and the image's rotation peaks from
+    # the previous frame (rad, normalised heights; N_PEAKS each)
+    hex_contrast: tuple = (None, None)
+    rot_lag: tuple = ()
+    rot_height: tuple = ()
 
 
-def _record(index: int, t_s: float, fit, crop: Crop) -> FrameRecord:
+def _record(index: int, t_s: float, fit, crop: Crop, gray=None) -> FrameRecord:
     def hx(h):
         return None if h is None else (h.x + crop.x0, h.y + crop.y0, h.r, h.theta)
 
@@ -51,7 +58,13 @@ def _record(index: int, t_s: float, fit, crop: Crop) -> FrameRecord:
         None if lg is None else lg.fitness,
         None if lg is None else lg.margin,
     )
-    return FrameRecord(index, t_s, hx(fit.outer), hx(fit.inner), logo, fitness, fit.raw_angle_rad, fit.n_evals)
+    contrast = (None, None)
+    if gray is not None:
+        gx, gy = gradients(gray)
+        contrast = tuple(None if h is None else hexagon_contrast(gx, gy, (h.x, h.y, h.r, h.theta))
+                         for h in (fit.outer, fit.inner))
+    return FrameRecord(index, t_s, hx(fit.outer), hx(fit.inner), logo, fitness, fit.raw_angle_rad, fit.n_evals,
+                       hex_contrast=contrast)
 
 
 def track_range(
@@ -60,14 +73,22 @@ def track_range(
 ) -> list[FrameRecord]:
     """Track frames ``[start, stop)``; the ``warmup`` frames before ``start`` only prime the tracker."""
     tracker = FrameTracker(crop.size, config)
+    rotation = RotationEvidence(crop.size)
     first = max(0, start - warmup)
     out: list[FrameRecord] = []
     for fr in iter_frames(path, crop=crop, start=first, stop=stop, decode_threads=decode_threads):
         fit = tracker.update(fr.t_s, fr.image, frame_rng(config.seed, fr.index), index=fr.index)
+        if fr.index >= start - 1:  # the kept frames and the one before the first
+            rotation.add(fr.index, fr.image)
         if fr.index >= start:
-            out.append(_record(fr.index, fr.t_s, fit, crop))
+            out.append(_record(fr.index, fr.t_s, fit, crop, fr.image))
             if progress is not None:
                 progress(len(out), -1)
+    peaks = rotation.finish()
+    nan = (float("nan"),) * N_PEAKS
+    for rec in out:
+        lag, height = peaks.get(rec.index, (nan, nan))
+        rec.rot_lag, rec.rot_height = tuple(map(float, lag)), tuple(map(float, height))
     return out
 
 

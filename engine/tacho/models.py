@@ -32,7 +32,9 @@ class TrackParams(_Model):
     readout_s: float = Field(0.0, ge=0.0, le=1.0, description="rolling-shutter readout time of one frame, s")
     lowpass_order: int = Field(50, ge=2, le=500, description="FIR low-pass order (taps - 1)")
     lowpass_cutoff: float = Field(0.1, gt=0.0, lt=1.0, description="FIR cutoff as a fraction of fs/2")
-    threshold: Literal["adaptive", "otsu", "sobel"] = Field("adaptive", description="binarisation method")
+    threshold: Literal["auto", "adaptive", "otsu", "sobel"] = Field(
+        "auto", description="binarisation method; auto: chosen per video and stage by a calibration pass "
+                            "(the paper's adaptive threshold unless another fits clearly better)")
     sensitivity: float = Field(0.7, ge=0.0, le=1.0, description="adaptive threshold sensitivity (MATLAB imbinarize)")
     polarity: Literal["bright", "dark"] = Field("bright", description="foreground polarity of the adaptive threshold")
 
@@ -118,6 +120,15 @@ class Ias(_Model):
     recommended: str = Field("differencing", description="which method(s) the recommended estimate uses")
 
 
+class Quality(_Model):
+    """How far a track can be trusted (see :mod:`engine.tacho.quality`)."""
+
+    verdict: Literal["good", "degraded", "unusable"] = Field(
+        description="good: confirmed throughout; degraded: partly confirmed (see reasons); unusable: no valid speed")
+    valid_fraction: float = Field(ge=0.0, le=1.0, description="fraction of the speed samples marked valid")
+    reasons: list[str] = Field(default_factory=list, description="why it is not good, in plain words")
+
+
 class TrackMeta(_Model):
     model_config = ConfigDict(extra="allow")
 
@@ -136,6 +147,8 @@ class TrackMeta(_Model):
     lowpass_cutoff: float = 0.1
     n_flagged: int = 0
     engine_version: str = ""
+    method: Literal["hex"] = Field("hex", description="tracking method: hex = the hexagonal screw head and its logo")
+    quality: Quality | None = Field(None, description="verdict on the track; absent in results of older versions")
 
 
 class TrackResult(_Model):

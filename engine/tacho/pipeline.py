@@ -11,32 +11,56 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import time
+from dataclasses import dataclass
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 
 import numpy as np
 
 from .. import __version__
-from ..errors import InputError, TrackingError
+from ..errors import InputError, NoRotation, TrackingError
 from .ias import angle_from_speed, ias_hilbert, ias_lowpassed, lowpass, resolve_angles
 from .chunks import FrameRecord, Progress, _chunk_task, _init_worker, _warm_task, frame_rng, track_range  # noqa: F401
 from .models import (
-    FrameResult, Fitness, Hexagon, Ias, IasMethods, Logo, MethodSeries, Roi, TrackMeta, TrackParams, TrackResult,
+    FrameResult, Fitness, Hexagon, Ias, IasMethods, Logo, MethodSeries, Quality, Roi, TrackMeta, TrackParams,
+    TrackResult,
 )
+from .evidence import N_PEAKS
+from .quality import ImageSpeed, agreement, assess, image_speed
 from .roi import auto_center, default_size
 from .tracker import TrackerConfig
 from .video import Crop, crop_for, probe
 
 
+TWO_PI = 2.0 * np.pi
+LOGO_CONFIDENT_MARGIN = 0.002  # the tracker's own threshold for trusting the logo's sector
 HILBERT_MAX_TURN_PER_FRAME = 0.25  # beyond it the wobble is not demodulated reliably
 WARMUP_FRAMES = 24  # frames a chunk tracks before its first kept frame (enough for warm-start boxes to coincide)
 
 
 def tracker_config(params: TrackParams) -> TrackerConfig:
     return TrackerConfig(
-        profile=params.profile, stages=params.stages, seed=params.seed, threshold=params.threshold,
+        profile=params.profile, stages=params.stages, seed=params.seed,
+        threshold="adaptive" if params.threshold == "auto" else params.threshold,
         sensitivity=params.sensitivity, polarity=params.polarity,
     )
+
+
+CALIBRATION_SECONDS = 3.0  # the calibration frames are spread over the first seconds
+
+
+def calibrated_config(path: str, crop: Crop, cfg: TrackerConfig, n_frames: int, fps: float):
+    """``cfg`` with each stage's search image chosen on a few frames (:mod:`engine.tacho.calibrate`)."""
+    from .calibrate import N_FRAMES, calibrate
+    from .video import iter_frames
+
+    span = int(max(1, min(n_frames, round(CALIBRATION_SECONDS * fps))))
+    step = max(1, span // N_FRAMES)
+    frames = [fr.image for fr in iter_frames(path, crop=crop, stop=span, step=step)][:N_FRAMES]
+    if not frames:
+        return cfg, None
+    calibration = calibrate(frames, crop.size, cfg)
+    return calibration.config, calibration
 
 
 class WorkerPool:
@@ -58,6 +82,10 @@ class WorkerPool:
 
 def _config_dict(cfg: TrackerConfig) -> dict:
     return {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
+
+
+def _search_name(c: tuple[str, bool]) -> str:
+    return c[0] + ("-inverted" if c[1] else "")
 
 
 def chunk_bounds(n_frames: int, n_chunks: int) -> list[tuple[int, int]]:
@@ -177,9 +205,18 @@ def track_video(
     parallel = workers > 1 and n_total >= 4 * WARMUP_FRAMES * workers
     # the pool starts (and its workers import the engine) while the ROI is placed here
     pool = WorkerPool(workers, path) if parallel and executor is None else None
+    unusable_because: list[str] = []
     try:
         if params.center_x is None:
-            cx, cy = auto_center(path)
+            try:
+                cx, cy = auto_center(path)
+            except NoRotation:
+                # still a result, with the verdict that says why (a black or
+                # still video): tracked about the frame centre, nothing valid
+                if info.n_frames < 2:
+                    raise
+                cx, cy = (info.width - 1) / 2.0, (info.height - 1) / 2.0
+                unusable_because.append("nothing turns in the first seconds: no rotation centre found (give the centre of the screw head)")
         else:
             cx, cy = params.center_x, params.center_y
             if not (0 <= cx < info.width and 0 <= cy < info.height):
@@ -190,6 +227,14 @@ def track_video(
         raise
     crop = crop_for(cx, cy, size, info.width, info.height)
     cfg = tracker_config(params)
+    calibration = None
+    if params.threshold == "auto" and params.profile == "fast":  # the paper profile stays the paper's method
+        try:
+            cfg, calibration = calibrated_config(path, crop, cfg, n_total, info.fps_nominal)
+        except BaseException:
+            if pool is not None:
+                pool.shutdown()
+            raise
     if parallel:
         records = track_frames_parallel(path, crop, cfg, n_total, workers, progress, executor=executor, pool=pool)
     else:
@@ -199,14 +244,23 @@ def track_video(
         records = track_range(path, crop, cfg, 0, max_frames, progress=prog)
     if len(records) < 3:
         raise InputError(f"{path}: only {len(records)} decodable frames; at least 3 are needed")
-    result = assemble_result(records, info, crop, params)
+    result = assemble_result(records, info, crop, params, unusable_because)
+    if calibration is not None:
+        result.meta.search = {"outer": _search_name(calibration.outer), "inner": _search_name(calibration.inner),
+                              "outer_contrast": calibration.outer_contrast,
+                              "inner_contrast": calibration.inner_contrast}
     result.meta.elapsed_s = time.perf_counter() - t0
     result.meta.video = os.path.basename(path)
     return result
 
 
-def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackParams) -> TrackResult:
-    """Resolve the angle track and both IAS estimates from per-frame records."""
+def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackParams,
+                    unusable_because: list[str] | None = None) -> TrackResult:
+    """Resolve the angle track and both IAS estimates from per-frame records.
+
+    ``unusable_because``: reasons known before tracking that make the result
+    unusable whatever the fits say (e.g. no rotation centre was found).
+    """
     n = len(records)
     t = np.array([r.t_s for r in records])
     nan = np.nan
@@ -260,6 +314,10 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
     for k, fl in enumerate(flags):
         if "stage_failed" in fl:
             diff_valid[max(0, k - 1) : k + 2] = False
+    # a speed is valid only where the image's own rotation confirms it
+    check = crosscheck(records, t_angle, angle if params.stages >= 2 else None, hil_f, params)
+    diff_valid &= agreement(diff, check.image, order)
+    hil_valid &= agreement(hil_f, check.image, order)
     if params.stages >= 2:
         rec = np.where(diff_valid, diff, np.where(hil_valid, hil_f, nan))
         recommended = "differencing (hilbert where differencing is invalid)"
@@ -267,6 +325,17 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         rec = np.where(hil_valid, hil_f, nan)
         recommended = "hilbert"
     valid = np.isfinite(rec)
+    confirmed = valid.copy()
+    quality = assess(valid, params.stages, check.outer_contrast, check.inner_contrast, check.image, confirmed,
+                     logo_seen=check.logo_seen)
+    if unusable_because:
+        quality.verdict, quality.valid_fraction = "unusable", 0.0
+        quality.reasons = list(unusable_because) + [r for r in quality.reasons if r not in unusable_because]
+    if quality.verdict == "unusable":  # nothing of it is to be trusted
+        valid[:] = False
+        diff_valid[:] = False
+        hil_valid[:] = False
+        rec[:] = nan
 
     def lst(a):
         return [None if not np.isfinite(v) else float(v) for v in a]
@@ -301,5 +370,43 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         hilbert_wobble_px=float(np.nanmedian(hil.amplitude_px)) if np.isfinite(hil.amplitude_px).any() else None,
         hilbert_noise_px=hil.noise_px if np.isfinite(hil.noise_px) else None,
         n_evals=int(sum(r.n_evals for r in records)),
+        method="hex", quality=Quality(**quality.as_dict()),
     )
     return TrackResult(meta=meta, frames=frames, ias=ias)
+
+
+@dataclass
+class CrossCheck:
+    """Per-frame evidence of a track gathered for :func:`engine.tacho.quality.assess`."""
+
+    image: ImageSpeed
+    outer_contrast: np.ndarray
+    inner_contrast: np.ndarray
+    logo_seen: np.ndarray | None
+
+
+def crosscheck(records: list[FrameRecord], t_angle: np.ndarray, angle: np.ndarray | None, hil_rev_per_s: np.ndarray,
+               params: TrackParams) -> CrossCheck:
+    """The image's own speed along the track, and the fitted outlines' hexagon contrast.
+
+    ``angle`` (rad, the resolved track; None with stage 1 alone, where the
+    Hilbert speed gives the increments to follow) picks, of the rotations the
+    image supports between two frames, the one the track claims.
+    """
+    nan = np.nan
+    n = len(records)
+    lag = np.array([r.rot_lag if len(r.rot_lag) == N_PEAKS else (nan,) * N_PEAKS for r in records], dtype=float)
+    height = np.array([r.rot_height if len(r.rot_height) == N_PEAKS else (nan,) * N_PEAKS for r in records],
+                      dtype=float)
+    inc = np.full(n, nan)
+    if angle is not None:
+        inc[1:] = np.diff(angle)
+    else:
+        inc[1:] = TWO_PI * hil_rev_per_s[1:] * np.diff(t_angle)
+    image = image_speed(t_angle, inc, lag, height, params.lowpass_order, params.lowpass_cutoff)
+    contrast = np.array([[nan if c is None else c for c in r.hex_contrast] for r in records], dtype=float)
+    logo_seen = None
+    if params.stages >= 3:
+        margin = np.array([nan if r.fitness[3] is None else r.fitness[3] for r in records])
+        logo_seen = np.nan_to_num(margin, nan=0.0) > LOGO_CONFIDENT_MARGIN
+    return CrossCheck(image=image, outer_contrast=contrast[:, 0], inner_contrast=contrast[:, 1], logo_seen=logo_seen)

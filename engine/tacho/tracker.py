@@ -51,6 +51,13 @@ class TrackerConfig:
     threshold: str = "adaptive"
     sensitivity: float = 0.7
     polarity: str = "bright"
+    # search image of each hexagon stage: binarise the luminance or, with
+    # ``invert``, its negative (a nut darker than its hub); the inner stage
+    # may use another method than the outer one (None: the outer's). A
+    # calibration pass (engine.tacho.calibrate) picks them per video.
+    invert: bool = False
+    inner_threshold: str | None = None
+    inner_invert: bool | None = None
     blur_sigma_px: float = 0.8
     # band thickness as a fraction of the fitted circumradius; the outside
     # (zero) side of each band spans ``*_out`` of that thickness.
@@ -325,11 +332,18 @@ class FrameTracker:
 
     # -- per frame ----------------------------------------------------------
 
+    def _search(self, gray: np.ndarray, method: str, invert: bool) -> np.ndarray:
+        src = np.float32(1.0) - gray if invert else gray
+        return search_image(binarize(src, method, self.cfg.sensitivity, self.cfg.polarity), self.cfg.blur_sigma_px)
+
     def update(self, t_s: float, gray: np.ndarray, rng: np.random.Generator, index: int | None = None) -> FrameFit:
         """Fit all stages on one ROI frame (float luminance in [0, 1])."""
         cfg = self.cfg
-        bw = binarize(gray, cfg.threshold, cfg.sensitivity, cfg.polarity)
-        S = search_image(bw, cfg.blur_sigma_px)
+        S = self._search(gray, cfg.threshold, cfg.invert)
+        inner_method = cfg.threshold if cfg.inner_threshold is None else cfg.inner_threshold
+        inner_invert = cfg.invert if cfg.inner_invert is None else cfg.inner_invert
+        S_in = S if (inner_method, inner_invert) == (cfg.threshold, cfg.invert) else \
+            self._search(gray, inner_method, inner_invert)
         fit = FrameFit()
         angle_pred = self.predict_angle(t_s) if cfg.profile == "fast" else None
         theta_in_pred = None if angle_pred is None else float(angle_pred % SIXTY)
@@ -353,7 +367,7 @@ class FrameTracker:
             del self.outer_t[:-8], self.outer_a[:-8]
         if cfg.stages >= 2:
             recheck = index is not None and index % RECHECK_EVERY == 0
-            fit.inner, e = self._inner(S, rng, fit.outer, theta_in_pred, recheck)
+            fit.inner, e = self._inner(S_in, rng, fit.outer, theta_in_pred, recheck)
             fit.n_evals += e
             off = float(wrap(fit.outer.theta - fit.inner.theta, SIXTY))
             if self.outer_offset is None:

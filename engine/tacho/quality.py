@@ -1,0 +1,221 @@
+"""Is a tracked speed right? Cross-checks against the image and the verdict.
+
+A template fit that lands on the wrong thing still returns numbers. Before a
+speed sample is called valid it must agree with an estimate that needs no
+hexagon at all: the rotation of the ROI between frames that the image itself
+supports (:func:`engine.tacho.evidence.rotation_peaks`, static scene removed).
+On top of the per-sample check, :func:`assess` judges the whole track:
+
+``good``
+    a hexagonal screw head was found and nearly every sample is confirmed;
+``degraded``
+    a speed is there, but part of it could not be confirmed (reasons say why);
+``unusable``
+    no hexagonal screw head, nothing turning, or too little confirmed: no
+    sample is left valid.
+
+Speeds are rev/s, angles radians, counter-clockwise positive.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .ias import ias_lowpassed
+
+TWO_PI = 2.0 * np.pi
+
+#: agreement demanded between the tracked and the image's speed, as a fraction of the speed
+AGREE_REL = 0.01
+#: speeds below this fraction of the top speed are judged against it (near standstill)
+SPEED_FLOOR_REL = 0.05
+#: a correlation peak below this (normalised) supports nothing: no consistent rotation
+MIN_PEAK = 0.25
+#: peaks within this fraction of the best one are all possible rotations (symmetric patterns)
+PEAK_SET = 0.6
+#: the image's nearest rotation may differ from the tracked increment by this much before it is "unsupported"
+MAX_INCREMENT_ERR_RAD = np.radians(6.0)
+#: hexagon edge contrast (engine.tacho.evidence.hexagon_contrast) of a seen hexagon
+HEX_SEEN = 0.3
+#: fraction of frames in which the hexagon must be seen for "found"
+HEX_FOUND_FRACTION = 0.2
+#: verdict thresholds on the fraction of valid samples
+GOOD_VALID = 0.9
+USABLE_VALID = 0.25
+#: median rotation per frame below which "nothing turns"
+STILL_RAD_PER_FRAME = np.radians(0.3)
+
+
+@dataclass
+class ImageSpeed:
+    """The image's own speed along a tracked one (see :func:`image_speed`)."""
+
+    rev_per_s: np.ndarray  # (n,) low-passed, NaN where unknown
+    supported: np.ndarray  # (n,) bool: the increment into this frame is a strong image rotation
+    increment_rad: np.ndarray  # (n,) the image's increment nearest the tracked one (NaN unsupported)
+    peak: np.ndarray  # (n,) best correlation peak height
+
+
+def image_speed(
+    t_s: np.ndarray, increment_rad: np.ndarray, lag_rad: np.ndarray, height: np.ndarray,
+    order: int = 50, cutoff: float = 0.1,
+) -> ImageSpeed:
+    """Speed of the image's own rotation, following a tracked increment through symmetric patterns.
+
+    An annulus with N-fold structure (blades, the hexagon) supports several
+    rotations between two frames; of the strong peaks, the one nearest the
+    tracked increment is taken. Where no strong peak lies within
+    ``MAX_INCREMENT_ERR_RAD`` of it, the frame is unsupported and the tracked
+    increment is kept only to carry the integration on.
+
+    Parameters
+    ----------
+    t_s : ndarray, shape (n,)
+        Sample times, s.
+    increment_rad : ndarray, shape (n,)
+        Tracked rotation from frame ``i - 1`` to ``i``, rad (element 0 unused).
+    lag_rad, height : ndarray, shape (n, k)
+        Correlation peaks per frame pair (:func:`engine.tacho.evidence.rotation_peaks`).
+    order, cutoff : int, float
+        The IAS low-pass, as the tracked speed's.
+    """
+    n = t_s.size
+    inc = np.asarray(increment_rad, dtype=np.float64)
+    lag = np.asarray(lag_rad, dtype=np.float64)
+    h = np.asarray(height, dtype=np.float64)
+    best = h[:, 0] if h.ndim == 2 and h.shape[1] else np.full(n, np.nan)
+    strong = np.isfinite(h) & (h >= np.maximum(MIN_PEAK, PEAK_SET * best[:, None]))
+    err = (lag - inc[:, None] + np.pi) % TWO_PI - np.pi
+    err = np.where(strong & np.isfinite(inc)[:, None], err, np.nan)
+    with np.errstate(invalid="ignore"):
+        pick = np.nanargmin(np.where(np.isfinite(err), np.abs(err), np.inf), axis=1)
+    e = err[np.arange(n), pick]
+    supported = np.isfinite(e) & (np.abs(e) <= MAX_INCREMENT_ERR_RAD)
+    supported[0] = False
+    img_inc = np.where(supported, inc + np.nan_to_num(e), np.nan)
+    carried = np.where(supported, img_inc, np.nan_to_num(inc))
+    carried[0] = 0.0
+    angle = np.cumsum(carried)
+    v = ias_lowpassed(t_s, angle, order, cutoff)
+    return ImageSpeed(rev_per_s=v, supported=supported, increment_rad=img_inc, peak=best)
+
+
+def agreement(v_track: np.ndarray, img: ImageSpeed, order: int = 50) -> np.ndarray:
+    """Samples where a tracked speed is confirmed by the image's speed.
+
+    Confirmed: within ``AGREE_REL`` of the image's speed (or of
+    ``SPEED_FLOOR_REL`` of the top speed near standstill), and every frame
+    pair inside the low-pass's reach supported by the image.
+    """
+    v = np.asarray(v_track, dtype=np.float64)
+    vi = img.rev_per_s
+    ok = np.isfinite(v) & np.isfinite(vi)
+    if not ok.any():
+        return ok
+    top = float(np.nanpercentile(np.abs(vi[ok]), 95))
+    tol = AGREE_REL * np.maximum(np.abs(vi), SPEED_FLOOR_REL * top)
+    with np.errstate(invalid="ignore"):
+        ok &= np.abs(v - vi) <= tol
+    # an unsupported frame pair spoils the filtered speed around it: a few
+    # frames either side (the filter's central lobe)
+    reach = max(1, order // 10)
+    bad = ~img.supported.copy()
+    bad[0] = False
+    if bad.any():
+        spread = np.convolve(bad.astype(float), np.ones(2 * reach + 1), mode="same") > 0
+        ok &= ~spread
+    return ok
+
+
+@dataclass
+class Assessment:
+    verdict: str
+    valid_fraction: float
+    reasons: list[str] = field(default_factory=list)
+    hexagon_found: bool = False
+    rotating: bool = False
+    stats: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {"verdict": self.verdict, "valid_fraction": round(float(self.valid_fraction), 4),
+                "reasons": list(self.reasons)}
+
+
+def _pct(x: float) -> str:
+    return f"{100.0 * x:.0f} %"
+
+
+def assess(
+    valid: np.ndarray, stages: int, outer_contrast: np.ndarray, inner_contrast: np.ndarray,
+    img: ImageSpeed, confirmed: np.ndarray, logo_seen: np.ndarray | None = None,
+) -> Assessment:
+    """The verdict of a track.
+
+    Parameters
+    ----------
+    valid : ndarray of bool, shape (n,)
+        Per-sample validity after the cross-check.
+    stages : int
+        Tracking stages run (1-3).
+    outer_contrast, inner_contrast : ndarray, shape (n,)
+        Hexagon edge contrast of the fitted outlines per frame (NaN: not fitted).
+    img : ImageSpeed
+    confirmed : ndarray of bool, shape (n,)
+        Samples the image's rotation confirms.
+    logo_seen : ndarray of bool, shape (n,), optional
+        Frames whose logo was found confidently (stage 3).
+    """
+    n = valid.size
+    reasons: list[str] = []
+    stats: dict = {}
+    oc = np.asarray(outer_contrast, dtype=np.float64)
+    seen_outer = np.nan_to_num(oc, nan=-1.0) >= HEX_SEEN
+    stats["hexagon_seen_fraction"] = float(seen_outer.mean()) if n else 0.0
+    hexagon_found = n > 0 and seen_outer.mean() >= HEX_FOUND_FRACTION
+    if stages >= 2 and hexagon_found:
+        ic = np.asarray(inner_contrast, dtype=np.float64)
+        seen_inner = np.nan_to_num(ic, nan=-1.0) >= HEX_SEEN
+        stats["inner_seen_fraction"] = float(seen_inner.mean())
+        if seen_inner.mean() < HEX_FOUND_FRACTION:
+            hexagon_found = False
+            reasons.append("a hexagonal nut was found but no hexagonal screw head inside it "
+                           f"(its outline shows hexagonal edges in only {_pct(seen_inner.mean())} of frames)")
+    elif not hexagon_found:
+        reasons.append("no hexagonal screw head found: the fitted outlines show hexagonal edges in "
+                       f"only {_pct(seen_outer.mean())} of frames")
+    peak = img.peak[1:] if n > 1 else img.peak
+    med_peak = float(np.nanmedian(peak)) if np.isfinite(peak).any() else 0.0
+    stats["median_rotation_peak"] = med_peak
+    rotating = med_peak >= MIN_PEAK
+    if not rotating:
+        reasons.append("the image shows no consistent rotation between frames (noise, darkness or no texture)")
+    else:
+        inc = np.abs(img.increment_rad[1:])
+        if np.isfinite(inc).any() and np.nanmedian(inc) < STILL_RAD_PER_FRAME:
+            rotating = False
+            reasons.append("nothing turns in the ROI")
+    confirmed_fraction = float(confirmed.mean()) if n else 0.0
+    stats["confirmed_fraction"] = confirmed_fraction
+    if hexagon_found and rotating and confirmed_fraction < GOOD_VALID:
+        reasons.append(f"fits disagree with the image's own rotation in {_pct(1.0 - confirmed_fraction)} of frames")
+    if logo_seen is not None and n and hexagon_found:
+        lost = 1.0 - float(np.mean(logo_seen))
+        stats["logo_lost_fraction"] = lost
+        if lost > 0.5:
+            reasons.append(f"the logo was not seen in {_pct(lost)} of frames")
+    valid_fraction = float(valid.mean()) if n else 0.0
+    if not (hexagon_found and rotating) or valid_fraction < USABLE_VALID:
+        verdict = "unusable"
+        if hexagon_found and rotating:
+            reasons.append(f"only {_pct(valid_fraction)} of the speed samples could be confirmed")
+        valid_fraction = 0.0
+    elif valid_fraction < GOOD_VALID or reasons:
+        verdict = "degraded"
+        if valid_fraction < GOOD_VALID:
+            reasons.append(f"{_pct(1.0 - valid_fraction)} of the speed samples are marked invalid")
+    else:
+        verdict = "good"
+    return Assessment(verdict=verdict, valid_fraction=valid_fraction, reasons=reasons,
+                      hexagon_found=hexagon_found, rotating=rotating, stats=stats)
