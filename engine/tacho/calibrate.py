@@ -25,6 +25,10 @@ CANDIDATES: tuple[tuple[str, bool], ...] = (("adaptive", False), ("adaptive", Tr
 #: another candidate must beat the paper's by this much median contrast to be chosen
 MARGIN = 0.08
 N_FRAMES = 6
+#: median contrast of a stage's fits for it to count as seen (as engine.tacho.quality's)
+HEX_SEEN = 0.3
+#: screw head / nut circumradius of a plausible screw (the inner search spans 0.45-0.85)
+RATIO_RANGE = (0.5, 0.82)
 
 
 @dataclass
@@ -34,21 +38,29 @@ class Calibration:
     inner: tuple[str, bool]
     outer_contrast: dict
     inner_contrast: dict
+    head_only: bool = False
+    head_contrast: dict | None = None
 
 
 def _name(c: tuple[str, bool]) -> str:
     return c[0] + ("-inverted" if c[1] else "")
 
 
-def _contrast(frames, size, cfg: TrackerConfig, stage: str, seed: int) -> float:
-    vals = []
+def _fits(frames, size, cfg: TrackerConfig, seed: int) -> list:
+    out = []
     for k, gray in enumerate(frames):
         tracker = FrameTracker(size, cfg)  # fresh: a cold fit on each frame
         fit = tracker.update(0.0, gray, np.random.default_rng([seed, 7919, k]))
-        h = getattr(fit, stage)
         gx, gy = gradients(gray)
-        vals.append(hexagon_contrast(gx, gy, (h.x, h.y, h.r, h.theta)))
-    return float(np.nanmedian(vals)) if np.isfinite(vals).any() else -1.0
+        c = [hexagon_contrast(gx, gy, None if h is None else (h.x, h.y, h.r, h.theta)) for h in (fit.outer, fit.inner)]
+        ratio = fit.inner.r / fit.outer.r if fit.inner is not None else np.nan
+        out.append((c[0], c[1], ratio))
+    return out
+
+
+def _median(vals) -> float:
+    v = np.asarray(vals, dtype=float)
+    return float(np.nanmedian(v)) if np.isfinite(v).any() else -1.0
 
 
 def _pick(scores: dict) -> tuple[str, bool]:
@@ -60,6 +72,12 @@ def _pick(scores: dict) -> tuple[str, bool]:
 def calibrate(frames: list[np.ndarray], size: int, config: TrackerConfig) -> Calibration:
     """Choose each hexagon stage's search image on a few ROI frames.
 
+    Two layouts are tried: a nut with the screw head inside it (stage 1 the
+    nut, stage 2 the head within 0.45-0.85 of its radius), and the head alone
+    (no nut to be seen, or one whose outline is too faint: stage 1 fits the
+    head). The nut layout is kept when both its hexagons are seen and their
+    radii are in a screw's proportions; else the head alone when it is seen.
+
     Parameters
     ----------
     frames : list of ndarray, shape (size, size), float32 luminance in [0, 1]
@@ -67,27 +85,49 @@ def calibrate(frames: list[np.ndarray], size: int, config: TrackerConfig) -> Cal
     size : int
         ROI side, px.
     config : TrackerConfig
-        The run's settings; its ``threshold``/``invert`` fields are replaced.
+        The run's settings; its search-image fields are replaced.
 
     Returns
     -------
     Calibration
         The chosen config and the median contrast of every candidate, per stage.
     """
+    seed = config.seed
     outer_scores = {}
     for c in CANDIDATES:
-        cfg = replace(config, stages=1, threshold=c[0], invert=c[1], inner_threshold=None, inner_invert=None)
-        outer_scores[c] = _contrast(frames, size, cfg, "outer", config.seed)
+        cfg = replace(config, stages=1, threshold=c[0], invert=c[1], inner_threshold=None, inner_invert=None,
+                      head_only=False)
+        outer_scores[c] = _median([f[0] for f in _fits(frames, size, cfg, seed)])
     outer = _pick(outer_scores)
-    inner_scores = {}
+    inner_scores, ratio = {}, {}
     if config.stages >= 2:
         for c in CANDIDATES:
             cfg = replace(config, stages=2, threshold=outer[0], invert=outer[1], inner_threshold=c[0],
-                          inner_invert=c[1])
-            inner_scores[c] = _contrast(frames, size, cfg, "inner", config.seed)
+                          inner_invert=c[1], head_only=False)
+            fits = _fits(frames, size, cfg, seed)
+            inner_scores[c] = _median([f[1] for f in fits])
+            ratio[c] = _median([f[2] for f in fits])
         inner = _pick(inner_scores)
+        nut_ok = (outer_scores[outer] >= HEX_SEEN and inner_scores[inner] >= HEX_SEEN
+                  and RATIO_RANGE[0] <= ratio[inner] <= RATIO_RANGE[1])
     else:
-        inner = outer
-    chosen = replace(config, threshold=outer[0], invert=outer[1], inner_threshold=inner[0], inner_invert=inner[1])
-    return Calibration(chosen, outer, inner, {_name(c): round(v, 3) for c, v in outer_scores.items()},
-                       {_name(c): round(v, 3) for c, v in inner_scores.items()})
+        inner, nut_ok = outer, outer_scores[outer] >= HEX_SEEN
+    head_scores = {}
+    if not nut_ok:
+        for c in CANDIDATES:
+            cfg = replace(config, stages=1, threshold=c[0], invert=c[1], inner_threshold=None, inner_invert=None,
+                          head_only=True)
+            head_scores[c] = _median([f[0] for f in _fits(frames, size, cfg, seed)])
+        head = _pick(head_scores)
+        if head_scores[head] >= HEX_SEEN:
+            chosen = replace(config, threshold=head[0], invert=head[1], inner_threshold=None, inner_invert=None,
+                             head_only=True)
+            return Calibration(chosen, head, head, _named(outer_scores), _named(inner_scores), True,
+                               _named(head_scores))
+    chosen = replace(config, threshold=outer[0], invert=outer[1], inner_threshold=inner[0], inner_invert=inner[1],
+                     head_only=False)
+    return Calibration(chosen, outer, inner, _named(outer_scores), _named(inner_scores), False, _named(head_scores))
+
+
+def _named(scores: dict) -> dict:
+    return {_name(c): round(v, 3) for c, v in scores.items()}

@@ -26,7 +26,7 @@ from .models import (
     TrackResult,
 )
 from .evidence import N_PEAKS
-from .quality import ImageSpeed, agreement, assess, image_speed
+from .quality import ImageSpeed, agreement, assess, image_speed, smoothing_bias, unbiased
 from .roi import auto_center, default_size
 from .tracker import TrackerConfig
 from .video import Crop, crop_for, probe
@@ -248,7 +248,8 @@ def track_video(
     if calibration is not None:
         result.meta.search = {"outer": _search_name(calibration.outer), "inner": _search_name(calibration.inner),
                               "outer_contrast": calibration.outer_contrast,
-                              "inner_contrast": calibration.inner_contrast}
+                              "inner_contrast": calibration.inner_contrast, "head_only": calibration.head_only,
+                              "head_contrast": calibration.head_contrast}
     result.meta.elapsed_s = time.perf_counter() - t0
     result.meta.video = os.path.basename(path)
     return result
@@ -316,8 +317,16 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
             diff_valid[max(0, k - 1) : k + 2] = False
     # a speed is valid only where the image's own rotation confirms it
     check = crosscheck(records, t_angle, angle if params.stages >= 2 else None, hil_f, params)
+    image_ok = agreement(diff if params.stages >= 2 else hil_f, check.image, order)
     diff_valid &= agreement(diff, check.image, order)
     hil_valid &= agreement(hil_f, check.image, order)
+    # and where the low-pass itself does not bend the speed off (run-up from standstill)
+    bias_ok = np.ones(n, bool)
+    if params.stages >= 2 and np.isfinite(angle).sum() > 3:
+        top = float(np.nanpercentile(np.abs(diff), 95)) if np.isfinite(diff).any() else 0.0
+        bias_ok = unbiased(diff, smoothing_bias(t_angle, angle, order, cutoff), top)
+        diff_valid &= bias_ok
+        hil_valid &= bias_ok
     if params.stages >= 2:
         rec = np.where(diff_valid, diff, np.where(hil_valid, hil_f, nan))
         recommended = "differencing (hilbert where differencing is invalid)"
@@ -325,9 +334,8 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         rec = np.where(hil_valid, hil_f, nan)
         recommended = "hilbert"
     valid = np.isfinite(rec)
-    confirmed = valid.copy()
-    quality = assess(valid, params.stages, check.outer_contrast, check.inner_contrast, check.image, confirmed,
-                     logo_seen=check.logo_seen)
+    quality = assess(valid, params.stages, check.outer_contrast, check.inner_contrast, check.image, image_ok,
+                     logo_seen=check.logo_seen, bias_ok=bias_ok)
     if unusable_because:
         quality.verdict, quality.valid_fraction = "unusable", 0.0
         quality.reasons = list(unusable_because) + [r for r in quality.reasons if r not in unusable_because]

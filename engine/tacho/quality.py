@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .ias import ias_lowpassed
+from .ias import ias_lowpassed, lowpass
 
 TWO_PI = 2.0 * np.pi
 
@@ -129,6 +129,33 @@ def agreement(v_track: np.ndarray, img: ImageSpeed, order: int = 50) -> np.ndarr
     return ok
 
 
+def smoothing_bias(t_s: np.ndarray, angle_rad: np.ndarray, order: int = 50, cutoff: float = 0.1) -> np.ndarray:
+    """Estimated error the IAS low-pass itself makes where the speed bends fast (rev/s).
+
+    The zero-phase FIR rounds off a run-up from standstill or a sudden stop:
+    the image and the track agree there, and are both wrong. The bias is
+    estimated as the difference to the same speed filtered with twice the
+    cutoff, itself low-passed (it is smooth; the noise in it averages out).
+    """
+    fine = ias_lowpassed(t_s, angle_rad, order, min(0.95, 2.0 * cutoff))
+    coarse = ias_lowpassed(t_s, angle_rad, order, cutoff)
+    d = coarse - fine
+    ok = np.isfinite(d)
+    out = np.full(d.size, np.nan)
+    if ok.sum() > 3 * order:
+        out[ok] = lowpass(d[ok], order, cutoff)
+    elif ok.any():
+        out[ok] = d[ok]
+    return out
+
+
+def unbiased(v: np.ndarray, bias: np.ndarray, top_rev_per_s: float) -> np.ndarray:
+    """Samples whose low-pass bias stays within ``AGREE_REL`` of the speed (floor as :func:`agreement`)."""
+    tol = AGREE_REL * np.maximum(np.abs(v), SPEED_FLOOR_REL * top_rev_per_s)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(bias) & (np.abs(bias) <= tol)
+
+
 @dataclass
 class Assessment:
     verdict: str
@@ -150,6 +177,7 @@ def _pct(x: float) -> str:
 def assess(
     valid: np.ndarray, stages: int, outer_contrast: np.ndarray, inner_contrast: np.ndarray,
     img: ImageSpeed, confirmed: np.ndarray, logo_seen: np.ndarray | None = None,
+    bias_ok: np.ndarray | None = None,
 ) -> Assessment:
     """The verdict of a track.
 
@@ -164,6 +192,8 @@ def assess(
     img : ImageSpeed
     confirmed : ndarray of bool, shape (n,)
         Samples the image's rotation confirms.
+    bias_ok : ndarray of bool, shape (n,), optional
+        Samples the low-pass does not bend off (:func:`unbiased`).
     logo_seen : ndarray of bool, shape (n,), optional
         Frames whose logo was found confidently (stage 3).
     """
@@ -200,6 +230,12 @@ def assess(
     stats["confirmed_fraction"] = confirmed_fraction
     if hexagon_found and rotating and confirmed_fraction < GOOD_VALID:
         reasons.append(f"fits disagree with the image's own rotation in {_pct(1.0 - confirmed_fraction)} of frames")
+    if bias_ok is not None and n and hexagon_found and rotating:
+        bent = 1.0 - float(np.mean(bias_ok))
+        stats["lowpass_bent_fraction"] = bent
+        if bent > 1.0 - GOOD_VALID:
+            reasons.append(f"the speed changes too fast for the low-pass filter in {_pct(bent)} of samples "
+                           "(a run-up from standstill or a sudden stop): those are marked invalid")
     if logo_seen is not None and n and hexagon_found:
         lost = 1.0 - float(np.mean(logo_seen))
         stats["logo_lost_fraction"] = lost
@@ -214,7 +250,7 @@ def assess(
     elif valid_fraction < GOOD_VALID or reasons:
         verdict = "degraded"
         if valid_fraction < GOOD_VALID:
-            reasons.append(f"{_pct(1.0 - valid_fraction)} of the speed samples are marked invalid")
+            reasons.append(f"{_pct(1.0 - valid_fraction)} of the speed samples are marked invalid in all")
     else:
         verdict = "good"
     return Assessment(verdict=verdict, valid_fraction=valid_fraction, reasons=reasons,

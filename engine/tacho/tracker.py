@@ -58,6 +58,12 @@ class TrackerConfig:
     invert: bool = False
     inner_threshold: str | None = None
     inner_invert: bool | None = None
+    # head_only: no nut to be seen (or none at all): stage 1 fits the screw
+    # head itself, which then serves as the inner hexagon too
+    head_only: bool = False
+    # cold-start circumradius range of stage 1, fractions of the ROI side
+    outer_r_range: tuple[float, float] = (0.22, 0.5)
+    head_r_range: tuple[float, float] = (0.09, 0.34)
     blur_sigma_px: float = 0.8
     # band thickness as a fraction of the fitted circumradius; the outside
     # (zero) side of each band spans ``*_out`` of that thickness.
@@ -205,8 +211,9 @@ class FrameTracker:
     def _outer(self, S, rng, theta_pred: float | None) -> tuple[HexFit, int]:
         n = self.size
         # the ROI is centred on the rotation axis (given or found), so the nut is near the middle
-        cold_lo = np.array([0.4 * n, 0.4 * n, 0.22 * n, 0.0])
-        cold_hi = np.array([0.6 * n, 0.6 * n, 0.5 * n, SIXTY])
+        r_lo, r_hi = self.cfg.head_r_range if self.cfg.head_only else self.cfg.outer_r_range
+        cold_lo = np.array([0.4 * n, 0.4 * n, r_lo * n, 0.0])
+        cold_hi = np.array([0.6 * n, 0.6 * n, r_hi * n, SIXTY])
         prev = self.prev.outer if self.prev is not None and self.prev.outer is not None else None
         evals = 0
         if self.cfg.profile == "fast" and prev is not None and theta_pred is not None:
@@ -365,7 +372,10 @@ class FrameTracker:
             self.outer_t.append(t_s)
             self.outer_a.append(th)
             del self.outer_t[:-8], self.outer_a[:-8]
-        if cfg.stages >= 2:
+        if cfg.stages >= 2 and cfg.head_only:
+            fit.inner = fit.outer
+            self.outer_offset = 0.0
+        elif cfg.stages >= 2:
             recheck = index is not None and index % RECHECK_EVERY == 0
             fit.inner, e = self._inner(S_in, rng, fit.outer, theta_in_pred, recheck)
             fit.n_evals += e
