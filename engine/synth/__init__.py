@@ -1,6 +1,7 @@
 """Synthetic test data with known truth: rendered phone videos of a fan, analytic signals.
 
-Modules: ``video`` (config, presets, render, truth), ``scene`` (the drawing),
+Modules: ``video`` (config, presets, render, truth), ``appearance`` (the family
+of looks: seeded random draws and named presets), ``scene`` (the drawing),
 ``profiles`` (speed profiles), ``writer`` (H.264/HEVC, VFR), ``signals``
 (accelerometer and tacho signals for order tracking).
 """
@@ -16,6 +17,10 @@ _PUBLIC = {
     "render_frame": "video",
     "read_truth": "video",
     "SynthTruth": "video",
+    "Appearance": "appearance",
+    "random_appearance": "appearance",
+    "appearance_preset": "appearance",
+    "appearance_config": "appearance",
     "SpeedProfile": "profiles",
     "make_profile": "profiles",
     "synth_signal": "signals",

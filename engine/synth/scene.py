@@ -14,7 +14,9 @@ Two resolutions are used because only the screw region must be exact:
   distances, a 1-px linear ramp for anti-aliasing, per-row times for the
   rolling shutter and time sub-samples over the exposure for motion blur.
 
-Sizes are given at 1080p and scale with the frame height.
+Sizes are given at 1080p and scale with the frame height.  What the parts look
+like (sizes, luminances, logo style, blades, ...) is a :class:`Look`; its
+defaults are the original look, drawn by exactly the original operations.
 """
 
 from __future__ import annotations
@@ -50,6 +52,114 @@ LOGO_DEPTH = 0.6  # fraction of face brightness removed by a strong logo stroke
 
 LOWRES = 4  # background downscale factor
 
+LOGO_STYLES = ("printed", "embossed", "outlined", "thin")
+# stroke width of each style / the original: hollow letters need wide strokes to show
+# their outline, "thin" is a plain font's hairline
+STYLE_STROKE = {"printed": 1.0, "embossed": 1.0, "outlined": 1.8, "thin": 0.6}
+
+
+@dataclass(frozen=True)
+class Look:
+    """What the fan, hub, nut and screw look like; the defaults are the original look.
+
+    Resolved from an :class:`engine.synth.appearance.Appearance` by
+    ``engine.synth.video.scene_params``.  Sizes ``*_1080`` are px at 1080p and
+    scale with the frame height; luminances ``*_g`` are linear grey 0..1 before
+    the light gain; ``*_delta`` are relative brightness changes (+ lighter).
+
+    Attributes
+    ----------
+    r_outer_1080, r_inner_1080 : float
+        Nut (outer hexagon) and screw-head (inner hexagon) circumradii.
+    hub_1080 : float
+        Hub radius.
+    gap_1080 : float
+        Width of the dark (``gap_g``) ring around the screw head.
+    eight_height_1080 : float
+        Height of one "8" of the logo.
+    logo_radial : float
+        Logo centre distance from the screw centre / R'.
+    n_blades : int
+    wall_rgb, blade_rgb : tuple of float
+        Background and blade colours.
+    nut_corner_frac, nut_corner_delta : float
+        The nut's corners beyond ``frac * R`` (its conical chamfer) change brightness by ``delta``.
+    head_corner_frac, head_corner_delta : float
+        The same for the screw head.
+    chamfer_1080, chamfer_delta : float
+        Band of that width along the inside of the nut's hexagon edges (0 = none).
+    groove_1080, groove_g : float
+        Outer radius of a dark circular groove around the screw head (0 = none), its grey.
+    rim_1080, rim_delta : float
+        Band of that width along the inside of the screw head's edges (0 = none).
+    washer_1080, washer_g : float
+        Radius of a washer disc under the nut (0 = none), its grey.
+    logo_style : {"printed", "embossed", "outlined", "thin"}
+    logo_depth : float
+        Fraction of the face brightness a logo stroke removes (times ``SceneParams.logo_contrast``).
+    logo_stroke : float
+        Stroke width / the style's usual width (:data:`STYLE_STROKE` x the original).
+    maker_mark : bool
+        Draw "JD" opposite "8.8".
+    emboss_xy : tuple of float
+        Screen offset (px at 1080p, y down) from an embossed stroke's dark to its light copy.
+    blade_texture, blade_streaks, blade_phase_rad : float, int, float
+        Radial streaks on the blades: relative amplitude, streaks per blade, phase.
+    blade_shade : float
+        Brightness ramp across a blade, leading to trailing edge, relative peak-peak.
+    blade_radial : float
+        Brightness ramp along a blade, root to tip, relative peak-peak.
+    round_hub : bool
+        A round hub cap (radius ``cap_1080``, grey ``cap_g``) instead of nut, screw and logos.
+    """
+
+    r_outer_1080: float = R_OUTER_1080
+    r_inner_1080: float = R_INNER_1080
+    hub_1080: float = HUB_1080
+    gap_1080: float = GAP_1080
+    eight_height_1080: float = EIGHT_HEIGHT_1080
+    logo_radial: float = LOGO_RADIAL
+    n_blades: int = N_BLADES
+    wall_rgb: tuple[float, float, float] = (0.40, 0.42, 0.41)
+    blade_rgb: tuple[float, float, float] = (0.20, 0.24, 0.31)
+    hub_g: float = HUB_G
+    nut_g: float = NUT_G
+    gap_g: float = SHADOW_G
+    screw_g: float = SCREW_G
+    nut_corner_frac: float = 0.93
+    nut_corner_delta: float = -0.12
+    head_corner_frac: float = 0.92
+    head_corner_delta: float = -0.10
+    chamfer_1080: float = 0.0
+    chamfer_delta: float = 0.0
+    groove_1080: float = 0.0
+    groove_g: float = 0.0
+    rim_1080: float = 0.0
+    rim_delta: float = 0.0
+    washer_1080: float = 0.0
+    washer_g: float = 0.0
+    logo_style: str = "printed"
+    logo_depth: float = LOGO_DEPTH
+    logo_stroke: float = 1.0
+    maker_mark: bool = True
+    emboss_xy: tuple[float, float] = (0.0, 0.0)
+    blade_texture: float = 0.0
+    blade_streaks: int = 6
+    blade_phase_rad: float = 0.0
+    blade_shade: float = 0.0
+    blade_radial: float = 0.0
+    round_hub: bool = False
+    cap_1080: float = R_OUTER_1080
+    cap_g: float = NUT_G
+
+    @property
+    def extent_1080(self) -> float:
+        """Largest radius drawn at full resolution (nut, washer or cap), px at 1080p."""
+        return max(self.r_outer_1080, self.washer_1080, self.cap_1080 if self.round_hub else 0.0)
+
+
+DEFAULT_LOOK = Look()
+
 
 @dataclass(frozen=True)
 class SceneParams:
@@ -73,6 +183,10 @@ class SceneParams:
         Constant inner-centre offset, px.
     logo_contrast : float
         Logo stroke strength, 0..1.
+    look : Look
+        Materials and shapes; the default is the original look.
+    defocus_px : float
+        Constant Gaussian defocus sigma (added in quadrature to autofocus blur), px.
     """
 
     width: int
@@ -95,6 +209,8 @@ class SceneParams:
     # autofocus episodes: (t_start_s, duration_s, peak_sigma_px, peak_scale)
     af_episodes: tuple[tuple[float, float, float, float], ...] = ()
     max_subsamples: int = 24
+    look: Look = DEFAULT_LOOK
+    defocus_px: float = 0.0
 
     @property
     def k(self) -> float:
@@ -155,7 +271,7 @@ def n_subsamples(p: SceneParams, t_s: float) -> int:
         return 1
     t = np.array([t_s, t_s + p.readout_s * 0.5, t_s + p.readout_s])
     rev = float(np.abs(p.profile.rev_per_s(t)).max()) * 1.05
-    travel_px = 2.0 * np.pi * rev * p.exposure_s * R_OUTER_1080 * p.k
+    travel_px = 2.0 * np.pi * rev * p.exposure_s * p.look.r_outer_1080 * p.k
     return int(np.clip(np.ceil(travel_px / 2.0), 1, p.max_subsamples))
 
 
@@ -200,27 +316,33 @@ def _sd_half_ring(x, y, cx, cy, r_mid, half_t, axis: str, sign: float):
     return np.where(keep, ring, ends)
 
 
-def sd_logo_88(tx: np.ndarray, ty: np.ndarray, h8: float) -> np.ndarray:
+def sd_logo_88(tx: np.ndarray, ty: np.ndarray, h8: float, stroke: float = 1.0, plain: bool = False) -> np.ndarray:
     """Signed distance to "8.8" in text coordinates (x right, y up, centred on the 8s).
 
     Each "8" is two stacked rings (outer radius ``ro``), the dot sits on the
     baseline between them (the paper's 5-circle logo model, Table 1).
+    ``stroke`` scales the stroke width; ``plain`` draws the 8s of a plain
+    font instead (upper loop smaller than the lower one).
     """
     ro = h8 / 3.9
-    ht = 0.19 * ro
-    rm = ro - ht
+    ht = 0.19 * ro * stroke
     w8 = 1.9 * ro
-    d = _sd_disc(tx, ty, 0.0, -h8 / 2 + 0.42 * ro, 0.42 * ro)
+    d = _sd_disc(tx, ty, 0.0, -h8 / 2 + 0.42 * ro, 0.42 * ro * min(1.0, 0.4 + 0.6 * stroke))
+    if plain:
+        rb = h8 / 3.54  # lower loop; the upper is 0.82 of it, the two overlap by 0.1 rb
+        loops = ((-h8 / 2 + rb, rb), (h8 / 2 - 0.82 * rb, 0.82 * rb))
+    else:
+        loops = ((-0.95 * ro, ro), (0.95 * ro, ro))
     for sx in (-w8, w8):
-        for sy in (-0.95 * ro, 0.95 * ro):
-            d = np.minimum(d, _sd_ring(tx, ty, sx, sy, rm, ht))
+        for sy, r_out in loops:
+            d = np.minimum(d, _sd_ring(tx, ty, sx, sy, r_out - ht, ht))
     return d
 
 
-def sd_logo_jd(tx: np.ndarray, ty: np.ndarray, h8: float) -> np.ndarray:
-    """Signed distance to "JD" in text coordinates (x right, y up, centred)."""
+def sd_logo_jd(tx: np.ndarray, ty: np.ndarray, h8: float, stroke: float = 1.0) -> np.ndarray:
+    """Signed distance to "JD" in text coordinates (x right, y up, centred); ``stroke`` scales the width."""
     ro = h8 / 3.9
-    ht = 0.21 * ro
+    ht = 0.21 * ro * stroke
     top, bot = h8 / 2 - ht, -h8 / 2 + ht
     # J: stem and a hook (lower half ring)
     jx = -1.1 * ro
@@ -262,34 +384,58 @@ class _Background:
     def _static(self, zoom: float) -> None:
         if self._cache_zoom == zoom:
             return
-        p, k = self.p, self.p.k
+        p, k, L = self.p, self.p.k, self.p.look
         c = _zoomed(p, p.center_xy, zoom)
         dx = self.xs[None, :] - np.float32(c[0])
         dy = self.ys[:, None] - np.float32(c[1])
         r = np.sqrt(dx * dx + dy * dy)
         phi = np.arctan2(-dy, dx)
         r_tip = BLADE_TIP_FRAC_H * p.height * zoom
-        r_root = 0.8 * HUB_1080 * k * zoom
+        r_root = 0.8 * L.hub_1080 * k * zoom
         x = np.clip((r - r_root) / (r_tip - r_root), 0.0, 1.0)
-        scale = N_BLADES / (2 * np.pi)
+        scale = L.n_blades / (2 * np.pi)
         self.blade_w = (0.52 - 0.16 * x).astype(np.float32)             # fraction of a period
         self.q_static = (phi * scale - 0.10 * x * x).astype(np.float32)  # swept-back blades
         self.half_px_q = (0.5 * LOWRES * scale / np.maximum(r, 1.0)).astype(np.float32)
         radial = np.clip((r_tip - r) / LOWRES + 0.5, 0, 1) * (0.85 + 0.3 * x)  # tips catch more light
         fx = self.xs[None, :] / p.width - 0.5
         fy = self.ys[:, None] / p.height - 0.5
-        wall = (1.0 - 0.35 * (fx * fx + fy * fy))[..., None] * WALL_RGB  # mild vignette
+        wall = (1.0 - 0.35 * (fx * fx + fy * fy))[..., None] * np.array(L.wall_rgb, np.float32)  # mild vignette
         shroud = np.clip(0.5 - (np.abs(r - SHROUD_FRAC_H * p.height * zoom) - 0.012 * p.height * zoom) / LOWRES, 0, 1)[..., None]
         wall = wall * (1 - shroud) + SHROUD_RGB * shroud
-        hub = _cov((r - HUB_1080 * k * zoom) / LOWRES)[..., None]
+        hub = _cov((r - L.hub_1080 * k * zoom) / LOWRES)[..., None]
         grad = light_gradient(p, self.xs[None, :], self.ys[:, None])[..., None]
-        # frame = gain * (base + blade_delta * blade_coverage)
-        self.base = ((wall * (1 - hub) + HUB_G * METAL_TINT * hub) * grad).astype(np.float32)
-        self.blade_delta = ((BLADE_RGB - wall) * ((1 - hub) * radial[..., None]) * grad).astype(np.float32)
+        blade_rgb = np.array(L.blade_rgb, np.float32)
+        if L.blade_radial:
+            blade_rgb = blade_rgb * (1.0 + L.blade_radial * (x - 0.5))[..., None]  # root to tip
+        # frame = gain * (base + blade_delta * blade_coverage + blade_tex * texture)
+        self.base = ((wall * (1 - hub) + L.hub_g * METAL_TINT * hub) * grad).astype(np.float32)
+        self.blade_delta = ((blade_rgb - wall) * ((1 - hub) * radial[..., None]) * grad).astype(np.float32)
+        self.textured = bool(L.blade_texture or L.blade_shade)
+        if self.textured:
+            # the texture modulates the blade's own brightness, so it never goes negative
+            self.blade_tex = (blade_rgb * ((1 - hub) * radial[..., None]) * grad).astype(np.float32)
         spot = spot_field(p, self.xs[None, :], self.ys[:, None], zoom)
         if spot is not None:
             self.base += spot[..., None]
         self._cache_zoom = zoom
+
+    def _texture_prim(self, q: np.ndarray) -> np.ndarray:
+        """Integral over [0, q] blade periods of (blade brightness factor - 1) on the blades.
+
+        Across a blade (``x`` = position in the period, width ``w``) the factor
+        is ``1 + shade (x/w - 1/2) + texture sin(2 pi n x/w + phase)``; both
+        terms integrate to 0 over a blade, so the integral is periodic.
+        """
+        L, w = self.p.look, self.blade_w
+        m = np.minimum(q - np.floor(q), w)
+        out = np.float32(L.blade_shade) * (m * m / (2.0 * w) - 0.5 * m)
+        if L.blade_texture:
+            n = float(L.blade_streaks)
+            amp = np.float32(L.blade_texture / (2.0 * np.pi * n)) * w
+            ph = np.float32(L.blade_phase_rad)
+            out += amp * (np.cos(ph) - np.cos((2.0 * np.pi * n) * m / w + ph))
+        return out
 
     def render(self, t_s: float, zoom: float, gain: float, sigma_px: float) -> np.ndarray:
         """Full-size uint8 RGB background, shape (height, width, 3)."""
@@ -299,7 +445,7 @@ class _Background:
         half = p.exposure_s / 2.0
         a_lo = p.profile.angle_rad(t_rows - half)
         a_hi = p.profile.angle_rad(t_rows + half)
-        scale = N_BLADES / (2 * np.pi)
+        scale = p.look.n_blades / (2 * np.pi)
         # Blade coverage averaged over the exposure: the pattern is a periodic box
         # in q (blade periods), the exposure sweeps q over [q_c - hw, q_c + hw],
         # and the mean of a box is a difference of its closed-form integral.
@@ -314,6 +460,9 @@ class _Background:
 
         blade = (prim(q_c + hw) - prim(q_c - hw)) / (2.0 * hw)
         img = self.base + self.blade_delta * blade[..., None]
+        if self.textured:
+            tex = (self._texture_prim(q_c + hw) - self._texture_prim(q_c - hw)) / (2.0 * hw)
+            img += self.blade_tex * tex[..., None]
         img8 = cv2.convertScaleAbs(img, alpha=255.0 * gain)  # saturating, values are >= 0
         if sigma_px > 0.05:
             img8 = cv2.GaussianBlur(img8, (0, 0), sigma_px / LOWRES)
@@ -340,7 +489,7 @@ def spot_field(p: SceneParams, x: np.ndarray, y: np.ndarray, zoom: float) -> np.
 def _roi_box(p: SceneParams, zoom: float, sigma_px: float) -> tuple[int, int, int, int]:
     """Full-resolution box: the nut with its wobble, plus the blur margin."""
     c = _zoomed(p, p.center_xy, zoom)
-    half = zoom * (R_OUTER_1080 * p.k + 1.1 * p.wobble_px + 3.0) + np.ceil(3.0 * sigma_px) + 1.0
+    half = zoom * (p.look.extent_1080 * p.k + 1.1 * p.wobble_px + 3.0) + np.ceil(3.0 * sigma_px) + 1.0
     x0 = max(int(np.floor(c[0] - half)), 0)
     y0 = max(int(np.floor(c[1] - half)), 0)
     x1 = min(int(np.ceil(c[0] + half)) + 1, p.width)
@@ -352,6 +501,26 @@ def _sub(lo: float, hi: float, n: int) -> slice:
     return slice(int(np.clip(np.floor(lo), 0, n)), int(np.clip(np.ceil(hi) + 1, 0, n)))
 
 
+def _logo_ink(L: Look, sd_fn, tx, ty, h8: float, stroke: float, depth, d_txy) -> np.ndarray:
+    """Factor a logo multiplies the screw face by, in its box (text coordinates ``tx, ty``, px).
+
+    Printed and thin strokes darken the face; outlined ones darken only a thin
+    line along the stroke boundary; embossed ones are a light copy shifted
+    towards the light and a dark copy shifted away (their overlap cancels).
+    """
+    style = L.logo_style
+    kw = dict(plain=True) if style == "thin" and sd_fn is sd_logo_88 else {}
+    if style == "embossed":
+        dtx, dty = d_txy
+        lit = _cov(sd_fn(tx - dtx, ty - dty, h8, stroke, **kw))
+        shade = _cov(sd_fn(tx + dtx, ty + dty, h8, stroke, **kw))
+        return 1.0 + depth * (lit - shade)
+    sd = sd_fn(tx, ty, h8, stroke, **kw)
+    if style == "outlined":
+        sd = np.abs(sd) - np.float32(0.3 + 0.04 * h8)  # a line ~0.6 px + 8 % of the stroke height wide
+    return 1.0 - depth * _cov(sd)
+
+
 def _render_roi(p: SceneParams, t_s: float, zoom: float, box) -> tuple[np.ndarray, np.ndarray | None]:
     """Time-averaged metal grey (times hub alpha) and hub alpha over the box.
 
@@ -360,6 +529,9 @@ def _render_roi(p: SceneParams, t_s: float, zoom: float, box) -> tuple[np.ndarra
     grey_alpha : ndarray, shape (h, w), float32
     alpha : ndarray, shape (h, w), float32, or None when the hub covers the whole box
     """
+    L = p.look
+    # The original look takes the original code path: same operations, same bytes.
+    orig = L == DEFAULT_LOOK
     x0, y0, x1, y1 = box
     k = p.k * zoom
     xs = np.arange(x0, x1, dtype=np.float32)
@@ -367,12 +539,21 @@ def _render_roi(p: SceneParams, t_s: float, zoom: float, box) -> tuple[np.ndarra
     nx, ny = len(xs), len(ys)
     n = n_subsamples(p, t_s)
     offsets = (np.arange(n) + 0.5) / n - 0.5
-    R_o, R_i = R_OUTER_1080 * k, R_INNER_1080 * k
-    R_hub, gap = HUB_1080 * k, GAP_1080 * k
-    h8 = EIGHT_HEIGHT_1080 * k
-    u_logo = LOGO_RADIAL * R_i
-    logo_half = 0.26 * R_i + 2.0
-    depth = np.float32(LOGO_DEPTH * p.logo_contrast)
+    R_o, R_i = L.r_outer_1080 * k, L.r_inner_1080 * k
+    R_hub, gap = L.hub_1080 * k, L.gap_1080 * k
+    h8 = L.eight_height_1080 * k
+    u_logo = L.logo_radial * R_i
+    emb_x, emb_y = L.emboss_xy[0] * k, L.emboss_xy[1] * k
+    stroke = L.logo_stroke * STYLE_STROKE[L.logo_style]
+    if orig:
+        logo_half = 0.26 * R_i + 2.0
+    else:
+        # "8.8" spans +-(0.75 + 0.05 stroke) h8 along the text, outline and emboss offset on top
+        logo_half = max(0.26 * R_i, (0.84 + 0.05 * stroke) * h8) + float(np.hypot(emb_x, emb_y)) + 2.0
+    depth = np.float32(L.logo_depth * p.logo_contrast)
+    marks = ((1.0, sd_logo_88), (-1.0, sd_logo_jd)) if L.maker_mark else ((1.0, sd_logo_88),)
+    chamfer, rim = L.chamfer_1080 * k, L.rim_1080 * k
+    R_groove, R_washer, R_cap = L.groove_1080 * k, L.washer_1080 * k, L.cap_1080 * k
     c_mid = _zoomed(p, p.center_xy, zoom)
     corner = np.hypot(max(c_mid[0] - x0, x1 - 1 - c_mid[0]), max(c_mid[1] - y0, y1 - 1 - c_mid[1]))
     need_alpha = corner > R_hub - zoom * p.wobble_px - 2.0
@@ -388,37 +569,62 @@ def _render_roi(p: SceneParams, t_s: float, zoom: float, box) -> tuple[np.ndarra
         sa = np.sin(a).astype(np.float32)[:, None]
         dx = xs[None, :] - c_out[:, 0].astype(np.float32)[:, None]
         dy = (ys - c_out[:, 1]).astype(np.float32)[:, None]
-        # local frame: u towards the reference vertex, v 90 deg counter-clockwise
-        u = dx * ca - dy * sa
-        v = -dx * sa - dy * ca
-        r_o = np.sqrt(u * u + v * v)
-        nut = NUT_G * (1.0 - 0.12 * _cov(0.93 * R_o - r_o))  # chamfered corners
-        g = HUB_G + (nut - HUB_G) * _cov(sd_hexagon(u, v, R_o))
-        # The screw head only needs a sub-box around its centre at this sub-sample.
-        j = int(np.clip(round(y_mid - y0), 0, ny - 1))
-        cix, ciy = c_in[j]
-        li = R_i + gap + 2.0
-        sy, sx = _sub(ciy - li - y0, ciy + li - y0, ny), _sub(cix - li - x0, cix + li - x0, nx)
-        cs, ss = ca[sy], sa[sy]
-        dxi = xs[None, sx] - c_in[sy, 0].astype(np.float32)[:, None]
-        dyi = (ys[sy] - c_in[sy, 1]).astype(np.float32)[:, None]
-        ui = dxi * cs - dyi * ss
-        vi = -dxi * ss - dyi * cs
-        sd_i = sd_hexagon(ui, vi, R_i)
-        gi = g[sy, sx]
-        gi = gi + (SHADOW_G - gi) * _cov(sd_i - gap)
-        face = SCREW_G * (1.0 - 0.10 * _cov(0.92 * R_i - np.sqrt(ui * ui + vi * vi)))
-        if depth > 0:
-            # Logos only in their own small boxes; text "up" points radially outwards.
-            for sign, sd_fn in ((1.0, sd_logo_88), (-1.0, sd_logo_jd)):
-                lx = cix + sign * u_logo * np.cos(a[j]) - x0
-                ly = ciy - sign * u_logo * np.sin(a[j]) - y0
-                by = _sub(ly - logo_half - sy.start, ly + logo_half - sy.start, sy.stop - sy.start)
-                bx = _sub(lx - logo_half - sx.start, lx + logo_half - sx.start, sx.stop - sx.start)
-                ul, vl = ui[by, bx], vi[by, bx]
-                sd = sd_fn(-sign * vl, sign * ul - u_logo, h8)
-                face[by, bx] *= 1.0 - depth * _cov(sd)
-        g[sy, sx] = gi + (face - gi) * _cov(sd_i)
+        if L.round_hub:
+            # a domed cap with a turned ring: rotationally symmetric, nothing to track
+            r_c = np.sqrt(dx * dx + dy * dy)
+            cap = L.cap_g * (1.0 - 0.25 * (r_c / R_cap) ** 2) * (1.0 - 0.3 * _cov(np.abs(r_c - 0.72 * R_cap) - 0.6 * k))
+            g = L.hub_g + (cap - L.hub_g) * _cov(r_c - R_cap)
+        else:
+            # local frame: u towards the reference vertex, v 90 deg counter-clockwise
+            u = dx * ca - dy * sa
+            v = -dx * sa - dy * ca
+            r_o = np.sqrt(u * u + v * v)
+            nut = L.nut_g * (1.0 + L.nut_corner_delta * _cov(L.nut_corner_frac * R_o - r_o))  # chamfered corners
+            sd_o = sd_hexagon(u, v, R_o)
+            if chamfer > 0:
+                # a lighter or darker band along the hexagon edges
+                nut = nut * (1.0 + L.chamfer_delta * (1.0 - _cov(sd_o + chamfer)))
+            under = L.hub_g
+            if R_washer > 0:
+                under = L.hub_g + (L.washer_g - L.hub_g) * _cov(r_o - R_washer)
+            g = under + (nut - under) * _cov(sd_o)
+            # The screw head only needs a sub-box around its centre at this sub-sample.
+            j = int(np.clip(round(y_mid - y0), 0, ny - 1))
+            cix, ciy = c_in[j]
+            li = R_i + gap + 2.0 if R_groove <= 0 else max(R_i + gap, R_groove) + 2.0
+            sy, sx = _sub(ciy - li - y0, ciy + li - y0, ny), _sub(cix - li - x0, cix + li - x0, nx)
+            cs, ss = ca[sy], sa[sy]
+            dxi = xs[None, sx] - c_in[sy, 0].astype(np.float32)[:, None]
+            dyi = (ys[sy] - c_in[sy, 1]).astype(np.float32)[:, None]
+            ui = dxi * cs - dyi * ss
+            vi = -dxi * ss - dyi * cs
+            sd_i = sd_hexagon(ui, vi, R_i)
+            r_i = np.sqrt(ui * ui + vi * vi)
+            gi = g[sy, sx]
+            if R_groove > 0:
+                gi = gi + (L.groove_g - gi) * _cov(r_i - R_groove)
+            gi = gi + (L.gap_g - gi) * _cov(sd_i - gap)
+            face = L.screw_g * (1.0 + L.head_corner_delta * _cov(L.head_corner_frac * R_i - r_i))
+            if rim > 0:
+                face = face * (1.0 + L.rim_delta * (1.0 - _cov(sd_i + rim)))
+            if depth > 0:
+                # Logos only in their own small boxes; text "up" points radially outwards.
+                for sign, sd_fn in marks:
+                    lx = cix + sign * u_logo * np.cos(a[j]) - x0
+                    ly = ciy - sign * u_logo * np.sin(a[j]) - y0
+                    by = _sub(ly - logo_half - sy.start, ly + logo_half - sy.start, sy.stop - sy.start)
+                    bx = _sub(lx - logo_half - sx.start, lx + logo_half - sx.start, sx.stop - sx.start)
+                    ul, vl = ui[by, bx], vi[by, bx]
+                    if orig:
+                        sd = sd_fn(-sign * vl, sign * ul - u_logo, h8)
+                        face[by, bx] *= 1.0 - depth * _cov(sd)
+                        continue
+                    # the emboss light direction is fixed on screen: turn it into text coordinates
+                    cb, sb = cs[by], ss[by]
+                    du, dv = emb_x * cb - emb_y * sb, -emb_x * sb - emb_y * cb
+                    face[by, bx] *= _logo_ink(L, sd_fn, -sign * vl, sign * ul - u_logo, h8, stroke, depth,
+                                              (-sign * dv, sign * du))
+            g[sy, sx] = gi + (face - gi) * _cov(sd_i)
         if need_alpha:
             alpha = _cov(np.sqrt(dx * dx + dy * dy) - R_hub)
             acc_ga += g * alpha
@@ -443,6 +649,8 @@ class FrameRenderer:
         """RGB uint8 frame, shape (height, width, 3), whose row 0 is exposed at ``t_s``."""
         p = self.p
         sigma, zoom = autofocus_at(p, t_s)
+        if p.defocus_px > 0:
+            sigma = float(np.hypot(sigma, p.defocus_px))
         gain = gain_at(p, t_s)
         frame = self.bg.render(t_s, zoom, gain, sigma)
         box = _roi_box(p, zoom, sigma)

@@ -16,6 +16,29 @@ points to +x.  Each truth row holds the angle, speed and hexagon centres at the
 frame's presentation timestamp ``t_s``, which is the exposure centre of image
 row 0; row ``y`` is exposed at ``t_s + readout_s * y / height``.
 
+Looks and scenes
+----------------
+``SynthConfig.appearance`` (an :class:`~engine.synth.appearance.Appearance`,
+e.g. ``random_appearance(seed)``) changes what hub, nut, head, logos, blades,
+light and camera look like; ``None`` is the original look, rendered byte for
+byte as before.  ``SynthConfig.scene`` picks what is filmed:
+
+* ``"fan"``: the turning fan (truth as above);
+* ``"static"``: the same scene standing still: speed 0, constant angle;
+* ``"round_hub"``: the fan turns, but the hub carries a round cap (the nut's
+  size and luminance) instead of nut, screw head and logos; the truth is the
+  true rotation, the centres are the cap's (outer) and the axis' (inner);
+* ``"noise"``: uniformly random pixels, new every frame;
+* ``"black"``: a black frame with sensor noise.
+
+For ``noise`` and ``black`` nothing rotates in the picture: ``angle_rad``,
+``rev_per_s`` and the centres of every truth row are NaN.
+
+Next to the truth CSV, ``OUT.appearance.json`` records the scene, the resolved
+appearance (``null`` for the original look) and the sizes a bench needs to judge
+an ROI: ``nut_radius_px``, ``head_radius_px`` (circumradii), ``hub_radius_px``,
+``roi_side_px`` at the video's resolution; :func:`read_truth` reads it when present.
+
 Public API: :class:`SynthConfig`, :func:`preset`, :func:`render_video`,
 :func:`render_frame`, :func:`read_truth`, :class:`SynthTruth`,
 :func:`make_profile`, :class:`SpeedProfile`.
@@ -24,6 +47,7 @@ Public API: :class:`SynthConfig`, :func:`preset`, :func:`render_video`,
 from __future__ import annotations
 
 import csv
+import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,22 +58,27 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from engine.errors import InputError
+from engine.synth.appearance import Appearance, appearance_config, radii_px, resolve_look
 from engine.synth.profiles import PROFILE_NAMES, SpeedProfile, make_profile
-from engine.synth.scene import R_INNER_1080, HUB_1080, FrameRenderer, SceneParams
+from engine.synth.scene import DEFAULT_LOOK, FrameRenderer, SceneParams
 from engine.synth.writer import VideoWriter, codec_for_path, time_base_for
 
 __all__ = [
     "SynthConfig", "AutofocusConfig", "IlluminationConfig", "HighlightConfig", "SynthTruth",
     "PRESETS", "preset", "scene_params", "frame_times", "render_video", "render_frame",
-    "iter_frames", "read_truth", "make_profile", "SpeedProfile", "PROFILE_NAMES",
+    "iter_frames", "read_truth", "make_profile", "SpeedProfile", "PROFILE_NAMES", "SCENES",
+    "Appearance", "effective_exposure_s", "effective_noise_sigma", "effective_quality", "sidecar",
 ]
 
 TRUTH_COLUMNS = ("frame", "t_s", "angle_rad", "rev_per_s", "outer_x", "outer_y", "inner_x", "inner_y")
 
 # Independent random streams per stochastic step: changing one defect never
 # reshuffles the others.
-_S_SCENE, _S_AF, _S_LIGHT, _S_NOISE, _S_NOISE_FRAME, _S_VFR = 2, 3, 4, 5, 6, 7
+_S_SCENE, _S_AF, _S_LIGHT, _S_NOISE, _S_NOISE_FRAME, _S_VFR, _S_PIXELS = 2, 3, 4, 5, 6, 7, 8
 _NOISE_PAD = 64
+
+SCENES = ("fan", "noise", "black", "static", "round_hub")
+_BLACK_Y = 22  # "black" scene luma (video range: 16 is RGB 0): a sensor black level, so the noise shows on both sides
 
 
 class _Model(BaseModel):
@@ -119,6 +148,9 @@ class SynthConfig(_Model):
     vfr_jitter: float = Field(0.0, ge=0.0, le=0.45, description="timestamp jitter, fraction of a frame period (peak-peak)")
     drop_fraction: float = Field(0.0, ge=0.0, le=0.5, description="fraction of frames dropped")
     profile_kw: dict[str, float] = Field(default_factory=dict, description="extra make_profile options")
+    appearance: Appearance | None = Field(None, description="look of hub, nut, head, logos, blades, camera; None = the original look")
+    scene: Literal["fan", "noise", "black", "static", "round_hub"] = Field(
+        "fan", description="what is filmed: the fan, random pixels, black, the fan standing still, a round hub cap")
 
     @model_validator(mode="after")
     def _check(self) -> "SynthConfig":
@@ -172,7 +204,10 @@ def preset(name: str, **overrides) -> SynthConfig:
     ----------
     name : {"clean", "phone", "spot_faint", "blurred_runup", "vfr"}
     **overrides
-        Any :class:`SynthConfig` field.
+        Any :class:`SynthConfig` field.  ``appearance`` may also be a look's
+        name (see :func:`engine.synth.appearance.appearance_config`) or
+        ``"random"`` (drawn with ``seed``); the run settings a named look needs
+        (``strobe``) apply unless overridden too.
 
     Returns
     -------
@@ -180,7 +215,48 @@ def preset(name: str, **overrides) -> SynthConfig:
     """
     if name not in PRESETS:
         raise InputError(f"unknown synth preset {name!r}; expected one of {', '.join(PRESETS)}")
-    return _config(**{**PRESETS[name], **overrides})
+    look = {}
+    if isinstance(overrides.get("appearance"), str):
+        look = appearance_config(overrides.pop("appearance"), seed=int(overrides.get("seed", 0)))
+    return _config(**{**PRESETS[name], **look, **overrides})
+
+
+# --- what an appearance overrides -----------------------------------------------
+
+def effective_exposure_s(config: SynthConfig) -> float:
+    """Exposure time, s: ``exposure_s``, or the appearance's blur at the top speed.
+
+    ``blur_deg`` at ``max_rev_per_s`` gives ``blur_deg / 360 / max_rev_per_s``,
+    capped at the frame period (a slow fan cannot smear further than a whole frame).
+    """
+    ap = config.appearance
+    if ap is None or ap.blur_deg is None:
+        return config.exposure_s
+    return float(min(ap.blur_deg / 360.0 / config.max_rev_per_s, 1.0 / config.fps, 0.1))
+
+
+def effective_noise_sigma(config: SynthConfig) -> float:
+    """Sensor noise sigma, grey levels (the appearance's, else the config's)."""
+    ap = config.appearance
+    return config.noise_sigma if ap is None or ap.noise_sigma is None else float(ap.noise_sigma)
+
+
+def effective_quality(config: SynthConfig, codec: str) -> int | None:
+    """Encoder quality: the appearance's crf (mapped to a qscale for mpeg4), else ``quality``."""
+    ap = config.appearance
+    if ap is None or ap.crf is None:
+        return config.quality
+    if codec == "mpeg4":
+        return int(np.clip(round((ap.crf - 11) / 4.0), 2, 8))  # crf 23 -> qscale 3 (its default), 32 -> 5
+    return int(ap.crf)
+
+
+def _still_profile(seconds: float, direction: int, angle0_rad: float) -> SpeedProfile:
+    """Speed 0 throughout at a constant angle (the "static" scene)."""
+    grid = np.array([0.0, float(seconds)])
+    zero = np.zeros(2)
+    return SpeedProfile("static", float(seconds), int(direction), float(angle0_rad),
+                        lambda t: np.zeros_like(np.asarray(t, dtype=np.float64)), grid, zero, zero.copy())
 
 
 # --- derived scene -----------------------------------------------------------
@@ -189,6 +265,8 @@ def scene_params(config: SynthConfig) -> SceneParams:
     """Resolve defaults and seeded choices of a config into the scene description."""
     c = config
     k = c.height / 1080.0
+    ap = c.appearance
+    look = DEFAULT_LOOK if ap is None and c.scene != "round_hub" else resolve_look(ap, c.height, c.scene == "round_hub")
     rng = np.random.default_rng([c.seed, _S_SCENE])
     # Draw everything unconditionally so a user-set field does not shift the others.
     off_r = rng.uniform(0.03, 0.08) * c.height
@@ -201,13 +279,15 @@ def scene_params(config: SynthConfig) -> SceneParams:
         center = ((c.width - 1) / 2.0 + off_r * np.cos(off_a), (c.height - 1) / 2.0 + off_r * np.sin(off_a))
     else:
         center = (float(c.center[0]), float(c.center[1]))
-    margin = 1.05 * HUB_1080 * k + (c.wobble_px or 2.0 * k) + 4
+    margin = 1.05 * look.hub_1080 * k + (c.wobble_px or 2.0 * k) + 4
     if not (margin <= center[0] <= c.width - 1 - margin and margin <= center[1] <= c.height - 1 - margin):
         raise InputError(f"center {center[0]:.1f},{center[1]:.1f} leaves the hub outside the {c.width}x{c.height} frame")
     profile = make_profile(
         c.profile, c.seconds, c.max_rev_per_s, c.direction, seed=c.seed,
         angle0_rad=angle0 if c.angle0_rad is None else c.angle0_rad, **c.profile_kw,
     )
+    if c.scene == "static":
+        profile = _still_profile(c.seconds, c.direction, profile.angle0_rad)
     wobble = 2.0 * k if c.wobble_px is None else c.wobble_px
     parallax = 0.5 * k if c.parallax_px is None else c.parallax_px
 
@@ -222,11 +302,19 @@ def scene_params(config: SynthConfig) -> SceneParams:
         phases = rng_l.uniform(0, 2 * np.pi, 3)
         gain_terms = tuple((float(a), float(f), float(p)) for a, f, p in zip(amps, freqs, phases))
         gradient = (il.gradient * np.cos(grad_a), il.gradient * np.sin(grad_a))
+    if ap is not None and (ap.gradient is not None or ap.gradient_deg is not None):
+        g = ap.gradient if ap.gradient is not None else (0.0 if c.illumination is None else c.illumination.gradient)
+        a = grad_a if ap.gradient_deg is None else np.radians(ap.gradient_deg)
+        gradient = (g * np.cos(a), -g * np.sin(a))  # towards gradient_deg, counter-clockwise with y up
 
     spot_xy, spot_r, spot_s = None, 1.0, 0.0
-    r_in = R_INNER_1080 * k
-    if c.highlight is not None and c.highlight.strength > 0:
-        h = c.highlight
+    r_in = look.r_inner_1080 * k
+    highlight = c.highlight
+    if ap is not None and ap.highlight_strength is not None:
+        highlight = HighlightConfig(dx=ap.highlight_dx, dy=ap.highlight_dy, radius=ap.highlight_radius,
+                                    strength=ap.highlight_strength)
+    if highlight is not None and highlight.strength > 0:
+        h = highlight
         spot_xy, spot_r, spot_s = (h.dx * r_in, h.dy * r_in), h.radius * r_in, h.strength
 
     episodes: tuple = ()
@@ -248,11 +336,13 @@ def scene_params(config: SynthConfig) -> SceneParams:
     return SceneParams(
         width=c.width, height=c.height, profile=profile, center_xy=center,
         readout_s=0.6 / c.fps if c.readout_s is None else c.readout_s,
-        exposure_s=c.exposure_s, wobble_px=wobble, wobble_phase_rad=wob_phase,
+        exposure_s=effective_exposure_s(c), wobble_px=wobble, wobble_phase_rad=wob_phase,
         inner_wobble_ratio=c.inner_wobble_ratio,
         parallax_xy=(parallax * np.cos(par_a), parallax * np.sin(par_a)),
-        logo_contrast=c.logo_contrast, gain_terms=gain_terms, gradient_xy=gradient,
+        logo_contrast=c.logo_contrast if ap is None or ap.logo_contrast is None else 1.0,
+        gain_terms=gain_terms, gradient_xy=gradient,
         spot_xy=spot_xy, spot_radius_px=spot_r, spot_strength=spot_s, af_episodes=episodes,
+        look=look, defocus_px=0.0 if ap is None else ap.defocus_px * k,
     )
 
 
@@ -299,6 +389,16 @@ class SynthTruth:
         Signed speed, rev/s.
     outer_x, outer_y, inner_x, inner_y : ndarray, shape (n,)
         Outer / inner hexagon centres, full-frame px.
+    scene : str
+        What was filmed (see the module docstring); "fan" for files without a sidecar.
+    nut_radius_px, head_radius_px : float or None
+        Nut and screw-head circumradii, px (None where nothing is drawn, or no sidecar).
+    hub_radius_px : float or None
+        Hub radius, px.
+    roi_side_px : int or None
+        The tracker's default ROI side at the video's height, px.
+    info : dict or None
+        The whole sidecar (resolved appearance, config, effective exposure, ...).
     """
 
     frame: np.ndarray
@@ -311,6 +411,18 @@ class SynthTruth:
     inner_y: np.ndarray
     config: SynthConfig | None = field(default=None, repr=False)
     path: str | None = None
+    scene: str = "fan"
+    nut_radius_px: float | None = None
+    head_radius_px: float | None = None
+    hub_radius_px: float | None = None
+    roi_side_px: int | None = None
+    info: dict | None = field(default=None, repr=False)
+
+    def _set_info(self, info: dict) -> None:
+        self.info = info
+        self.scene = info.get("scene", "fan")
+        for name in ("nut_radius_px", "head_radius_px", "hub_radius_px", "roi_side_px"):
+            setattr(self, name, info.get(name))
 
     def write_csv(self, csv_path: str | Path) -> None:
         """Write the columns of :data:`TRUTH_COLUMNS` to ``csv_path``."""
@@ -340,7 +452,61 @@ def read_truth(csv_path: str | Path) -> SynthTruth:
         raise InputError(f"{csv_path} has malformed rows") from None
     cols = {name: data[:, j] for j, name in enumerate(TRUTH_COLUMNS)}
     cols["frame"] = cols["frame"].astype(np.int64)
-    return SynthTruth(**cols, path=str(csv_path))
+    truth = SynthTruth(**cols, path=str(csv_path))
+    side = str(csv_path).removesuffix(".truth.csv") + SIDECAR_SUFFIX
+    if str(csv_path).endswith(".truth.csv") and os.path.exists(side):
+        try:
+            with open(side) as fh:
+                info = json.load(fh)
+        except (OSError, ValueError) as exc:
+            raise InputError(f"cannot read appearance sidecar {side}: {exc}") from None
+        if not isinstance(info, dict):
+            raise InputError(f"{side} is not an appearance sidecar (expected a JSON object)")
+        truth._set_info(info)
+    return truth
+
+
+SIDECAR_SUFFIX = ".appearance.json"
+
+
+def sidecar(config: SynthConfig, codec: str | None = None) -> dict:
+    """What ``OUT.appearance.json`` holds for a config (JSON-ready).
+
+    Keys: ``scene``, ``appearance`` (resolved, ``None`` for the original look),
+    ``width``, ``height``, ``roi_side_px``, ``nut_radius_px``, ``head_radius_px``,
+    ``hub_radius_px`` (px, before autofocus zoom; ``None`` where not drawn),
+    ``cap_radius_px`` (round_hub), ``exposure_s``, ``noise_sigma``, ``codec``,
+    ``quality``, ``truth`` (what the truth rows mean), ``config`` (the whole config).
+    """
+    c = config
+    rad = radii_px(c.appearance, c.height)
+    drawn = c.scene in ("fan", "static")
+    truth_note = {
+        "fan": "angle of the inner-hexagon vertex next to the 8.8 logo",
+        "static": "nothing turns: speed 0, constant angle",
+        "round_hub": "the fan's true rotation; no hexagon, screw head or logo is drawn",
+        "noise": "random pixels: angle, speed and centres are NaN",
+        "black": "black frames with sensor noise: angle, speed and centres are NaN",
+    }[c.scene]
+    return {
+        "version": 1,
+        "scene": c.scene,
+        "look": "ours" if c.appearance is None else "appearance",
+        "appearance": None if c.appearance is None else c.appearance.model_dump(mode="json"),
+        "width": c.width,
+        "height": c.height,
+        "roi_side_px": rad["roi_side_px"],
+        "nut_radius_px": rad["nut_radius_px"] if drawn else None,
+        "head_radius_px": rad["head_radius_px"] if drawn else None,
+        "hub_radius_px": rad["hub_radius_px"] if c.scene not in ("noise", "black") else None,
+        "cap_radius_px": rad["nut_radius_px"] if c.scene == "round_hub" else None,
+        "exposure_s": effective_exposure_s(c),
+        "noise_sigma": effective_noise_sigma(c),
+        "codec": codec,
+        "quality": None if codec is None else effective_quality(c, codec),
+        "truth": truth_note,
+        "config": c.model_dump(mode="json"),
+    }
 
 
 # --- rendering ----------------------------------------------------------------
@@ -354,7 +520,7 @@ class _Noise:
     """
 
     def __init__(self, config: SynthConfig):
-        self.sigma = config.noise_sigma
+        self.sigma = effective_noise_sigma(config)
         self.seed = config.seed
         self.h, self.w = config.height, config.width
         if self.sigma > 0:
@@ -394,6 +560,20 @@ def _resolve_codec(path: str | Path, config: SynthConfig) -> str:
     return config.codec or default
 
 
+def _blank_i420(config: SynthConfig, nominal: int) -> np.ndarray:
+    """A frame of the "noise" (fresh uniform pixels) or "black" scene, before sensor noise."""
+    h, w = config.height, config.width
+    if config.scene == "noise":
+        rng = np.random.default_rng([config.seed, _S_PIXELS, int(nominal)])
+        return rng.integers(0, 256, size=(h * 3 // 2, w), dtype=np.uint8)
+    i420 = np.full((h * 3 // 2, w), 128, np.uint8)
+    i420[:h] = _BLACK_Y
+    return i420
+
+
+_NO_TRUTH = (float("nan"), float("nan"), np.full(2, np.nan), np.full(2, np.nan))
+
+
 def iter_frames(config: SynthConfig, time_base=None) -> Iterator[tuple[int, int, float, np.ndarray, tuple]]:
     """Yield the frames handed to the encoder, one at a time.
 
@@ -414,17 +594,25 @@ def iter_frames(config: SynthConfig, time_base=None) -> Iterator[tuple[int, int,
     i420 : ndarray, shape (height*3/2, width), uint8
         The frame with sensor noise, yuv420p planes.
     truth : tuple
-        ``(angle_rad, rev_per_s, outer_xy, inner_xy)`` at ``t_s``.
+        ``(angle_rad, rev_per_s, outer_xy, inner_xy)`` at ``t_s`` (NaN for the
+        "noise" and "black" scenes).
     """
     from fractions import Fraction
 
     tb = Fraction(1, 90000) if time_base is None else time_base
     params = scene_params(config)
-    renderer = FrameRenderer(params)
+    blank = config.scene in ("noise", "black")
+    renderer = None if blank else FrameRenderer(params)
     noise = _Noise(config)
     nominal, pts = frame_times(config, tb)
     for nom, p in zip(nominal, pts):
         t_s = float(p * tb)
+        if blank:
+            i420 = _blank_i420(config, int(nom))
+            if config.scene == "black":
+                noise.apply(i420, int(nom))
+            yield int(nom), int(p), t_s, i420, _NO_TRUTH
+            continue
         rgb = renderer.render(t_s)
         i420 = cv2.cvtColor(rgb, cv2.COLOR_RGB2YUV_I420)
         noise.apply(i420, int(nom))
@@ -440,22 +628,28 @@ def render_frame(config: SynthConfig, t_s: float = 0.0, frame_index: int = 0) ->
     t_s : float
         Exposure centre of row 0, s.
     frame_index : int
-        Seeds the frame's noise.
+        Seeds the frame's noise (and the "noise" scene's pixels).
 
     Returns
     -------
     ndarray, shape (height, width, 3), uint8
     """
-    renderer = FrameRenderer(scene_params(config))
-    i420 = cv2.cvtColor(renderer.render(float(t_s)), cv2.COLOR_RGB2YUV_I420)
+    params = scene_params(config)
+    if config.scene in ("noise", "black"):
+        i420 = _blank_i420(config, frame_index)
+        if config.scene == "noise":
+            return cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)
+    else:
+        i420 = cv2.cvtColor(FrameRenderer(params).render(float(t_s)), cv2.COLOR_RGB2YUV_I420)
     _Noise(config).apply(i420, frame_index)
     return cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)
 
 
 def render_video(path: str | Path, config: SynthConfig | None = None) -> SynthTruth:
-    """Render a synthetic video and its truth file ``path + ".truth.csv"``.
+    """Render a synthetic video, its truth file ``path + ".truth.csv"`` and ``path + ".appearance.json"``.
 
-    Frames are streamed to the encoder one at a time.
+    Frames are streamed to the encoder one at a time.  The sidecar (see
+    :func:`sidecar`) holds the scene, the resolved appearance and the radii.
 
     Parameters
     ----------
@@ -482,7 +676,7 @@ def render_video(path: str | Path, config: SynthConfig | None = None) -> SynthTr
     rows = []
     try:
         with VideoWriter(path, codec, config.width, config.height, config.fps, tb,
-                         quality=config.quality, speed_preset=config.speed_preset,
+                         quality=effective_quality(config, codec), speed_preset=config.speed_preset,
                          threads=config.threads) as writer:
             for i, (_, pts, t_s, i420, (a, rev, o, inn)) in enumerate(iter_frames(config, tb)):
                 writer.write(i420, pts)
@@ -498,4 +692,9 @@ def render_video(path: str | Path, config: SynthConfig | None = None) -> SynthTr
         config=config, path=path,
     )
     truth.write_csv(path + ".truth.csv")
+    info = sidecar(config, codec)
+    with open(path + SIDECAR_SUFFIX, "w") as fh:
+        json.dump(info, fh, indent=1)
+        fh.write("\n")
+    truth._set_info(info)
     return truth
