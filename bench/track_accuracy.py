@@ -416,6 +416,12 @@ def fast_span_row(case: Case, truth: Truth, res, n: int) -> Row:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if any(a == "--appearance" or a.startswith("--appearance=") for a in argv):
+        # the seeded appearance family (bench/track_family.py): --appearance random --draws 30 --seed-base 1000
+        import track_family
+
+        return track_family.main(argv)
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="reduced set: 720p only, 6 s clips")
     ap.add_argument("--out", help="directory for the rendered videos (default: a temporary one)")

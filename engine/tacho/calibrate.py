@@ -6,8 +6,8 @@ brighter than its hub (the threshold then turns the whole hub into ones), a
 nut darker than the hub, a head darker than the nut. Before tracking, a few
 frames spread over the first seconds are fitted cold with each candidate
 search image, and each stage keeps the one whose fits are most clearly
-hexagons in the image itself (:func:`engine.tacho.evidence.hexagon_contrast`,
-which no search image can fool: it reads the image's gradients). The paper's
+hexagons in the image itself (:func:`engine.tacho.evidence.hexagon_shape`,
+which no search image can fool: it reads the image's own edges). The paper's
 threshold is kept unless another candidate is clearly better.
 """
 
@@ -17,16 +17,16 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .evidence import gradients, hexagon_contrast
+from .evidence import hexagon_shape
 from .tracker import FrameTracker, TrackerConfig
 
 #: (method, invert) candidates, the paper's first
 CANDIDATES: tuple[tuple[str, bool], ...] = (("adaptive", False), ("adaptive", True), ("sobel", False))
 #: another candidate must beat the paper's by this much median contrast to be chosen
 MARGIN = 0.08
-N_FRAMES = 6
+N_FRAMES = 8
 #: median contrast of a stage's fits for it to count as seen (as engine.tacho.quality's)
-HEX_SEEN = 0.3
+HEX_SEEN = 0.45
 #: screw head / nut circumradius of a plausible screw (the inner search spans 0.45-0.85)
 RATIO_RANGE = (0.5, 0.82)
 
@@ -51,16 +51,17 @@ def _fits(frames, size, cfg: TrackerConfig, seed: int) -> list:
     for k, gray in enumerate(frames):
         tracker = FrameTracker(size, cfg)  # fresh: a cold fit on each frame
         fit = tracker.update(0.0, gray, np.random.default_rng([seed, 7919, k]))
-        gx, gy = gradients(gray)
-        c = [hexagon_contrast(gx, gy, None if h is None else (h.x, h.y, h.r, h.theta)) for h in (fit.outer, fit.inner)]
+        c = [hexagon_shape(gray, None if h is None else (h.x, h.y, h.r, h.theta)) for h in (fit.outer, fit.inner)]
         ratio = fit.inner.r / fit.outer.r if fit.inner is not None else np.nan
         out.append((c[0], c[1], ratio))
     return out
 
 
 def _median(vals) -> float:
+    # the upper quartile: a hexagon seen clearly in the slower frames counts,
+    # though blur rounds it off in the fastest (a run-down starts at full speed)
     v = np.asarray(vals, dtype=float)
-    return float(np.nanmedian(v)) if np.isfinite(v).any() else -1.0
+    return float(np.nanpercentile(v, 75)) if np.isfinite(v).any() else -1.0
 
 
 def _pick(scores: dict) -> tuple[str, bool]:
@@ -74,9 +75,9 @@ def calibrate(frames: list[np.ndarray], size: int, config: TrackerConfig) -> Cal
 
     Two layouts are tried: a nut with the screw head inside it (stage 1 the
     nut, stage 2 the head within 0.45-0.85 of its radius), and the head alone
-    (no nut to be seen, or one whose outline is too faint: stage 1 fits the
-    head). The nut layout is kept when both its hexagons are seen and their
-    radii are in a screw's proportions; else the head alone when it is seen.
+    (stage 1 fits the head). The nut layout is kept when its head is seen in
+    a screw's proportions to the nut and the head alone is not clearly
+    better; the nut itself need not be seen (it only anchors the search).
 
     Parameters
     ----------
@@ -108,18 +109,20 @@ def calibrate(frames: list[np.ndarray], size: int, config: TrackerConfig) -> Cal
             inner_scores[c] = _median([f[1] for f in fits])
             ratio[c] = _median([f[2] for f in fits])
         inner = _pick(inner_scores)
-        nut_ok = (outer_scores[outer] >= HEX_SEEN and inner_scores[inner] >= HEX_SEEN
-                  and RATIO_RANGE[0] <= ratio[inner] <= RATIO_RANGE[1])
+        # the head is what matters: the nut only anchors its search (its
+        # outline may well be too faint or too round to be seen itself)
+        nut_score = inner_scores[inner] if RATIO_RANGE[0] <= ratio[inner] <= RATIO_RANGE[1] else -1.0
     else:
-        inner, nut_ok = outer, outer_scores[outer] >= HEX_SEEN
+        inner, nut_score = outer, outer_scores[outer]
     head_scores = {}
-    if not nut_ok:
+    if config.stages >= 2:
         for c in CANDIDATES:
             cfg = replace(config, stages=1, threshold=c[0], invert=c[1], inner_threshold=None, inner_invert=None,
                           head_only=True)
             head_scores[c] = _median([f[0] for f in _fits(frames, size, cfg, seed)])
         head = _pick(head_scores)
-        if head_scores[head] >= HEX_SEEN:
+        # the head alone when the nut layout does not see it, or sees it clearly worse
+        if head_scores[head] >= HEX_SEEN and (nut_score < HEX_SEEN or head_scores[head] > nut_score + MARGIN):
             chosen = replace(config, threshold=head[0], invert=head[1], inner_threshold=None, inner_invert=None,
                              head_only=True)
             return Calibration(chosen, head, head, _named(outer_scores), _named(inner_scores), True,

@@ -198,9 +198,11 @@ def hexagon_contrast(gx: np.ndarray, gy: np.ndarray, hexagon) -> float:
 
     ``(s - s30) / s`` with ``s`` the mean polarity-free gradient across the
     outline (``|grad . normal|``) and ``s30`` the best of the outline turned by
-    30 deg at circumradii 0.87-1.1 ``r`` (which covers a circle through the
-    vertices or tangent to the edges). About 0 for a circle, noise or a pattern
-    without hexagonal edges; 0.5-0.9 for a visible hexagon. NaN without one.
+    30 deg at circumradii 0.97-1.03 ``r``: a circle about the same centre (a
+    round hub cap, wherever the fit put the hexagon on it) lies alike on both,
+    while a hexagon's edges are crossed by the turned outline. About 0 for a
+    circle, noise or a pattern without hexagonal edges; 0.5-0.9 for a visible
+    hexagon. NaN without one.
 
     Parameters
     ----------
@@ -214,5 +216,43 @@ def hexagon_contrast(gx: np.ndarray, gy: np.ndarray, hexagon) -> float:
     s = _edge_along(gx, gy, x, y, r, theta)
     if not s > 1e-6:
         return 0.0
-    s30 = max(_edge_along(gx, gy, x, y, r * f, theta + np.pi / 6) for f in (0.87, 0.93, 1.0, 1.06, 1.12))
+    s30 = max(_edge_along(gx, gy, x, y, r * f, theta + np.pi / 6) for f in (0.97, 1.0, 1.03))
     return float((s - s30) / s)
+
+
+_SHAPE_BINS = 180
+_SHAPE_RADII = np.linspace(0.72, 1.2, 25)
+
+
+def hexagon_shape(gray: np.ndarray, hexagon) -> float:
+    """Correlation of the outline's radius with a hexagon's, around the fitted centre (-1..1).
+
+    Per direction, the radius of the strongest radial edge between 0.72 and
+    1.2 ``r`` is found; a hexagon's outline runs from its apothem (edge
+    middles) to ``r`` (corners) with the fitted rotation. The correlation of
+    the two over the turn keeps its sign and size under rotational motion
+    blur (which flattens the corners but not their directions), where edge
+    strength alone cannot tell a smeared hexagon from a circle. About 0 for a
+    circle or noise, 0.5-0.95 for a hexagon. NaN without a fit.
+    """
+    if hexagon is None:
+        return float("nan")
+    x, y, r, theta = hexagon
+    if not r > 2.0:
+        return float("nan")
+    phi = TWO_PI * np.arange(_SHAPE_BINS) / _SHAPE_BINS
+    rr = r * _SHAPE_RADII[:, None]
+    mx = (x + rr * np.cos(phi)[None]).astype(np.float32)
+    my = (y - rr * np.sin(phi)[None]).astype(np.float32)
+    g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.0)
+    polar = cv2.remap(g, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    edge = np.abs(np.diff(polar, axis=0))
+    if not edge.max() > 1e-6:
+        return 0.0
+    measured = r * 0.5 * (_SHAPE_RADII[1:] + _SHAPE_RADII[:-1])[np.argmax(edge, axis=0)]
+    psi = (phi - theta) % (np.pi / 3) - np.pi / 6  # angle from the nearest edge middle (vertices at theta)
+    expected = r * np.cos(np.pi / 6) / np.cos(psi)
+    m = measured - measured.mean()
+    e = expected - expected.mean()
+    den = float(np.sqrt((m * m).sum() * (e * e).sum()))
+    return float((m * e).sum() / den) if den > 0 else 0.0

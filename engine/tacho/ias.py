@@ -43,6 +43,7 @@ def resolve_angles(
     confidence: np.ndarray,
     min_confidence: float = 0.002,
     fallback_speed: np.ndarray | None = None,
+    fallback_weight: np.ndarray | float = 1.0,
     sigma_accel_deg: float = 5.0,
     logo_cost: float = 4.0,
 ) -> ResolvedAngles:
@@ -76,6 +77,10 @@ def resolve_angles(
         frames below ``min_confidence`` do not vote.
     fallback_speed : ndarray, shape (n,), optional
         Independent speed estimate, rad/s, NaN where unknown.
+    fallback_weight : float or ndarray, shape (n,)
+        Weight of that estimate per sample: 1 costs an alias step of 60 deg
+        per frame half a unit (an eighth of a logo vote); 8 makes it cost as
+        much as one logo vote (for an estimate as reliable as a logo).
 
     Returns
     -------
@@ -101,6 +106,7 @@ def resolve_angles(
     if idx.size == 0:
         return ResolvedAngles(angle, flags)
     fb = None if fallback_speed is None else np.asarray(fallback_speed, dtype=np.float64)
+    fbw = np.broadcast_to(np.asarray(fallback_weight, dtype=np.float64), (n,))
 
     m = idx.size
     tt, base = t[idx], th[idx]
@@ -140,7 +146,7 @@ def resolve_angles(
         w = inc / dt[0]  # (6, 6) speed of the step into frame 1
         cost = obs_cost(0)[:, None] + obs_cost(1)[None, :]
         if fb is not None and np.isfinite(fb[idx[1]]):
-            cost = cost + ((w - fb[idx[1]]) / fb_scale) ** 2
+            cost = cost + fbw[idx[1]] * ((w - fb[idx[1]]) / fb_scale) ** 2
         back: list[np.ndarray] = []
         for j in range(2, m):
             # speeds of the previous step for each pair (a, b), expanded to (a, b, c)
@@ -151,7 +157,7 @@ def resolve_angles(
             accel = (w_new - w[:, :, None]) / sig
             total = cost[:, :, None] + accel**2 + obs_cost(j)[None, None, :]
             if fb is not None and np.isfinite(fb[idx[j]]):
-                total = total + ((w_new - fb[idx[j]]) / fb_scale) ** 2
+                total = total + fbw[idx[j]] * ((w_new - fb[idx[j]]) / fb_scale) ** 2
             best_a = np.argmin(total, axis=0)  # (b, c)
             cost = np.take_along_axis(total, best_a[None], axis=0)[0]
             w = np.take_along_axis(w_new, best_a[None], axis=0)[0]

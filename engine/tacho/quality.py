@@ -37,8 +37,8 @@ MIN_PEAK = 0.25
 PEAK_SET = 0.6
 #: the image's nearest rotation may differ from the tracked increment by this much before it is "unsupported"
 MAX_INCREMENT_ERR_RAD = np.radians(6.0)
-#: hexagon edge contrast (engine.tacho.evidence.hexagon_contrast) of a seen hexagon
-HEX_SEEN = 0.3
+#: hexagon shape score (engine.tacho.evidence.hexagon_shape) of a seen hexagon
+HEX_SEEN = 0.45
 #: fraction of frames in which the hexagon must be seen for "found"
 HEX_FOUND_FRACTION = 0.2
 #: verdict thresholds on the fraction of valid samples
@@ -102,6 +102,34 @@ def image_speed(
     return ImageSpeed(rev_per_s=v, supported=supported, increment_rad=img_inc, peak=best)
 
 
+def image_rate(t_s: np.ndarray, lag_rad: np.ndarray, height: np.ndarray) -> np.ndarray:
+    """The image's own rotation rate from its best correlation peak, rad/s (NaN where none is strong).
+
+    Knows nothing of hexagons or logos: where the logo is not seen, it tells
+    the 60 deg sectors of a fast-turning hexagon apart. A 5-frame running
+    median removes a single aliased peak.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    n = t.size
+    rate = np.full(n, np.nan)
+    if n < 2 or np.ndim(lag_rad) != 2:
+        return rate
+    inc = (np.asarray(lag_rad)[:, 0] + np.pi) % TWO_PI - np.pi
+    strong = np.nan_to_num(np.asarray(height)[:, 0], nan=0.0) >= MIN_PEAK
+    dt = np.diff(t)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rate[1:] = np.where(strong[1:] & (dt > 0), inc[1:] / dt, np.nan)
+    pad = np.concatenate([np.full(2, np.nan), rate, np.full(2, np.nan)])
+    win = np.lib.stride_tricks.sliding_window_view(pad, 5)
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(win, axis=1)
+    return np.where(np.isfinite(rate), med, np.nan)
+
+
 def agreement(v_track: np.ndarray, img: ImageSpeed, order: int = 50) -> np.ndarray:
     """Samples where a tracked speed is confirmed by the image's speed.
 
@@ -156,6 +184,26 @@ def unbiased(v: np.ndarray, bias: np.ndarray, top_rev_per_s: float) -> np.ndarra
         return np.isfinite(bias) & (np.abs(bias) <= tol)
 
 
+def settled_mask(n: int, order: int = 50) -> np.ndarray:
+    """False for the first and last ``order // 4`` samples, where the zero-phase low-pass has no data on one side."""
+    ok = np.ones(n, bool)
+    k = min(n // 2, max(1, order // 4))
+    ok[:k] = False
+    ok[n - k:] = False
+    return ok
+
+
+def above_floor(v: np.ndarray, img: ImageSpeed) -> np.ndarray:
+    """Samples faster than ``SPEED_FLOOR_REL`` of the top speed: slower ones cannot be confirmed to 2 %."""
+    vi = img.rev_per_s
+    fin = np.isfinite(vi)
+    if not fin.any():
+        return np.zeros(np.shape(v), bool)
+    top = float(np.nanpercentile(np.abs(vi[fin]), 95))
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(v) & (np.abs(v) >= SPEED_FLOOR_REL * top)
+
+
 @dataclass
 class Assessment:
     verdict: str
@@ -200,21 +248,14 @@ def assess(
     n = valid.size
     reasons: list[str] = []
     stats: dict = {}
-    oc = np.asarray(outer_contrast, dtype=np.float64)
-    seen_outer = np.nan_to_num(oc, nan=-1.0) >= HEX_SEEN
-    stats["hexagon_seen_fraction"] = float(seen_outer.mean()) if n else 0.0
-    hexagon_found = n > 0 and seen_outer.mean() >= HEX_FOUND_FRACTION
-    if stages >= 2 and hexagon_found:
-        ic = np.asarray(inner_contrast, dtype=np.float64)
-        seen_inner = np.nan_to_num(ic, nan=-1.0) >= HEX_SEEN
-        stats["inner_seen_fraction"] = float(seen_inner.mean())
-        if seen_inner.mean() < HEX_FOUND_FRACTION:
-            hexagon_found = False
-            reasons.append("a hexagonal nut was found but no hexagonal screw head inside it "
-                           f"(its outline shows hexagonal edges in only {_pct(seen_inner.mean())} of frames)")
-    elif not hexagon_found:
-        reasons.append("no hexagonal screw head found: the fitted outlines show hexagonal edges in "
-                       f"only {_pct(seen_outer.mean())} of frames")
+    # the screw head is what must be seen (the inner hexagon; stage 1 alone: the nut)
+    head = np.asarray(inner_contrast if stages >= 2 else outer_contrast, dtype=np.float64)
+    seen = np.nan_to_num(head, nan=-1.0) >= HEX_SEEN
+    stats["hexagon_seen_fraction"] = float(seen.mean()) if n else 0.0
+    hexagon_found = n > 0 and seen.mean() >= HEX_FOUND_FRACTION
+    if not hexagon_found:
+        reasons.append("no hexagonal screw head found: the fitted outline shows a hexagon's edges in "
+                       f"only {_pct(seen.mean() if n else 0.0)} of frames")
     peak = img.peak[1:] if n > 1 else img.peak
     med_peak = float(np.nanmedian(peak)) if np.isfinite(peak).any() else 0.0
     stats["median_rotation_peak"] = med_peak

@@ -1,0 +1,112 @@
+"""Honest results: the cross-check against the image's own rotation, and the verdict.
+
+Truth comes from the renderer (known speed) and from constructed inputs whose
+answer is known (noise, black, a still scene, a round hub without a screw).
+"""
+
+import os
+
+import cv2
+import numpy as np
+import pytest
+
+from engine.synth.video import preset, render_video, scene_params
+from engine.tacho.evidence import PolarSampler, gradients, hexagon_contrast, rotation_peaks
+from engine.tacho.models import TrackParams
+from engine.tacho.pipeline import track_video
+from engine.tacho.quality import agreement, image_speed
+from engine.tacho.templates import render_hexagon
+
+from ..conftest import ROOT
+
+REAL = os.path.join(os.path.dirname(ROOT), "shared", "real-videos")
+
+
+def _arr(v):
+    return np.array([np.nan if x is None else x for x in v], dtype=float)
+
+
+def test_hexagon_contrast_tells_a_hexagon_from_a_circle_and_noise():
+    n = 161
+    hexa = render_hexagon((n, n), 80.0, 80.0, 50.0, 0.3).astype(np.float32)
+    circle = np.zeros((n, n), np.float32)
+    cv2.circle(circle, (80, 80), 46, 1.0, -1, lineType=cv2.LINE_AA)
+    noise = np.random.default_rng(0).random((n, n)).astype(np.float32)
+    c_hex = hexagon_contrast(*gradients(hexa), (80.0, 80.0, 50.0, 0.3))
+    c_circle = hexagon_contrast(*gradients(circle), (80.0, 80.0, 50.0, 0.3))
+    c_noise = hexagon_contrast(*gradients(noise), (80.0, 80.0, 50.0, 0.3))
+    assert c_hex > 0.6
+    assert abs(c_circle) < 0.15
+    assert c_noise < 0.2
+    # the same hexagon fitted 30 deg off reads as no hexagon at all
+    assert hexagon_contrast(*gradients(hexa), (80.0, 80.0, 50.0, 0.3 + np.pi / 6)) < 0.0
+
+
+def test_rotation_peaks_measure_a_turned_pattern_with_the_static_scene_removed():
+    n, rng = 121, np.random.default_rng(1)
+    base = cv2.GaussianBlur(rng.random((n, n)).astype(np.float32), (0, 0), 2.0)
+    static = np.zeros((n, n), np.float32)
+    static[20:40, 70:100] = 0.8  # a highlight fixed on screen
+    sampler = PolarSampler(n)
+    step_deg = 7.3
+    frames = []
+    for k in range(12):
+        m = cv2.getRotationMatrix2D(((n - 1) / 2, (n - 1) / 2), step_deg * k, 1.0)  # counter-clockwise on screen
+        frames.append(sampler.sample(cv2.warpAffine(base, m, (n, n), borderMode=cv2.BORDER_REFLECT) + static))
+    lags, heights = rotation_peaks(np.stack(frames))
+    assert np.isnan(lags[0]).all()
+    d = np.degrees((lags[1:, 0] + np.pi) % (2 * np.pi) - np.pi)
+    np.testing.assert_allclose(d, step_deg, atol=0.15)
+    assert (heights[1:, 0] > 0.8).all()
+
+
+def test_image_speed_confirms_a_right_track_and_rejects_a_wrong_one():
+    fs, n = 30.0, 240
+    t = np.arange(n) / fs
+    true_inc = np.full(n, 2 * np.pi * 3.0 / fs)  # 3 rev/s
+    lag = np.column_stack([true_inc % (2 * np.pi), (true_inc + 1.0) % (2 * np.pi)] + [np.full(n, np.nan)] * 2)
+    height = np.column_stack([np.full(n, 0.9), np.full(n, 0.3)] + [np.full(n, np.nan)] * 2)
+    right = image_speed(t, true_inc, lag, height)
+    assert right.supported[1:].all()
+    v_right = np.full(n, 3.0)
+    assert agreement(v_right, right)[30:-30].all()
+    wrong_inc = true_inc * 1.05  # a track 5 % fast (a fit that slides)
+    wrong = image_speed(t, wrong_inc, lag, height)
+    assert not agreement(np.full(n, 3.15), wrong)[30:-30].any()
+
+
+@pytest.mark.parametrize("scene", ["noise", "black", "static", "round_hub"])
+def test_scenes_without_a_turning_screw_are_unusable(tmp_path, scene):
+    path = str(tmp_path / f"{scene}.mp4")
+    render_video(path, preset("phone", width=640, height=360, seconds=2.0, seed=4, scene=scene))
+    res = track_video(path, TrackParams())
+    q = res.meta.quality
+    assert q.verdict == "unusable", q
+    assert np.mean(res.ias.valid) <= 0.05
+    assert q.reasons and all(isinstance(r, str) and r for r in q.reasons)
+    assert all(v is None for v in res.ias.rev_per_s)
+    assert res.meta.method == "hex"
+
+
+def test_a_rendered_phone_video_is_confirmed_and_tells_no_lies(phone_clip):
+    path, cfg, truth = phone_clip
+    sp = scene_params(cfg)
+    res = track_video(path, TrackParams(readout_s=sp.readout_s))
+    q = res.meta.quality
+    assert q.verdict in ("good", "degraded")
+    t = np.asarray(res.ias.t_s)
+    v, valid = _arr(res.ias.rev_per_s), np.asarray(res.ias.valid)
+    true_v = sp.profile.rev_per_s(t)
+    top = np.abs(true_v).max()
+    assert valid.mean() > 0.5
+    lies = valid & (np.abs(v - true_v) > 0.02 * np.maximum(np.abs(true_v), 0.05 * top))
+    assert lies.sum() == 0
+
+
+@pytest.mark.skipif(not os.path.isdir(REAL), reason="the shared real clips are not beside this checkout")
+def test_real_clip_without_a_hex_screw_is_unusable():
+    res = track_video(os.path.join(REAL, "fanreal.mp4"), TrackParams(), max_frames=90)
+    q = res.meta.quality
+    assert q.verdict == "unusable"
+    assert not any(res.ias.valid)
+    assert any("hexagonal" in r for r in q.reasons)
