@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from concurrent.futures import Executor
+from concurrent.futures import CancelledError, Executor
 
 log = logging.getLogger("ordertrack.executors")
 
@@ -114,6 +114,18 @@ class DaskBackend:
 
     def lost(self) -> bool:
         return not self._connected()
+
+    # -- what a job's failure means ------------------------------------------
+    def scheduler_lost(self, exc: BaseException) -> bool:
+        """Whether ``exc`` ended a job because the scheduler went away (the job goes back to the queue):
+        :class:`SchedulerLost`, a chunk future cancelled under it, or any error while it is gone."""
+        return isinstance(exc, (SchedulerLost, CancelledError)) or self.lost()
+
+    def worker_killed(self, exc: BaseException) -> bool:
+        """Whether Dask gave up on a chunk that killed the workers it ran on (``distributed.KilledWorker``)."""
+        from distributed.scheduler import KilledWorker  # installed: this backend is only made when it is
+
+        return isinstance(exc, KilledWorker)
 
 
 def make_backend(settings) -> DaskBackend | None:

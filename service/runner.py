@@ -2,9 +2,10 @@
 
 The runner claims queued jobs from the store and runs :func:`run_job` on a
 ``spawn`` :class:`~concurrent.futures.ProcessPoolExecutor`. The worker writes
-its progress straight into SQLite (its own connection) and its result JSON to a
-temp file that is then renamed. A dead worker (``BrokenProcessPool``) rebuilds
-the pool and re-queues the job; after ``MAX_ATTEMPTS`` the job fails.
+its progress straight into SQLite (its own connection) and its result files
+into the attempt's folder (the job's module, :data:`service.jobs.JOBS`, does
+the work). A dead worker (``BrokenProcessPool``) rebuilds the pool and
+re-queues the job; after ``MAX_ATTEMPTS`` the job fails.
 
 With a Dask backend (:mod:`service.executors`, ``ORDERTRACK_EXECUTOR=dask``)
 the runner drives each job from a thread of this process instead and the
@@ -29,7 +30,7 @@ from concurrent.futures import (FIRST_COMPLETED, CancelledError, Executor, Futur
                                 ThreadPoolExecutor, wait)
 from concurrent.futures.process import BrokenProcessPool
 
-from .store import Store
+from .store import JobStatus, Store
 
 log = logging.getLogger("ordertrack.runner")
 
@@ -40,18 +41,14 @@ HEARTBEAT_S = 2.0
 #: A runner heartbeat older than this means its owner is gone.
 STALE_S = 15.0
 
+#: :func:`run_job` outcomes besides a finished status: the run was fenced out by a newer
+#: attempt (leave the job alone), or the Dask scheduler was lost (back to the queue).
+STALE = "stale"
+REQUEUE = "requeue"
+
 
 class Cancelled(Exception):
     pass
-
-
-def _write_atomic(path: str, text: str) -> None:
-    tmp = path + ".tmp"
-    with open(tmp, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def _error(slug: str, title: str, detail: str, status: int = 422) -> dict:
@@ -66,14 +63,16 @@ def attempt_dir(jobs_dir: str, job: dict) -> str:
     return os.path.join(jobs_dir, job["id"], f"a{int(job.get('attempts') or 0)}")
 
 
-def speed_result_path(jobs_dir: str, job_id: str) -> str:
-    """An order job's copy of the video result it takes its speed from (made at submission)."""
-    return os.path.join(jobs_dir, job_id, "speed_result.json")
-
-
-def _replace_into(tmp: str, final: str) -> str:
-    os.replace(tmp, final)
-    return final
+def public_detail(text: str, job: dict, jobs_dir: str) -> str:
+    """A message for whoever submitted the job: the server's paths replaced by
+    what the client knows (its file name; paths relative to the data dir)."""
+    if job.get("input_path"):
+        text = text.replace(job["input_path"], job.get("input_filename") or "the input")
+    data_dir = os.path.dirname(os.path.normpath(jobs_dir))
+    for prefix in {data_dir, os.path.abspath(data_dir)}:
+        if prefix:
+            text = text.replace(prefix + os.sep, "")
+    return text
 
 
 class _CancelWatch(Executor):
@@ -109,7 +108,7 @@ class _CancelWatch(Executor):
                 row = self._store.get(self._job_id)
             except Exception:  # a busy store: look again next time
                 continue
-            if row is None or row.get("cancel_requested") or row["status"] != "running" \
+            if row is None or row.get("cancel_requested") or row["status"] != JobStatus.RUNNING \
                     or int(row.get("attempts") or 0) != self._attempt:
                 self.fired.set()
                 with self._lock:
@@ -125,89 +124,13 @@ class _CancelWatch(Executor):
         self.stop()
 
 
-_PLOT_LOCK = threading.Lock()  # pyplot is not thread-safe (jobs share a process with a Dask backend)
-
-
-def _run_video(job: dict, out_dir: str, progress, backend=None, store: Store | None = None) -> dict:
-    from engine.tacho.models import TrackParams
-    from engine.tacho.pipeline import track_video
-    from engine.plots.tacho import plot_ias, write_overlay
-
-    params = TrackParams(**job["params"])
-    if backend is None:
-        result = track_video(job["input_path"], params, workers=1, progress=progress)
-    else:  # the chunks run on the cluster; progress counts the frames of finished chunks
-        watch = _CancelWatch(backend.executor(), store, job)
-        try:
-            result = track_video(job["input_path"], params, workers=backend.parallelism(), progress=progress,
-                                 executor=watch)
-        except CancelledError:
-            if watch.fired.is_set():  # our own cancel, not a lost scheduler's
-                raise Cancelled() from None
-            raise
-        finally:
-            watch.stop()
-    if result.meta.video is not None:
-        result.meta.video = job.get("input_filename") or result.meta.video
-    out = {"result_path": os.path.join(out_dir, "result.json")}
-    _write_atomic(out["result_path"], result.model_dump_json())
-    out["plot_path"] = os.path.join(out_dir, "plot.png")
-    with _PLOT_LOCK:
-        plot_ias(result, out["plot_path"] + ".tmp.png")
-    _replace_into(out["plot_path"] + ".tmp.png", out["plot_path"])
-    if (job.get("options") or {}).get("overlay"):
-        out["overlay_path"] = os.path.join(out_dir, "overlay.mp4")
-        write_overlay(job["input_path"], result, out["overlay_path"] + ".tmp.mp4")
-        _replace_into(out["overlay_path"] + ".tmp.mp4", out["overlay_path"])
-    return out
-
-
-def _run_orders(job: dict, jobs_dir: str, out_dir: str, progress) -> dict:
-    from engine.errors import InputError
-    from engine.orders.models import IasSpeed, OrderParams
-    from engine.orders.analysis import order_spectrum, shaft_from_params
-    from engine.orders.io import read_signal
-    from engine.plots.orders import plot_order_spectrum
-
-    params = OrderParams.model_validate(job["params"])
-    progress(0, 3)
-    try:
-        data, fs = read_signal(job["input_path"], params.fs)
-    except InputError:
-        raise
-    except Exception as exc:  # a parser failing on hostile bytes is a bad input, not a crash
-        raise InputError(f"the signal cannot be read ({type(exc).__name__}: {exc})") from None
-    if params.column >= data.shape[1]:
-        raise InputError(f"column {params.column}: the signal has {data.shape[1]} column(s)")
-    progress(1, 3)
-    track_result = None
-    if isinstance(params.speed, IasSpeed):
-        try:
-            with open(speed_result_path(jobs_dir, job["id"]), "rb") as fh:
-                track_result = fh.read()
-        except OSError:
-            raise InputError(f"speed: the result of video job {params.speed.job_id} is gone") from None
-    shaft = shaft_from_params(params, data=data, fs_hz=fs, track_result=track_result)
-    result = order_spectrum(data[:, params.column], fs, shaft, params)
-    result.meta["signal"] = job.get("input_filename")
-    if isinstance(params.speed, IasSpeed):
-        result.meta["speed_job_id"] = params.speed.job_id
-    progress(2, 3)
-    out = {"result_path": os.path.join(out_dir, "result.json"), "plot_path": os.path.join(out_dir, "plot.png")}
-    _write_atomic(out["result_path"], result.model_dump_json())
-    with _PLOT_LOCK:
-        plot_order_spectrum(result, out["plot_path"] + ".tmp.png")
-    _replace_into(out["plot_path"] + ".tmp.png", out["plot_path"])
-    return out
-
-
 def run_job(db_path: str, job: dict, jobs_dir: str, backend=None) -> dict:
     """Run one attempt of a job inside a pool process (or, with a Dask
     ``backend``, a thread); returns the finish fields for the store.
 
-    ``{"status": "stale"}`` means the run was fenced out (the job is no
+    ``{"status": STALE}`` means the run was fenced out (the job is no
     longer at this attempt): the caller must not touch the job.
-    ``{"status": "requeue"}``: the Dask scheduler was lost; the job goes back to the queue.
+    ``{"status": REQUEUE}``: the Dask scheduler was lost; the job goes back to the queue.
     """
     store = Store(db_path)
     job_id = job["id"]
@@ -224,37 +147,56 @@ def run_job(db_path: str, job: dict, jobs_dir: str, backend=None) -> dict:
         if store.progress(job_id, done, total, attempt):
             raise Cancelled()
 
+    def failed(slug: str, title: str, detail: str, status: int = 422) -> dict:
+        return {"status": JobStatus.FAILED, "error": _error(slug, title, public_detail(detail, job, jobs_dir), status)}
+
     from engine.errors import InputError, TrackingError
 
+    from .jobs import JOBS, JobRun
+
+    watch = None
     try:
-        if job["kind"] == "video":
-            out = _run_video(job, out_dir, progress, backend, store)
-        elif job["kind"] == "orders":
-            out = _run_orders(job, jobs_dir, out_dir, progress)
-        else:
+        module = JOBS.get(job["kind"])
+        if module is None:
             raise InputError(f"unknown job kind {job['kind']!r}")
+        executor, workers = None, 1
+        if backend is not None and module.CHUNKED:  # the chunks run on the cluster
+            watch = executor = _CancelWatch(backend.executor(), store, job)
+            workers = backend.parallelism()
+        run = JobRun(id=job_id, params=job["params"], input_path=job["input_path"],
+                     input_filename=job.get("input_filename"), jobs_dir=jobs_dir, out_dir=out_dir,
+                     progress=progress, options=job.get("options") or {}, executor=executor, workers=workers)
+        try:
+            files = module.run_job(run)
+        except CancelledError:
+            if watch is not None and watch.fired.is_set():  # our own cancel, not a lost scheduler's
+                raise Cancelled() from None
+            raise
+        finally:
+            if watch is not None:
+                watch.stop()
     except Cancelled:
         if not store.is_current(job_id, attempt):
-            return {"status": "stale"}
-        return {"status": "cancelled", "error": None}
+            return {"status": STALE}
+        return {"status": JobStatus.CANCELLED, "error": None}
     except InputError as exc:
-        return {"status": "failed", "error": _error("input-error", "Input cannot be processed", str(exc))}
+        from .api.problems import input_error_detail
+
+        return failed("input-error", "Input cannot be processed", input_error_detail(exc, job["kind"]))
     except TrackingError as exc:
-        return {"status": "failed", "error": _error("tracking-failed", "Tracking failed", str(exc))}
+        return failed("tracking-failed", "Tracking failed", str(exc))
     except (Exception, CancelledError) as exc:
-        if backend is not None and (isinstance(exc, CancelledError) or backend.lost()
-                                    or type(exc).__name__ == "SchedulerLost"):
+        if backend is not None and backend.scheduler_lost(exc):
             log.warning("job %s: the Dask scheduler was lost (%s); re-queued", job_id, type(exc).__name__)
-            return {"status": "requeue", "error": None}
+            return {"status": REQUEUE, "error": None}
         if isinstance(exc, CancelledError):
             raise
-        if type(exc).__name__ == "KilledWorker":  # Dask gave up on a chunk that killed its workers
-            return {"status": "failed", "error": _error("worker-died", "Worker process died", str(exc), 500)}
+        if backend is not None and backend.worker_killed(exc):  # Dask gave up on a chunk that killed its workers
+            return failed("worker-died", "Worker process died", str(exc), 500)
         # a bug: report it on the job, keep the worker alive
         log.error("job %s crashed:\n%s", job_id, traceback.format_exc())
-        return {"status": "failed",
-                "error": _error("internal-error", "Internal error", f"{type(exc).__name__}: {exc}", 500)}
-    return {"status": "succeeded", "error": None, **out}
+        return failed("internal-error", "Internal error", f"{type(exc).__name__}: {exc}", 500)
+    return {"status": JobStatus.SUCCEEDED, "error": None, **files}
 
 
 #: A pool worker whose server died exits within this many seconds.
@@ -458,18 +400,18 @@ class Runner:
                 self._worker_died(job)
                 continue
             except Exception as exc:
-                out = {"status": "failed", "error": _error("internal-error", "Internal error",
-                                                          f"{type(exc).__name__}: {exc}", 500)}
-            if out["status"] == "stale":
+                out = {"status": JobStatus.FAILED, "error": _error("internal-error", "Internal error",
+                                                                  f"{type(exc).__name__}: {exc}", 500)}
+            if out["status"] == STALE:
                 log.warning("job %s attempt %d was fenced out by a newer attempt", job["id"], job["attempts"])
                 continue
-            if out["status"] == "requeue":
+            if out["status"] == REQUEUE:
                 self.store.requeue(job["id"], job["attempts"])
                 continue
             ok = self.store.finish(job["id"], out["status"], attempt=job["attempts"], error=out.get("error"),
                                    result_path=out.get("result_path"), plot_path=out.get("plot_path"),
                                    overlay_path=out.get("overlay_path"))
-            if ok and out["status"] == "succeeded":
+            if ok and out["status"] == JobStatus.SUCCEEDED:
                 self._drop_other_attempts(job)
         if broken:
             # Every other in-flight job on the broken pool died with it.
@@ -491,7 +433,7 @@ class Runner:
 
     def _worker_died(self, job: dict) -> None:
         if job["attempts"] >= MAX_ATTEMPTS:
-            self.store.finish(job["id"], "failed", attempt=job["attempts"], error=_error(
+            self.store.finish(job["id"], JobStatus.FAILED, attempt=job["attempts"], error=_error(
                 "worker-died", "Worker process died",
                 f"the worker process died {job['attempts']} times while running this job", 500))
         else:

@@ -43,7 +43,8 @@ class Settings:
         return os.path.join(self.data_dir, "jobs")
 
 
-_ENV = {
+#: setting -> (its ORDERTRACK_* environment variable, its type)
+ENV_VARS = {
     "host": ("ORDERTRACK_HOST", str),
     "port": ("ORDERTRACK_PORT", int),
     "data_dir": ("ORDERTRACK_DATA_DIR", str),
@@ -62,7 +63,7 @@ def load_settings(env: dict | None = None, **flags) -> Settings:
     """Settings from ``flags`` (None = not given), then the environment, then defaults."""
     env = os.environ if env is None else env
     values: dict = {}
-    for name, (var, conv) in _ENV.items():
+    for name, (var, conv) in ENV_VARS.items():
         raw = env.get(var)
         if raw is None or raw == "":
             continue

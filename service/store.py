@@ -16,10 +16,42 @@ import threading
 import uuid
 from contextlib import contextmanager
 from datetime import datetime, timezone
+from enum import Enum
 
-STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
-FINISHED = ("succeeded", "failed", "cancelled")
-KINDS = ("video", "orders")
+
+class JobStatus(str, Enum):
+    """A job's state; the values are what the API and the database say."""
+
+    QUEUED = "queued"
+    RUNNING = "running"
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+
+    def __str__(self) -> str:  # "queued", not "JobStatus.QUEUED", in messages
+        return self.value
+
+    @property
+    def finished(self) -> bool:
+        return self in FINISHED
+
+
+class JobKind(str, Enum):
+    """What a job does (:data:`service.jobs.JOBS` has the code of each)."""
+
+    VIDEO = "video"  # a video tracked into a TrackResult
+    ORDERS = "orders"  # a signal's order spectrum
+
+    def __str__(self) -> str:
+        return self.value
+
+
+#: The states a job ends in (it never leaves them).
+FINISHED = (JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.CANCELLED)
+#: The states of a job that has not ended.
+PENDING = (JobStatus.QUEUED, JobStatus.RUNNING)
+
+_QUEUED, _RUNNING = JobStatus.QUEUED.value, JobStatus.RUNNING.value
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS jobs (
@@ -78,6 +110,8 @@ def _row(row: sqlite3.Row | None) -> dict | None:
     d["params"] = json.loads(d["params"]) if d["params"] else {}
     d["error"] = json.loads(d["error"]) if d["error"] else None
     d["options"] = json.loads(d["options"]) if d.get("options") else {}
+    d["status"] = JobStatus(d["status"])
+    d["kind"] = JobKind(d["kind"])
     return d
 
 
@@ -100,9 +134,10 @@ class Store:
                 if name not in have:
                     try:
                         c.execute(f"ALTER TABLE jobs ADD COLUMN {name} {kind}")
-                    except sqlite3.OperationalError as exc:  # another process added it meanwhile
-                        if "duplicate column" not in str(exc):
+                    except sqlite3.OperationalError:
+                        if name not in {r["name"] for r in c.execute("PRAGMA table_info(jobs)")}:
                             raise
+                        # another process added it meanwhile
 
     @contextmanager
     def _conn(self):
@@ -125,23 +160,24 @@ class Store:
             c.execute("COMMIT")
 
     # -- writes -----------------------------------------------------------
-    def create(self, kind: str, params: dict, *, job_id: str | None = None, input_filename: str | None = None,
+    def create(self, kind: JobKind | str, params: dict, *, job_id: str | None = None, input_filename: str | None = None,
                input_bytes: int | None = None, input_sha256: str | None = None, input_path: str | None = None,
                total: int = 0, options: dict | None = None, max_queued: int | None = None) -> dict | None:
         """Queue a new job; None (nothing written) when ``max_queued`` jobs are already queued."""
         job_id = job_id or str(uuid.uuid4())
+        kind = JobKind(kind).value
         with self._tx() as c:
             if max_queued is not None:
-                n = c.execute("SELECT COUNT(*) FROM jobs WHERE status = 'queued'").fetchone()[0]
+                n = c.execute("SELECT COUNT(*) FROM jobs WHERE status = ?", (_QUEUED,)).fetchone()[0]
                 if n >= max_queued:
                     return None
             seq = c.execute("SELECT COALESCE(MAX(seq), 0) + 1 FROM jobs").fetchone()[0]
             c.execute(
                 "INSERT INTO jobs (id, kind, status, params, progress_total, input_filename, input_bytes, "
                 "input_sha256, input_path, created_at, seq, options) "
-                "VALUES (?, ?, 'queued', ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (job_id, kind, json.dumps(params), total, input_filename, input_bytes, input_sha256, input_path,
-                 now(), seq, json.dumps(options or {})),
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (job_id, kind, _QUEUED, json.dumps(params), total, input_filename, input_bytes, input_sha256,
+                 input_path, now(), seq, json.dumps(options or {})),
             )
         return self.get(job_id)
 
@@ -156,14 +192,14 @@ class Store:
         runner's id) and ``heartbeat_at`` form the lease.
         """
         with self._tx() as c:
-            row = c.execute("SELECT id FROM jobs WHERE status = 'queued' ORDER BY seq LIMIT 1").fetchone()
+            row = c.execute("SELECT id FROM jobs WHERE status = ? ORDER BY seq LIMIT 1", (_QUEUED,)).fetchone()
             if row is None:
                 return None
             t = now()
             c.execute(
-                "UPDATE jobs SET status = 'running', attempts = attempts + 1, started_at = ?, heartbeat_at = ?, "
+                "UPDATE jobs SET status = ?, attempts = attempts + 1, started_at = ?, heartbeat_at = ?, "
                 "lease_owner = ?, progress_done = 0 WHERE id = ?",
-                (t, t, owner, row["id"]),
+                (_RUNNING, t, t, owner, row["id"]),
             )
             return _row(c.execute("SELECT * FROM jobs WHERE id = ?", (row["id"],)).fetchone())
 
@@ -175,8 +211,8 @@ class Store:
         with self._conn() as c:
             cur = c.execute(
                 "UPDATE jobs SET progress_done = ?, progress_total = ?, heartbeat_at = ? "
-                "WHERE id = ? AND status = 'running'" + fence,
-                (int(done), int(total), now(), job_id, *args),
+                "WHERE id = ? AND status = ?" + fence,
+                (int(done), int(total), now(), job_id, _RUNNING, *args),
             )
             if cur.rowcount != 1:
                 return True
@@ -186,25 +222,26 @@ class Store:
     def is_current(self, job_id: str, attempt: int) -> bool:
         """Whether ``attempt`` is the job's running attempt."""
         with self._conn() as c:
-            row = c.execute("SELECT 1 FROM jobs WHERE id = ? AND status = 'running' AND attempts = ?",
-                            (job_id, int(attempt))).fetchone()
+            row = c.execute("SELECT 1 FROM jobs WHERE id = ? AND status = ? AND attempts = ?",
+                            (job_id, _RUNNING, int(attempt))).fetchone()
         return row is not None
 
-    def finish(self, job_id: str, status: str, *, attempt: int | None = None, error: dict | None = None,
+    def finish(self, job_id: str, status: JobStatus | str, *, attempt: int | None = None, error: dict | None = None,
                result_path: str | None = None, plot_path: str | None = None,
                overlay_path: str | None = None) -> bool:
         """Finish a running job exactly once; False if it was not running (or,
         with ``attempt``, not running that attempt)."""
-        assert status in FINISHED
+        status = JobStatus(status)
+        assert status.finished, status
         fence, args = ("", ()) if attempt is None else (" AND attempts = ?", (int(attempt),))
         with self._tx() as c:
             cur = c.execute(
                 "UPDATE jobs SET status = ?, error = ?, result_path = ?, plot_path = ?, overlay_path = ?, "
                 "finished_at = ?, lease_owner = NULL, "
-                "progress_done = CASE WHEN ? = 'succeeded' THEN progress_total ELSE progress_done END "
-                "WHERE id = ? AND status = 'running'" + fence,
-                (status, json.dumps(error) if error else None, result_path, plot_path, overlay_path, now(), status,
-                 job_id, *args),
+                "progress_done = CASE WHEN ? THEN progress_total ELSE progress_done END "
+                "WHERE id = ? AND status = ?" + fence,
+                (status.value, json.dumps(error) if error else None, result_path, plot_path, overlay_path, now(),
+                 status is JobStatus.SUCCEEDED, job_id, _RUNNING, *args),
             )
             return cur.rowcount == 1
 
@@ -212,8 +249,8 @@ class Store:
         fence, args = ("", ()) if attempt is None else (" AND attempts = ?", (int(attempt),))
         with self._tx() as c:
             return c.execute(
-                "UPDATE jobs SET status = 'queued', started_at = NULL, lease_owner = NULL "
-                "WHERE id = ? AND status = 'running'" + fence, (job_id, *args)).rowcount == 1
+                "UPDATE jobs SET status = ?, started_at = NULL, lease_owner = NULL "
+                "WHERE id = ? AND status = ?" + fence, (_QUEUED, job_id, _RUNNING, *args)).rowcount == 1
 
     def recover(self, owner: str | None = None) -> int:
         """Orphans go back to the queue: jobs left ``running`` under another
@@ -221,15 +258,15 @@ class Store:
         no other runner is alive)."""
         with self._tx() as c:
             return c.execute(
-                "UPDATE jobs SET status = 'queued', started_at = NULL, lease_owner = NULL "
-                "WHERE status = 'running' AND (lease_owner IS NULL OR lease_owner != ?)", (owner or "",)
+                "UPDATE jobs SET status = ?, started_at = NULL, lease_owner = NULL "
+                "WHERE status = ? AND (lease_owner IS NULL OR lease_owner != ?)", (_QUEUED, _RUNNING, owner or "")
             ).rowcount
 
     def heartbeat(self, owner: str) -> None:
         """The runner is alive: renew its lease on its running jobs and its own row."""
         t = now()
         with self._tx() as c:
-            c.execute("UPDATE jobs SET heartbeat_at = ? WHERE status = 'running' AND lease_owner = ?", (t, owner))
+            c.execute("UPDATE jobs SET heartbeat_at = ? WHERE status = ? AND lease_owner = ?", (t, _RUNNING, owner))
             c.execute("INSERT INTO runner (id, owner, heartbeat_at) VALUES (1, ?, ?) "
                       "ON CONFLICT(id) DO UPDATE SET owner = excluded.owner, heartbeat_at = excluded.heartbeat_at",
                       (owner, t))
@@ -244,11 +281,10 @@ class Store:
         """Cancel a queued job now; flag a running one for its worker."""
         with self._tx() as c:
             c.execute(
-                "UPDATE jobs SET status = 'cancelled', finished_at = ?, cancel_requested = 1 "
-                "WHERE id = ? AND status = 'queued'",
-                (now(), job_id),
+                "UPDATE jobs SET status = ?, finished_at = ?, cancel_requested = 1 WHERE id = ? AND status = ?",
+                (JobStatus.CANCELLED.value, now(), job_id, _QUEUED),
             )
-            c.execute("UPDATE jobs SET cancel_requested = 1 WHERE id = ? AND status = 'running'", (job_id,))
+            c.execute("UPDATE jobs SET cancel_requested = 1 WHERE id = ? AND status = ?", (job_id, _RUNNING))
         return self.get(job_id)
 
     def delete(self, job_id: str) -> bool:
@@ -260,15 +296,15 @@ class Store:
         with self._conn() as c:
             return _row(c.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone())
 
-    def list(self, status: str | None = None, kind: str | None = None, limit: int = 50,
+    def list(self, status: JobStatus | str | None = None, kind: JobKind | str | None = None, limit: int = 50,
              before_seq: int | None = None) -> list[dict]:
         q, args = "SELECT * FROM jobs WHERE 1 = 1", []
         if status:
             q += " AND status = ?"
-            args.append(status)
+            args.append(JobStatus(status).value)
         if kind:
             q += " AND kind = ?"
-            args.append(kind)
+            args.append(JobKind(kind).value)
         if before_seq is not None:
             q += " AND seq < ?"
             args.append(before_seq)
@@ -277,9 +313,9 @@ class Store:
         with self._conn() as c:
             return [_row(r) for r in c.execute(q, args).fetchall()]
 
-    def count(self, status: str) -> int:
+    def count(self, status: JobStatus | str) -> int:
         with self._conn() as c:
-            return c.execute("SELECT COUNT(*) FROM jobs WHERE status = ?", (status,)).fetchone()[0]
+            return c.execute("SELECT COUNT(*) FROM jobs WHERE status = ?", (JobStatus(status).value,)).fetchone()[0]
 
     def writable(self) -> bool:
         try:

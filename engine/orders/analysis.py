@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from engine.errors import InputError
+from engine.errors import BadParameter, InputError, SignalTooShort
 from engine.orders.models import (
     IasSpeed,
     OrderMap,
@@ -163,7 +163,7 @@ def analyse_orders(
     if x.ndim != 1:
         raise InputError(f"signal: expected one channel, got shape {x.shape}")
     if x.size < MIN_SAMPLES:
-        raise InputError(f"signal: too short ({x.size} samples, need >= {MIN_SAMPLES})")
+        raise SignalTooShort(f"signal: too short ({x.size} samples, need >= {MIN_SAMPLES})")
     if not np.all(np.isfinite(x)):
         i = int(np.flatnonzero(~np.isfinite(x))[0])
         raise InputError(f"signal: contains NaN or infinity (first at sample {i})")
@@ -175,9 +175,9 @@ def analyse_orders(
     spd_span = (speed.t_start_s, speed.t_end_s)
     ta, tb = max(sig_span[0], spd_span[0]), min(sig_span[1], spd_span[1])
     if not tb > ta:
-        raise InputError(
+        raise BadParameter(
             f"speed: its span {spd_span[0]:.6g}..{spd_span[1]:.6g} s does not overlap the signal "
-            f"{sig_span[0]:.6g}..{sig_span[1]:.6g} s (check --time-offset-s)"
+            f"{sig_span[0]:.6g}..{sig_span[1]:.6g} s", param="time_offset_s"
         )
     runs, skipped, thr = positive_runs(speed, ta, tb, p.min_rev_per_s)
     if not runs:
@@ -202,13 +202,10 @@ def analyse_orders(
                     method=p.interpolation, t0_s=t0_s, span_s=(a, b),
                 )
             )
-        except InputError as exc:
-            if "too short" in str(exc) or "less than one revolution" in str(exc):
-                too_short.append((a, b))
-                continue
-            raise
+        except SignalTooShort:
+            too_short.append((a, b))
     if not angle_signals:
-        raise InputError("signal: too short to analyse (less than one revolution where the speed is known)")
+        raise SignalTooShort("signal: too short to analyse (less than one revolution where the speed is known)")
 
     longest = max(s.revolutions for s in angle_signals)
     if p.resolution is not None:

@@ -14,7 +14,7 @@ import re
 
 import numpy as np
 
-from engine.errors import InputError
+from engine.errors import BadParameter, InputError, MissingParameter
 
 __all__ = ["read_table", "read_signal", "read_rpm_profile"]
 
@@ -83,7 +83,7 @@ def read_signal(path: str, fs_hz: float | None = None) -> tuple[np.ndarray, floa
             data = (data.astype(float) - off) / (info.max + 1 - off)
         data = np.asarray(data, dtype=float)
         if fs_hz is not None and abs(float(fs_hz) - rate) > 1e-6 * rate:
-            raise InputError(f"{path}: --fs {fs_hz:g} contradicts the WAV rate {rate} Hz")
+            raise BadParameter(f"{path}: fs {fs_hz:g} contradicts the WAV rate {rate} Hz", param="fs")
         fs = float(rate)
     elif ext == ".npy":
         try:
@@ -98,7 +98,7 @@ def read_signal(path: str, fs_hz: float | None = None) -> tuple[np.ndarray, floa
         data = read_table(path)
         fs = fs_hz
     if fs is None:
-        raise InputError(f"{path}: the file has no sample rate; give --fs")
+        raise MissingParameter(f"{path}: the file has no sample rate", param="fs")
     if not (np.isfinite(fs) and fs > 0):
         raise InputError(f"{path}: sample rate must be positive, got {fs}")
     if data.ndim == 1:

@@ -40,7 +40,7 @@ from functools import lru_cache
 import numpy as np
 from scipy import signal
 
-from engine.errors import InputError
+from engine.errors import InputError, SignalTooShort
 from engine.orders.speed import ShaftAngle
 
 __all__ = [
@@ -237,7 +237,7 @@ def _time_stage(x: np.ndarray, i_lo: int, i_hi: int, d: _Design) -> tuple[np.nda
     n_first = -(-(n_taps - 1) // d.down)
     n_last = ((chunk.size - 1) * d.up) // d.down
     if n_last < n_first + 8:
-        raise InputError("signal: too short for the anti-aliasing filter at this speed")
+        raise SignalTooShort("signal: too short for the anti-aliasing filter at this speed")
     u_first = i_lo + (n_first * d.down - (n_taps - 1) / 2.0) / d.up
     return y[n_first : n_last + 1], u_first, d.down / d.up
 
@@ -336,15 +336,15 @@ def resample_to_angle(
     m_t0, m_a0 = margins(designs[0][1])
     m_t1, m_a1 = margins(designs[-1][1])
     if tb - m_t1 <= ta + m_t0:
-        raise InputError("signal: too short (after the speed-span trim) for the anti-aliasing filters")
+        raise SignalTooShort("signal: too short (after the speed-span trim) for the anti-aliasing filters")
     ta_eff = float(inv(np.interp(ta + m_t0, t_g, th_g) + m_a0))
     tb_eff = float(inv(np.interp(tb - m_t1, t_g, th_g) - m_a1))
     if tb_eff <= ta_eff:
-        raise InputError("signal: too short (after the speed-span trim) for the anti-aliasing filters")
+        raise SignalTooShort("signal: too short (after the speed-span trim) for the anti-aliasing filters")
     j_first = int(np.ceil(np.interp(ta_eff, t_g, th_g) * spr))
     j_last = int(np.floor(np.interp(tb_eff, t_g, th_g) * spr))
     if j_last - j_first < spr:
-        raise InputError("signal: less than one revolution to analyse")
+        raise SignalTooShort("signal: less than one revolution to analyse")
     # global angle index at each block boundary
     cuts = [j_first] + [int(np.floor(th_g[a] * spr)) for a, _ in ranges[1:]] + [j_last + 1]
     cuts = np.maximum.accumulate(np.clip(cuts, j_first, j_last + 1))
@@ -400,7 +400,7 @@ def _block(x, fs_hz, t0_s, shaft, d: _Design, spr, f_min, ja, jb, interp, k_lo, 
     th2 = shaft.angle_pp(t2)
     u = np.interp(phi, th2, np.arange(x2.size, dtype=float))
     if u[0] < k_lo or u[-1] > x2.size - 1 - k_hi:
-        raise InputError("signal: internal margin error in angle resampling (span too short?)")
+        raise SignalTooShort("signal: internal margin error in angle resampling (span too short?)")
     z = interp(x2, u)
     if q == 1:
         t_out = t2[0] + u * (du / fs_hz)

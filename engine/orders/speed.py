@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import interpolate, ndimage
 
-from engine.errors import InputError
+from engine.errors import BadParameter, InputError
 
 __all__ = [
     "ShaftAngle",
@@ -371,7 +371,7 @@ def shaft_from_pulses(
         raise InputError(f"pulses_per_rev: must be >= 1, got {pulses_per_rev}")
     ratio = _check_ratio(ratio)
     if t.size < 4:
-        raise InputError(f"tacho: found {t.size} pulses, need at least 4 (check --trigger)")
+        raise BadParameter(f"tacho: found {t.size} pulses, need at least 4", param="trigger")
     if np.any(np.diff(t) <= 0):
         raise InputError("tacho: pulse times are not strictly increasing")
     tk, idx, n_extra, n_missed = _fix_pulses(t)

@@ -131,6 +131,17 @@ class Appearance(_Model):
     blade_shade: float = Field(0.0, ge=-0.8, le=0.8, description="brightness ramp across a blade, relative peak-peak")
     blade_radial: float = Field(0.0, ge=-0.8, le=0.8, description="brightness ramp root -> tip, relative peak-peak")
 
+    # --- once-per-revolution marks (what the polar method can tell blade aliases apart by) ---
+    hub_mark_lum: float | None = Field(None, **_L,
+        description="a round paint mark on the hub cap (scene round_hub), in the truth angle's direction: its grey (None = none)")
+    hub_mark_size: float = Field(0.2, ge=0.05, le=0.5, description="mark radius / cap radius")
+    hub_mark_radius: float = Field(0.55, ge=0.0, le=0.9, description="mark centre's distance from the axis / cap radius")
+    tape_lum: float | None = Field(None, **_L,
+        description="a strip of reflective tape across one blade: its grey (None = none)")
+    tape_at: float = Field(0.6, ge=0.05, le=0.95, description="strip centre along the blade, root 0 .. tip 1")
+    tape_length: float = Field(0.15, ge=0.02, le=0.5, description="strip length along the blade, fraction of the blade")
+    tape_width: float = Field(0.6, ge=0.1, le=1.0, description="strip width / blade width")
+
     # --- camera ---
     blur_deg: float | None = Field(None, ge=0.0, le=60.0,
         description="exposure blur at the top speed, deg per frame (None = SynthConfig.exposure_s)")
@@ -147,6 +158,8 @@ class Appearance(_Model):
             raise ValueError(f"groove_radius {self.groove_radius} * head_ratio {self.head_ratio} leaves the nut's flats")
         if self.washer_ratio is not None and self.washer_ratio > 0.97 * self.hub_ratio:
             raise ValueError(f"washer_ratio {self.washer_ratio} must stay inside the hub (hub_ratio {self.hub_ratio})")
+        if self.hub_mark_lum is not None and self.hub_mark_radius + self.hub_mark_size > 0.95:
+            raise ValueError(f"hub_mark_radius {self.hub_mark_radius} + hub_mark_size {self.hub_mark_size} leaves the cap")
         return self
 
 
@@ -205,6 +218,10 @@ def resolve_look(appearance: Appearance | None, height: int, round_hub: bool = F
         blade_texture=a.blade_texture, blade_streaks=a.blade_streaks,
         blade_phase_rad=float(np.radians(a.blade_phase_deg)), blade_shade=a.blade_shade,
         blade_radial=a.blade_radial, round_hub=round_hub, cap_1080=r_o, cap_g=a.nut_lum,
+        mark_1080=0.0 if a.hub_mark_lum is None else a.hub_mark_size * r_o, mark_at_1080=a.hub_mark_radius * r_o,
+        mark_g=0.0 if a.hub_mark_lum is None else a.hub_mark_lum,
+        tape_length=0.0 if a.tape_lum is None else a.tape_length, tape_at=a.tape_at, tape_width=a.tape_width,
+        tape_g=0.0 if a.tape_lum is None else a.tape_lum,
     )
 
 

@@ -111,6 +111,13 @@ class Look:
         Brightness ramp along a blade, root to tip, relative peak-peak.
     round_hub : bool
         A round hub cap (radius ``cap_1080``, grey ``cap_g``) instead of nut, screw and logos.
+    mark_1080, mark_at_1080, mark_g : float
+        A round paint mark on the cap (``round_hub``): its radius (0 = none), its centre's
+        distance from the axis (in the direction of the truth angle) and its grey.
+    tape_length, tape_at, tape_width, tape_g : float
+        A strip of reflective tape across one blade: its length along the blade (fraction of
+        the blade, 0 = none), its centre (root 0 .. tip 1), its width (fraction of the
+        blade's width) and its grey.
     """
 
     r_outer_1080: float = R_OUTER_1080
@@ -151,6 +158,13 @@ class Look:
     round_hub: bool = False
     cap_1080: float = R_OUTER_1080
     cap_g: float = NUT_G
+    mark_1080: float = 0.0
+    mark_at_1080: float = 0.0
+    mark_g: float = 0.0
+    tape_length: float = 0.0
+    tape_at: float = 0.6
+    tape_width: float = 0.5
+    tape_g: float = 0.0
 
     @property
     def extent_1080(self) -> float:
@@ -415,6 +429,13 @@ class _Background:
         if self.textured:
             # the texture modulates the blade's own brightness, so it never goes negative
             self.blade_tex = (blade_rgb * ((1 - hub) * radial[..., None]) * grad).astype(np.float32)
+        self.taped = L.tape_length > 0
+        if self.taped:
+            # a strip across blade 0 only (once per turn), its ends softened over a low-res px
+            along = np.clip(0.5 - (np.abs(x - L.tape_at) - 0.5 * L.tape_length) * (r_tip - r_root) / LOWRES, 0, 1)
+            tape_rgb = np.full(3, L.tape_g, np.float32)
+            self.tape_delta = ((tape_rgb - blade_rgb) * ((1 - hub) * (radial * along)[..., None]) * grad).astype(np.float32)
+            self.tape_half = (0.5 * L.tape_width * self.blade_w).astype(np.float32)  # half width, blade periods
         spot = spot_field(p, self.xs[None, :], self.ys[:, None], zoom)
         if spot is not None:
             self.base += spot[..., None]
@@ -463,6 +484,18 @@ class _Background:
         if self.textured:
             tex = (self._texture_prim(q_c + hw) - self._texture_prim(q_c - hw)) / (2.0 * hw)
             img += self.blade_tex * tex[..., None]
+        if self.taped:
+            # the strip's coverage averaged over the exposure, as the blades': it repeats
+            # once per turn (every n_blades blade periods), centred on blade 0
+            n_b, half = np.float32(p.look.n_blades), self.tape_half
+            lo = 0.5 * w - half
+
+            def tprim(q):
+                qq = q - lo
+                fl = np.floor(qq / n_b)
+                return fl * (2.0 * half) + np.minimum(qq - n_b * fl, 2.0 * half)
+
+            img += self.tape_delta * ((tprim(q_c + hw) - tprim(q_c - hw)) / (2.0 * hw))[..., None]
         img8 = cv2.convertScaleAbs(img, alpha=255.0 * gain)  # saturating, values are >= 0
         if sigma_px > 0.05:
             img8 = cv2.GaussianBlur(img8, (0, 0), sigma_px / LOWRES)
@@ -573,6 +606,11 @@ def _render_roi(p: SceneParams, t_s: float, zoom: float, box) -> tuple[np.ndarra
             # a domed cap with a turned ring: rotationally symmetric, nothing to track
             r_c = np.sqrt(dx * dx + dy * dy)
             cap = L.cap_g * (1.0 - 0.25 * (r_c / R_cap) ** 2) * (1.0 - 0.3 * _cov(np.abs(r_c - 0.72 * R_cap) - 0.6 * k))
+            if L.mark_1080 > 0:
+                # a paint mark on the cap, in the direction of the truth angle: seen once per turn
+                at = L.mark_at_1080 * k
+                ex, ey = dx - at * ca, dy + at * sa
+                cap = cap + (L.mark_g - cap) * _cov(np.sqrt(ex * ex + ey * ey) - L.mark_1080 * k)
             g = L.hub_g + (cap - L.hub_g) * _cov(r_c - R_cap)
         else:
             # local frame: u towards the reference vertex, v 90 deg counter-clockwise

@@ -14,7 +14,7 @@ from typing import Callable
 
 import numpy as np
 
-from .evidence import N_PEAKS, RotationEvidence, gradients, hexagon_contrast
+from .evidence import N_PEAKS, RotationEvidence, hexagon_shape
 from .tracker import FrameTracker, TrackerConfig
 from .video import Crop, iter_frames
 
@@ -38,8 +38,8 @@ class FrameRecord:
     fitness: tuple
     raw_angle: float | None
     n_evals: int
-    # evidence without a hexagon model (engine.tacho.evidence): edge contrast of
-    # the fitted outer / inner outlines, and the image's rotation peaks from
+    # evidence without a hexagon model (engine.tacho.evidence): how hexagonal
+    # the image's edges are along the fitted outer / inner outlines, and the image's rotation peaks from
     # the previous frame (rad, normalised heights; N_PEAKS each)
     hex_contrast: tuple = (None, None)
     rot_lag: tuple = ()
@@ -60,8 +60,7 @@ def _record(index: int, t_s: float, fit, crop: Crop, gray=None) -> FrameRecord:
     )
     contrast = (None, None)
     if gray is not None:
-        gx, gy = gradients(gray)
-        contrast = tuple(None if h is None else hexagon_contrast(gx, gy, (h.x, h.y, h.r, h.theta))
+        contrast = tuple(None if h is None else hexagon_shape(gray, (h.x, h.y, h.r, h.theta))
                          for h in (fit.outer, fit.inner))
     return FrameRecord(index, t_s, hx(fit.outer), hx(fit.inner), logo, fitness, fit.raw_angle_rad, fit.n_evals,
                        hex_contrast=contrast)

@@ -10,10 +10,11 @@ check them against the image (:mod:`engine.tacho.quality`):
   what does not turn, a fixed highlight or a light gradient) and returns the
   strongest circular-correlation peaks per frame pair, i.e. the rotations
   between the frames that the image itself supports;
-* :func:`hexagon_contrast` measures whether a fitted hexagon is a hexagon in
-  the image at all: the polarity-free edge evidence along its outline against
-  the same outline turned by 30 deg (a round hub cap, noise or a blade
-  pattern score alike at both, a hexagonal nut does not).
+* :func:`hexagon_shape` measures whether a fitted hexagon is a hexagon in
+  the image at all: the radius of the image's strongest edge per direction
+  around the fit, correlated with a hexagon's outline at the fitted rotation
+  (a round hub cap, noise or a blade pattern do not follow it, a hexagonal
+  nut or screw head does, even blurred by the rotation).
 
 Only numpy and OpenCV: a worker imports this with the tracker.
 Angles are radians, counter-clockwise positive as seen in the video.
@@ -26,6 +27,7 @@ import numpy as np
 
 TWO_PI = 2.0 * np.pi
 N_PEAKS = 4  # correlation peaks kept per frame pair
+UPSAMPLE = 4  # correlation evaluated at a quarter of an angular bin
 BLOCK_FRAMES = 240  # frames whose mean polar image is the static scene (aligned to multiples)
 
 
@@ -61,21 +63,23 @@ class PolarSampler:
 
 
 def _peaks(c: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """The ``k`` highest local maxima of a circular sequence, sub-bin by a parabola."""
-    n = c.size
-    left, right = np.roll(c, 1), np.roll(c, -1)
-    idx = np.flatnonzero((c > left) & (c >= right))
-    lags = np.full(k, np.nan)
-    heights = np.full(k, np.nan)
-    if idx.size == 0:
-        return lags, heights
-    top = idx[np.argsort(c[idx], kind="stable")[::-1][:k]]
-    y0, y1, y2 = left[top], c[top], right[top]
+    """The ``k`` highest local maxima of each row of circular sequences, sub-bin by a parabola.
+
+    ``c`` has shape ``(m, n)``; returns lags in rad ``[0, 2 pi)`` and heights, ``(m, k)`` each, best
+    first, NaN where a row has fewer maxima.
+    """
+    m, n = c.shape
+    left, right = np.roll(c, 1, axis=1), np.roll(c, -1, axis=1)
+    is_max = (c > left) & (c >= right)
+    score = np.where(is_max, c, -np.inf)
+    top = np.argsort(-score, axis=1, kind="stable")[:, :k]
+    rows = np.arange(m)[:, None]
+    y0, y1, y2 = left[rows, top], c[rows, top], right[rows, top]
     den = y0 - 2.0 * y1 + y2
     frac = np.where(den < 0, 0.5 * (y0 - y2) / np.where(den < 0, den, -1.0), 0.0)
-    m = top.size
-    lags[:m] = ((top + frac) % n) * (TWO_PI / n)
-    heights[:m] = y1 - 0.25 * (y0 - y2) * frac
+    ok = np.isfinite(score[rows, top])
+    lags = np.where(ok, ((top + frac) % n) * (TWO_PI / n), np.nan)
+    heights = np.where(ok, y1 - 0.25 * (y0 - y2) * frac, np.nan)
     return lags, heights
 
 
@@ -104,18 +108,39 @@ def rotation_peaks(polar: np.ndarray, k: int = N_PEAKS) -> tuple[np.ndarray, np.
     heights = np.full((n, k), np.nan)
     if n < 2:
         return lags, heights
-    moving = polar.astype(np.float64) - polar.mean(axis=0, dtype=np.float64)
+    lags, heights = _correlate(polar, polar.mean(axis=0, dtype=np.float64), k)
+    # The plain mean holds some of the turning pattern where the block turned
+    # unevenly (a run-up from standstill: the slow first frames weigh as much
+    # as the fast ones), and what is left of it pulls every peak towards zero.
+    # Weighing each frame by the angle it stands for (its rotation from the
+    # one before) makes the turning part average out over whole turns.
+    step = np.abs((np.nan_to_num(lags[:, 0], nan=0.0) + np.pi) % TWO_PI - np.pi)
+    step[0] = step[1] if n > 1 else 0.0
+    if step.sum() > 0 and step.max() > 1.5 * np.median(step) + 1e-9:
+        w = step / step.sum()
+        static = np.tensordot(w, polar.astype(np.float64), axes=(0, 0))
+        lags, heights = _correlate(polar, static, k)
+    return lags, heights
+
+
+def _correlate(polar: np.ndarray, static: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    n = polar.shape[0]
+    lags = np.full((n, k), np.nan)
+    heights = np.full((n, k), np.nan)
+    moving = polar.astype(np.float32) - static.astype(np.float32)
     spec = np.fft.rfft(moving, axis=2)
-    energy = (moving * moving).sum(axis=(1, 2))
+    energy = np.einsum("ijk,ijk->i", moving, moving, dtype=np.float64)
     n_bins = polar.shape[2]
-    for i in range(1, n):
-        # c[m] = sum over radii and angles of cur(phi + m) prev(phi): a
-        # pattern turned counter-clockwise by d bins peaks at m = d
-        c = np.fft.irfft((spec[i] * np.conj(spec[i - 1])).sum(axis=0), n_bins)
-        norm = np.sqrt(energy[i] * energy[i - 1])
-        if not norm > 1e-12:
-            continue
-        lags[i], heights[i] = _peaks(c / norm, k)
+    # c[m] = sum over radii and angles of cur(phi + m) prev(phi): a pattern
+    # turned counter-clockwise by d bins peaks at m = d
+    # zero-padded (x UPSAMPLE): the band-limited correlation between the bins, so
+    # that the parabola through the peak does not lock onto whole bins
+    c = np.fft.irfft((spec[1:] * np.conj(spec[:-1])).sum(axis=1), UPSAMPLE * n_bins, axis=1) * UPSAMPLE
+    norm = np.sqrt(energy[1:] * energy[:-1])
+    good = norm > 1e-12
+    c = c / np.where(good, norm, 1.0)[:, None]
+    lg, ht = _peaks(c.astype(np.float64), k)
+    lags[1:][good], heights[1:][good] = lg[good], ht[good]
     return lags, heights
 
 
@@ -167,59 +192,6 @@ class RotationEvidence:
         return self.out
 
 
-def _outline(x: float, y: float, r: float, theta: float, per_edge: int = 16):
-    """Points along a hexagon's edges (ends left out) and their outward normals."""
-    a = theta + np.arange(6) * (np.pi / 3)
-    vx, vy = x + r * np.cos(a), y - r * np.sin(a)
-    t = (np.arange(per_edge) + 0.5) / per_edge * 0.8 + 0.1
-    px = vx[:, None] + (np.roll(vx, -1) - vx)[:, None] * t[None]
-    py = vy[:, None] + (np.roll(vy, -1) - vy)[:, None] * t[None]
-    na = a + np.pi / 6  # edge k's outward normal direction
-    nx, ny = np.cos(na)[:, None], -np.sin(na)[:, None]
-    return px.ravel(), py.ravel(), np.broadcast_to(nx, px.shape).ravel(), np.broadcast_to(ny, py.shape).ravel()
-
-
-def _edge_along(gx: np.ndarray, gy: np.ndarray, x, y, r, theta) -> float:
-    px, py, nx, ny = _outline(x, y, r, theta)
-    mx, my = px.astype(np.float32)[None], py.astype(np.float32)[None]
-    sx = cv2.remap(gx, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[0]
-    sy = cv2.remap(gy, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[0]
-    return float(np.mean(np.abs(sx * nx + sy * ny)))
-
-
-def gradients(gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sobel gradients of a lightly smoothed grey image (float32)."""
-    g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.0)
-    return cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
-
-
-def hexagon_contrast(gx: np.ndarray, gy: np.ndarray, hexagon) -> float:
-    """How much more edge a fitted hexagon has than the same outline turned by 30 deg.
-
-    ``(s - s30) / s`` with ``s`` the mean polarity-free gradient across the
-    outline (``|grad . normal|``) and ``s30`` the best of the outline turned by
-    30 deg at circumradii 0.97-1.03 ``r``: a circle about the same centre (a
-    round hub cap, wherever the fit put the hexagon on it) lies alike on both,
-    while a hexagon's edges are crossed by the turned outline. About 0 for a
-    circle, noise or a pattern without hexagonal edges; 0.5-0.9 for a visible
-    hexagon. NaN without one.
-
-    Parameters
-    ----------
-    gx, gy : ndarray
-        Image gradients (:func:`gradients`).
-    hexagon : tuple ``(x, y, r, theta)`` in the gradients' pixel coordinates.
-    """
-    if hexagon is None:
-        return float("nan")
-    x, y, r, theta = hexagon
-    s = _edge_along(gx, gy, x, y, r, theta)
-    if not s > 1e-6:
-        return 0.0
-    s30 = max(_edge_along(gx, gy, x, y, r * f, theta + np.pi / 6) for f in (0.97, 1.0, 1.03))
-    return float((s - s30) / s)
-
-
 _SHAPE_BINS = 180
 _SHAPE_RADII = np.linspace(0.72, 1.2, 25)
 
@@ -256,3 +228,210 @@ def hexagon_shape(gray: np.ndarray, hexagon) -> float:
     e = expected - expected.mean()
     den = float(np.sqrt((m * m).sum() * (e * e).sum()))
     return float((m * e).sum() / den) if den > 0 else 0.0
+
+
+# --- the general rotation measurement (engine.tacho.polar) ------------------------
+#
+# The polar method measures any rotor from the image alone. The functions below
+# work on the angular spectra of an annulus (``np.fft.rfft`` along the angle of
+# the polar images: harmonic ``m`` of a pattern turned counter-clockwise by
+# ``theta`` carries the factor ``exp(-1j m theta)``) and know nothing of
+# hexagons; they leave the functions above as they are.
+
+
+class AnnulusSampler(PolarSampler):
+    """Radius x angle samples of an annulus about any (fractional, movable) centre.
+
+    Parameters
+    ----------
+    radii : array of float
+        Sample radii, px, ascending.
+    n_bins : int
+        Angular bins over the full turn.
+    center : tuple of float
+        Centre in the sampled image's px; :meth:`sample_at` moves it.
+    """
+
+    def __init__(self, radii, n_bins: int = 720, center: tuple[float, float] = (0.0, 0.0)):
+        r = np.asarray(radii, dtype=np.float64)[:, None]
+        phi = TWO_PI * np.arange(n_bins)[None, :] / n_bins
+        self.radii = r[:, 0].copy()
+        self._dx = (r * np.cos(phi)).astype(np.float32)
+        self._dy = (-r * np.sin(phi)).astype(np.float32)
+        # as PolarSampler: rows weighted so that every px of the annulus counts about equally
+        self.row_weight = np.sqrt(r[:, 0] / r.max()).astype(np.float32)[:, None]
+        self.n_bins = int(n_bins)
+        self.center = None
+        self._move(float(center[0]), float(center[1]))
+
+    def _move(self, cx: float, cy: float) -> None:
+        if self.center != (cx, cy):
+            self.center = (cx, cy)
+            self.map_x = self._dx + np.float32(cx)
+            self.map_y = self._dy + np.float32(cy)
+
+    def sample_at(self, gray: np.ndarray, cx: float, cy: float) -> np.ndarray:
+        """Polar image about ``(cx, cy)``, shape ``(n_radii, n_bins)``, float32."""
+        self._move(float(cx), float(cy))
+        return self.sample(gray)
+
+
+def static_spectrum(spec: np.ndarray, angle_rad: np.ndarray | None = None, harmonics: np.ndarray | None = None,
+                    min_turn: float = 0.1) -> np.ndarray:
+    """Angular spectrum of what does not turn in a block of frames.
+
+    Without an angle track it is the frames' mean (as :func:`rotation_peaks`
+    removes it). With one, each harmonic is split by least squares into a
+    part fixed on screen and a part that turns with the track,
+    ``spec_i = S + exp(-1j m theta_i) R``: the mean of a rotor that spends
+    long at some angles (a slow start, a standstill) still holds the rotor,
+    which then pulls the correlation towards zero lag; ``S`` does not. A
+    harmonic that turns too little over the block to tell the two apart
+    (``1 - |mean exp(-1j m theta)| < min_turn``) keeps the mean.
+
+    Parameters
+    ----------
+    spec : ndarray, complex, shape (n, n_radii, K)
+        Angular spectra of the frames.
+    angle_rad : ndarray, shape (n,), optional
+        Rotation of each frame (only its value modulo ``2 pi / m`` matters for harmonic ``m``).
+    harmonics : ndarray of int, shape (K,), optional
+        The harmonic numbers ``spec`` holds; default ``0 .. K - 1``.
+
+    Returns
+    -------
+    ndarray, complex, shape (n_radii, K)
+    """
+    n = spec.shape[0]
+    mean = spec.mean(axis=0)
+    if angle_rad is None or n < 3 or not np.isfinite(angle_rad).all():
+        return mean
+    m = np.arange(spec.shape[2]) if harmonics is None else np.asarray(harmonics, dtype=np.float64)
+    u = np.exp(-1j * m[None, :] * np.asarray(angle_rad, dtype=np.float64)[:, None])  # (n, K)
+    a = u.mean(axis=0)  # (K,)
+    sep = 1.0 - np.abs(a)
+    use = sep > 0.5 * min_turn
+    b2 = np.einsum("ik,irk->rk", np.conj(u), spec) / n
+    det = np.where(use, 1.0 - np.abs(a) ** 2, 1.0)
+    s_ls = (mean - a[None, :] * b2) / det[None, :]
+    w = np.clip((sep - 0.5 * min_turn) / (0.5 * min_turn), 0.0, 1.0)
+    return (mean + w[None, :] * (s_ls - mean)).astype(spec.dtype)
+
+
+def pair_rotation(spec: np.ndarray, harmonics: np.ndarray, n_bins: int, iterations: int = 3
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Best rotation between consecutive frames from some angular harmonics, sub-bin exact.
+
+    The circular cross-correlation summed over radii, restricted to
+    ``harmonics``, is a trigonometric series in the lag; its highest sample
+    is refined by a parabola and then by Newton steps on the series itself
+    (exact interpolation of the sampled correlation, no parabola bias).
+
+    Keeping only the multiples of a rotor's symmetry order ``N`` makes the
+    correlation ``2 pi / N`` periodic (what an N-fold pattern tells anyway)
+    and drops the side-bands that a warp fixed on screen (rolling shutter, an
+    off-centre axis, perspective) puts between them, which would otherwise
+    pull the peak towards zero lag.
+
+    Parameters
+    ----------
+    spec : ndarray, complex, shape (n, n_radii, M)
+        Spectra of the frames' moving part at the harmonics ``harmonics``.
+    harmonics : ndarray of int, shape (M,)
+        Harmonic numbers (``1 .. n_bins // 2``).
+    n_bins : int
+        Angular bins the spectra were taken over.
+
+    Returns
+    -------
+    lag_rad : ndarray, shape (n,)
+        Rotation from frame ``i - 1`` to frame ``i`` in ``[0, 2 pi)``, counter-clockwise
+        positive; NaN for row 0 and where a frame has no moving part.
+    height : ndarray, shape (n,)
+        Normalised correlation at the peak (1: the turned image equals the previous one).
+    """
+    n = spec.shape[0]
+    lag = np.full(n, np.nan)
+    height = np.full(n, np.nan)
+    harmonics = np.asarray(harmonics, dtype=np.int64)
+    if n < 2 or harmonics.size == 0:
+        return lag, height
+    w = np.where((harmonics == 0) | (2 * harmonics == n_bins), 1.0, 2.0)
+    energy = (w * np.einsum("irm,irm->im", spec.real, spec.real)).sum(axis=1)
+    energy += (w * np.einsum("irm,irm->im", spec.imag, spec.imag)).sum(axis=1)
+    energy /= n_bins
+    x = np.einsum("irm,irm->im", spec[1:], np.conj(spec[:-1]))  # (n - 1, M)
+    full = np.zeros((n - 1, n_bins // 2 + 1), np.complex128)
+    full[:, harmonics] = x
+    c = np.fft.irfft(full, n_bins, axis=1)
+    norm = np.sqrt(energy[1:] * energy[:-1])
+    good = norm > 1e-12
+    rows = np.arange(n - 1)
+    k0 = np.argmax(c, axis=1)
+    y0, y1, y2 = c[rows, k0 - 1], c[rows, k0], c[rows, (k0 + 1) % n_bins]
+    den = y0 - 2.0 * y1 + y2
+    tau = k0 + np.where(den < 0, 0.5 * (y0 - y2) / np.where(den < 0, den, -1.0), 0.0)
+    om = TWO_PI * harmonics / n_bins
+
+    def series(t):
+        xe = x * np.exp(1j * om[None, :] * t[:, None])
+        return ((w * xe.real).sum(axis=1) / n_bins, -(w * om * xe.imag).sum(axis=1) / n_bins,
+                -(w * om * om * xe.real).sum(axis=1) / n_bins)
+
+    for _ in range(iterations):
+        _, d1, d2 = series(tau)
+        step = np.where(d2 < 0, -d1 / np.where(d2 < 0, d2, -1.0), 0.0)
+        tau = tau + np.clip(step, -0.5, 0.5)
+    val, _, _ = series(tau)
+    lag[1:] = np.where(good, (tau % n_bins) * (TWO_PI / n_bins), np.nan)
+    height[1:] = np.where(good, val / np.where(good, norm, 1.0), np.nan)
+    return lag, height
+
+
+def harmonic_power(spec: np.ndarray) -> np.ndarray:
+    """Power of each angular harmonic, summed over frames and radii, shape ``(K,)``."""
+    return np.einsum("ijk,ijk->k", spec.real, spec.real) + np.einsum("ijk,ijk->k", spec.imag, spec.imag)
+
+
+def symmetry_order(power: np.ndarray, max_order: int = 32, fundamental: float = 0.25) -> int:
+    """How many times per turn a rotor's pattern repeats, from the power of its angular harmonics.
+
+    The strongest harmonic of orders ``1..max_order`` is taken, then reduced to
+    its smallest divisor that is itself strong (at least ``fundamental`` times
+    its power): an N-bladed pattern whose second harmonic outweighs the first
+    is still N-fold. Returns 1 for a pattern without symmetry.
+    """
+    p = np.asarray(power, dtype=np.float64)
+    top = min(max_order, p.size - 1)
+    if top < 1 or not np.isfinite(p[1:top + 1]).all() or not p[1:top + 1].max() > 0:
+        return 1
+    m = 1 + int(np.argmax(p[1:top + 1]))
+    for d in range(2, m):
+        if m % d == 0 and p[d] >= fundamental * p[m]:
+            return d
+    return m
+
+
+def rotor_pattern(spec: np.ndarray, angle_rad: np.ndarray, harmonics: np.ndarray) -> np.ndarray:
+    """Sum of the frames' angular spectra turned back by an angle track (the rotor's own pattern).
+
+    For the right angle track the rotor's pattern adds up coherently while what
+    is fixed on screen smears out; a track off by a multiple of 360/N deg per
+    frame keeps the N-fold part coherent but smears what is seen once per
+    revolution.
+
+    Parameters
+    ----------
+    spec : ndarray, complex, shape (n, n_radii, M)
+        Spectra at the harmonics ``harmonics``.
+    angle_rad : ndarray, shape (n,)
+        Rotation of each frame, counter-clockwise positive.
+    harmonics : ndarray of int, shape (M,)
+
+    Returns
+    -------
+    ndarray, complex, shape (n_radii, M)
+    """
+    turn = np.exp(1j * np.asarray(harmonics, dtype=np.float64)[None, :] *
+                  np.asarray(angle_rad, dtype=np.float64)[:, None])  # (n, M)
+    return np.einsum("irm,im->rm", spec, turn)

@@ -9,11 +9,27 @@ loop. They compute exactly what the numpy reference does
 (:func:`engine.tacho.templates.hex_band_samples` / :func:`engine.tacho.templates.logo_points`
 followed by :func:`engine.tacho.templates.bilinear`; ``tests/test_kernels.py``
 holds them to it), except that the bilinear weights are exact where
-``cv2.remap`` rounds them to 1/32 px.
+``cv2.remap`` rounds them to 1/32 px, and that the samples are summed in
+fixed point (see below).
 
 Compiled code is cached on disk (``cache=True``; ``NUMBA_CACHE_DIR`` moves
 the cache where the package directory is read-only), so only the first
 process after an install pays the compilation.
+
+Reproducible by construction: the kernels are compiled without
+``fastmath``, so every floating-point operation is IEEE-exact as written,
+whatever numba and LLVM inline, vectorise or cache. With ``fastmath``, the
+band GA compiled first (``warm()``, as every pool worker does) scored
+candidates 1 ulp away from the same GA loaded from the cache by the next
+process; on a video where the tracker is lost that grew into another track
+(a cold and a warm cache 28-55 % RMS of the top speed apart). What
+``fastmath`` bought was the vectorised sum over a line's samples: each
+sample is therefore rounded to a multiple of :data:`FIXED_STEP` and summed
+as an int64. Integer addition is associative, so the loop vectorises
+without ``fastmath`` and its sum does not depend on the order (the
+rounding, 1e-12 of a sample, is far below anything a fitness resolves).
+The gather uses unsigned flat indices (no negative-index wraparound), which
+won back the rest: the kernels are as fast as the ``fastmath`` ones were.
 """
 
 from __future__ import annotations
@@ -47,14 +63,24 @@ def logo_sums_reference(img, inner_xy, axis_angle, params, grid: LogoGrid):
     return w.sum(axis=1), (w * bilinear(img, X, Y)).sum(axis=1)
 
 
+#: The fixed-point step the kernels round each (weighted) sample to before summing it as an int64.
+FIXED_STEP = 2.0**-40
+_FIXED_SCALE = 2.0**40
+
 if njit is not None:
-    _jit = njit(cache=True, nogil=True, fastmath=True)
+    # no fastmath: it let the result depend on how (and in which caller) a loop was compiled
+    _jit = njit(cache=True, nogil=True, fastmath=False)
 
     @_jit
     def _band_scores(img, params, t_frac, unit, depth, sign, depth_step, n_lam, out):
         h, w = img.shape
         # clamping to the image == border replicate; the 1e-9 keeps x0 + 1 inside
         x_max, y_max = w - 1.0 - 1e-9, h - 1.0 - 1e-9
+        # unsigned flat indices: the clamp keeps them inside, and numba adds no
+        # negative-index wraparound to the gather (img is C-contiguous: a view)
+        flat = img.ravel()
+        uw = np.uint64(w)
+        one = np.uint64(1)
         n = unit.shape[1]
         for p in range(params.shape[0]):
             x, y, r, th = params[p, 0], params[p, 1], params[p, 2], params[p, 3]
@@ -67,20 +93,21 @@ if njit is not None:
                 rho = r * COS30 + depth[d] * t
                 wd = sign[d] * (2.0 * rho * TAN30 / n_lam) * depth_step[d] * t
                 rc, rs = rho * c, rho * s
-                line = 0.0
+                line = 0  # fixed point: an integer sum vectorises without fastmath, in any order
                 for i in range(n):
                     a0 = unit[0, i]
                     b0 = unit[1, i]
                     X = min(max(x + (rc * a0 - rs * b0), 0.0), x_max)
                     Y = min(max(y - (rs * a0 + rc * b0), 0.0), y_max)
-                    x0 = int(X)
-                    y0 = int(Y)
+                    x0 = np.uint64(X)
+                    y0 = np.uint64(Y)
                     fx = X - x0
                     fy = Y - y0
-                    top = img[y0, x0] + (img[y0, x0 + 1] - img[y0, x0]) * fx
-                    bot = img[y0 + 1, x0] + (img[y0 + 1, x0 + 1] - img[y0 + 1, x0]) * fx
-                    line += top + (bot - top) * fy
-                agree += wd * line
+                    k = y0 * uw + x0
+                    top = flat[k] + (flat[k + one] - flat[k]) * fx
+                    bot = flat[k + uw] + (flat[k + uw + one] - flat[k + uw]) * fx
+                    line += int((top + (bot - top) * fy) * _FIXED_SCALE)
+                agree += wd * (line * FIXED_STEP)
                 if wd < 0.0:
                     agree -= n * wd  # outside samples agree where the image is 0
                 total += abs(wd)
@@ -93,7 +120,13 @@ if njit is not None:
     def _logo_sums(img, cx, cy, axis_angle, params, basis_x, basis_y, weight, area, ink):
         h, w = img.shape
         x_max, y_max = w - 1.0 - 1e-9, h - 1.0 - 1e-9
+        flat = img.ravel()
+        uw = np.uint64(w)
+        one = np.uint64(1)
         n = weight.size
+        w_sum = 0.0
+        for i in range(n):
+            w_sum += weight[i]
         for p in range(params.shape[0]):
             s, wd, wr, rr, dth = params[p, 0], params[p, 1], params[p, 2], params[p, 3], params[p, 4]
             phi = axis_angle + dth
@@ -105,8 +138,7 @@ if njit is not None:
             kx0, kx1, kx2, kx3 = ur_x * rr, ur_x * s, -ut_x * w1, ut_x * w2
             ky0, ky1, ky2, ky3 = ur_y * rr, ur_y * s, -ut_y * w1, ut_y * w2
             s2 = s * s
-            acc = 0.0
-            tot = 0.0
+            acc = 0  # fixed point, as in _band_scores
             for i in range(n):
                 X = cx + kx0 * basis_x[0, i] + kx1 * basis_x[1, i] + kx2 * basis_x[2, i] \
                     + kx3 * basis_x[3, i] + s * basis_x[4, i]
@@ -114,17 +146,16 @@ if njit is not None:
                     + ky3 * basis_y[3, i] + s * basis_y[4, i]
                 X = min(max(X, 0.0), x_max)
                 Y = min(max(Y, 0.0), y_max)
-                x0 = int(X)
-                y0 = int(Y)
+                x0 = np.uint64(X)
+                y0 = np.uint64(Y)
                 fx = X - x0
                 fy = Y - y0
-                top = img[y0, x0] + (img[y0, x0 + 1] - img[y0, x0]) * fx
-                bot = img[y0 + 1, x0] + (img[y0 + 1, x0 + 1] - img[y0 + 1, x0]) * fx
-                wi = weight[i] * s2
-                acc += wi * (top + (bot - top) * fy)
-                tot += wi
-            area[p] = tot
-            ink[p] = acc
+                k = y0 * uw + x0
+                top = flat[k] + (flat[k + one] - flat[k]) * fx
+                bot = flat[k + uw] + (flat[k + uw + one] - flat[k + uw]) * fx
+                acc += int(weight[i] * (top + (bot - top) * fy) * _FIXED_SCALE)
+            area[p] = w_sum * s2
+            ink[p] = (acc * FIXED_STEP) * s2
 
 
 def band_scores(img: np.ndarray, params: np.ndarray, t_frac: float, grid: BandGrid) -> np.ndarray:
@@ -150,9 +181,9 @@ def band_scores(img: np.ndarray, params: np.ndarray, t_frac: float, grid: BandGr
     """
     if njit is None:
         return band_scores_reference(img, params, t_frac, grid)
-    params = np.ascontiguousarray(np.atleast_2d(params), dtype=np.float64)
+    params = _f64(np.atleast_2d(params))
     out = np.empty(params.shape[0], np.float64)
-    _band_scores(np.ascontiguousarray(img, dtype=np.float32), params, float(t_frac),
+    _band_scores(_f32(img), params, float(t_frac),
                  grid.unit_f64, grid.depth, grid.sign, grid.depth_step, float(grid.lam.size), out)
     return out
 
@@ -179,10 +210,10 @@ def logo_sums(img: np.ndarray, inner_xy, axis_angle: float, params: np.ndarray,
     """
     if njit is None:
         return logo_sums_reference(img, inner_xy, axis_angle, params, grid)
-    params = np.ascontiguousarray(np.atleast_2d(params), dtype=np.float64)
+    params = _f64(np.atleast_2d(params))
     area = np.empty(params.shape[0], np.float64)
     ink = np.empty(params.shape[0], np.float64)
-    _logo_sums(np.ascontiguousarray(img, dtype=np.float32), float(inner_xy[0]), float(inner_xy[1]),
+    _logo_sums(_f32(img), float(inner_xy[0]), float(inner_xy[1]),
                float(axis_angle), params, grid.basis_x, grid.basis_y, grid.weight, area, ink)
     return area, ink
 
@@ -359,9 +390,18 @@ def _logo_slots(grid: LogoGrid, inner_xy, axis_angle: float, mask_ink: float, ma
             np.array([float(inner_xy[0]), float(inner_xy[1]), float(axis_angle), float(mask_ink), float(mask_area)]))
 
 
+def _f64(a) -> np.ndarray:
+    """float64, C-contiguous: every call site passes the one specialisation each kernel is compiled for."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _f32(img) -> np.ndarray:
+    return np.ascontiguousarray(img, dtype=np.float32)
+
+
 def _run_ga(kind, slots, img, lower, upper, rng, config, initial):
-    lower = np.asarray(lower, dtype=np.float64)
-    upper = np.asarray(upper, dtype=np.float64)
+    lower = _f64(lower)
+    upper = _f64(upper)
     n, d = int(config.population), lower.size
     n_elite = max(1, int(np.ceil(config.elite_fraction * n)))
     n_cross = int(round(config.crossover_fraction * (n - n_elite)))
@@ -371,17 +411,17 @@ def _run_ga(kind, slots, img, lower, upper, rng, config, initial):
     if initial is not None:
         ini = np.clip(np.atleast_2d(initial)[:n], lower, upper)
         pop[: len(ini)] = ini
-    x, cost, n_evals = _ga(kind, np.ascontiguousarray(img, dtype=np.float32), lower, upper, pop, u_sel, mask, normal,
-                           float(config.sigma0), float(config.shrink), n_elite, *slots)
+    x, cost, n_evals = _ga(kind, _f32(img), lower, upper, _f64(pop), u_sel, mask, normal,
+                           float(config.sigma0), float(config.shrink), int(n_elite), *slots)
     return x, float(cost), int(n_evals)
 
 
 def _run_refine(kind, slots, img, x0, step, lower, upper, iterations, shrink):
-    x, cost, n_evals = _refine(kind, np.ascontiguousarray(img, dtype=np.float32), np.asarray(x0, dtype=np.float64),
-                               np.asarray(step, dtype=np.float64), np.asarray(lower, dtype=np.float64),
-                               np.asarray(upper, dtype=np.float64), int(iterations), float(shrink), *slots)
+    img = _f32(img)
+    x, cost, n_evals = _refine(kind, img, _f64(x0), _f64(step), _f64(lower), _f64(upper), int(iterations),
+                               float(shrink), *slots)
     if not np.isfinite(cost):  # no iteration: score the start
-        cost = float(_costs(kind, np.ascontiguousarray(img, dtype=np.float32), x[None], *slots)[0])
+        cost = float(_costs(kind, img, _f64(x[None]), *slots)[0])
         n_evals += 1
     return x, float(cost), int(n_evals)
 

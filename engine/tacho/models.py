@@ -26,6 +26,7 @@ class TrackParams(_Model):
         None, ge=48, le=1024,
         description="ROI square side in px; default scales the paper's 191 px at 1080p with the frame height",
     )
+    method: Literal["hex"] = Field("hex", description="hex: the hexagonal screw head and its logo (the paper's method)")
     stages: Literal[1, 2, 3] = Field(3, description="1: outer hexagon only, 2: + inner hexagon, 3: + logo")
     profile: Literal["fast", "paper"] = Field("fast", description="GA profile")
     seed: int = Field(0, ge=0, le=2**32 - 1, description="seed of every stochastic step")
@@ -109,6 +110,9 @@ class MethodSeries(_Model):
 class IasMethods(_Model):
     differencing: MethodSeries
     hilbert: MethodSeries
+    correlation: MethodSeries | None = Field(
+        None, description="the image's own rotation between frames (no hexagon model), followed along the track; "
+                          "the cross-check of the other two")
 
 
 class Ias(_Model):

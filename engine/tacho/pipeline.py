@@ -1,8 +1,10 @@
 """From a video file to a :class:`~engine.tacho.models.TrackResult`.
 
-``track_video`` probes the file, places the ROI, tracks the frames (in one
-process, or in contiguous chunks on a process pool), resolves the angle track
-and estimates the IAS by both methods. Only paths and small per-frame records
+``track_video`` probes the file, places the ROI, tracks the frames in the
+video's fixed chunk grid (:func:`chunk_bounds`: in order in this process, or
+shared out on a process pool or an executor; the same chunks either way, so
+1 and N workers give the same result), resolves the angle track and
+estimates the IAS by both methods. Only paths and small per-frame records
 cross process boundaries.
 """
 
@@ -26,16 +28,24 @@ from .models import (
     TrackResult,
 )
 from .evidence import N_PEAKS
-from .quality import ImageSpeed, agreement, assess, image_speed, smoothing_bias, unbiased
+from .quality import (
+    ImageSpeed, above_floor, agreement, assess, fuse, image_rate, image_speed, precise, settled_mask, smoothing_bias,
+    speed_noise, timing_ok, unbiased, unsupported_near,
+)
 from .roi import auto_center, default_size
 from .tracker import TrackerConfig
 from .video import Crop, crop_for, probe
 
 
 TWO_PI = 2.0 * np.pi
+UNKNOWN_READOUT_FRAMES = 0.3  # delay of mid-frame rows after the timestamp, frames, when readout_s is not given
 LOGO_CONFIDENT_MARGIN = 0.002  # the tracker's own threshold for trusting the logo's sector
 HILBERT_MAX_TURN_PER_FRAME = 0.25  # beyond it the wobble is not demodulated reliably
 WARMUP_FRAMES = 24  # frames a chunk tracks before its first kept frame (enough for warm-start boxes to coincide)
+# The chunk grid's pitch: a video is tracked in chunks of about this many frames (10 s at 30 fps)
+# whatever the number of workers, so that 1 and N workers give the same frames (see chunk_bounds).
+CHUNK_FRAMES = 300
+MIN_CHUNK_FRAMES = 4 * WARMUP_FRAMES  # a video is split in two only when each half is at least this long
 
 
 def tracker_config(params: TrackParams) -> TrackerConfig:
@@ -46,7 +56,7 @@ def tracker_config(params: TrackParams) -> TrackerConfig:
     )
 
 
-CALIBRATION_SECONDS = 3.0  # the calibration frames are spread over the first seconds
+CALIBRATION_SECONDS = 5.0  # the calibration frames are spread over the first seconds
 
 
 def calibrated_config(path: str, crop: Crop, cfg: TrackerConfig, n_frames: int, fps: float):
@@ -88,23 +98,72 @@ def _search_name(c: tuple[str, bool]) -> str:
     return c[0] + ("-inverted" if c[1] else "")
 
 
-def chunk_bounds(n_frames: int, n_chunks: int) -> list[tuple[int, int]]:
-    """Contiguous ``[start, stop)`` ranges covering ``n_frames``."""
+def chunk_bounds(n_frames: int, chunk_frames: int | None = None) -> list[tuple[int, int]]:
+    """The video's chunk grid: contiguous ``[start, stop)`` ranges covering ``n_frames``.
+
+    It depends on the frame count alone, never on the number of workers: the
+    sequential run (workers=1), a process pool of any size and an executor
+    track the very same chunks, each with the same ``WARMUP_FRAMES`` before
+    it, so they return the same frames by construction, converged or lost.
+    Chunks are about ``chunk_frames`` (default :data:`CHUNK_FRAMES`) long and
+    equal; more than one come in an even number (so that 2 or 4 workers
+    finish together), and a video of at least two :data:`MIN_CHUNK_FRAMES`
+    is split in two at least.
+    """
+    k = CHUNK_FRAMES if chunk_frames is None else int(chunk_frames)
+    n_frames = max(0, int(n_frames))
+    n_chunks = max(1, int(round(n_frames / k)))
+    if n_chunks == 1 and n_frames >= 2 * MIN_CHUNK_FRAMES:
+        n_chunks = 2
+    elif n_chunks > 1:
+        n_chunks += n_chunks % 2
     n_chunks = max(1, min(n_chunks, n_frames))
     edges = np.linspace(0, n_frames, n_chunks + 1).round().astype(int)
     return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
 
 
+def _grid(n_frames: int, max_frames: int | None) -> list[tuple[int, int | None]]:
+    """:func:`chunk_bounds`, the last chunk reading on to ``max_frames`` (None: the end of the file).
+
+    ``n_frames`` comes from the container's frame count, which can be short
+    of the truth; both paths then still track the same frames to the end.
+    """
+    bounds = chunk_bounds(n_frames) or [(0, 0)]
+    a, _ = bounds[-1]
+    return bounds[:-1] + [(a, max_frames)]
+
+
+def track_chunks(
+    path: str, crop: Crop, config: TrackerConfig, bounds: list[tuple[int, int | None]],
+    progress: Progress | None = None, n_frames: int | None = None,
+) -> list[FrameRecord]:
+    """Track the chunks ``bounds`` in this process, in order: what each pool worker does with its own."""
+    records: list[FrameRecord] = []
+    total = -1 if n_frames is None else n_frames
+    for a, b in bounds:
+        before = len(records)
+
+        def prog(done, _total, before=before):
+            if progress is not None:
+                progress(before + done, total)
+
+        records += track_range(path, crop, config, a, b, WARMUP_FRAMES, progress=prog)
+    return records
+
+
 def track_frames_parallel(
     path: str, crop: Crop, config: TrackerConfig, n_frames: int, workers: int,
-    progress: Progress | None = None, chunks_per_worker: int = 1, task=_chunk_task, executor=None,
-    pool: WorkerPool | None = None,
+    progress: Progress | None = None, task=_chunk_task, executor=None,
+    pool: WorkerPool | None = None, bounds: list[tuple[int, int | None]] | None = None,
 ) -> list[FrameRecord]:
-    """Track contiguous chunks on a ``spawn`` process pool (or on ``executor``).
+    """Track the chunks of the video's grid on a ``spawn`` process pool (or on ``executor``).
 
-    Each worker opens the file itself and seeks to its chunk; a chunk starts
-    ``WARMUP_FRAMES`` early so its tracker is warm when its first kept frame
-    comes. Only paths and small records cross the process boundary. When a
+    The chunks are :func:`chunk_bounds` of ``n_frames`` (or ``bounds``), the
+    same whatever ``workers`` is; the workers only share them out, each chunk
+    to the next free worker. Each worker opens the file itself and seeks to
+    its chunk; a chunk starts ``WARMUP_FRAMES`` early so its tracker is warm
+    when its first kept frame comes. Only paths and small records cross the
+    process boundary. When a
     worker dies (killed, out of memory) the unfinished chunks are retried
     once on a fresh pool; a second death fails the run with a clear error.
     ``task`` is the chunk function (a test hook; it must be top level).
@@ -121,7 +180,8 @@ def track_frames_parallel(
     """
     import threading
 
-    bounds = chunk_bounds(n_frames, workers * chunks_per_worker)
+    if bounds is None:
+        bounds = chunk_bounds(n_frames)
     if executor is not None:
         return _chunks_on(executor, bounds, path, crop, config, n_frames, progress, task)
     results: dict[tuple[int, int], list[FrameRecord]] = {}
@@ -189,6 +249,7 @@ def track_video(
     params : TrackParams
     workers : int
         Processes (or, with ``executor``, the executor's parallelism); 1 tracks in this process.
+        The result does not depend on it: every value tracks the same chunks.
     progress : callable(done, total), optional
     max_frames : int, optional
         Track only the first frames.
@@ -200,11 +261,11 @@ def track_video(
     info = probe(path)
     size = params.size or default_size(info.height)
     n_total = info.n_frames if max_frames is None else min(info.n_frames, max_frames)
-    if executor is not None:  # as many chunks as the executor asks for, each at least 4 warm-ups long
-        workers = min(workers, n_total // (4 * WARMUP_FRAMES))
-    parallel = workers > 1 and n_total >= 4 * WARMUP_FRAMES * workers
+    # the chunks depend on the video alone: 1 or N workers (or an executor) track the same ones
+    bounds = _grid(n_total, max_frames)
+    parallel = len(bounds) > 1 and (workers > 1 or executor is not None)
     # the pool starts (and its workers import the engine) while the ROI is placed here
-    pool = WorkerPool(workers, path) if parallel and executor is None else None
+    pool = WorkerPool(min(workers, len(bounds)), path) if parallel and executor is None else None
     unusable_because: list[str] = []
     try:
         if params.center_x is None:
@@ -236,12 +297,10 @@ def track_video(
                 pool.shutdown()
             raise
     if parallel:
-        records = track_frames_parallel(path, crop, cfg, n_total, workers, progress, executor=executor, pool=pool)
-    else:
-        def prog(done, _):
-            if progress is not None:
-                progress(done, n_total)
-        records = track_range(path, crop, cfg, 0, max_frames, progress=prog)
+        records = track_frames_parallel(path, crop, cfg, n_total, workers, progress, executor=executor, pool=pool,
+                                        bounds=bounds)
+    else:  # the same chunks, in order, here
+        records = track_chunks(path, crop, cfg, bounds, progress, n_total)
     if len(records) < 3:
         raise InputError(f"{path}: only {len(records)} decodable frames; at least 3 are needed")
     result = assemble_result(records, info, crop, params, unusable_because)
@@ -284,8 +343,12 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
     hil_f = lowpass(hil.rev_per_s, order, cutoff)
     hil_valid = hil.valid & np.isfinite(hil_f)
     if params.stages >= 2:
-        fallback = np.where(hil_valid, hil_f * 2.0 * np.pi, np.nan)
-        resolved = resolve_angles(t_angle, inner_theta, raw, margin, fallback_speed=fallback)
+        # which 60 deg sector: the logo votes; between votes, the image's own
+        # rotation (as reliable as a logo vote), else the centre wobble (weakly)
+        img_rate = image_rate(t_angle, *rotation_peak_arrays(records))
+        fallback = np.where(np.isfinite(img_rate), img_rate, np.where(hil_valid, hil_f * 2.0 * np.pi, np.nan))
+        weight = np.where(np.isfinite(img_rate), 8.0, 1.0)
+        resolved = resolve_angles(t_angle, inner_theta, raw, margin, fallback_speed=fallback, fallback_weight=weight)
         angle, flags = resolved.angle_rad, resolved.flags
     diff = ias_lowpassed(t_angle, angle, order, cutoff) if params.stages >= 2 else np.full(n, nan)
     # a running-mean window of about two revolutions: it sets the low-speed
@@ -315,27 +378,64 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
     for k, fl in enumerate(flags):
         if "stage_failed" in fl:
             diff_valid[max(0, k - 1) : k + 2] = False
-    # a speed is valid only where the image's own rotation confirms it
+    # a speed is valid only where the image's own rotation confirms it, and
+    # where it can be right to 2 % at all (engine.tacho.quality)
     check = crosscheck(records, t_angle, angle if params.stages >= 2 else None, hil_f, params)
-    image_ok = agreement(diff if params.stages >= 2 else hil_f, check.image, order)
-    diff_valid &= agreement(diff, check.image, order)
-    hil_valid &= agreement(hil_f, check.image, order)
-    # and where the low-pass itself does not bend the speed off (run-up from standstill)
+    img = check.image
+    track = diff if params.stages >= 2 else hil_f
+    fin = np.isfinite(img.rev_per_s)
+    top = float(np.nanpercentile(np.abs(img.rev_per_s[fin]), 95)) if fin.any() else 0.0
+    edge = settled_mask(n, order)  # the filter's ends guess what comes before and after
+    judgeable = edge & above_floor(track, img)  # near standstill, 2 % of almost nothing
+    image_ok = agreement(track, img, order) | ~judgeable
+    diff_valid &= agreement(diff, img, order) & judgeable
+    hil_valid &= agreement(hil_f, img, order) & judgeable
     bias_ok = np.ones(n, bool)
+    noise_ok = np.ones(n, bool)
+    fused = np.full(n, nan)
+    fused_valid = np.zeros(n, bool)
     if params.stages >= 2 and np.isfinite(angle).sum() > 3:
-        top = float(np.nanpercentile(np.abs(diff), 95)) if np.isfinite(diff).any() else 0.0
+        # the low-pass itself bends the speed off where it changes fast (a run-up from standstill)
         bias_ok = unbiased(diff, smoothing_bias(t_angle, angle, order, cutoff), top)
-        diff_valid &= bias_ok
+        hex_noise = speed_noise(t_angle, angle, order, cutoff)
+        img_noise = speed_noise(t_angle, img.angle_rad, order, cutoff)
+        # the image referees: where it is steady (2 sigma within half the
+        # tolerance) agreeing with it is enough, else the track must be steady itself
+        diff_valid &= bias_ok & (precise(img.rev_per_s, 2.0 * img_noise, top) | precise(diff, hex_noise, top))
         hil_valid &= bias_ok
+        # the two independent speeds weighed by their noise: where the fits are
+        # noisy but the image's rotation is steady, the image carries the
+        # precision and the track its sector and its agreement
+        # without the readout time, the screw rows' delay after the timestamp is unknown (up to ~0.3 frame)
+        if params.readout_s <= 0:
+            bias_ok &= timing_ok(t_angle, diff, UNKNOWN_READOUT_FRAMES / fs, top)
+            diff_valid &= bias_ok
+            hil_valid &= bias_ok
+        fused, fused_noise, fused_ok = fuse(diff, hex_noise, img, img_noise, top, order)
+        # the image's speed carries a bias of its own (0.1-0.3 %: an axis off
+        # the ROI centre, the static scene): where the track alone is precise
+        # enough it is the answer, the fused speed only where it is not
+        alone = diff_valid.copy()
+        fused = np.where(alone, diff, fused)
+        fused_noise = np.where(alone, hex_noise, fused_noise)
+        noise_ok = precise(fused, fused_noise, top)
+        fused_valid = alone | (fused_ok & noise_ok & bias_ok & judgeable & np.isfinite(diff))
+        for k, fl in enumerate(flags):
+            if "stage_failed" in fl:
+                fused_valid[max(0, k - 1) : k + 2] = False
     if params.stages >= 2:
-        rec = np.where(diff_valid, diff, np.where(hil_valid, hil_f, nan))
-        recommended = "differencing (hilbert where differencing is invalid)"
+        # (the Hilbert speed stays in the methods; a few times noisier, it is no
+        # stand-in for a confirmed angle track)
+        rec = np.where(fused_valid, fused, nan)
+        recommended = "differencing; where it is too unsteady alone, fused with the image correlation"
     else:
         rec = np.where(hil_valid, hil_f, nan)
         recommended = "hilbert"
     valid = np.isfinite(rec)
+    img_valid = np.isfinite(img.rev_per_s) & judgeable & ~unsupported_near(img, order)
     quality = assess(valid, params.stages, check.outer_contrast, check.inner_contrast, check.image, image_ok,
-                     logo_seen=check.logo_seen, bias_ok=bias_ok)
+                     logo_seen=check.logo_seen, bias_ok=bias_ok | ~judgeable, noise_ok=noise_ok | ~judgeable,
+                     judgeable=judgeable)
     if unusable_because:
         quality.verdict, quality.valid_fraction = "unusable", 0.0
         quality.reasons = list(unusable_because) + [r for r in quality.reasons if r not in unusable_because]
@@ -343,6 +443,7 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         valid[:] = False
         diff_valid[:] = False
         hil_valid[:] = False
+        img_valid[:] = False
         rec[:] = nan
 
     def lst(a):
@@ -366,6 +467,7 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         methods=IasMethods(
             differencing=MethodSeries(rev_per_s=lst(diff), valid=[bool(v) for v in diff_valid]),
             hilbert=MethodSeries(rev_per_s=lst(hil_f), valid=[bool(v) for v in hil_valid]),
+            correlation=MethodSeries(rev_per_s=lst(img.rev_per_s), valid=[bool(v) for v in img_valid]),
         ),
         recommended=recommended,
     )
@@ -378,9 +480,17 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         hilbert_wobble_px=float(np.nanmedian(hil.amplitude_px)) if np.isfinite(hil.amplitude_px).any() else None,
         hilbert_noise_px=hil.noise_px if np.isfinite(hil.noise_px) else None,
         n_evals=int(sum(r.n_evals for r in records)),
-        method="hex", quality=Quality(**quality.as_dict()),
+        method=params.method, quality=Quality(**quality.as_dict()),
     )
     return TrackResult(meta=meta, frames=frames, ias=ias)
+
+
+def rotation_peak_arrays(records: list[FrameRecord]) -> tuple[np.ndarray, np.ndarray]:
+    """The image's rotation peaks of the records as ``(lag_rad, height)``, each ``(n, N_PEAKS)``."""
+    nan = (np.nan,) * N_PEAKS
+    lag = np.array([r.rot_lag if len(r.rot_lag) == N_PEAKS else nan for r in records], dtype=float)
+    height = np.array([r.rot_height if len(r.rot_height) == N_PEAKS else nan for r in records], dtype=float)
+    return lag, height
 
 
 @dataclass
@@ -403,9 +513,7 @@ def crosscheck(records: list[FrameRecord], t_angle: np.ndarray, angle: np.ndarra
     """
     nan = np.nan
     n = len(records)
-    lag = np.array([r.rot_lag if len(r.rot_lag) == N_PEAKS else (nan,) * N_PEAKS for r in records], dtype=float)
-    height = np.array([r.rot_height if len(r.rot_height) == N_PEAKS else (nan,) * N_PEAKS for r in records],
-                      dtype=float)
+    lag, height = rotation_peak_arrays(records)
     inc = np.full(n, nan)
     if angle is not None:
         inc[1:] = np.diff(angle)

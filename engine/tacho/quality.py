@@ -43,7 +43,7 @@ HEX_SEEN = 0.45
 HEX_FOUND_FRACTION = 0.2
 #: verdict thresholds on the fraction of valid samples
 GOOD_VALID = 0.9
-USABLE_VALID = 0.25
+USABLE_VALID = 0.05
 #: median rotation per frame below which "nothing turns"
 STILL_RAD_PER_FRAME = np.radians(0.3)
 
@@ -56,6 +56,7 @@ class ImageSpeed:
     supported: np.ndarray  # (n,) bool: the increment into this frame is a strong image rotation
     increment_rad: np.ndarray  # (n,) the image's increment nearest the tracked one (NaN unsupported)
     peak: np.ndarray  # (n,) best correlation peak height
+    angle_rad: np.ndarray | None = None  # (n,) integrated image increments (tracked ones where unsupported)
 
 
 def image_speed(
@@ -99,7 +100,7 @@ def image_speed(
     carried[0] = 0.0
     angle = np.cumsum(carried)
     v = ias_lowpassed(t_s, angle, order, cutoff)
-    return ImageSpeed(rev_per_s=v, supported=supported, increment_rad=img_inc, peak=best)
+    return ImageSpeed(rev_per_s=v, supported=supported, increment_rad=img_inc, peak=best, angle_rad=angle)
 
 
 def image_rate(t_s: np.ndarray, lag_rad: np.ndarray, height: np.ndarray) -> np.ndarray:
@@ -130,6 +131,39 @@ def image_rate(t_s: np.ndarray, lag_rad: np.ndarray, height: np.ndarray) -> np.n
     return np.where(np.isfinite(rate), med, np.nan)
 
 
+def unsupported_near(img: ImageSpeed, order: int) -> np.ndarray:
+    """Samples within the low-pass's central lobe of a frame pair the image does not support."""
+    reach = max(1, order // 10)
+    bad = ~img.supported.copy()
+    bad[0] = False
+    if not bad.any():
+        return bad
+    return np.convolve(bad.astype(float), np.ones(2 * reach + 1), mode="same") > 0
+
+
+def fuse(v_track: np.ndarray, track_noise: np.ndarray, img: ImageSpeed, img_noise: np.ndarray, top: float,
+         order: int = 50) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Inverse-variance mean of the tracked and the image's speed, its noise, and where they agree.
+
+    They agree where they differ by at most ``AGREE_REL`` of the speed or two
+    standard deviations of their difference, whichever is larger, where the
+    track's own noise is below 2 % (a track that noisy vouches for nothing)
+    and where every frame pair in reach is supported by the image.
+    """
+    v, vi = np.asarray(v_track, float), img.rev_per_s
+    s1 = np.maximum(np.asarray(track_noise, float), 1e-9)
+    s2 = np.maximum(np.asarray(img_noise, float), 1e-9)
+    w1, w2 = 1.0 / s1**2, 1.0 / s2**2
+    with np.errstate(invalid="ignore"):
+        fused = (w1 * v + w2 * vi) / (w1 + w2)
+        noise = 1.0 / np.sqrt(w1 + w2)
+        scale = np.maximum(np.abs(vi), SPEED_FLOOR_REL * top)
+        tol = np.maximum(AGREE_REL * scale, 2.0 * np.sqrt(s1**2 + s2**2))
+        ok = np.isfinite(fused) & (np.abs(v - vi) <= tol) & (s1 <= 2.0 * AGREE_REL * scale)
+    ok &= ~unsupported_near(img, order)
+    return fused, noise, ok
+
+
 def agreement(v_track: np.ndarray, img: ImageSpeed, order: int = 50) -> np.ndarray:
     """Samples where a tracked speed is confirmed by the image's speed.
 
@@ -148,12 +182,7 @@ def agreement(v_track: np.ndarray, img: ImageSpeed, order: int = 50) -> np.ndarr
         ok &= np.abs(v - vi) <= tol
     # an unsupported frame pair spoils the filtered speed around it: a few
     # frames either side (the filter's central lobe)
-    reach = max(1, order // 10)
-    bad = ~img.supported.copy()
-    bad[0] = False
-    if bad.any():
-        spread = np.convolve(bad.astype(float), np.ones(2 * reach + 1), mode="same") > 0
-        ok &= ~spread
+    ok &= ~unsupported_near(img, order)
     return ok
 
 
@@ -162,12 +191,14 @@ def smoothing_bias(t_s: np.ndarray, angle_rad: np.ndarray, order: int = 50, cuto
 
     The zero-phase FIR rounds off a run-up from standstill or a sudden stop:
     the image and the track agree there, and are both wrong. The bias is
-    estimated as the difference to the same speed filtered with twice the
+    estimated from the difference to the same speed filtered with twice the
     cutoff, itself low-passed (it is smooth; the noise in it averages out).
     """
     fine = ias_lowpassed(t_s, angle_rad, order, min(0.95, 2.0 * cutoff))
     coarse = ias_lowpassed(t_s, angle_rad, order, cutoff)
-    d = coarse - fine
+    # a curvature bias grows as 1/cutoff^2: the difference to twice the cutoff
+    # is 3/4 of it; 1.5x that errs on the side of calling a sample unconfirmed
+    d = 1.5 * (coarse - fine)
     ok = np.isfinite(d)
     out = np.full(d.size, np.nan)
     if ok.sum() > 3 * order:
@@ -182,6 +213,69 @@ def unbiased(v: np.ndarray, bias: np.ndarray, top_rev_per_s: float) -> np.ndarra
     tol = AGREE_REL * np.maximum(np.abs(v), SPEED_FLOOR_REL * top_rev_per_s)
     with np.errstate(invalid="ignore"):
         return np.isfinite(bias) & (np.abs(bias) <= tol)
+
+
+def speed_noise(t_s: np.ndarray, angle_rad: np.ndarray, order: int = 50, cutoff: float = 0.1,
+                window: int = 61) -> np.ndarray:
+    """Standard deviation of the low-passed speed due to the angle's frame-to-frame noise (rev/s).
+
+    The raw per-frame speed's scatter about its low-passed version (a running
+    median absolute deviation over ``window`` frames, robust to a few bad
+    frames) times the low-pass's white-noise gain (the L2 norm of its impulse
+    response).
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    a = np.asarray(angle_rad, dtype=np.float64)
+    n = t.size
+    out = np.full(n, np.nan)
+    if n < 8 or np.isfinite(a).sum() < 8:
+        return out
+    dt = np.diff(t)
+    raw = np.full(n, np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        raw[1:] = np.diff(a) / dt / TWO_PI
+    ok = np.isfinite(raw)
+    smooth = np.full(n, np.nan)
+    smooth[ok] = lowpass(raw[ok], order, cutoff)
+    dev = np.abs(raw - smooth)
+    half = window // 2
+    pad = np.concatenate([np.full(half, np.nan), dev, np.full(half, np.nan)])
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mad = np.nanmedian(np.lib.stride_tricks.sliding_window_view(pad, window), axis=1)
+    impulse = np.zeros(4 * order + 1)
+    impulse[2 * order] = 1.0
+    gain = float(np.linalg.norm(lowpass(impulse, order, cutoff)))
+    out[:] = 1.4826 * mad * gain
+    return out
+
+
+def precise(v: np.ndarray, noise: np.ndarray, top_rev_per_s: float) -> np.ndarray:
+    """Samples whose noise (two standard deviations) stays within ``AGREE_REL`` of the speed."""
+    tol = AGREE_REL * np.maximum(np.abs(v), SPEED_FLOOR_REL * top_rev_per_s)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(noise) & (2.0 * noise <= tol)
+
+
+def timing_ok(t_s: np.ndarray, v: np.ndarray, delay_uncertainty_s: float, top: float) -> np.ndarray:
+    """Samples whose speed would stay within ``AGREE_REL`` if their time were off by the uncertainty.
+
+    A rolling shutter exposes the screw's rows later than the frame's
+    timestamp; unless the readout time is given, that delay is unknown, and
+    while the speed changes a sample at the wrong time is a wrong speed
+    (``acceleration x delay``).
+    """
+    t = np.asarray(t_s, float)
+    vv = np.asarray(v, float)
+    out = np.ones(t.size, bool)
+    if delay_uncertainty_s <= 0 or t.size < 3:
+        return out
+    with np.errstate(invalid="ignore", divide="ignore"):
+        acc = np.gradient(vv, t)
+        tol = AGREE_REL * np.maximum(np.abs(vv), SPEED_FLOOR_REL * top)
+        return ~(np.abs(acc) * delay_uncertainty_s > tol)
 
 
 def settled_mask(n: int, order: int = 50) -> np.ndarray:
@@ -225,7 +319,7 @@ def _pct(x: float) -> str:
 def assess(
     valid: np.ndarray, stages: int, outer_contrast: np.ndarray, inner_contrast: np.ndarray,
     img: ImageSpeed, confirmed: np.ndarray, logo_seen: np.ndarray | None = None,
-    bias_ok: np.ndarray | None = None,
+    bias_ok: np.ndarray | None = None, noise_ok: np.ndarray | None = None, judgeable: np.ndarray | None = None,
 ) -> Assessment:
     """The verdict of a track.
 
@@ -242,6 +336,11 @@ def assess(
         Samples the image's rotation confirms.
     bias_ok : ndarray of bool, shape (n,), optional
         Samples the low-pass does not bend off (:func:`unbiased`).
+    noise_ok : ndarray of bool, shape (n,), optional
+        Samples steady enough to confirm to 2 % (:func:`precise`).
+    judgeable : ndarray of bool, shape (n,), optional
+        Samples that can be confirmed at all (not at the filter's ends, not at
+        standstill): ``good`` needs ``GOOD_VALID`` of these valid.
     logo_seen : ndarray of bool, shape (n,), optional
         Frames whose logo was found confidently (stage 3).
     """
@@ -275,22 +374,32 @@ def assess(
         bent = 1.0 - float(np.mean(bias_ok))
         stats["lowpass_bent_fraction"] = bent
         if bent > 1.0 - GOOD_VALID:
-            reasons.append(f"the speed changes too fast for the low-pass filter in {_pct(bent)} of samples "
-                           "(a run-up from standstill or a sudden stop): those are marked invalid")
+            reasons.append(f"the speed changes too fast to be confirmed to 2 % in {_pct(bent)} of samples (the "
+                           "low-pass rounds a fast run-up or stop off; without readout_s the rolling shutter's "
+                           "delay is unknown too): those are marked invalid")
+    if noise_ok is not None and n and hexagon_found and rotating:
+        noisy = 1.0 - float(np.mean(noise_ok))
+        stats["noisy_fraction"] = noisy
+        if noisy > 1.0 - GOOD_VALID:
+            reasons.append(f"the fits are too unsteady to confirm the speed to 2 % in {_pct(noisy)} of samples")
     if logo_seen is not None and n and hexagon_found:
         lost = 1.0 - float(np.mean(logo_seen))
         stats["logo_lost_fraction"] = lost
         if lost > 0.5:
             reasons.append(f"the logo was not seen in {_pct(lost)} of frames")
     valid_fraction = float(valid.mean()) if n else 0.0
+    # the filter's two ends and standstill can never be confirmed: "good" is
+    # judged on the samples that could be
+    confirmable_fraction = float(valid[judgeable].mean()) if judgeable is not None and judgeable.any() else \
+        valid_fraction
     if not (hexagon_found and rotating) or valid_fraction < USABLE_VALID:
         verdict = "unusable"
         if hexagon_found and rotating:
             reasons.append(f"only {_pct(valid_fraction)} of the speed samples could be confirmed")
         valid_fraction = 0.0
-    elif valid_fraction < GOOD_VALID or reasons:
+    elif confirmable_fraction < GOOD_VALID or reasons:
         verdict = "degraded"
-        if valid_fraction < GOOD_VALID:
+        if confirmable_fraction < GOOD_VALID:
             reasons.append(f"{_pct(1.0 - valid_fraction)} of the speed samples are marked invalid in all")
     else:
         verdict = "good"

@@ -14,7 +14,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..errors import InputError
+from ..errors import NoRotation
 from .preprocess import luminance
 from .video import iter_frames, probe
 
@@ -80,11 +80,11 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
         cv2.accumulate(fr.image, full)
         count += 1
     if count < 2:
-        raise InputError(f"{path}: too few frames to locate the rotating screw automatically; give --center")
+        raise NoRotation(f"{path}: too few frames to locate the rotating screw automatically")
     mean = acc / count
     std = np.sqrt(np.maximum(acc2 / count - mean**2, 0.0))
     if float(std.max()) < 0.02:
-        raise InputError(f"{path}: nothing turns in the first {seconds:g} s; give --center X,Y")
+        raise NoRotation(f"{path}: nothing turns in the first {seconds:g} s")
     cx, cy, _ = symmetry_center(std)
     cx, cy = (cx + 0.5) / scale - 0.5, (cy + 0.5) / scale - 0.5
     # refine on the full-resolution mean image around the coarse centre

@@ -1,10 +1,25 @@
-"""Pydantic models of the HTTP API (job status, lists, problems)."""
+"""Pydantic models of the HTTP API (job status, lists, problems, the page's video preview).
+
+``status`` and ``kind`` take the values of :class:`service.store.JobStatus` and
+:class:`service.store.JobKind` (inline string enums in the spec).
+"""
 
 from __future__ import annotations
 
 from typing import Any, Literal
 
 from pydantic import BaseModel, Field
+
+from engine.tacho.models import Roi
+
+from .. import store
+
+#: the values of a job's ``status`` and ``kind`` (what query parameters accept too)
+StatusValue = Literal[tuple(store.JobStatus)]  # type: ignore[valid-type]
+KindValue = Literal[tuple(store.JobKind)]  # type: ignore[valid-type]
+
+#: The preview image's longest side (the page maps clicks with the video's own size).
+PREVIEW_MAX_SIDE = 1600
 
 
 class ProblemDetail(BaseModel):
@@ -29,10 +44,11 @@ class JobInput(BaseModel):
     sha256: str | None = None
 
 
+# A job as ``GET /v1/jobs/{id}`` answers it (no docstring: it would be the spec's description).
 class JobStatus(BaseModel):
     id: str
-    kind: Literal["video", "orders"]
-    status: Literal["queued", "running", "succeeded", "failed", "cancelled"]
+    kind: KindValue
+    status: StatusValue
     progress: Progress
     created_at: str
     started_at: str | None = None
@@ -49,6 +65,23 @@ class JobList(BaseModel):
 
 class Health(BaseModel):
     status: str
+
+
+class VideoPreview(BaseModel):
+    """First frame of a video and the automatic ROI (nothing is queued)."""
+
+    width: int = Field(description="frame width, px")
+    height: int = Field(description="frame height, px")
+    fps: float = Field(description="nominal frame rate")
+    n_frames: int
+    duration_s: float
+    codec: str
+    image: str = Field(description="the first frame as a data: URL (JPEG, longest side at most "
+                                   f"{PREVIEW_MAX_SIDE} px; coordinates are in full-frame px)")
+    auto_roi: Roi | None = Field(None, description="automatic ROI (rotation centre, default size); "
+                                                   "null when nothing turns")
+    auto_roi_error: str | None = Field(None, description="why there is no automatic ROI")
+    default_size: int = Field(description="default ROI side for this frame height, px")
 
 
 def job_status(row: dict) -> JobStatus:

@@ -89,7 +89,7 @@ def _track_via_server(video: str, readout_s: float, seed: int, bar, quiet: bool)
 
     from engine.errors import InputError
 
-    from ..client._client import Client, OrdertrackError
+    from ..client import Client, OrdertrackError
 
     data_dir = tempfile.mkdtemp(prefix="ordertrack-demo-")
     try:

@@ -12,7 +12,7 @@ import argparse
 import importlib
 import sys
 
-from engine.errors import InputError
+from engine.errors import InputError, MissingParameter
 
 # Subcommand modules, in the order ``ordertrack --help`` lists them.
 _SUBCOMMANDS = ("service.cli.demo", "service.cli.track", "service.cli.synth", "service.cli.orders", "service.cli.serve")
@@ -38,13 +38,39 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: An engine parameter (``InputError.param``) as the command line gives it.
+FLAGS = {
+    "center": "--center X,Y",
+    "fs": "--fs",
+    "column": "--column",
+    "trigger": "--trigger",
+    "time_offset_s": "--time-offset-s",
+}
+#: An output of a job (``CannotWrite.output``) as the command line names it.
+OUTPUT_FLAGS = {"result": "--out", "plot": "--plot", "overlay": "--overlay", "angle": "--angle-out"}
+
+
+def error_message(exc: InputError) -> str:
+    """The one-line message of a bad input, with the flag to give or check."""
+    flag = FLAGS.get(exc.param or "")
+    if flag is None:
+        return str(exc)
+    return f"{exc}; give {flag}" if isinstance(exc, MissingParameter) else f"{exc} (check {flag})"
+
+
 def main(argv: list[str] | None = None) -> int:
+    from ..jobs import CannotWrite
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except InputError as exc:
-        sys.stderr.write(f"ordertrack: error: {exc}\n")
+        sys.stderr.write(f"ordertrack: error: {error_message(exc)}\n")
+        return 2
+    except CannotWrite as exc:
+        sys.stderr.write(f"ordertrack: error: {OUTPUT_FLAGS.get(exc.output, exc.output)} {exc.path}: "
+                         f"cannot write ({exc.reason})\n")
         return 2
     except KeyboardInterrupt:
         sys.stderr.write("ordertrack: interrupted\n")

@@ -13,7 +13,6 @@ Columns are 0-based. Without ``--out`` the result JSON goes to stdout.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
@@ -100,34 +99,17 @@ def _validation_message(exc: ValidationError) -> str:
 
 
 def run(args) -> int:
-    from engine.orders.analysis import analyse_orders, shaft_from_params
-    from engine.orders.io import read_signal
+    from ..jobs import orders
 
     try:
         params = _params(args)
     except ValidationError as exc:
         raise InputError(_validation_message(exc)) from None
-    data, fs = read_signal(args.signal, params.fs)
-    if params.column >= data.shape[1]:
-        raise InputError(f"--column {params.column}: {args.signal} has {data.shape[1]} column(s)")
-    shaft = shaft_from_params(params, data=data, fs_hz=fs)
-    analysis = analyse_orders(data[:, params.column], fs, shaft, params)
-    result = analysis.result
-    result.meta["signal"] = os.path.basename(args.signal)
-    text = result.model_dump_json()
-    if args.out:
-        try:
-            with open(args.out, "w", encoding="utf-8") as fh:
-                fh.write(text)
-        except OSError as exc:
-            raise InputError(f"--out {args.out}: cannot write ({exc.strerror})") from None
+    outputs = orders.OrderOutputs(result=args.out, plot=args.plot, angle=args.angle_out)
+    result = orders.run(args.signal, params, outputs, signal_name=os.path.basename(args.signal)).result
+    if not args.out:
+        sys.stdout.write(result.model_dump_json() + "\n")
     else:
-        sys.stdout.write(text + "\n")
-    if args.angle_out:
-        _write_angle(args.angle_out, analysis.angle_signals)
-    if args.plot:
-        plot_result(result, args.plot)
-    if args.out:
         peaks = _top_orders(result)
         sys.stderr.write(
             f"orders: {result.revolutions:.1f} rev analysed, resolution {result.resolution_orders:.4g} orders, "
@@ -148,24 +130,3 @@ def _top_orders(result, n: int = 3) -> str:
         if len(idx) == n:
             break
     return ", ".join(f"{o[k]:.3g} ({a[k]:.3g} {result.amplitude_kind})" for k in idx)
-
-
-def _write_angle(path: str, signals) -> None:
-    rows = np.concatenate([np.column_stack([s.angle_rev, s.t_s, s.x]) for s in signals])
-    try:
-        if path.lower().endswith(".npy"):
-            np.save(path, rows)
-        else:
-            np.savetxt(path, rows, delimiter=",", header="angle_rev,t_s,x", comments="", fmt="%.10g")
-    except OSError as exc:
-        raise InputError(f"--angle-out {path}: cannot write ({exc.strerror})") from None
-
-
-def plot_result(result, path: str) -> None:
-    """Order spectrum (and rpm-order map) as a PNG: the plot the service serves too."""
-    from engine.plots.orders import plot_order_spectrum
-
-    try:
-        plot_order_spectrum(result, path)
-    except OSError as exc:
-        raise InputError(f"--plot {path}: cannot write ({exc.strerror})") from None

@@ -27,7 +27,7 @@ def params_from_args(args: argparse.Namespace) -> TrackParams:
     values = {
         "size": args.size, "stages": args.stages, "profile": args.profile, "seed": args.seed,
         "readout_s": args.readout_s, "lowpass_order": args.lowpass_order, "lowpass_cutoff": args.lowpass_cutoff,
-        "threshold": args.threshold, "sensitivity": args.sensitivity,
+        "threshold": args.threshold, "sensitivity": args.sensitivity, "method": args.method,
     }
     if args.center is not None:
         values["center_x"], values["center_y"] = args.center
@@ -52,7 +52,10 @@ def add_parser(sub) -> None:
     p.add_argument("--readout-s", type=float, default=0.0, help="rolling-shutter readout time of a frame, s")
     p.add_argument("--lowpass-order", type=int, default=None)
     p.add_argument("--lowpass-cutoff", type=float, default=None, help="fraction of fs/2")
-    p.add_argument("--threshold", choices=("adaptive", "otsu", "sobel"), default=None)
+    p.add_argument("--method", choices=("hex",), default="hex",
+                   help="hex: the hexagonal screw head and its logo (the paper's method; the only one for now)")
+    p.add_argument("--threshold", choices=("auto", "adaptive", "otsu", "sobel"), default=None,
+                   help="search image of the hexagon stages (default auto: chosen per video by a calibration pass)")
     p.add_argument("--sensitivity", type=float, default=None)
     p.add_argument("--max-frames", type=int, default=None, help="track only the first N frames")
     p.add_argument("--out", help="result JSON (default: stdout)")
@@ -63,7 +66,7 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from engine.tacho.pipeline import track_video
+    from ..jobs import track
 
     params = params_from_args(args)
     if args.workers < 1:
@@ -75,24 +78,30 @@ def run(args: argparse.Namespace) -> int:
         if value is not None and not value.lower().endswith(ext):
             raise InputError(f"--{opt} must end with {' or '.join(ext)}: {value}")
     bar = ProgressBar(enabled=not args.quiet)
+    outputs = track.TrackOutputs(result=args.out, plot=args.plot, overlay=args.overlay)
     try:
-        result = track_video(args.video, params, workers=args.workers, progress=bar, max_frames=args.max_frames)
+        result = track.run(args.video, params, outputs, progress=bar, workers=args.workers,
+                           max_frames=args.max_frames)
     finally:
         bar.close()
-    text = result.model_dump_json()
-    if args.out:
-        tmp = args.out + ".tmp"
-        with open(tmp, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, args.out)
-    else:
-        sys.stdout.write(text + "\n")
-    if args.plot:
-        from engine.plots.tacho import plot_ias
+    if not args.out:
+        sys.stdout.write(result.model_dump_json() + "\n")
+    return verdict_status(result)
 
-        plot_ias(result, args.plot)
-    if args.overlay:
-        from engine.plots.tacho import write_overlay
 
-        write_overlay(args.video, result, args.overlay)
-    return 0
+#: exit status of a track whose verdict is unusable (the result is still written)
+EXIT_UNUSABLE = 3
+
+
+def verdict_status(result) -> int:
+    """One stderr line for a degraded or unusable verdict; exit status 3 for unusable."""
+    q = result.meta.quality
+    if q is None or q.verdict == "good":
+        return 0
+    why = "; ".join(q.reasons) if q.reasons else "see meta.quality"
+    if q.verdict == "degraded":
+        sys.stderr.write(f"ordertrack: warning: degraded result, {100 * q.valid_fraction:.0f} % of the speed "
+                         f"samples valid: {why}\n")
+        return 0
+    sys.stderr.write(f"ordertrack: unusable result, no valid speed: {why}\n")
+    return EXIT_UNUSABLE

@@ -41,6 +41,7 @@ import os
 import random
 import time
 from dataclasses import dataclass, field
+from enum import Enum
 from http import HTTPStatus
 from typing import TYPE_CHECKING, Any, BinaryIO, Callable, Iterator, Union
 from urllib.parse import quote
@@ -61,7 +62,22 @@ __all__ = [
     "ias_arrays", "track_arrays", "spectrum_arrays", "TrackArrays", "SpectrumArrays",
 ]
 
-FINISHED = ("succeeded", "failed", "cancelled")
+
+class JobState(str, Enum):
+    """The server's job states (``JobStatus.status``; mirrors ``service.store.JobStatus``, which
+    this client does not import: it needs no server code)."""
+
+    QUEUED = "queued"
+    RUNNING = "running"
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+
+    def __str__(self) -> str:
+        return self.value
+
+
+FINISHED = (JobState.SUCCEEDED, JobState.FAILED, JobState.CANCELLED)
 CHUNK = 1 << 20  # upload chunk, bytes
 ProgressCallback = Callable[[int, int], None]
 Source = Union[str, "os.PathLike[str]", BinaryIO, bytes]
@@ -263,7 +279,7 @@ class JobStatus:
 
     @property
     def succeeded(self) -> bool:
-        return self.status == "succeeded"
+        return self.status == JobState.SUCCEEDED
 
     @classmethod
     def from_json(cls, body: dict, retry_after: float | None = None) -> "JobStatus":
@@ -962,9 +978,9 @@ class Job:
         if st is None:
             last = self.last_status or JobStatus(id=self.id, kind="", status="unknown")
             raise WaitTimeout(last, timeout)
-        if st.status == "failed":
+        if st.status == JobState.FAILED:
             raise JobFailed(st)
-        if st.status == "cancelled":
+        if st.status == JobState.CANCELLED:
             raise JobCancelled(st)
         return self
 

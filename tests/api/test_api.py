@@ -4,89 +4,11 @@ a real SQLite file, real rendered videos."""
 from __future__ import annotations
 
 import os
-import socket
-import subprocess
-import sys
 import time
 
-import httpx
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-PROBLEM = "application/problem+json"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Server:
-    def __init__(self, data_dir: str, *extra: str, env: dict | None = None):
-        self.port = _free_port()
-        self.data_dir = data_dir
-        self.url = f"http://127.0.0.1:{self.port}"
-        full_env = {**os.environ, "PYTHONPATH": ROOT, **(env or {})}
-        for k in list(full_env):
-            if k.startswith("ORDERTRACK_") and k not in (env or {}):
-                del full_env[k]
-        self.log = open(os.path.join(os.path.dirname(data_dir), f"server-{self.port}.log"), "w")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "serve", "--port", str(self.port), "--data-dir", data_dir,
-             "--log-level", "warning", *extra],
-            cwd=ROOT, env=full_env, stdout=self.log, stderr=subprocess.STDOUT,
-        )
-        deadline = time.monotonic() + 60
-        while True:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"server exited with {self.proc.returncode}")
-            try:
-                if httpx.get(self.url + "/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError("server did not come up")
-            time.sleep(0.2)
-        self.client = httpx.Client(base_url=self.url, timeout=30)
-
-    def uploads(self) -> set[str]:
-        return set(os.listdir(os.path.join(self.data_dir, "uploads")))
-
-    def stop(self) -> None:
-        self.client.close()
-        self.proc.terminate()
-        try:
-            self.proc.wait(15)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-        self.log.close()
-
-
-_SESSION_CACHE: dict = {}
-
-
-def runup_clip(tmp_path_factory) -> str:
-    """The 2.5 s 720p run-up clip, rendered once per session for every service test module."""
-    if "clip" not in _SESSION_CACHE:
-        from engine.synth.video import preset, render_video
-
-        path = str(tmp_path_factory.mktemp("svc_clips") / "runup.mp4")
-        render_video(path, preset("phone", width=1280, height=720, seconds=2.5, profile="runup", seed=1))
-        _SESSION_CACHE["clip"] = path
-    return _SESSION_CACHE["clip"]
-
-
-def runup_expected(tmp_path_factory):
-    """The engine's own TrackResult of :func:`runup_clip` with seed 1 (computed once per session)."""
-    if "expected" not in _SESSION_CACHE:
-        from engine.tacho.models import TrackParams
-        from engine.tacho.pipeline import track_video
-
-        _SESSION_CACHE["expected"] = track_video(runup_clip(tmp_path_factory), TrackParams(seed=1), workers=1)
-    return _SESSION_CACHE["expected"]
+from tests.server import Server, assert_problem, runup_clip, runup_expected, wait_job
 
 
 @pytest.fixture(scope="module")
@@ -99,34 +21,6 @@ def server(tmp_path_factory):
     srv = Server(str(tmp_path_factory.mktemp("svc") / "data"), "--max-upload-mb", "1")
     yield srv
     srv.stop()
-
-
-def _wait(srv: Server, job_id: str, timeout: float = 60) -> dict:
-    deadline = time.monotonic() + timeout
-    seen = []
-    while time.monotonic() < deadline:
-        r = srv.client.get(f"/v1/jobs/{job_id}")
-        assert r.status_code == 200
-        body = r.json()
-        seen.append(body["progress"]["done"])
-        if body["status"] in ("succeeded", "failed", "cancelled"):
-            assert "retry-after" not in r.headers
-            body["_seen"] = seen
-            return body
-        assert r.headers.get("retry-after")
-        time.sleep(0.2)
-    raise AssertionError(f"job {job_id} did not finish")
-
-
-def _assert_problem(r: httpx.Response, status: int | tuple) -> dict:
-    statuses = status if isinstance(status, tuple) else (status,)
-    assert r.status_code in statuses, (r.status_code, r.text)
-    assert r.headers["content-type"].startswith(PROBLEM)
-    body = r.json()
-    for key in ("type", "title", "status", "detail", "instance"):
-        assert key in body, body
-    assert body["status"] == r.status_code
-    return body
 
 
 def test_round_trip_matches_engine(server, clip, tmp_path_factory):
@@ -147,11 +41,11 @@ def test_round_trip_matches_engine(server, clip, tmp_path_factory):
 
     early = server.client.get(f"/v1/jobs/{job['id']}/result")
     if early.status_code != 200:  # the job may already be done on a fast machine
-        _assert_problem(early, 409)
+        assert_problem(early, 409)
 
     expected = runup_expected(tmp_path_factory)  # meanwhile, in this process
 
-    done = _wait(server, job["id"])
+    done = wait_job(server, job["id"])
     assert done["status"] == "succeeded", done
     assert done["progress"]["done"] == done["progress"]["total"] > 0
     assert done["started_at"] and done["finished_at"]
@@ -186,14 +80,14 @@ def test_multipart_upload_with_path_like_name(server, clip):
     new = server.uploads() - before
     assert new == {job["id"] + ".mp4"}
     assert not os.path.exists(os.path.join(os.path.dirname(server.data_dir), "etc"))
-    assert _wait(server, job["id"])["status"] == "succeeded"
+    assert wait_job(server, job["id"])["status"] == "succeeded"
 
 
 def _bad_upload(server, content, status, params=None, headers=None):
     before = server.uploads()
     r = server.client.post("/v1/videos", params=params or {}, content=content,
                            headers=headers or {"Content-Type": "application/octet-stream"})
-    body = _assert_problem(r, status)
+    body = assert_problem(r, status)
     assert server.uploads() == before, "a rejected upload left files behind"
     assert not any(n.endswith(".part") for n in server.uploads())
     return body
@@ -253,23 +147,23 @@ def test_over_limit_upload_without_content_length(server):
     before = server.uploads()
     r = server.client.post("/v1/videos", content=gen(), headers={"Content-Type": "video/mp4"})
     assert "content-length" not in r.request.headers
-    _assert_problem(r, 413)
+    assert_problem(r, 413)
     assert server.uploads() == before
 
 
 def test_unknown_job(server):
-    _assert_problem(server.client.get("/v1/jobs/00000000-0000-4000-8000-000000000000"), 404)
-    _assert_problem(server.client.get("/v1/jobs/not-a-uuid/result"), 404)
-    _assert_problem(server.client.delete("/v1/jobs/00000000-0000-4000-8000-000000000000"), 404)
+    assert_problem(server.client.get("/v1/jobs/00000000-0000-4000-8000-000000000000"), 404)
+    assert_problem(server.client.get("/v1/jobs/not-a-uuid/result"), 404)
+    assert_problem(server.client.delete("/v1/jobs/00000000-0000-4000-8000-000000000000"), 404)
 
 
 def test_framework_errors_are_problems(server):
-    _assert_problem(server.client.get("/nowhere"), 404)
+    assert_problem(server.client.get("/nowhere"), 404)
     r = server.client.put("/healthz")
-    _assert_problem(r, 405)
-    body = _assert_problem(server.client.get("/v1/jobs", params={"limit": 0}), 422)
+    assert_problem(r, 405)
+    body = assert_problem(server.client.get("/v1/jobs", params={"limit": 0}), 422)
     assert body["errors"]
-    _assert_problem(server.client.get("/v1/jobs", params={"status": "bogus"}), 422)
+    assert_problem(server.client.get("/v1/jobs", params={"status": "bogus"}), 422)
 
 
 def test_health_and_ready(server):
@@ -280,9 +174,9 @@ def test_health_and_ready(server):
 def test_delete_finished_job_removes_files(server, clip):
     r = server.client.post("/v1/videos", params={"stages": 1}, content=open(clip, "rb").read())
     job = r.json()
-    assert _wait(server, job["id"])["status"] == "succeeded"
+    assert wait_job(server, job["id"])["status"] == "succeeded"
     assert server.client.delete(f"/v1/jobs/{job['id']}").status_code == 204
-    _assert_problem(server.client.get(f"/v1/jobs/{job['id']}"), 404)
+    assert_problem(server.client.get(f"/v1/jobs/{job['id']}"), 404)
     assert not any(n.startswith(job["id"]) for n in server.uploads())
     assert not os.path.exists(os.path.join(server.data_dir, "jobs", job["id"]))
 
@@ -296,14 +190,14 @@ def keyed_server(tmp_path_factory):
 
 def test_api_key(keyed_server):
     c = keyed_server.client
-    body = _assert_problem(c.get("/v1/jobs"), 401)
+    body = assert_problem(c.get("/v1/jobs"), 401)
     assert "bearer" in c.get("/v1/jobs").headers.get("www-authenticate", "").lower()
-    _assert_problem(c.get("/v1/jobs", headers={"Authorization": "Bearer wrong"}), 401)
-    _assert_problem(c.get("/v1/jobs", headers={"Authorization": "Basic s3cret"}), 401)
-    _assert_problem(c.post("/v1/videos", content=b"xx"), 401)
-    _assert_problem(c.post("/v1/order-spectra", files={"signal": ("a.csv", b"1\n2\n"), "params": (None, "{}")}),
+    assert_problem(c.get("/v1/jobs", headers={"Authorization": "Bearer wrong"}), 401)
+    assert_problem(c.get("/v1/jobs", headers={"Authorization": "Basic s3cret"}), 401)
+    assert_problem(c.post("/v1/videos", content=b"xx"), 401)
+    assert_problem(c.post("/v1/order-spectra", files={"signal": ("a.csv", b"1\n2\n"), "params": (None, "{}")}),
                     401)
-    _assert_problem(c.get("/v1/jobs/00000000-0000-4000-8000-000000000000/overlay.mp4"), 401)
+    assert_problem(c.get("/v1/jobs/00000000-0000-4000-8000-000000000000/overlay.mp4"), 401)
     assert keyed_server.uploads() == set()
     assert c.get("/v1/jobs", headers={"Authorization": "Bearer s3cret"}).status_code == 200
     assert c.get("/healthz").status_code == 200  # not under /v1
@@ -329,7 +223,7 @@ def test_events_stream_progress_and_final_status(server, clip):
     progress = [d for n, d in events if n == "progress"]
     assert progress and all(a["done"] <= b["done"] for a, b in zip(progress, progress[1:]))
     assert progress[-1]["done"] == progress[-1]["total"] > 0
-    _assert_problem(server.client.get("/v1/jobs/00000000-0000-4000-8000-000000000000/events"), 404)
+    assert_problem(server.client.get("/v1/jobs/00000000-0000-4000-8000-000000000000/events"), 404)
 
 
 def test_cancel_running_job(server, clip):
@@ -341,8 +235,8 @@ def test_cancel_running_job(server, clip):
         time.sleep(0.05)
     r = server.client.delete(f"/v1/jobs/{job['id']}")
     assert r.status_code in (200, 202), r.text
-    done = _wait(server, job["id"])
+    done = wait_job(server, job["id"])
     print("cancel test final status:", done["status"])
     if done["status"] != "succeeded":  # a very fast run may finish before the worker sees the flag
         assert done["status"] == "cancelled"
-        _assert_problem(server.client.get(f"/v1/jobs/{job['id']}/result"), 409)
+        assert_problem(server.client.get(f"/v1/jobs/{job['id']}/result"), 409)

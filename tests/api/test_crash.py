@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from tests.api.test_api import Server, _wait, runup_clip, runup_expected
+from tests.server import Server, runup_clip, runup_expected, wait_job
 
 
 @pytest.fixture(scope="module")
@@ -95,7 +95,7 @@ def test_server_kill9_mid_job_then_restart(tmp_path, clip_and_ias):
         time.sleep(0.1)
     srv = Server(data_dir)
     try:
-        done = _wait(srv, job["id"])
+        done = wait_job(srv, job["id"])
         assert done["status"] == "succeeded", done
         _check_result(srv, job["id"], expected)
         jobs = srv.client.get("/v1/jobs").json()["jobs"]
@@ -116,7 +116,7 @@ def test_pool_worker_killed_mid_job(tmp_path, clip_and_ias):
         assert workers, _children(srv.proc.pid)
         for pid in workers:
             os.kill(pid, signal.SIGKILL)
-        done = _wait(srv, job["id"], timeout=90)
+        done = wait_job(srv, job["id"], timeout=90)
         assert done["status"] == "succeeded", done
         _check_result(srv, job["id"], expected)
         assert srv.client.get("/readyz").status_code == 200

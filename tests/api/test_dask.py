@@ -14,7 +14,7 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
-from tests.api.test_api import ROOT, Server, _free_port, _wait  # noqa: E402
+from tests.server import ROOT, Server, free_port, wait_job  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +72,8 @@ def _assert_same(a, b) -> None:
     x = np.array([np.nan if v is None else v for v in a.ias.rev_per_s])
     y = np.array([np.nan if v is None else v for v in b.ias.rev_per_s])
     assert np.array_equal(np.isnan(x), np.isnan(y))
-    assert np.nanmax(np.abs(x - y)) <= 5e-4 * np.nanmax(np.abs(y))  # 0.05 % of max speed
+    # 0.05 % of max speed (where the engine marks no sample valid, both are all NaN: equal above)
+    assert np.nanmax(np.abs(x - y), initial=0.0) <= 5e-4 * np.nanmax(np.abs(y), initial=0.0)
     ang_a = np.array([np.nan if f.angle_rad is None else f.angle_rad for f in a.frames])
     ang_b = np.array([np.nan if f.angle_rad is None else f.angle_rad for f in b.frames])
     assert np.array_equal(np.isnan(ang_a), np.isnan(ang_b))
@@ -90,7 +91,7 @@ def test_dask_job_matches_local_pool(dask_server, cluster, tmp_path):
         job_id = _submit(dask_server, clip)
         local = track_video(clip, TrackParams(seed=1), workers=2)  # the local process pool, meanwhile
         assert len(local.frames) >= 2 * 4 * WARMUP_FRAMES  # long enough to be split into chunks
-        done = _wait(dask_server, job_id, timeout=90)
+        done = wait_job(dask_server, job_id, timeout=90)
     assert done["status"] == "succeeded", done
     assert done["progress"]["done"] == done["progress"]["total"] == len(local.frames)
     result = _result(dask_server, job_id)
@@ -118,7 +119,7 @@ def test_killed_dask_worker_mid_job(dask_server, cluster, clip16):
     time.sleep(0.3)  # mid-chunk
     pid = client.run(os.getpid, workers=[victim])[victim]
     os.kill(pid, signal.SIGKILL)  # Dask recomputes its chunks on the other worker
-    done = _wait(dask_server, job_id, timeout=90)
+    done = wait_job(dask_server, job_id, timeout=90)
     assert done["status"] == "succeeded", done
     result = _result(dask_server, job_id)
     assert done["progress"]["done"] == done["progress"]["total"] == len(result.frames) == 480
@@ -126,7 +127,7 @@ def test_killed_dask_worker_mid_job(dask_server, cluster, clip16):
 
 
 def test_scheduler_unreachable_then_back(tmp_path):
-    port = _free_port()
+    port = free_port()
     srv = Server(str(tmp_path / "data"), env={"ORDERTRACK_EXECUTOR": "dask",
                                               "ORDERTRACK_DASK_SCHEDULER": f"tcp://127.0.0.1:{port}"})
     try:
@@ -139,7 +140,7 @@ def test_scheduler_unreachable_then_back(tmp_path):
         c = distributed.LocalCluster(n_workers=1, processes=True, threads_per_worker=1, dashboard_address=":0",
                                      host="127.0.0.1", scheduler_port=port)
         try:
-            done = _wait(srv, job_id, timeout=60)
+            done = wait_job(srv, job_id, timeout=60)
             assert done["status"] == "succeeded", done
             assert srv.client.get("/readyz").status_code == 200
         finally:
@@ -159,7 +160,7 @@ def test_cancel_running_dask_job(dask_server, cluster, clip16):
     t0 = time.monotonic()
     r = dask_server.client.delete(f"/v1/jobs/{job_id}")
     assert r.status_code in (200, 202), r.text
-    done = _wait(dask_server, job_id, timeout=10)
+    done = wait_job(dask_server, job_id, timeout=10)
     assert done["status"] == "cancelled", done
     assert time.monotonic() - t0 < 1.5, time.monotonic() - t0  # not when the current chunks end (~2 s here)
     assert done["progress"]["done"] < done["progress"]["total"]
@@ -230,7 +231,7 @@ def test_scheduler_lost_mid_job(tmp_path, clip16):
     from engine.tacho.pipeline import track_video
     from service.store import Store
 
-    port = _free_port()
+    port = free_port()
     address = f"tcp://127.0.0.1:{port}"
     procs = _start_dask(port, str(tmp_path))
     srv = None
@@ -262,7 +263,7 @@ def test_scheduler_lost_mid_job(tmp_path, clip16):
         local = track_video(clip16, TrackParams(seed=1), workers=2)
         assert srv.client.get(f"/v1/jobs/{job_id}").json()["status"] == "queued"  # nothing runs without a scheduler
         procs = _start_dask(port, str(tmp_path))
-        done = _wait(srv, job_id, timeout=60)
+        done = wait_job(srv, job_id, timeout=60)
         assert done["status"] == "succeeded", done
         assert done["progress"]["done"] == done["progress"]["total"] == len(local.frames) == 480
         _assert_same(_result(srv, job_id), local)

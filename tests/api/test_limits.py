@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from tests.api.test_api import Server, _assert_problem, _wait, runup_clip
+from tests.server import Server, assert_problem, runup_clip, wait_job
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +26,7 @@ def lsrv(tmp_path_factory):
 
 def _cancel(srv, job_id):
     srv.client.delete(f"/v1/jobs/{job_id}")
-    _wait(srv, job_id)
+    wait_job(srv, job_id)
 
 
 def test_queue_full_is_429_with_retry_after(lsrv, clip):
@@ -40,10 +40,10 @@ def test_queue_full_is_429_with_retry_after(lsrv, clip):
     assert queued.status_code == 202, queued.text
     before = lsrv.uploads()
     r = lsrv.client.post("/v1/videos", content=data)
-    body = _assert_problem(r, 429)
+    body = assert_problem(r, 429)
     assert int(r.headers["retry-after"]) > 0 and "queue-full" in body["type"]
     r = lsrv.client.post("/v1/order-spectra", files={"signal": ("a.csv", b"1\n2\n"), "params": (None, "{}")})
-    _assert_problem(r, 429)
+    assert_problem(r, 429)
     assert int(r.headers["retry-after"]) > 0
     assert lsrv.uploads() == before
     _cancel(lsrv, queued.json()["id"])

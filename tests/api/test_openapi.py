@@ -29,3 +29,13 @@ def test_every_operation_declares_problem_responses():
                 assert list(resp["content"]) == ["application/problem+json"], (method, path, code)
     assert "ProblemDetail" in spec["components"]["schemas"]
     assert "HTTPValidationError" not in json.dumps(spec)
+
+
+def test_app_without_the_page():
+    from service.api.app import create_app
+
+    spec = create_app(web=False).openapi()
+    assert "/v1/videos/preview" not in spec["paths"] and "/v1/jobs/{job_id}/frames/{index}" not in spec["paths"]
+    assert {"/v1/videos", "/v1/order-spectra", "/v1/jobs", "/healthz", "/readyz"} <= set(spec["paths"])
+    paths = {getattr(r, "path", None) for r in create_app(web=False).routes}
+    assert "/" not in paths and "/static" not in paths

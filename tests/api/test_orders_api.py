@@ -15,7 +15,7 @@ import os
 import numpy as np
 import pytest
 
-from tests.api.test_api import Server, _assert_problem, _wait
+from tests.server import Server, assert_problem, wait_job
 
 ORDERS = {1.0: 1.0, 2.5: 0.5, 7.3: 0.3}
 FS = 5000.0
@@ -84,12 +84,12 @@ def test_video_job_speed_drives_order_spectrum(osrv, steady):
     before = osrv.uploads()
     early = _post_orders(osrv, acc, params)
     if early.status_code != 202:
-        body = _assert_problem(early, 409)
+        body = assert_problem(early, 409)
         assert "speed-job-not-finished" in body["type"] and early.headers.get("retry-after")
         assert osrv.uploads() == before
-        _assert_problem(osrv.client.get(f"/v1/jobs/{video['id']}/overlay.mp4"), 409)
+        assert_problem(osrv.client.get(f"/v1/jobs/{video['id']}/overlay.mp4"), 409)
 
-    vdone = _wait(osrv, video["id"], timeout=120)
+    vdone = wait_job(osrv, video["id"], timeout=120)
     assert vdone["status"] == "succeeded", vdone
 
     r = _post_orders(osrv, acc, params)
@@ -97,7 +97,7 @@ def test_video_job_speed_drives_order_spectrum(osrv, steady):
     job = r.json()
     assert job["kind"] == "orders" and r.headers["location"] == f"/v1/jobs/{job['id']}"
     assert job["params"]["speed"]["job_id"] == video["id"] and job["input"]["filename"] == "acc.npy"
-    done = _wait(osrv, job["id"])
+    done = wait_job(osrv, job["id"])
     assert done["status"] == "succeeded", done
     assert done["progress"]["done"] == done["progress"]["total"]
 
@@ -111,13 +111,13 @@ def test_video_job_speed_drives_order_spectrum(osrv, steady):
     _check_peaks(spec)
     r = osrv.client.get(f"/v1/jobs/{job['id']}/plot.png")
     assert r.status_code == 200 and r.content.startswith(b"\x89PNG\r\n\x1a\n")
-    _assert_problem(osrv.client.get(f"/v1/jobs/{job['id']}/overlay.mp4"), 404)  # an order job has none
+    assert_problem(osrv.client.get(f"/v1/jobs/{job['id']}/overlay.mp4"), 404)  # an order job has none
 
     # an accelerometer started 0.5 s into the video: t_acc = t_video - 0.5
     late = {**params, "speed": {"job_id": video["id"], "time_offset_s": -0.5}}
     r = _post_orders(osrv, _npy(_accelerometer(cfg, start_s=0.5)), late)
     assert r.status_code == 202, r.text
-    assert _wait(osrv, r.json()["id"])["status"] == "succeeded"
+    assert wait_job(osrv, r.json()["id"])["status"] == "succeeded"
     spec = osrv.client.get(f"/v1/jobs/{r.json()['id']}/result").json()
     assert spec["meta"]["speed_span_s"][0] < 0
     _check_peaks(spec)
@@ -137,7 +137,7 @@ def test_video_job_speed_drives_order_spectrum(osrv, steady):
     # a deleted video job no longer serves as a speed source; the order job it fed keeps its result
     assert osrv.client.delete(f"/v1/jobs/{video['id']}").status_code == 204
     before = osrv.uploads()
-    body = _assert_problem(_post_orders(osrv, acc, params), 404)
+    body = assert_problem(_post_orders(osrv, acc, params), 404)
     assert "speed-job-not-found" in body["type"]
     assert osrv.uploads() == before
     assert osrv.client.get(f"/v1/jobs/{job['id']}/result").status_code == 200
@@ -157,7 +157,7 @@ def test_profile_speed_csv_signal(osrv):
               "speed": {"t_s": t_p.tolist(), "rev_per_s": v_p.tolist()}}
     r = _post_orders(osrv, csv.encode(), params, name="run.csv")
     assert r.status_code == 202, r.text
-    done = _wait(osrv, r.json()["id"])
+    done = wait_job(osrv, r.json()["id"])
     assert done["status"] == "succeeded", done
     spec = osrv.client.get(f"/v1/jobs/{done['id']}/result").json()
     orders, amp = np.asarray(spec["orders"]), np.asarray(spec["amplitude"])
@@ -181,7 +181,7 @@ def test_tacho_column_wav_signal(osrv):
     r = _post_orders(osrv, buf.getvalue(), {"max_order": 6, "resolution": 0.2,
                                             "speed": {"tacho_column": 1, "pulses_per_rev": 1}}, name="rig.wav")
     assert r.status_code == 202, r.text
-    done = _wait(osrv, r.json()["id"])
+    done = wait_job(osrv, r.json()["id"])
     assert done["status"] == "succeeded", done
     spec = osrv.client.get(f"/v1/jobs/{done['id']}/result").json()
     orders, amp = np.asarray(spec["orders"]), np.asarray(spec["amplitude"])
@@ -194,7 +194,7 @@ def _bad(osrv, status, signal=None, params=None, **kw):
     jobs_before = set(os.listdir(os.path.join(osrv.data_dir, "jobs")))
     signal = _npy(np.zeros(1000)) if signal is None else signal
     params = {"fs": 1000, "speed": {"t_s": [0, 1], "rev_per_s": [5, 5]}} if params is None else params
-    body = _assert_problem(_post_orders(osrv, signal, params, **kw), status)
+    body = assert_problem(_post_orders(osrv, signal, params, **kw), status)
     assert osrv.uploads() == before, "a rejected request left an upload behind"
     assert set(os.listdir(os.path.join(osrv.data_dir, "jobs"))) == jobs_before
     return body
@@ -249,16 +249,16 @@ def test_bad_signals(osrv):
 
 def test_multipart_shape(osrv):
     before = osrv.uploads()
-    _assert_problem(osrv.client.post("/v1/order-spectra", content=b"x" * 10,
+    assert_problem(osrv.client.post("/v1/order-spectra", content=b"x" * 10,
                                      headers={"Content-Type": "application/octet-stream"}), 415)
-    body = _assert_problem(osrv.client.post("/v1/order-spectra", files={
+    body = assert_problem(osrv.client.post("/v1/order-spectra", files={
         "params": (None, json.dumps({"fs": 1000, "speed": {"t_s": [0, 1], "rev_per_s": [5, 5]}}))}), 422)
     assert body["errors"][0]["loc"] == ["body", "signal"]
-    body = _assert_problem(osrv.client.post("/v1/order-spectra", files={"signal": ("a.npy", _npy(np.zeros(10)))}),
+    body = assert_problem(osrv.client.post("/v1/order-spectra", files={"signal": ("a.npy", _npy(np.zeros(10)))}),
                            422)
     assert body["errors"][0]["loc"] == ["body", "params"]
     _bad(osrv, 422, extra={"other": (None, "1")})
-    _assert_problem(osrv.client.post("/v1/order-spectra", content=b"--x\r\ngarbage",
+    assert_problem(osrv.client.post("/v1/order-spectra", content=b"--x\r\ngarbage",
                                      headers={"Content-Type": "multipart/form-data; boundary=x"}), (400, 422))
     assert osrv.uploads() == before
 
@@ -274,7 +274,8 @@ def test_failed_analysis_is_a_failed_job(osrv):
     params = {"fs": 1000, "speed": {"t_s": [100, 101], "rev_per_s": [5, 5]}}
     r = _post_orders(osrv, _npy(np.random.default_rng(1).standard_normal(4000)), params)
     assert r.status_code == 202, r.text
-    done = _wait(osrv, r.json()["id"])
+    done = wait_job(osrv, r.json()["id"])
     assert done["status"] == "failed"
     assert done["error"]["status"] == 422 and "overlap" in done["error"]["detail"]
-    _assert_problem(osrv.client.get(f"/v1/jobs/{done['id']}/result"), 409)
+    assert done["error"]["detail"].endswith("(check speed.time_offset_s)")  # the API's name, not the CLI's flag
+    assert_problem(osrv.client.get(f"/v1/jobs/{done['id']}/result"), 409)

@@ -25,7 +25,7 @@ from schemathesis.specs.openapi.checks import (  # noqa: E402
     status_code_conformance,
 )
 
-from tests.api.test_api import ROOT, Server  # noqa: E402
+from tests.server import ROOT, Server, wait_job  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore:Skipped test cases with unsupported payload media types")
 
@@ -42,7 +42,6 @@ def fuzz_server(tmp_path_factory):
     import numpy as np
 
     from engine.synth.video import preset, render_video
-    from tests.api.test_api import _wait
 
     tmp = tmp_path_factory.mktemp("svc_fuzz")
     clip = str(tmp / "clip.mp4")
@@ -60,7 +59,7 @@ def fuzz_server(tmp_path_factory):
                                              "speed": {"t_s": t_s, "rev_per_s": [5, 5]}}))})
             assert r.status_code == 202, r.text
             ids.append(r.json()["id"])
-        statuses = [_wait(srv, job_id, timeout=120)["status"] for job_id in ids]
+        statuses = [wait_job(srv, job_id, timeout=120)["status"] for job_id in ids]
         assert statuses[1:] == ["succeeded", "failed"], statuses
         yield srv, ids
     finally:

@@ -83,6 +83,8 @@ def test_cli_tacho_column_stdout(files):
     [
         (["--rpm", "{rpm}"], "give --fs"),
         (["--fs", "8000", "--rpm", "{rpm}", "--time-offset-s", "100"], "does not overlap"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--time-offset-s", "100"], "(check --time-offset-s)"),
+        (["--fs", "8000", "--tacho-column", "1", "--trigger", "50"], "(check --trigger)"),
         (["--fs", "8000", "--rpm", "{rpm}", "--column", "5"], "column"),
         (["--fs", "8000", "--speed", "{d}/missing.json"], "cannot read"),
         (["--fs", "8000", "--rpm", "{rpm}", "--max-order", "-1"], "--max-order"),

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from service import client as oc
-from tests.api.test_api import ROOT, Server
+from tests.server import ROOT, Server, runup_clip
 
 KEY = "client-test-key"
 
@@ -199,20 +199,21 @@ def test_conflict_cancel_and_queue(client, small_clip):
         queued.status()
 
 
-def test_failed_job(client, tmp_path):
+def test_failed_job(client, api, tmp_path):
     import cv2
 
     path = str(tmp_path / "gray.mp4")
     w = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), 30, (320, 240))
-    for _ in range(20):
-        w.write(np.full((240, 320, 3), 128, np.uint8))
+    w.write(np.full((240, 320, 3), 128, np.uint8))  # one frame: no rotation centre can be found
     w.release()
     job = client.submit_video(path)
     with pytest.raises(oc.JobFailed) as ei:
         job.wait(timeout=60)
     e = ei.value
-    assert e.job.status == "failed" and e.title and "nothing turns" in e.detail
-    assert path not in e.detail  # the server's path is not the client's
+    assert e.job.status == "failed" and e.title == "Input cannot be processed"
+    assert e.detail.startswith("gray.mp4: ")  # the client's file name ...
+    assert path not in e.detail and api.data_dir not in e.detail  # ... never a path, the client's or the server's
+    assert e.detail.endswith("; give center_x and center_y")  # the API's parameters, not the CLI's --center
 
 
 def test_payload_too_large(client, api, tmp_path):
@@ -246,7 +247,7 @@ def test_validation(client, small_clip):
 
 
 # -- order spectra on the real server --------------------------------------------
-def test_order_spectrum_with_profile_and_video_speed(client, small_clip):
+def test_order_spectrum_with_profile_and_video_speed(client, tmp_path_factory):
     from engine.orders.models import OrderSpectrumResult
 
     fs, speed = 4000.0, 10.0  # a constant 10 rev/s shaft, order 3 and order 7.5 components
@@ -269,7 +270,8 @@ def test_order_spectrum_with_profile_and_video_speed(client, small_clip):
         client.order_spectrum(np.column_stack([x, x]), fs=fs, column=5, speed=([0.0, 4.0], [speed, speed]))
     assert ei.value.errors[0]["loc"][-1] == "column"
 
-    video = client.submit_video(small_clip, seed=7).wait(timeout=120)  # angle differencing: valid from the first frame
+    # a clip whose speed the engine confirms (it judges the 360p small clip's screw head too small to trust)
+    video = client.submit_video(runup_clip(tmp_path_factory), seed=1).wait(timeout=120)
     tv, _ = oc.ias_arrays(video.result())
     acc = np.random.default_rng(0).normal(size=int((tv[-1] + 0.5) * 2000))
     orders = client.order_spectrum(acc, fs=2000.0, speed=video, max_order=5)  # speed = the video's IAS

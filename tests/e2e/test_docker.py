@@ -20,7 +20,7 @@ import time
 import httpx
 import pytest
 
-from tests.api.test_api import ROOT, _free_port
+from tests.server import ROOT, free_port
 
 DOCKER = os.path.join(ROOT, "docker")
 
@@ -263,7 +263,7 @@ def test_image_install_serves_and_runs_a_job(image_venv, dockerfile, tmp_path):
                 assert os.path.exists(os.path.join(site, rel)), f"{rel} is not installed (package-data?)"
 
     hc = _healthcheck_argv(dockerfile[-1])
-    port = _free_port()
+    port = free_port()
     env = _clean_env({"ORDERTRACK_PORT": str(port), "TMPDIR": str(tmp_path / "data" / "tmp")})
     os.makedirs(env["TMPDIR"])
     down = subprocess.run([py] + hc[1:], env=env, capture_output=True, timeout=30)

@@ -15,7 +15,7 @@ import sys
 import numpy as np
 import pytest
 
-from tests.api.test_api import ROOT, Server
+from tests.server import ROOT, Server
 
 README = os.path.join(ROOT, "README.md")
 SETUP = [
@@ -162,10 +162,10 @@ def test_python_example(server, inputs, tmp_path):
 
 def test_configuration_table_matches_the_settings():
     from service.cli.main import build_parser
-    from service.settings import _ENV, Settings
+    from service.settings import ENV_VARS, Settings
 
     rows = re.findall(r"^\| (`--[\w-]+`|—) \| `(ORDERTRACK_\w+)` \| ([^|]+) \|", section("Configuration"), re.M)
-    by_env = {var: name for name, (var, _) in _ENV.items()}
+    by_env = {var: name for name, (var, _) in ENV_VARS.items()}
     serve = build_parser()._subparsers._group_actions[0].choices["serve"]
     flags = {opt for a in serve._actions for opt in a.option_strings}
     documented = set()

@@ -21,7 +21,7 @@ import httpx
 import numpy as np
 import pytest
 
-from tests.api.test_api import Server, runup_clip
+from tests.server import Server, runup_clip, wait_job
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 ARTIFACTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "artifacts")
@@ -498,7 +498,13 @@ def test_page_support_endpoints(web, clip):
         e = web.client.post("/v1/videos/preview", content=body)
         assert e.status_code == status and e.headers["content-type"].startswith("application/problem+json")
 
-    job = next(j for j in web.client.get("/v1/jobs", params={"kind": "video", "status": "succeeded"}).json()["jobs"])
+    jobs = web.client.get("/v1/jobs", params={"kind": "video", "status": "succeeded"}).json()["jobs"]
+    if not jobs:  # the browser tests that leave one did not run (no chromium here): track the clip now
+        r = web.client.post("/v1/videos", params={"stages": 1}, content=data, headers={"Content-Type": "video/mp4"})
+        assert r.status_code == 202, r.text
+        jobs = [wait_job(web, r.json()["id"], timeout=120)]
+        assert jobs[0]["status"] == "succeeded", jobs[0]
+    job = jobs[0]
     roi = web.client.get(f"/v1/jobs/{job['id']}/result").json()["meta"]["roi"]
     f = web.client.get(f"/v1/jobs/{job['id']}/frames/10", params=roi)
     assert f.status_code == 200 and f.headers["content-type"] == "image/jpeg"

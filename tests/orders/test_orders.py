@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from engine.errors import InputError
+from engine.errors import InputError, MissingParameter
 from engine.tacho.models import TrackResult
 from engine.orders.models import OrderParams, OrderSpectrumResult
 from engine.orders.analysis import (
@@ -375,7 +375,7 @@ def test_file_readers(tmp_path):
     arr, fs = read_signal(str(tmp_path / "d.wav"))
     assert fs == 8000.0 and arr.shape == (500, 2)
     np.testing.assert_allclose(arr, data / 2, atol=1e-4)
-    with pytest.raises(InputError, match="give --fs"):
+    with pytest.raises(MissingParameter, match="no sample rate"):
         read_signal(str(tmp_path / "a.csv"))
     (tmp_path / "rpm.csv").write_text("t,rpm\n0,600\n1,1200\n0.5,900\n")
     with pytest.raises(InputError, match="not strictly increasing"):

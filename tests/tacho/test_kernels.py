@@ -94,3 +94,33 @@ def test_compiled_logo_ga_replays_engine_ga_exactly():
     xk, ck, nk = kernels.refine_logo(img, x, (hi - lo) * 0.05, lo, hi, 2, 0.5, *args)
     np.testing.assert_allclose(xk, xr, rtol=1e-10)
     assert nk == nr and abs(ck - cr) < 1e-12  # the compiled cost may round its last bit otherwise
+
+
+def test_kernels_are_strict_ieee_and_compiled_once_whatever_the_callers_pass():
+    """No fastmath (it let a kernel's last bits depend on where it was compiled: cache vs fresh), and
+    every call site casts to the one specialisation (float32 C image, float64 C arrays, Python scalars)."""
+    from engine.tacho import ga
+
+    dispatchers = [kernels._band_scores, kernels._logo_sums, kernels._ga, kernels._refine, kernels._costs]
+    for d in dispatchers:
+        assert not d.targetoptions.get("fastmath"), d
+    g = band_grid(n_lam=12, n_in=3, n_out=2, out_fraction=0.5)
+    lg = logo_grid()
+    img64 = _smooth_image(5, 64).astype(np.float64)
+    wide = np.zeros((64, 128), np.float32)
+    wide[:, ::2] = _smooth_image(6, 64)
+    for img in (img64, wide[:, ::2], _smooth_image(7, 64)):  # float64, strided, float32
+        kernels.band_scores(img, [[32, 32, 20, 0]], np.float32(0.2), g)  # ints, a list, a numpy scalar
+        kernels.band_scores(img, np.asfortranarray([[32.0, 32, 20, 0], [31, 33, 21, 0.5]]), 0.2, g)  # F order
+        lo, hi = np.array([30, 30, 18, 0]), [34.0, 34.0, 22.0, 1.0]
+        x, _, _ = kernels.ga_band(img, lo, hi, np.random.default_rng(0), ga.GAConfig(8, generations=2), 0.2, g)
+        kernels.refine_band(img, np.repeat(x, 2)[::2], np.float32([0.1] * 4), lo, hi, np.int32(2), 0.5, 0.2, g)
+        kernels.refine_band(img, x, [0.1] * 4, lo, hi, 0, 0.5, 0.2, g)  # no iteration: scores the start
+        P = np.asfortranarray([[3.0, 12, 0.5, 20, 0.0], [3, 12, 0.5, 20, 0.1]])
+        kernels.logo_sums(img, (32, 32), 0, P, lg)
+        lo5, hi5 = [2, 10, 0.4, 15, -0.1], np.array([4, 14, 0.6, 25, 0.1])
+        xl, _, _ = kernels.ga_logo(img, lo5, hi5, np.random.default_rng(1), ga.GAConfig(8, generations=2),
+                                   (32, 32), 0.3, lg, 0.3, 900)
+        kernels.refine_logo(img, xl, [0.1] * 5, lo5, hi5, 1, 0.5, (32, 32), 0.3, lg, 0.3, 900)
+    for d in dispatchers:
+        assert len(d.signatures) <= 1, (d, d.signatures)

@@ -1,5 +1,6 @@
 """Chunked tracking on a process pool: seeks, overlap, 1-vs-N agreement, worker death, progress."""
 
+import inspect
 import os
 
 import numpy as np
@@ -7,15 +8,31 @@ import pytest
 
 from engine.errors import TrackingError
 from engine.tacho.models import TrackParams
-from engine.tacho.pipeline import WARMUP_FRAMES, chunk_bounds, track_frames_parallel, track_range, tracker_config
+from engine.tacho import pipeline
+from engine.tacho.pipeline import (
+    CHUNK_FRAMES, MIN_CHUNK_FRAMES, WARMUP_FRAMES, chunk_bounds, track_chunks, track_frames_parallel, track_range,
+    tracker_config,
+)
 from engine.tacho.video import crop_for, iter_frames, open_at, packet_timestamps, read_timestamps
 
 
 def test_chunk_bounds_cover_every_frame_once():
-    for n, k in [(10, 3), (100, 4), (5, 8), (1, 2)]:
+    for n, k in [(10, 3), (100, 4), (5, 8), (1, 2), (1200, None), (1210, None), (210, None), (90, None)]:
         b = chunk_bounds(n, k)
         assert b[0][0] == 0 and b[-1][1] == n
         assert all(x[1] == y[0] for x, y in zip(b, b[1:]))
+
+
+def test_the_chunk_grid_depends_on_the_video_alone():
+    # no worker count goes in: 1 and N workers track the same chunks (each after the same warm-up)
+    assert list(inspect.signature(chunk_bounds).parameters) == ["n_frames", "chunk_frames"]
+    assert [b - a for a, b in chunk_bounds(4 * CHUNK_FRAMES)] == [CHUNK_FRAMES] * 4
+    assert len(chunk_bounds(2 * MIN_CHUNK_FRAMES - 1)) == 1 and len(chunk_bounds(2 * MIN_CHUNK_FRAMES)) == 2
+    for n in (2 * MIN_CHUNK_FRAMES, 750, 751, 900, 1210, 3000, 10_000):
+        b = chunk_bounds(n)
+        sizes = [y - x for x, y in b]
+        assert len(b) % 2 == 0 and max(sizes) - min(sizes) <= 1 and min(sizes) >= MIN_CHUNK_FRAMES
+        assert max(sizes) <= 1.5 * CHUNK_FRAMES + 1
 
 
 @pytest.mark.parametrize("vfr", [False, True])
@@ -46,13 +63,15 @@ def test_a_failed_seek_falls_back_to_decoding(tmp_path, phone_clip):
     np.testing.assert_array_equal(img, linear[9].image)
 
 
-def test_one_and_two_workers_agree(phone_clip):
+def test_one_and_two_workers_agree(phone_clip, monkeypatch):
     from engine.tacho.pipeline import track_video
 
     path, cfg, _ = phone_clip
+    monkeypatch.setattr(pipeline, "CHUNK_FRAMES", 48)  # the 4 s clip in 2 chunks: the pool path
+    assert len(chunk_bounds(120)) == 2
     params = TrackParams(readout_s=0.02)
-    seen = []
-    a = track_video(path, params, workers=1)
+    seen, seen1 = [], []
+    a = track_video(path, params, workers=1, progress=lambda d, t: seen1.append((d, t)))
     b = track_video(path, params, workers=2, progress=lambda d, t: seen.append((d, t)))
     va = np.array(a.ias.rev_per_s, float)
     vb = np.array(b.ias.rev_per_s, float)
@@ -60,9 +79,14 @@ def test_one_and_two_workers_agree(phone_clip):
     d = np.degrees(np.array([f.angle_rad for f in a.frames]) - np.array([f.angle_rad for f in b.frames]))
     assert np.abs(d).max() <= 0.1
     assert [f.index for f in b.frames] == list(range(len(a.frames)))
-    # progress reached the end and never went backwards
-    done = [x for x, _ in seen]
-    assert done[-1] == len(a.frames) and done == sorted(done)
+    # by construction the same chunks: bit-identical, not just close
+    a.meta.elapsed_s = b.meta.elapsed_s = 0.0
+    assert a.model_dump_json() == b.model_dump_json()
+    # progress reached the end and never went backwards, with 1 worker as with 2
+    for s in (seen, seen1):
+        done = [x for x, _ in s]
+        assert done[-1] == len(a.frames) and done == sorted(done)
+        assert {t for _, t in s} == {len(a.frames)}
 
 
 def _dies_once(path, crop, config, start, stop, warmup):
@@ -84,7 +108,7 @@ def _always_dies(path, crop, config, start, stop, warmup):
     return _chunk_task(path, crop, config, start, stop, warmup)
 
 
-def test_a_killed_worker_is_retried_then_fails_clearly(phone_clip, tmp_path):
+def test_a_killed_worker_is_retried_then_fails_clearly(phone_clip, tmp_path, monkeypatch):
     import shutil
 
     path = str(tmp_path / "clip.mp4")
@@ -92,10 +116,13 @@ def test_a_killed_worker_is_retried_then_fails_clearly(phone_clip, tmp_path):
     crop = crop_for(640, 360, 127, 1280, 720)
     cfg = tracker_config(TrackParams())
     n = 4 * WARMUP_FRAMES
+    monkeypatch.setattr(pipeline, "CHUNK_FRAMES", n // 2)  # two chunks: the second one's worker is killed
     recs = track_frames_parallel(path, crop, cfg, n, workers=2, task=_dies_once)
     assert [r.index for r in recs] == list(range(n))
     assert os.path.exists(path + ".killed")
     ref = track_range(path, crop, cfg, 0, n)
     assert [r.inner for r in recs[: n // 2]] == [r.inner for r in ref[: n // 2]]
+    # the retried chunk is the chunk: the same records as the same chunks tracked here
+    assert repr(recs) == repr(track_chunks(path, crop, cfg, chunk_bounds(n)))
     with pytest.raises(TrackingError, match="died twice"):
         track_frames_parallel(path, crop, cfg, n, workers=2, task=_always_dies)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from engine.synth.video import preset, render_video, scene_params
-from engine.tacho.evidence import PolarSampler, gradients, hexagon_contrast, rotation_peaks
+from engine.tacho.evidence import PolarSampler, hexagon_shape, rotation_peaks
 from engine.tacho.models import TrackParams
 from engine.tacho.pipeline import track_video
 from engine.tacho.quality import agreement, image_speed
@@ -26,20 +26,22 @@ def _arr(v):
     return np.array([np.nan if x is None else x for x in v], dtype=float)
 
 
-def test_hexagon_contrast_tells_a_hexagon_from_a_circle_and_noise():
+def test_hexagon_shape_tells_a_hexagon_from_a_circle_and_noise():
     n = 161
     hexa = render_hexagon((n, n), 80.0, 80.0, 50.0, 0.3).astype(np.float32)
     circle = np.zeros((n, n), np.float32)
     cv2.circle(circle, (80, 80), 46, 1.0, -1, lineType=cv2.LINE_AA)
     noise = np.random.default_rng(0).random((n, n)).astype(np.float32)
-    c_hex = hexagon_contrast(*gradients(hexa), (80.0, 80.0, 50.0, 0.3))
-    c_circle = hexagon_contrast(*gradients(circle), (80.0, 80.0, 50.0, 0.3))
-    c_noise = hexagon_contrast(*gradients(noise), (80.0, 80.0, 50.0, 0.3))
-    assert c_hex > 0.6
-    assert abs(c_circle) < 0.15
-    assert c_noise < 0.2
-    # the same hexagon fitted 30 deg off reads as no hexagon at all
-    assert hexagon_contrast(*gradients(hexa), (80.0, 80.0, 50.0, 0.3 + np.pi / 6)) < 0.0
+    fit = (80.0, 80.0, 50.0, 0.3)
+    assert hexagon_shape(hexa, fit) > 0.9
+    assert abs(hexagon_shape(circle, fit)) < 0.2
+    assert abs(hexagon_shape(noise, fit)) < 0.3
+    # the same hexagon fitted 30 deg off follows the outline the wrong way round
+    assert hexagon_shape(hexa, (80.0, 80.0, 50.0, 0.3 + np.pi / 6)) < -0.5
+    # rotational motion blur (the hexagon smeared over 30 deg) keeps it a hexagon
+    m = [cv2.getRotationMatrix2D((80.0, 80.0), a, 1.0) for a in np.linspace(-15, 15, 31)]
+    smeared = np.mean([cv2.warpAffine(hexa, mi, (n, n)) for mi in m], axis=0).astype(np.float32)
+    assert hexagon_shape(smeared, fit) > 0.5
 
 
 def test_rotation_peaks_measure_a_turned_pattern_with_the_static_scene_removed():

@@ -27,7 +27,9 @@ def test_phone_runup_ias_matches_truth(phone_clip):
     path, cfg, truth = phone_clip
     res = track_video(path, TrackParams(readout_s=0.6 / cfg.fps), workers=1)
     rms, mx, valid = _ias_error_pct(res, truth)
-    assert valid == 1.0
+    # valid means confirmed to 2 % (engine.tacho.quality): the first second of
+    # a run-up from standstill is not, as the low-pass rounds it off
+    assert valid > 0.8, valid
     assert rms < 0.3 and mx < 2.0, (rms, mx)
     # angles match the truth up to a constant, with no 60/180 degree flips left
     ta = np.array([f.t_angle_s for f in res.frames])

@@ -1,7 +1,5 @@
 """The browser page (``GET /``) and the endpoints only the page needs.
 
-:func:`mount_web` adds to the API app:
-
 - ``GET /`` and ``/static/*``: the single page in ``service/static`` (plain
   HTML, CSS and JavaScript shipped inside the package: no CDN, no build step);
 - ``POST /v1/videos/preview``: decode the first frame of an uploaded video and
@@ -10,6 +8,9 @@
 - ``GET /v1/jobs/{id}/frames/{index}``: one decoded frame of a video job's
   input (optionally the ROI crop), over which the page draws the fitted
   templates from the result JSON.
+
+:func:`service.api.app.create_app` includes :data:`router` (under ``/v1``) and
+:data:`page` (at the root) unless it is built with ``web=False``.
 """
 
 from __future__ import annotations
@@ -20,36 +21,24 @@ import threading
 import uuid
 from collections import OrderedDict
 
-from fastapi import APIRouter, Depends, FastAPI, Path, Query, Request
-from fastapi.concurrency import run_in_threadpool
+from fastapi import APIRouter, FastAPI, Path, Query, Request
 from fastapi.responses import FileResponse, Response
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, Field
 
 from engine.errors import InputError
 from engine.tacho.models import Roi
 
-STATIC_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "static")
-#: The preview image's longest side (the page maps clicks with the video's own size).
-PREVIEW_MAX_SIDE = 1600
+from ...store import JobKind
+from ..deps import SettingsDep, StoreDep, job_or_404
+from ..problems import Problem, problem_responses
+from ..schemas import PREVIEW_MAX_SIDE, VideoPreview
+from ..uploads import accept_video_upload, probe_upload
+
+STATIC_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "static")
 PREVIEW_JPEG_QUALITY = 85
 
-
-class VideoPreview(BaseModel):
-    """First frame of a video and the automatic ROI (nothing is queued)."""
-
-    width: int = Field(description="frame width, px")
-    height: int = Field(description="frame height, px")
-    fps: float = Field(description="nominal frame rate")
-    n_frames: int
-    duration_s: float
-    codec: str
-    image: str = Field(description="the first frame as a data: URL (JPEG, longest side at most "
-                                   f"{PREVIEW_MAX_SIDE} px; coordinates are in full-frame px)")
-    auto_roi: Roi | None = Field(None, description="automatic ROI (rotation centre, default size); "
-                                                   "null when nothing turns")
-    auto_roi_error: str | None = Field(None, description="why there is no automatic ROI")
-    default_size: int = Field(description="default ROI side for this frame height, px")
+#: the page-support endpoints (under ``/v1``, with the API key)
+router = APIRouter()
 
 
 def _encode_jpeg(img, max_side: int | None = None) -> bytes:
@@ -66,7 +55,7 @@ def _encode_jpeg(img, max_side: int | None = None) -> bytes:
     return buf.tobytes()
 
 
-def _preview(path: str, filename: str) -> VideoPreview:
+def preview(path: str, filename: str) -> VideoPreview:
     """Probe, first frame and automatic ROI of a video file (InputError when undecodable)."""
     from engine.tacho.roi import auto_center, default_size
     from engine.tacho.video import iter_frames, probe
@@ -81,7 +70,7 @@ def _preview(path: str, filename: str) -> VideoPreview:
     try:
         cx, cy = auto_center(path)
         roi = Roi(center_x=round(float(cx), 2), center_y=round(float(cy), 2), size=size)
-    except InputError as exc:
+    except InputError as exc:  # the reason only: the page lets the user click the screw head
         why = str(exc).replace(path, filename)
     except Exception as exc:  # a decoder failing half way through a damaged file
         why = f"the automatic ROI failed ({type(exc).__name__}); click the screw head"
@@ -112,7 +101,7 @@ def _timestamps(path: str):
     return ts
 
 
-def _frame_jpeg(path: str, index: int, crop) -> bytes | None:
+def frame_jpeg(path: str, index: int, crop) -> bytes | None:
     """JPEG of frame ``index`` (cropped), or None when the video has no such frame."""
     from engine.tacho.video import open_at
 
@@ -130,110 +119,76 @@ def _frame_jpeg(path: str, index: int, crop) -> bytes | None:
     return _encode_jpeg(img)
 
 
-def mount_web(app: FastAPI) -> None:
-    """Register the page, its static files and the page-support endpoints on ``app``."""
-    from . import app as api
-    from .problems import Problem
+@router.post("/videos/preview", response_model=VideoPreview, responses=problem_responses(400, 408, 413, 415, 422),
+             summary="First frame and automatic ROI of a video, without starting a job",
+             openapi_extra={"requestBody": {
+                 "required": True,
+                 "description": "the raw video bytes (a leading part of a large file is enough when "
+                                "its index is at the front)",
+                 "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}},
+                             "video/*": {"schema": {"type": "string", "format": "binary"}}}}})
+async def preview_video(request: Request, settings: SettingsDep):
+    # kept as "*.part" in uploads/: removed at start-up should the server die mid-preview
+    upload = await accept_video_upload(request, settings, f"preview-{uuid.uuid4()}", multipart=False, keep_part=True)
+    try:
+        return await probe_upload(upload, preview, upload.filename)
+    finally:
+        upload.discard()
 
-    router = APIRouter(prefix="/v1", dependencies=[Depends(api.require_api_key)], responses=api._problems(401))
 
-    @router.post("/videos/preview", response_model=VideoPreview, responses=api._problems(400, 408, 413, 415, 422),
-                 summary="First frame and automatic ROI of a video, without starting a job",
-                 openapi_extra={"requestBody": {
-                     "required": True,
-                     "description": "the raw video bytes (a leading part of a large file is enough when "
-                                    "its index is at the front)",
-                     "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}},
-                                 "video/*": {"schema": {"type": "string", "format": "binary"}}}}})
-    async def preview_video(request: Request):
-        settings = request.app.state.settings
-        filename = api._safe_filename(api._filename_from_disposition(request.headers.get("content-disposition")))
-        # "*.part" in uploads/: removed at start-up should the server die mid-preview
-        path = os.path.join(settings.uploads_dir, f"preview-{uuid.uuid4()}.part")
-        sink = api._Sink(path, settings.max_upload_bytes)
-        try:
-            try:
-                async for chunk in api._body_chunks(request):
-                    sink.write(chunk)
-            finally:
-                sink.close()
-            if sink.bytes == 0:
-                raise Problem(422, "the upload is empty (0 bytes)", slug="empty-upload", title="Empty upload")
-            from engine.tacho.video import sniff_container
+@router.get("/jobs/{job_id}/frames/{index}", response_class=Response,
+            responses={200: {"content": {"image/jpeg": {}}, "description": "the decoded frame (JPEG)"},
+                       **problem_responses(404, 422)},
+            summary="One decoded frame of a video job's input (optionally cropped to a square)")
+def job_frame(store: StoreDep, job_id: str, index: int = Path(ge=0, le=10_000_000),
+              center_x: float | None = Query(None, ge=-1e6, le=1e6, description="crop centre x, px"),
+              center_y: float | None = Query(None, ge=-1e6, le=1e6, description="crop centre y, px"),
+              size: int | None = Query(None, ge=8, le=8192, description="crop side, px")):
+    row = job_or_404(store, job_id)
+    if row["kind"] != JobKind.VIDEO:
+        raise Problem(404, f"job {job_id} is an {row['kind']} job; only video jobs have frames",
+                      slug="no-frames", title="No frames")
+    path = row.get("input_path")
+    if not path or not os.path.exists(path):
+        raise Problem(404, f"the input video of job {job_id} is no longer stored", slug="no-frames",
+                      title="No frames")
+    given = [v is not None for v in (center_x, center_y, size)]
+    if any(given) and not all(given):
+        raise Problem(422, "center_x, center_y and size go together", slug="validation-error",
+                      title="Invalid request parameters",
+                      errors=[{"loc": ["query", n], "msg": "give center_x, center_y and size together",
+                               "type": "missing"} for n, g in zip(("center_x", "center_y", "size"), given)
+                              if not g])
+    crop = None
+    try:
+        if all(given):
+            from engine.tacho.video import crop_for, probe
 
-            if not sniff_container(path):
-                raise Problem(415, "the upload is not a video file (unrecognised container bytes)",
-                              slug="unsupported-media", title="Unsupported media type")
-            try:
-                async with api._probe_slots():
-                    return await run_in_threadpool(_preview, path, filename)
-            except InputError as exc:
-                raise Problem(422, str(exc).replace(path, filename), slug="undecodable-video",
-                              title="Video cannot be decoded") from None
-        finally:
-            api._remove(path)
+            info = probe(path)
+            crop = crop_for(center_x, center_y, size, info.width, info.height)
+        jpeg = frame_jpeg(path, index, crop)
+    except InputError as exc:
+        raise Problem(404, str(exc).replace(path, "the input video"), slug="no-frames",
+                      title="No frames") from None
+    if jpeg is None:
+        raise Problem(404, f"job {job_id}'s video has no frame {index}", slug="no-such-frame",
+                      title="No such frame")
+    headers = {"Cache-Control": "private, max-age=3600"}
+    if crop is not None:  # where the crop is in the frame (kept inside it, so maybe off-centre)
+        headers.update({"X-Crop-X0": str(crop.x0), "X-Crop-Y0": str(crop.y0), "X-Crop-Size": str(crop.size)})
+    return Response(jpeg, media_type="image/jpeg", headers=headers)
 
-    @router.get("/jobs/{job_id}/frames/{index}", response_class=Response,
-                responses={200: {"content": {"image/jpeg": {}}, "description": "the decoded frame (JPEG)"},
-                           **api._problems(404, 422)},
-                summary="One decoded frame of a video job's input (optionally cropped to a square)")
-    def job_frame(request: Request, job_id: str, index: int = Path(ge=0, le=10_000_000),
-                  center_x: float | None = Query(None, ge=-1e6, le=1e6, description="crop centre x, px"),
-                  center_y: float | None = Query(None, ge=-1e6, le=1e6, description="crop centre y, px"),
-                  size: int | None = Query(None, ge=8, le=8192, description="crop side, px")):
-        row = api._job_or_404(request, job_id)
-        if row["kind"] != "video":
-            raise Problem(404, f"job {job_id} is an {row['kind']} job; only video jobs have frames",
-                          slug="no-frames", title="No frames")
-        path = row.get("input_path")
-        if not path or not os.path.exists(path):
-            raise Problem(404, f"the input video of job {job_id} is no longer stored", slug="no-frames",
-                          title="No frames")
-        given = [v is not None for v in (center_x, center_y, size)]
-        if any(given) and not all(given):
-            raise Problem(422, "center_x, center_y and size go together", slug="validation-error",
-                          title="Invalid request parameters",
-                          errors=[{"loc": ["query", n], "msg": "give center_x, center_y and size together",
-                                   "type": "missing"} for n, g in zip(("center_x", "center_y", "size"), given)
-                                  if not g])
-        crop = None
-        try:
-            if all(given):
-                from engine.tacho.video import crop_for, probe
 
-                info = probe(path)
-                crop = crop_for(center_x, center_y, size, info.width, info.height)
-            jpeg = _frame_jpeg(path, index, crop)
-        except InputError as exc:
-            raise Problem(404, str(exc).replace(path, "the input video"), slug="no-frames",
-                          title="No frames") from None
-        if jpeg is None:
-            raise Problem(404, f"job {job_id}'s video has no frame {index}", slug="no-such-frame",
-                          title="No such frame")
-        headers = {"Cache-Control": "private, max-age=3600"}
-        if crop is not None:  # where the crop is in the frame (kept inside it, so maybe off-centre)
-            headers.update({"X-Crop-X0": str(crop.x0), "X-Crop-Y0": str(crop.y0), "X-Crop-Size": str(crop.size)})
-        return Response(jpeg, media_type="image/jpeg", headers=headers)
+#: the page itself (at the root, not in the API description)
+page = APIRouter(include_in_schema=False)
 
-    app.include_router(router)
 
-    @app.get("/", include_in_schema=False)
-    def index():
-        return FileResponse(os.path.join(STATIC_DIR, "index.html"), media_type="text/html",
-                            headers={"Cache-Control": "no-cache"})
+@page.get("/")
+def index():
+    return FileResponse(os.path.join(STATIC_DIR, "index.html"), media_type="text/html",
+                        headers={"Cache-Control": "no-cache"})
 
+
+def mount_static(app: FastAPI) -> None:
+    """``/static/*``: the page's script, style sheet and modules."""
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
-    app.openapi_schema = None  # regenerate with the new routes
-
-
-def with_web(create_app):
-    """``create_app`` whose apps have the page too (``ordertrack serve`` builds its app with it)."""
-    import functools
-
-    @functools.wraps(create_app)
-    def create_app_with_web(*args, **kwargs):
-        app = create_app(*args, **kwargs)
-        mount_web(app)
-        return app
-
-    return create_app_with_web

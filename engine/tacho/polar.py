@@ -1,0 +1,996 @@
+"""The general tachometer (the ``polar`` method): any rotating part, no screw head needed.
+
+An annulus around the rotation axis is unwrapped into a radius x angle image
+per frame (:class:`~engine.tacho.evidence.AnnulusSampler`); consecutive images
+are circularly correlated with the static scene removed
+(:func:`~engine.tacho.evidence.moving_spectra`,
+:func:`~engine.tacho.evidence.pair_rotation`: sub-degree by band-limited peak
+interpolation); the rotations are integrated to an angle track at the frames'
+real timestamps and differentiated and low-passed to the IAS exactly as the
+hex method does (:func:`~engine.tacho.ias.ias_lowpassed`).
+
+Symmetry and aliasing
+---------------------
+A rotor whose pattern repeats ``N`` times per turn (``N`` blades) looks the
+same after ``360/N`` deg: one frame pair tells its rotation only modulo
+``360/N`` deg, i.e. its speed modulo ``60 * fps / N`` rpm. ``N`` is detected
+from the angular harmonics of the moving part (``symmetry=N`` overrides it).
+The increments are followed continuously (each frame's rotation is the alias
+nearest the previous speed), which fixes the speed up to one constant alias
+per stretch of video; that alias is resolved by, in this order,
+
+1. ``rpm_range=(lo, hi)`` (signed rpm, counter-clockwise positive) when only
+   one alias lies in it;
+2. a once-per-revolution feature (a mark, a taped blade, a blade that differs):
+   the frames turned back by the right angle track add up to the rotor's own
+   pattern, which then shows more than its N-fold part; a track off by
+   ``k * 360/N`` deg per frame smears what is seen once per turn (what is
+   fixed on screen smears for every track alike, so a lens or perspective
+   warp cannot fake it);
+3. continuity from standstill: where the rotor visibly stands still (the
+   nearest alias is ~0 for a stretch), the speed there is taken as 0 and
+   followed from there (a rotor strobing at exactly ``k * 360/N`` deg per
+   frame for that long would fool it).
+
+Otherwise the result says it is ambiguous: ``ambiguous`` is True, every
+sample is invalid, ``candidates_rpm`` lists the aliases' median speeds and
+``reason`` says what would resolve it. Without symmetry (``N = 1``) the speed
+is taken as less than half a turn per frame.
+
+Validity means "right to within 2 %": samples are invalid at the low-pass'
+ends, near weak correlation peaks (< 0.3) or jumps, where the low-pass bends
+the speed off, below 5 % of the top speed, and where the alias is unresolved.
+The verdict (an :class:`~engine.tacho.quality.Assessment`) is ``good``,
+``degraded`` or ``unusable`` as for the hex method.
+
+Conventions: angles in radians and speeds counter-clockwise positive as seen
+in the video (image y down, so on screen); ``rpm_range`` and
+``candidates_rpm`` are signed rpm in the same convention (a clockwise fan at
+250 rpm is ``-250``). Frames stream: only one block of polar images
+(:data:`~engine.tacho.evidence.BLOCK_FRAMES`) is held at a time.
+
+Public API: :func:`track_polar`, :class:`PolarResult`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import cv2
+import numpy as np
+
+from ..errors import BadParameter, InputError, NoRotation
+from .evidence import (
+    BLOCK_FRAMES, AnnulusSampler, harmonic_power, pair_rotation, rotor_pattern, static_spectrum, symmetry_order,
+)
+from .ias import ias_lowpassed
+from .quality import (
+    GOOD_VALID, MIN_PEAK, SPEED_FLOOR_REL, STILL_RAD_PER_FRAME, USABLE_VALID, Assessment, settled_mask,
+    smoothing_bias, unbiased,
+)
+from .roi import auto_center
+from .video import crop_for, iter_frames, probe
+
+__all__ = ["track_polar", "PolarResult"]
+
+TWO_PI = 2.0 * np.pi
+
+#: a pair's correlation peak below this spoils the samples around it (not "right to 2 %")
+VALID_PEAK = 0.3
+#: radii sampled before the annulus is chosen, and the most kept
+PROBE_RADII = 40
+#: a row belongs to the annulus when its frame-to-frame change is above this fraction of the strongest row's (amplitude)
+MOVING_ROW = 0.3
+#: highest symmetry order looked for
+MAX_SYMMETRY = 32
+#: harmonics used for the once-per-revolution test
+MARK_ORDERS = 64
+#: once-per-revolution feature: coherence of the best alias track (about 1 or less: incoherent), its lead
+#: over the next (in the same units) and its ratio to it (an alias off by k * 360/N deg per frame stays
+#: coherent in the harmonics m with m * k a multiple of N, e.g. the even ones for N = 12, k = 6)
+MARK_COHERENCE = 8.0
+MARK_MARGIN = 5.0
+MARK_RATIO = 1.5
+#: standstill: the nearest alias below this per frame for at least STILL_RUN_S (and STILL_RUN_MIN pairs)
+STILL_DEG_PER_FRAME = 1.0
+STILL_RUN_S = 0.2
+STILL_RUN_MIN = 5
+#: pairs within this of standstill do not count for the once-per-revolution test (what is fixed on screen stays put)
+MARK_MIN_DEG_PER_FRAME = 2.0
+#: continuity survives weak stretches up to this long
+GAP_S = 0.3
+#: a strong pair whose increment jumps off the predicted one by more than this is not trusted
+JUMP_DEG = 4.0
+JUMP_REL = 0.1
+#: aliases listed in candidates_rpm
+N_CANDIDATES = 6
+
+
+@dataclass
+class PolarResult:
+    """What :func:`track_polar` measured.
+
+    Per-sample arrays (one per decoded frame) are numpy arrays; speeds are
+    rev/s and angles rad, counter-clockwise positive as seen in the video.
+    """
+
+    path: str
+    center_x: float  # rotation centre at the first frame, full-frame px
+    center_y: float
+    radii_px: tuple[float, float]  # the annulus (r1, r2)
+    n_bins: int  # angular bins of the unwrapped annulus
+    fps: float  # median frame rate of the timestamps
+    frame: np.ndarray  # (n,) frame index
+    t_s: np.ndarray  # (n,) sample time: frame timestamp + readout_s * centre row / height
+    angle_rad: np.ndarray  # (n,) unwrapped rotation (the chosen alias), 0 at the first frame
+    increment_rad: np.ndarray  # (n,) rotation from the previous frame (element 0: 0)
+    rev_per_s: np.ndarray  # (n,) low-passed IAS of the chosen alias (see ``valid``)
+    valid: np.ndarray  # (n,) bool: right to within 2 %
+    peak: np.ndarray  # (n,) normalised correlation peak of the pair ending at the frame (NaN for frame 0)
+    offset_px: np.ndarray  # (n, 2) camera shift followed: annulus centre minus the first frame's, px
+    symmetry: int  # N: the pattern repeats N times per turn
+    symmetry_source: str  # "detected" or "given"
+    ambiguous: bool  # the alias could not be resolved (then no sample is valid)
+    resolved_by: str | None  # "rpm_range", "once-per-revolution feature", "standstill", "no symmetry" or None
+    candidates_rpm: list[float]  # median rpm of the aliases considered, nearest zero first (signed)
+    reason: str  # plain-language statement of what is known about the speed
+    quality: Assessment
+    readout_s: float = 0.0
+    lowpass_order: int = 50
+    lowpass_cutoff: float = 0.1
+    rpm_range: tuple[float, float] | None = None
+    elapsed_s: float = 0.0
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def verdict(self) -> str:
+        return self.quality.verdict
+
+    @property
+    def reasons(self) -> list[str]:
+        return self.quality.reasons
+
+    @property
+    def rpm(self) -> np.ndarray:
+        """Speed in rpm, NaN where invalid."""
+        return np.where(self.valid, self.rev_per_s * 60.0, np.nan)
+
+    @property
+    def median_rpm(self) -> float | None:
+        """Median rpm of the valid samples (None without any)."""
+        return float(np.median(self.rev_per_s[self.valid]) * 60.0) if self.valid.any() else None
+
+    def as_dict(self) -> dict:
+        """JSON-ready summary and samples (NaN as None)."""
+
+        def lst(a):
+            return [None if not np.isfinite(v) else float(v) for v in np.asarray(a, dtype=np.float64)]
+
+        return {
+            "method": "polar",
+            "path": self.path,
+            "center": [self.center_x, self.center_y],
+            "radii_px": list(self.radii_px),
+            "n_bins": self.n_bins,
+            "fps": self.fps,
+            "symmetry": self.symmetry,
+            "symmetry_source": self.symmetry_source,
+            "ambiguous": self.ambiguous,
+            "resolved_by": self.resolved_by,
+            "candidates_rpm": list(self.candidates_rpm),
+            "rpm_range": None if self.rpm_range is None else list(self.rpm_range),
+            "median_rpm": self.median_rpm,
+            "reason": self.reason,
+            "quality": {**self.quality.as_dict(), "stats": self.quality.stats},
+            "readout_s": self.readout_s,
+            "lowpass_order": self.lowpass_order,
+            "lowpass_cutoff": self.lowpass_cutoff,
+            "elapsed_s": self.elapsed_s,
+            "frame": [int(i) for i in self.frame],
+            "t_s": lst(self.t_s),
+            "angle_rad": lst(self.angle_rad),
+            "rev_per_s": lst(self.rev_per_s),
+            "valid": [bool(v) for v in self.valid],
+            "peak": lst(self.peak),
+        }
+
+
+# --- camera motion ---------------------------------------------------------------
+
+class _CameraShift:
+    """Follows a hand-held camera: the scene's shift against a reference frame (phase correlation).
+
+    The rotor decorrelates between frames (it turns), the static scene does not:
+    the correlation peak is the camera's shift, which moves the rotation axis
+    with it. Single-frame readings are noisy (a wobbling hub, the blades), so
+    the shift followed is the median of the last readings, and only once it
+    has drifted by more than ``start_px`` (a camera on a tripod is not moved
+    by the noise).
+    """
+
+    def __init__(self, side: int, min_response: float = 0.1, max_step_px: float = 6.0, start_px: float = 2.0,
+                 window: int = 9):
+        self.scale = max(1, int(round(side / 192)))
+        self.min_response = min_response
+        self.max_step = max_step_px
+        self.start = start_px
+        self.window = window
+        self.ref = None
+        self.ref_offset = np.zeros(2)
+        self.raw = np.zeros(2)
+        self.recent: list[np.ndarray] = []
+        self.following = False
+        self.win = None
+
+    def _small(self, gray: np.ndarray) -> np.ndarray:
+        s = self.scale
+        img = cv2.resize(gray, (gray.shape[1] // s, gray.shape[0] // s), interpolation=cv2.INTER_AREA) if s > 1 else gray
+        return np.ascontiguousarray(img, dtype=np.float32)
+
+    def update(self, gray: np.ndarray) -> np.ndarray:
+        """The shift to apply to this frame's annulus centre, px."""
+        small = self._small(gray)
+        if self.ref is None:
+            self.ref = small
+            self.win = cv2.createHanningWindow((small.shape[1], small.shape[0]), cv2.CV_32F)
+            return np.zeros(2)
+        (dx, dy), response = cv2.phaseCorrelate(self.ref, small, self.win)
+        new = self.ref_offset + self.scale * np.array([dx, dy])
+        if response >= self.min_response and np.all(np.isfinite(new)) and np.abs(new - self.raw).max() <= self.max_step:
+            self.raw = new
+            if np.abs(new - self.ref_offset).max() > 0.1 * min(small.shape) * self.scale:
+                self.ref, self.ref_offset = small, new.copy()  # far from the reference: re-anchor
+        else:
+            # no consistent scene shift (too little static texture, or a jump): keep the
+            # last reading and compare with this frame from now on
+            self.ref, self.ref_offset = small, self.raw.copy()
+        self.recent.append(self.raw.copy())
+        del self.recent[:-self.window]
+        med = np.median(np.asarray(self.recent), axis=0)
+        if not self.following and np.abs(med).max() > self.start:
+            self.following = True
+        return med if self.following else np.zeros(2)
+
+
+# --- streaming measurement -------------------------------------------------------
+
+def _n_bins_for(r_max: float) -> int:
+    """Angular bins: about one per 1.5 px at the outer radius, 720..1440."""
+    need = TWO_PI * r_max / 1.5
+    for b in (720, 1080, 1440):
+        if b >= need:
+            return b
+    return 1440
+
+
+class _Measure:
+    """Streams frames through the annulus, block by block; keeps only per-frame numbers."""
+
+    def __init__(self, radii: np.ndarray, n_bins: int, center: tuple[float, float], probing: bool,
+                 symmetry: int | None, side: int, readout_s: float = 0.0, frame_height: int = 1080,
+                 rpm_range: tuple[float, float] | None = None):
+        self.readout_per_px = readout_s / frame_height  # s per image row
+        self.rpm_range = rpm_range
+        # rolling shutter: per alias offset k, the pairs' rotation measured with the shear of that speed undone
+        self.alt: dict[int, dict[int, tuple[float, float]]] = {}
+        self.sampler = AnnulusSampler(radii, n_bins, center)
+        self.center0 = np.asarray(center, dtype=np.float64)
+        self.n_bins = n_bins
+        self.probing = probing  # radii not chosen yet: the first block decides
+        self.symmetry = symmetry
+        self.symmetry_source = "given" if symmetry is not None else "detected"
+        self.shift = _CameraShift(side)
+        self.block: int | None = None
+        self.polar: list[np.ndarray] = []
+        self.frames: list[int] = []
+        self.before: tuple[int, np.ndarray] | None = None
+        self.power: np.ndarray | None = None
+        # per frame
+        self.index: list[int] = []
+        self.t: list[float] = []
+        self.offset: list[np.ndarray] = []
+        self.lag: list[float] = []
+        self.height: list[float] = []
+        self.energy: list[float] = []
+        self.selection: dict = {}
+        self.cont = _Continuity()
+        self.marks = _MarkEvidence()
+        self.pending_spec: list[tuple[int, np.ndarray]] = []
+
+    def add(self, index: int, t_s: float, gray: np.ndarray) -> None:
+        b = index // BLOCK_FRAMES
+        if self.block is not None and b != self.block:
+            self._flush()
+        self.block = b
+        off = self.shift.update(gray)
+        c = self.center0 + off
+        self.polar.append(self.sampler.sample_at(gray, c[0], c[1]))
+        self.frames.append(index)
+        self.index.append(index)
+        self.t.append(t_s)
+        self.offset.append(off)
+
+    def _choose_rows(self, stack: np.ndarray) -> np.ndarray:
+        """Rows of the annulus where things move: frame-to-frame change per radius (the probe block)."""
+        w = self.sampler.row_weight[:, 0].astype(np.float64)
+        if stack.shape[0] < 3:
+            return np.arange(stack.shape[1])
+        d = np.diff(stack, axis=0)
+        e = np.einsum("ijk,ijk->j", d, d, dtype=np.float64) / (d.shape[0] * d.shape[2]) / (w * w)
+        floor = float(np.percentile(e, 15))
+        amp = np.sqrt(np.maximum(e - floor, 0.0))
+        self.selection = {"row_change": e.tolist()}
+        if not amp.max() > 0 or not np.sqrt(e.max()) > 1.5 * np.sqrt(max(floor, 1e-12)):
+            return np.arange(stack.shape[1])  # nothing stands out: keep the whole probe
+        rows = np.flatnonzero(amp >= MOVING_ROW * amp.max())
+        return np.arange(rows[0], rows[-1] + 1)
+
+    def _flush(self) -> None:
+        if not self.frames:
+            return
+        stack = np.stack(self.polar)
+        if self.probing:
+            rows = self._choose_rows(stack)
+            stack = stack[:, rows]
+            self.sampler = AnnulusSampler(self.sampler.radii[rows], self.n_bins, self.sampler.center)
+            self.probing = False
+        lead = self.before is not None and self.before[0] == self.frames[0] - 1
+        if lead:
+            stack = np.concatenate([self.before[1][None], stack])
+        self.before = (self.frames[-1], stack[-1])
+        own = slice(1 if lead else 0, None)
+        spec = np.fft.rfft(stack, axis=2)
+        k_top = spec.shape[2] - 1
+        moving = spec - spec.mean(axis=0)
+        p = harmonic_power(moving[own])
+        self.power = p if self.power is None else self.power + p
+        if self.symmetry is None:
+            every = np.arange(1, k_top + 1)
+            lag_all, h_all = pair_rotation(moving[:, :, every], every, self.n_bins)
+            if _moves(h_all[own], lag_all[own]):
+                self.symmetry = symmetry_order(self.power, MAX_SYMMETRY)
+        n_sym = self.symmetry or 1
+        harm = np.arange(n_sym, k_top + 1, n_sym)
+        # first pass: the mean as the static scene; its angle track then splits the
+        # static scene from the rotor (a slow or still rotor is part of the mean)
+        lag1, _ = pair_rotation(moving[:, :, harm], harm, self.n_bins)
+        sub = spec[:, :, harm]
+        sub = sub - static_spectrum(sub, _local_track(lag1, n_sym), harm)
+        lag, height = pair_rotation(sub, harm, self.n_bins)
+        del sub
+        self.lag.extend(lag[own].tolist())
+        self.height.extend(height[own].tolist())
+        first = len(self.index) - len(self.frames)
+        if self.symmetry is not None:
+            marks = np.array([m for m in range(1, min(MARK_ORDERS, k_top) + 1) if m % n_sym], dtype=np.int64)
+            self._track(moving[own][:, :, marks] if marks.size else None, marks, first)
+            del moving
+            if self.readout_per_px > 0:
+                self._unshear(stack, harm, first, bool(lead))
+        self.frames, self.polar = [], []
+
+    def _unshear(self, stack: np.ndarray, harm: np.ndarray, first: int, lead: bool) -> None:
+        """The block's rotations again, with each alias speed's rolling-shutter shear undone.
+
+        A row ``y`` below the annulus' centre row is exposed ``readout_per_px * y`` later:
+        at a fixed radius the rotor then looks turned by ``omega * that``, a purely
+        angular warp that each polar image can be resampled back from - if ``omega`` is
+        the true speed, which is known only once the alias is resolved. So the block is
+        measured for every alias in question and the resolved one is picked at the end.
+        """
+        cont, n_sym = self.cont, self.symmetry
+        period = TWO_PI / n_sym
+        i0 = first - 1 if lead else first
+        idx = np.arange(i0, first + len(self.frames))
+        t = np.asarray(self.t)
+        inc = np.asarray(cont.inc)
+        per = np.asarray(cont.periods)
+        dt = np.diff(t)
+        strong = np.asarray(cont.strong)
+        # the followed speed at each frame (mean of the pairs on either side)
+        rate_pair = np.zeros(t.size)
+        rate_pair[1:] = np.where(dt > 0, inc[1:] / np.where(dt > 0, dt, 1.0), 0.0)
+        step_pair = np.zeros(t.size)
+        step_pair[1:] = np.where(dt > 0, per[1:] * period / np.where(dt > 0, dt, 1.0), 0.0)
+        nxt = np.minimum(idx + 1, t.size - 1)
+        both = (idx >= 1) & (nxt != idx)
+        rate = np.where(both, 0.5 * (rate_pair[np.maximum(idx, 1)] + rate_pair[nxt]), rate_pair[np.maximum(idx, 1)])
+        step = np.where(both, 0.5 * (step_pair[np.maximum(idx, 1)] + step_pair[nxt]), step_pair[np.maximum(idx, 1)])
+        use = strong[idx] & (dt[np.maximum(idx - 1, 0)] > 0) if idx.size else idx
+        if idx.size < 2 or not np.any(use):
+            return
+        base = float(np.median(rate[use]))
+        spacing = float(np.median(step[use]))
+        if not spacing > 0:
+            return
+        fps = 1.0 / float(np.median(dt[dt > 0]))
+        if self.rpm_range is not None:
+            lo, hi = (v * TWO_PI / 60.0 for v in self.rpm_range)
+            ks = list(range(int(np.floor((lo - base) / spacing)) - 1, int(np.ceil((hi - base) / spacing)) + 2))
+            mid = 0.5 * (lo + hi)
+            ks = sorted(ks, key=lambda k: abs(base + k * spacing - mid))[:N_CANDIDATES + 2]
+        else:
+            half = np.pi * fps
+            ks = [k for k in range(int(np.floor((-half - base) / spacing)) - 1, int(np.ceil((half - base) / spacing)) + 2)
+                  if abs(base + k * spacing) <= 1.05 * half]
+        angle = np.asarray(cont.angle)[idx]
+        radii = self.sampler.radii.astype(np.float32)[:, None]
+        n_bins = self.n_bins
+        phi = (TWO_PI * np.arange(n_bins) / n_bins).astype(np.float32)[None, :]
+        rows = np.broadcast_to(np.arange(radii.shape[0], dtype=np.float32)[:, None], (radii.shape[0], n_bins))
+        scale = np.float32(n_bins / TWO_PI)
+        for k in ks:
+            warped = np.empty_like(stack)
+            for j in range(stack.shape[0]):
+                beta = np.float32((rate[j] + k * step[j]) * self.readout_per_px) * radii  # rad, per row
+                src = phi
+                for _ in range(3):
+                    src = phi - beta * np.sin(src)
+                warped[j] = cv2.remap(stack[j], src * scale, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+            sub = np.fft.rfft(warped, axis=2)[:, :, harm]
+            del warped
+            sub = sub - static_spectrum(sub, angle, harm)
+            lag, height = pair_rotation(sub, harm, n_bins)
+            store = self.alt.setdefault(int(k), {})
+            for j in range(1 if lead else 0, idx.size):
+                store[int(idx[j])] = (float(lag[j]), float(height[j]))
+
+    def _track(self, spec: np.ndarray | None, harmonics: np.ndarray | None, first: int) -> None:
+        """Continuity for every frame not yet followed, and the once-per-revolution sums of this block."""
+        n_sym = self.symmetry
+        t = self.t
+        for i in range(self.cont.n, len(self.lag)):
+            self.cont.step(self.lag[i], self.height[i], t[i] - t[i - 1] if i else 0.0, n_sym)
+        if spec is not None and n_sym > 1:
+            self.marks.add(spec, harmonics, first, self.cont, n_sym)
+
+    def finish(self) -> None:
+        self._flush()
+        if self.symmetry is None:
+            self.symmetry = symmetry_order(self.power, MAX_SYMMETRY) if self.power is not None else 1
+        self._track(None, None, 0)
+
+
+def _local_track(lag: np.ndarray, n_sym: int) -> np.ndarray:
+    """Angle of each frame in a block (modulo the symmetry angle it is right), from its pair rotations."""
+    period = TWO_PI / n_sym
+    d = (np.nan_to_num(lag, nan=0.0) + 0.5 * period) % period - 0.5 * period
+    inc = np.zeros(lag.size)
+    for i in range(1, lag.size):
+        inc[i] = d[i] + period * np.round((inc[i - 1] - d[i]) / period) if np.isfinite(lag[i]) else inc[i - 1]
+    return np.cumsum(inc)
+
+
+def _moves(height: np.ndarray, lag: np.ndarray) -> bool:
+    """A block in which the rotor visibly turns (its symmetry can be told)."""
+    h = height[np.isfinite(height)]
+    if h.size < 3 or np.median(h) < MIN_PEAK:
+        return False
+    d = np.abs((lag[np.isfinite(lag)] + np.pi) % TWO_PI - np.pi)
+    return bool(d.size and np.median(d) > np.radians(MARK_MIN_DEG_PER_FRAME))
+
+
+class _Continuity:
+    """Follows the rotation through the N-fold aliases, frame pair by frame pair (causal).
+
+    Each strong pair's rotation is the alias nearest the predicted one (the median
+    of the last three speeds times the time step); weak pairs and jumps carry the
+    prediction. A weak stretch longer than ``GAP_S`` starts a new segment: the
+    alias is then resolved for each segment on its own.
+    """
+
+    def __init__(self):
+        self.n = 0
+        self.inc: list[float] = []  # rad, the followed alias
+        self.seg: list[int] = []
+        self.strong: list[bool] = []
+        self.jump: list[bool] = []
+        self.periods: list[int] = []  # frame periods the pair spans
+        self.angle: list[float] = []  # cumulative, rad
+        self.count: list[int] = []  # frame periods since the segment's start
+        self.rates: list[float] = []
+        self.segment = 0
+        self.gap_s = 0.0
+        self.dt_med: float | None = None
+        self.dts: list[float] = []
+
+    def step(self, lag: float, height: float, dt: float, n_sym: int) -> None:
+        period = TWO_PI / n_sym
+        if self.n == 0:
+            self._push(0.0, True, False, 0)
+            return
+        self.dts.append(dt)
+        if self.dt_med is None or len(self.dts) % 16 == 1:
+            self.dt_med = float(np.median(self.dts))
+        m = max(1, int(round(dt / self.dt_med))) if self.dt_med > 0 else 1
+        pred = float(np.median(self.rates[-3:])) * dt if self.rates else None
+        ok = np.isfinite(lag) and np.isfinite(height) and height >= MIN_PEAK and dt > 0
+        if ok:
+            d = (lag + 0.5 * period) % period - 0.5 * period  # nearest zero
+            new_segment = self.gap_s > GAP_S
+            if new_segment:
+                self.segment += 1
+            if pred is not None:
+                d = d + period * np.round((pred - d) / period)
+                tol = min(max(np.radians(JUMP_DEG), JUMP_REL * abs(pred)), 0.4 * period)
+                if not new_segment and abs(d - pred) > tol:
+                    # a spurious peak: carry the prediction, do not trust this pair
+                    self.gap_s += dt
+                    self._push(pred, False, True, m)
+                    return
+            self.gap_s = 0.0
+            self.rates.append(d / dt)
+            self._push(d, True, False, m, new_segment)
+        else:
+            self.gap_s += dt
+            self._push(pred if pred is not None else 0.0, False, False, m)
+
+    def _push(self, inc: float, strong: bool, jump: bool, m: int, new_segment: bool = False) -> None:
+        self.inc.append(float(inc))
+        self.seg.append(self.segment)
+        self.strong.append(bool(strong))
+        self.jump.append(bool(jump))
+        self.periods.append(int(m))
+        self.angle.append((self.angle[-1] if self.angle else 0.0) + float(inc))
+        start = new_segment or not self.count
+        self.count.append(0 if start else self.count[-1] + int(m))
+        self.n += 1
+
+
+class _MarkEvidence:
+    """Per segment and alias: the frames' moving spectra turned back by that alias' angle track."""
+
+    def __init__(self):
+        self.sums: dict[int, np.ndarray] = {}  # segment -> (N, R, M) complex
+        self.incoherent: dict[int, float] = {}
+        self.pairs: dict[int, int] = {}
+
+    def add(self, spec: np.ndarray, harmonics: np.ndarray, first: int, cont: _Continuity, n_sym: int) -> None:
+        """``spec``: the block's moving spectra at ``harmonics`` (none a multiple of N), frames from ``first`` on."""
+        period = TWO_PI / n_sym
+        n = spec.shape[0]
+        idx = np.arange(first, first + n)
+        strong = np.asarray(cont.strong)[idx]
+        inc = np.asarray(cont.inc)[idx]
+        per = np.maximum(np.asarray(cont.periods)[idx], 1)
+        # every alias track turns here (what is fixed on screen smears for all of them)
+        k_near = np.round(-inc / (per * period))
+        near = np.abs(inc + k_near * per * period) < np.radians(MARK_MIN_DEG_PER_FRAME) * per
+        use = strong & ~near
+        if not use.any():
+            return
+        seg = np.asarray(cont.seg)[idx]
+        angle = np.asarray(cont.angle)[idx]
+        count = np.asarray(cont.count)[idx]
+        for s in np.unique(seg[use]):
+            sel = use & (seg == s)
+            z = spec[sel]
+            acc = self.sums.setdefault(int(s), np.zeros((n_sym,) + z.shape[1:], np.complex128))
+            for k in range(n_sym):
+                acc[k] += rotor_pattern(z, angle[sel] + k * period * count[sel], harmonics)
+            zz = z
+            self.incoherent[int(s)] = self.incoherent.get(int(s), 0.0) + float((zz.real ** 2 + zz.imag ** 2).sum())
+            self.pairs[int(s)] = self.pairs.get(int(s), 0) + int(sel.sum())
+
+    def coherence(self, s: int) -> np.ndarray | None:
+        """Per alias class k (mod N): energy of the turned-back sum over the incoherent one (1: no coherence)."""
+        if s not in self.sums or not self.incoherent.get(s, 0.0) > 0:
+            return None
+        e = (np.abs(self.sums[s]) ** 2).sum(axis=(1, 2))
+        return e / self.incoherent[s]
+
+
+# --- alias resolution ------------------------------------------------------------
+
+@dataclass
+class _Segment:
+    pairs: np.ndarray  # indices of the segment's pairs
+    k: int = 0  # the chosen alias offset (multiples of 360/N per frame period)
+    ambiguous: bool = False
+    resolved_by: str | None = None
+    candidates: list = field(default_factory=list)  # (k, median rpm)
+    note: str = ""
+
+
+def _median_rpm(rate0: np.ndarray, step: np.ndarray, k: int) -> float:
+    return float(np.median(rate0 + k * step) * 60.0 / TWO_PI)
+
+
+def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEvidence, n_sym: int, fps: float,
+             rpm_range: tuple[float, float] | None, seg_id: int) -> None:
+    period = TWO_PI / n_sym
+    idx = seg.pairs
+    inc = np.asarray(cont.inc)[idx]
+    per = np.asarray(cont.periods)[idx]
+    strong = np.asarray(cont.strong)[idx]
+    dt = t[idx] - t[idx - 1]
+    use = strong & (dt > 0)
+    if use.sum() < 2:
+        seg.ambiguous, seg.note = True, "too few measurable frame pairs"
+        return
+    rate0 = inc[use] / dt[use]
+    step = per[use] * period / dt[use]  # rad/s that one alias adds
+    spacing = float(np.median(step))
+    base = float(np.median(rate0))
+    # the aliases considered: within rpm_range, else within half a turn per frame (and the brief's
+    # generous N/2 turns per frame for the listing)
+    if rpm_range is not None:
+        lo, hi = (v * TWO_PI / 60.0 for v in rpm_range)
+        ks = np.arange(int(np.ceil((lo - base) / spacing)) - 1, int(np.floor((hi - base) / spacing)) + 2)
+        if ks.size > 10000:
+            raise BadParameter(f"rpm_range {rpm_range} spans {ks.size} aliases of the {n_sym}-fold pattern; "
+                               "narrow it", param="rpm_range")
+        cands = [(int(k), _median_rpm(rate0, step, int(k))) for k in ks]
+        cands = [c for c in cands if rpm_range[0] <= c[1] <= rpm_range[1]]
+    else:
+        half = np.pi * fps  # half a turn per frame, rad/s
+        k_lo = int(np.ceil((-half - base) / spacing))
+        k_hi = int(np.floor((half - base) / spacing))
+        cands = [(int(k), _median_rpm(rate0, step, int(k))) for k in range(k_lo - 1, k_hi + 2)]
+        cands = [c for c in cands if abs(c[1]) <= 30.0 * fps + 1e-9]
+    listing = []
+    wide = 30.0 * fps * max(n_sym, 1)
+    kk = int(np.round(-base / spacing))
+    for k in range(kk - 2 * n_sym - 2, kk + 2 * n_sym + 3):
+        r = _median_rpm(rate0, step, k)
+        if abs(r) <= wide and (rpm_range is None or rpm_range[0] <= r <= rpm_range[1]):
+            listing.append((k, r))
+    listing.sort(key=lambda c: abs(c[1]))
+    seg.candidates = sorted(cands, key=lambda c: abs(c[1])) or listing[:N_CANDIDATES]
+    if not cands:
+        seg.ambiguous = True
+        seg.k = listing[0][0] if listing else 0
+        seg.note = f"no alias of the {n_sym}-fold pattern has its median speed within rpm_range {list(rpm_range)}"
+        return
+    ks = [c[0] for c in cands]
+    # once-per-revolution feature (its alias class mod N)
+    k_mark, mark_note = None, ""
+    coh = marks.coherence(seg_id) if n_sym > 1 else None
+    if coh is not None and marks.pairs.get(seg_id, 0) >= max(3 * n_sym, 10):
+        order = np.argsort(coh)[::-1]
+        best, second = float(coh[order[0]]), float(coh[order[1]]) if coh.size > 1 else 0.0
+        seg.note = f"once-per-revolution coherence {best:.1f} (next alias {second:.1f})"
+        if best >= MARK_COHERENCE and best - second >= MARK_MARGIN and best >= MARK_RATIO * second:
+            k_mark = int(order[0])
+            mark_note = seg.note
+    # standstill: the alias that is ~0 over a stretch
+    k_still, still_s = None, 0.0
+    eps = np.radians(STILL_DEG_PER_FRAME)
+    k_near = np.round(-inc / (per * period)).astype(int)
+    near = strong & (np.abs(inc + k_near * per * period) < eps * per)
+    run_min = max(STILL_RUN_MIN, int(round(STILL_RUN_S * fps)))
+    votes: dict[int, float] = {}
+    i = 0
+    while i < near.size:
+        if near[i]:
+            j = i
+            while j + 1 < near.size and near[j + 1] and k_near[j + 1] == k_near[i]:
+                j += 1
+            if j - i + 1 >= run_min:
+                votes[int(k_near[i])] = votes.get(int(k_near[i]), 0.0) + float(np.sum(dt[i:j + 1]))
+            i = j + 1
+        else:
+            i += 1
+    if votes:
+        k_still = max(votes, key=votes.get)
+        still_s = votes[k_still]
+        if len(votes) > 1 and sorted(votes.values())[-2] > 0.5 * still_s:
+            k_still = None  # standstills at two different aliases: the tracking slipped between them
+    if len(ks) == 1:
+        seg.k, seg.resolved_by = ks[0], "rpm_range" if rpm_range is not None else "no symmetry"
+        return
+    if k_mark is not None:
+        match = [k for k in ks if (k - k_mark) % n_sym == 0]
+        if k_still is not None and (k_still - k_mark) % n_sym:
+            seg.ambiguous, seg.k = True, min(ks, key=lambda k: abs(_median_rpm(rate0, step, k)))
+            seg.note = "the once-per-revolution feature and the standstill disagree"
+            return
+        if len(match) == 1:
+            seg.k, seg.resolved_by, seg.note = match[0], "once-per-revolution feature", mark_note
+            return
+    if k_still is not None and k_still in ks:
+        seg.k, seg.resolved_by = k_still, "standstill"
+        seg.note = f"the rotor stands still for {still_s:.1f} s"
+        return
+    seg.ambiguous = True
+    seg.k = min(ks, key=lambda k: abs(_median_rpm(rate0, step, k)))
+
+
+# --- the public function -----------------------------------------------------------
+
+def _auto_radii_probe(cx: float, cy: float, width: int, height: int) -> tuple[float, float]:
+    r_max = min(cx, width - 1 - cx, cy, height - 1 - cy) - 2.0
+    r_max = min(r_max, 0.5 * min(width, height))
+    if r_max < 12:
+        raise BadParameter(f"center {cx:g},{cy:g} is too close to the frame's edge for an annulus", param="center")
+    return max(3.0, 0.04 * r_max), r_max
+
+
+def track_polar(
+    path: str,
+    center_x: float | None = None,
+    center_y: float | None = None,
+    radii: tuple[float, float] | None = None,
+    symmetry: int | None = None,
+    rpm_range: tuple[float, float] | None = None,
+    readout_s: float = 0.0,
+    lowpass_order: int = 50,
+    lowpass_cutoff: float = 0.1,
+    max_frames: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> PolarResult:
+    """Speed of any rotating part from the rotation of an annulus around its axis.
+
+    Parameters
+    ----------
+    path : str
+        Video file.
+    center_x, center_y : float, optional
+        Rotation axis in full-frame px; default :func:`engine.tacho.roi.auto_center`.
+    radii : (float, float), optional
+        Annulus ``(r1, r2)``, px; default where the image changes from frame to frame.
+    symmetry : int, optional
+        How many times the pattern repeats per turn (blades); default detected.
+    rpm_range : (float, float), optional
+        Signed rpm ``(lo, hi)``, counter-clockwise positive as seen in the video
+        (a clockwise fan at 250 rpm: ``(-300, -200)``), that the speed lies in;
+        resolves the blade aliases when only one falls inside.
+    readout_s : float
+        Rolling-shutter readout of a full frame, s: the annulus' centre row is
+        exposed ``readout_s * y / height`` after the frame's timestamp.
+    lowpass_order, lowpass_cutoff : int, float
+        The IAS low-pass (as the hex method's).
+    max_frames : int, optional
+        Only the first frames.
+    progress : callable, optional
+        ``progress(done, total)`` after each frame.
+
+    Returns
+    -------
+    PolarResult
+
+    Raises
+    ------
+    InputError
+        Unreadable video, a centre outside the frame, bad radii, symmetry or rpm_range.
+    """
+    t0 = time.perf_counter()
+    info = probe(path)
+    if symmetry is not None and not (isinstance(symmetry, (int, np.integer)) and 1 <= symmetry <= 360):
+        raise BadParameter(f"symmetry must be a whole number 1..360, got {symmetry!r}", param="symmetry")
+    if rpm_range is not None:
+        lo, hi = (float(v) for v in rpm_range)
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+            raise BadParameter(f"rpm_range must be (lo, hi) with lo < hi, got {rpm_range!r}", param="rpm_range")
+        rpm_range = (lo, hi)
+    if not (isinstance(lowpass_order, (int, np.integer)) and lowpass_order >= 2):
+        raise BadParameter(f"lowpass_order must be an integer >= 2, got {lowpass_order!r}", param="lowpass_order")
+    if not 0.0 < lowpass_cutoff < 1.0:
+        raise BadParameter(f"lowpass_cutoff must be in (0, 1), got {lowpass_cutoff!r}", param="lowpass_cutoff")
+    if readout_s < 0:
+        raise BadParameter(f"readout_s must be >= 0, got {readout_s!r}", param="readout_s")
+    n_total = info.n_frames if max_frames is None else max(0, min(info.n_frames, int(max_frames)))
+    unusable_because: list[str] = []
+    if center_x is None or center_y is None:
+        try:
+            cx, cy = auto_center(path)
+        except NoRotation:
+            if info.n_frames < 2:
+                raise
+            cx, cy = (info.width - 1) / 2.0, (info.height - 1) / 2.0
+            unusable_because.append("nothing turns in the first seconds: no rotation centre found (give the centre)")
+    else:
+        cx, cy = float(center_x), float(center_y)
+        if not (0 <= cx < info.width and 0 <= cy < info.height):
+            raise BadParameter(f"center {cx:g},{cy:g} lies outside the {info.width}x{info.height} frame", param="center")
+    if radii is None:
+        r_lo, r_hi = _auto_radii_probe(cx, cy, info.width, info.height)
+        probe_radii = np.linspace(r_lo, r_hi, PROBE_RADII)
+        probing = True
+    else:
+        r1, r2 = (float(v) for v in radii)
+        if not (np.isfinite(r1) and np.isfinite(r2) and 0 < r1 < r2):
+            raise BadParameter(f"radii must be (r1, r2) px with 0 < r1 < r2, got {radii!r}", param="radii")
+        n_r = int(np.clip(round((r2 - r1) / 4.0), 8, 32))
+        probe_radii = np.linspace(r1, r2, n_r)
+        r_hi = r2
+        probing = False
+    n_bins = _n_bins_for(float(probe_radii[-1]))
+    margin = 8 + int(0.03 * r_hi)
+    crop = crop_for(cx, cy, int(2 * np.ceil(r_hi) + 2 * margin + 1), info.width, info.height)
+    meas = _Measure(probe_radii, n_bins, (cx - crop.x0, cy - crop.y0), probing, symmetry, crop.size,
+                    readout_s=readout_s, frame_height=info.height, rpm_range=rpm_range)
+    done = 0
+    for fr in iter_frames(path, crop, stop=n_total):
+        meas.add(fr.index, fr.t_s, fr.image)
+        done += 1
+        if progress is not None:
+            progress(done, n_total)
+    if done < 2:
+        raise InputError(f"{path}: fewer than 2 decodable frames: no rotation to measure")
+    meas.finish()
+    result = _assemble(path, info, meas, cx, cy, rpm_range, readout_s, lowpass_order, lowpass_cutoff,
+                       unusable_because, symmetry is not None)
+    result.elapsed_s = time.perf_counter() - t0
+    return result
+
+
+def _fmt_rpm(v: float) -> str:
+    return f"{v:+.0f}"
+
+
+def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, cutoff,
+              unusable_because: list[str], given_symmetry: bool) -> PolarResult:
+    cont = meas.cont
+    n_sym = int(meas.symmetry)
+    period = TWO_PI / n_sym
+    n = cont.n
+    frame = np.asarray(meas.index)
+    offset = np.asarray(meas.offset, dtype=np.float64).reshape(n, 2)
+    # the annulus' centre row is exposed readout_s * y / height after the frame's timestamp
+    row = np.clip(cy + offset[:, 1], 0, info.height - 1)
+    t = np.asarray(meas.t, dtype=np.float64) + readout_s * row / info.height
+    dts = np.diff(t)
+    fps = float(1.0 / np.median(dts)) if dts.size and np.median(dts) > 0 else info.fps_nominal
+    height = np.asarray(meas.height, dtype=np.float64).copy()
+    strong = np.asarray(cont.strong)
+    jump = np.asarray(cont.jump)
+    seg_of = np.asarray(cont.seg)
+    per = np.asarray(cont.periods)
+    # segments: resolve each one's alias
+    segments: list[_Segment] = []
+    for s in np.unique(seg_of[1:]) if n > 1 else []:
+        pairs = np.flatnonzero(seg_of == s)
+        pairs = pairs[pairs >= 1]
+        if pairs.size == 0:
+            continue
+        sg = _Segment(pairs)
+        _resolve(sg, cont, t, meas.marks, n_sym, fps, rpm_range, int(s))
+        segments.append(sg)
+    inc = np.asarray(cont.inc, dtype=np.float64).copy()
+    ambiguous_pair = np.zeros(n, bool)
+    unsheared = 0
+    for sg in segments:
+        inc[sg.pairs] += sg.k * per[sg.pairs] * period
+        if sg.ambiguous:
+            ambiguous_pair[sg.pairs] = True
+        alt = meas.alt.get(sg.k)
+        if alt:
+            # the rotation measured with this alias' rolling-shutter shear undone
+            for i in sg.pairs:
+                got = alt.get(int(i))
+                if got is None or not np.isfinite(got[0]) or not strong[i] or jump[i]:
+                    continue
+                d = (got[0] + 0.5 * period) % period - 0.5 * period
+                d += period * np.round((inc[i] - d) / period)
+                if abs(d - inc[i]) < 0.25 * period:
+                    inc[i], height[i] = d, got[1]
+                    unsheared += 1
+    inc[0] = 0.0
+    angle = np.cumsum(inc)
+    v = ias_lowpassed(t, angle, order, cutoff) if n >= 4 else np.full(n, np.nan)
+    # --- validity: right to within 2 %
+    reach = max(1, order // 10)
+    bad_pair = ~strong | jump | ~(np.nan_to_num(height, nan=0.0) >= VALID_PEAK)
+    bad_pair[0] = False
+    bad = np.zeros(n, bool)
+    if bad_pair.any():
+        # a bad pair i spoils the increment between samples i-1 and i, and the filtered speed around it
+        b = bad_pair | np.roll(bad_pair, -1) & (np.arange(n) < n - 1)
+        bad = np.convolve(b.astype(float), np.ones(2 * reach + 1), mode="same") > 0
+    amb = np.zeros(n, bool)
+    if ambiguous_pair.any():
+        amb = np.convolve((ambiguous_pair | np.roll(ambiguous_pair, -1)).astype(float),
+                          np.ones(2 * reach + 1), mode="same") > 0
+    fin = np.isfinite(v)
+    top = float(np.nanpercentile(np.abs(v[fin]), 95)) if fin.any() else 0.0
+    bias_ok = unbiased(v, smoothing_bias(t, angle, order, cutoff), top) if fin.sum() > 3 else np.zeros(n, bool)
+    with np.errstate(invalid="ignore"):
+        floor_ok = fin & (np.abs(v) >= SPEED_FLOOR_REL * top) & (top > 0)
+    edge = settled_mask(n, order)
+    valid = fin & edge & ~bad & ~amb & bias_ok & floor_ok
+    # --- the statements
+    ambiguous = bool(any(sg.ambiguous for sg in segments)) or not segments
+    main = max(segments, key=lambda sg: sg.pairs.size) if segments else None
+    candidates = [round(c[1], 1) for c in (main.candidates if main else [])][:N_CANDIDATES if rpm_range is None else 12]
+    spacing_rpm = 60.0 * fps / n_sym
+    sym_txt = (f"the pattern repeats {n_sym} times per turn ({'given' if given_symmetry else 'detected from its angular harmonics'})"
+               if n_sym > 1 else f"the pattern has no rotational symmetry ({'given' if given_symmetry else 'detected'})")
+    if n_sym > 1:
+        sym_txt += (f", so one frame tells the rotation only modulo {360.0 / n_sym:g} deg: the speed modulo "
+                    f"{spacing_rpm:.0f} rpm at {fps:.2f} fps")
+    resolved = sorted({sg.resolved_by for sg in segments if sg.resolved_by})
+    if main is None:
+        why = "no frame pair could be measured"
+    elif ambiguous:
+        amb_seg = max((sg for sg in segments if sg.ambiguous), key=lambda sg: sg.pairs.size)
+        c_txt = ", ".join(_fmt_rpm(c[1]) for c in amb_seg.candidates[:N_CANDIDATES if rpm_range is None else 12])
+        hint = (amb_seg.note + "; ") if amb_seg.note else ""
+        why = (f"ambiguous: the speed could be {c_txt} rpm (counter-clockwise positive) - nothing in the video tells "
+               f"these aliases apart ({hint}no once-per-revolution feature, no standstill); give rpm_range (or "
+               "film a mark on the rotor)")
+        if amb_seg.note.startswith("no alias"):
+            why = f"ambiguous: {amb_seg.note}; the nearest aliases are {c_txt} rpm"
+    else:
+        how = {
+            "rpm_range": f"only one alias lies in rpm_range {list(rpm_range) if rpm_range else ''}",
+            "once-per-revolution feature": "a once-per-revolution feature: the rotor's pattern is coherent only "
+                                           "along this alias' angle track",
+            "standstill": "continuity from standstill: the rotor is seen standing still and followed from there",
+            "no symmetry": "the pattern is not symmetric (taken as less than half a turn per frame)",
+        }
+        why = "resolved by " + "; ".join(how[r] for r in resolved)
+        if main.note and main.resolved_by in ("standstill", "once-per-revolution feature"):
+            why += f" ({main.note})"
+    reason = f"{sym_txt}; {why}"
+    # --- the verdict
+    quality = _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin)
+    if quality.verdict == "unusable":
+        valid[:] = False
+    stats = {
+        "row_selection": meas.selection,
+        "rolling_shutter_corrected_pairs": unsheared,
+        "segments": [{"first_frame": int(frame[sg.pairs[0]]), "last_frame": int(frame[sg.pairs[-1]]),
+                      "k": sg.k, "ambiguous": sg.ambiguous, "resolved_by": sg.resolved_by, "note": sg.note,
+                      "candidates_rpm": [round(c[1], 1) for c in sg.candidates]} for sg in segments],
+    }
+    radii = meas.sampler.radii
+    return PolarResult(
+        path=path, center_x=float(cx), center_y=float(cy), radii_px=(float(radii[0]), float(radii[-1])),
+        n_bins=meas.n_bins, fps=fps, frame=frame, t_s=t, angle_rad=angle, increment_rad=inc, rev_per_s=v,
+        valid=valid, peak=height, offset_px=offset, symmetry=n_sym,
+        symmetry_source="given" if given_symmetry else "detected", ambiguous=ambiguous,
+        resolved_by=None if ambiguous else (main.resolved_by if main else None), candidates_rpm=candidates,
+        reason=reason, quality=quality, readout_s=readout_s, lowpass_order=order, lowpass_cutoff=cutoff,
+        rpm_range=rpm_range, stats=stats,
+    )
+
+
+def _pct(x: float) -> str:
+    return f"{100.0 * x:.0f} %"
+
+
+def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin) -> Assessment:
+    n = valid.size
+    reasons: list[str] = list(unusable_because)
+    stats: dict = {}
+    h = height[1:] if n > 1 else height
+    med_peak = float(np.nanmedian(h)) if np.isfinite(h).any() else 0.0
+    stats["median_rotation_peak"] = med_peak
+    rotating = med_peak >= MIN_PEAK
+    if not rotating:
+        reasons.append("the image shows no consistent rotation between frames (noise, darkness or no texture)")
+    elif n > 1 and np.median(np.abs(inc[1:])) < STILL_RAD_PER_FRAME:
+        rotating = False
+        reasons.append("nothing turns in the annulus (or it turns by exactly a multiple of the pattern's "
+                       "symmetry angle per frame)")
+    if rotating and ambiguous:
+        reasons.append(reason.split("; ", 1)[-1])
+    settled = int(edge.sum())
+    valid_fraction = float(valid.mean()) if n else 0.0
+    judged = float(valid[edge].mean()) if settled else 0.0
+    stats["settled_valid_fraction"] = judged
+    if rotating and not ambiguous:
+        bent = 1.0 - float(np.mean(bias_ok[edge & fin])) if (edge & fin).any() else 0.0
+        stats["lowpass_bent_fraction"] = bent
+        if bent > 1.0 - GOOD_VALID:
+            reasons.append(f"the speed changes too fast for the low-pass filter in {_pct(bent)} of samples: "
+                           "those are marked invalid")
+        part = [sg for sg in segments if sg.ambiguous]
+        if part:
+            reasons.append("part of the video stays ambiguous (its samples are invalid)")
+    if unusable_because or not rotating or ambiguous or judged < USABLE_VALID:
+        verdict = "unusable"
+        if rotating and not ambiguous and not unusable_because:
+            reasons.append(f"only {_pct(judged)} of the speed samples are right to within 2 %")
+        valid_fraction = 0.0
+    elif judged < GOOD_VALID or len(reasons) > 0:
+        verdict = "degraded"
+        if judged < GOOD_VALID:
+            reasons.append(f"{_pct(1.0 - judged)} of the speed samples (away from the filter's ends) are marked invalid")
+    else:
+        verdict = "good"
+    return Assessment(verdict=verdict, valid_fraction=valid_fraction, reasons=reasons, hexagon_found=False,
+                      rotating=rotating, stats=stats)

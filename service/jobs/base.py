@@ -1,0 +1,79 @@
+"""What the job modules share: the worker's view of one attempt, and result files
+written atomically (a reader never sees half a file)."""
+
+from __future__ import annotations
+
+import os
+import threading
+from concurrent.futures import Executor
+from dataclasses import dataclass, field
+from typing import Callable
+
+#: ``progress(done, total)``; the worker's raises to stop the job (cancelled, or fenced out).
+Progress = Callable[[int, int], None]
+
+#: pyplot is not thread-safe (jobs share a process with a Dask backend)
+PLOT_LOCK = threading.Lock()
+
+
+def no_progress(done: int, total: int) -> None:
+    pass
+
+
+@dataclass(frozen=True)
+class JobRun:
+    """One attempt of a stored job, as the worker hands it to the job's module."""
+
+    id: str
+    params: dict
+    input_path: str
+    #: the client's name of the input (display only: results never show the server's paths)
+    input_filename: str | None
+    #: the data dir's ``jobs/`` (``jobs/<id>/`` holds what the submission left for the job)
+    jobs_dir: str
+    #: ``jobs/<id>/a<attempt>/``: where this attempt writes its files
+    out_dir: str
+    progress: Progress = no_progress
+    options: dict = field(default_factory=dict)
+    #: the Dask backend's executor for the job's chunk tasks (None: this process)
+    executor: Executor | None = None
+    #: processes, or chunks with an executor
+    workers: int = 1
+
+
+class CannotWrite(Exception):
+    """An output file cannot be written; ``output`` says which (``result``, ``plot``, ...)."""
+
+    def __init__(self, output: str, path: str, reason: str):
+        super().__init__(output, path, reason)
+        self.output, self.path, self.reason = output, path, reason
+
+    def __str__(self) -> str:
+        return f"{self.path}: cannot write ({self.reason})"
+
+
+def temp_path(path: str) -> str:
+    """A sibling of ``path`` with the same extension (writers pick the format from it)."""
+    return f"{path}.tmp{os.path.splitext(path)[1]}"
+
+
+def publish(output: str, path: str, write: Callable[[str], object]) -> str:
+    """``write(tmp)`` next to ``path``, then rename it to ``path``; an OSError becomes :class:`CannotWrite`."""
+    tmp = temp_path(path)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except OSError as exc:
+        try:
+            os.remove(tmp)
+        except OSError:
+            pass
+        raise CannotWrite(output, path, exc.strerror or str(exc)) from exc
+    return path
+
+
+def write_text(path: str, text: str) -> None:
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())

@@ -1,0 +1,384 @@
+/* ordertrack page: 1. the video (preview, ROI, upload and tracking) and 2. its speed result and frames. */
+import { $, fmtBytes, fmtNum, fmtSpeed, PREVIEW_HEAD_BYTES, showProblem, speedVal, state, unitLabel } from "./page.js";
+import { api, ApiProblem, followJob, getJSON, xhrSend } from "./api.js";
+import { extent, linePlot, setupCanvas } from "./plots.js";
+import { fillSpeedJobs, refreshJobs } from "./app.js";
+
+// ---------------------------------------------------------------- 1. video: preview and ROI
+export function setFile(file) {
+  const section = $("#video-section");
+  showProblem(section, null);
+  state.file = file;
+  state.preview = null;
+  $("#track-start").disabled = true;
+  $("#roi-auto").disabled = true;
+  $("#preview-figure").hidden = true;
+  if (!file) return;
+  loadPreview(file).catch((e) => {
+    resetBar("#upload-progress", "#upload-text");
+    $("#preview-status").textContent = `${file.name}: no preview`;
+    $("#roi-source").textContent = "No preview.";
+    showProblem(section, e);
+  });
+}
+
+export function resetBar(bar, text) { $(bar).value = 0; $(bar).max = 1; $(text).textContent = ""; }
+
+export async function loadPreview(file) {
+  const status = $("#preview-status");
+  status.textContent = `${file.name} (${fmtBytes(file.size)}): decoding the first frame…`;
+  resetBar("#upload-progress", "#upload-text");
+  resetBar("#track-progress", "#track-text");
+  const headers = {
+    "Content-Type": "application/octet-stream",
+    "Content-Disposition": `attachment; filename*=UTF-8''${encodeURIComponent(file.name)}`,
+  };
+  const progress = (done, total) => {
+    const bar = $("#upload-progress");
+    bar.max = total || file.size; bar.value = done;
+    $("#upload-text").textContent = `preview: ${fmtBytes(done)} of ${fmtBytes(total || file.size)}`;
+  };
+  let preview;
+  if (file.size > PREVIEW_HEAD_BYTES) {
+    try {
+      preview = await xhrSend("POST", "/v1/videos/preview", file.slice(0, PREVIEW_HEAD_BYTES), headers, progress);
+    } catch (e) {
+      if (e.status !== 422) throw e; // index at the end of the file: send all of it
+    }
+  }
+  if (!preview) preview = await xhrSend("POST", "/v1/videos/preview", file, headers, progress);
+  $("#upload-text").textContent = "";
+  $("#upload-progress").value = 0;
+  if (state.file !== file) return; // another file was chosen meanwhile
+  state.preview = preview;
+  const img = new Image();
+  await new Promise((res, rej) => { img.onload = res; img.onerror = () => rej(new ApiProblem({ title: "Preview", detail: "the preview image cannot be shown" })); img.src = preview.image; });
+  state.previewImg = img;
+  status.textContent = `${file.name} · ${preview.width}×${preview.height} · ${preview.fps.toFixed(2)} fps · ` +
+    `${preview.n_frames} frames (${preview.duration_s.toFixed(1)} s) · ${preview.codec}`;
+  $("#roi-size").value = preview.auto_roi ? preview.auto_roi.size : preview.default_size;
+  $("#roi-x").max = preview.width - 1;
+  $("#roi-y").max = preview.height - 1;
+  if (preview.auto_roi) {
+    useAutoRoi();
+  } else {
+    $("#roi-x").value = ""; $("#roi-y").value = "";
+    state.roiSource = "none";
+    $("#roi-source").textContent = `No automatic ROI: ${preview.auto_roi_error || "nothing turns"}. Click the screw head.`;
+  }
+  $("#roi-auto").disabled = !preview.auto_roi;
+  $("#preview-figure").hidden = false;
+  $("#track-start").disabled = false;
+  drawPreview();
+}
+
+export function useAutoRoi() {
+  const p = state.preview;
+  if (!p || !p.auto_roi) return;
+  $("#roi-x").value = p.auto_roi.center_x.toFixed(1);
+  $("#roi-y").value = p.auto_roi.center_y.toFixed(1);
+  $("#roi-size").value = p.auto_roi.size;
+  state.roiSource = "auto";
+  $("#roi-source").textContent = "Automatic ROI (rotation centre found in the first seconds). Click to change it.";
+  drawPreview();
+}
+
+export function currentRoi() {
+  const x = parseFloat($("#roi-x").value), y = parseFloat($("#roi-y").value), s = parseInt($("#roi-size").value, 10);
+  return { x: isFinite(x) ? x : null, y: isFinite(y) ? y : null, size: isFinite(s) ? s : null };
+}
+
+export function drawPreview() {
+  const p = state.preview, img = state.previewImg, canvas = $("#preview-canvas");
+  if (!p || !img) return;
+  const cssW = canvas.clientWidth || 800;
+  canvas.style.height = `${Math.round(cssW * p.height / p.width)}px`;
+  const { ctx, w, h } = setupCanvas(canvas);
+  ctx.drawImage(img, 0, 0, w, h);
+  const k = w / p.width; // css px per video px
+  const square = (cx, cy, size, color, dash, width) => {
+    ctx.save();
+    ctx.strokeStyle = color; ctx.lineWidth = width; ctx.setLineDash(dash);
+    const half = size / 2;
+    ctx.strokeRect((cx + 0.5 - half) * k, (cy + 0.5 - half) * k, size * k, size * k);
+    ctx.restore();
+  };
+  if (p.auto_roi && state.roiSource !== "auto") square(p.auto_roi.center_x, p.auto_roi.center_y, p.auto_roi.size, "rgba(80,220,120,0.9)", [6, 4], 1.5);
+  const roi = currentRoi();
+  if (roi.x != null && roi.y != null && roi.size) {
+    square(roi.x, roi.y, roi.size, "#ffd400", [], 2);
+    const cx = (roi.x + 0.5) * k, cy = (roi.y + 0.5) * k;
+    ctx.strokeStyle = "#ffd400"; ctx.lineWidth = 1.5;
+    ctx.beginPath(); ctx.moveTo(cx - 9, cy); ctx.lineTo(cx + 9, cy); ctx.moveTo(cx, cy - 9); ctx.lineTo(cx, cy + 9); ctx.stroke();
+    ctx.font = "12px system-ui, sans-serif"; ctx.fillStyle = "#ffd400";
+    ctx.fillText(`ROI ${roi.size} px`, (roi.x + 0.5 - roi.size / 2) * k, (roi.y + 0.5 - roi.size / 2) * k - 5);
+  }
+}
+
+export function setRoiFromClick(ev) {
+  const p = state.preview, canvas = $("#preview-canvas");
+  if (!p) return;
+  const rect = canvas.getBoundingClientRect();
+  const x = ((ev.clientX - rect.left) / rect.width) * p.width - 0.5;
+  const y = ((ev.clientY - rect.top) / rect.height) * p.height - 0.5;
+  $("#roi-x").value = Math.min(Math.max(x, 0), p.width - 1).toFixed(1);
+  $("#roi-y").value = Math.min(Math.max(y, 0), p.height - 1).toFixed(1);
+  state.roiSource = "click";
+  $("#roi-source").textContent = "ROI centred where you clicked.";
+  drawPreview();
+}
+
+export function nudgeRoi(ev) {
+  const d = { ArrowLeft: [-1, 0], ArrowRight: [1, 0], ArrowUp: [0, -1], ArrowDown: [0, 1] }[ev.key];
+  if (!d || !state.preview) return;
+  ev.preventDefault();
+  const step = ev.shiftKey ? 10 : 1, roi = currentRoi();
+  const x = (roi.x ?? state.preview.width / 2) + d[0] * step, y = (roi.y ?? state.preview.height / 2) + d[1] * step;
+  $("#roi-x").value = x.toFixed(1);
+  $("#roi-y").value = y.toFixed(1);
+  state.roiSource = "keys";
+  $("#roi-source").textContent = `ROI centre ${x.toFixed(1)}, ${y.toFixed(1)}.`;
+  drawPreview();
+}
+
+// ---------------------------------------------------------------- 1. video: upload and track
+export async function startTracking(ev) {
+  ev.preventDefault();
+  const section = $("#video-section");
+  const file = state.file;
+  if (!file) return;
+  showProblem(section, null);
+  const q = new URLSearchParams();
+  const roi = currentRoi();
+  if (roi.x != null && roi.y != null) { q.set("center_x", roi.x); q.set("center_y", roi.y); }
+  if (roi.size) q.set("size", roi.size);
+  q.set("profile", $("#opt-profile").value);
+  q.set("stages", $("#opt-stages").value);
+  const readout = parseFloat($("#opt-readout").value);
+  if (readout > 0) q.set("readout_s", readout);
+  const seed = parseInt($("#opt-seed").value, 10);
+  if (seed > 0) q.set("seed", seed);
+  const overlay = $("#opt-overlay").checked;
+  if (overlay) q.set("overlay", "true");
+  const start = $("#track-start");
+  start.disabled = true;
+  resetBar("#track-progress", "#track-text");
+  try {
+    const bar = $("#upload-progress");
+    const job = await xhrSend("POST", `/v1/videos?${q}`, file, {
+      "Content-Type": file.type && file.type.startsWith("video/") ? file.type : "application/octet-stream",
+      "Content-Disposition": `attachment; filename*=UTF-8''${encodeURIComponent(file.name)}`,
+    }, (done, total) => {
+      bar.max = total || file.size; bar.value = done;
+      $("#upload-text").textContent = `${fmtBytes(done)} of ${fmtBytes(total || file.size)}`;
+    });
+    bar.max = 1; bar.value = 1;
+    $("#upload-text").textContent = `${fmtBytes(file.size)} uploaded`;
+    if (overlay) state.overlayJobs.add(job.id);
+    await trackJob(job);
+  } catch (e) {
+    showProblem(section, e);
+  } finally {
+    start.disabled = !state.preview;
+  }
+}
+
+export async function trackJob(job) {
+  const section = $("#video-section");
+  state.trackJob = job;
+  const abort = new AbortController();
+  state.trackAbort = abort;
+  const cancel = $("#track-cancel");
+  cancel.hidden = false;
+  cancel.dataset.jobId = job.id;
+  refreshJobs();
+  const bar = $("#track-progress"), text = $("#track-text");
+  text.textContent = `job ${job.id.slice(0, 8)} ${job.status}`;
+  try {
+    const final = await followJob(job.id, (p) => {
+      bar.max = Math.max(1, p.total); bar.value = p.done;
+      text.textContent = `${p.status}: ${p.done} / ${p.total} frames`;
+    }, abort.signal);
+    cancel.hidden = true;
+    text.textContent = `${final.status}: ${final.progress.done} / ${final.progress.total} frames`;
+    if (final.status === "succeeded") {
+      bar.max = 1; bar.value = 1;
+      const result = await getJSON(`/v1/jobs/${job.id}/result`);
+      state.preferSpeedJob = job.id;
+      showIas(final, result);
+      $("#speed-section").scrollIntoView({ behavior: "smooth", block: "start" });
+    } else if (final.status === "failed") {
+      showProblem(section, final.error || { title: "Job failed", detail: "the job failed" });
+    } else {
+      showProblem(section, { title: "Job cancelled", detail: `job ${job.id} was cancelled` });
+    }
+  } catch (e) {
+    if (e.name !== "AbortError") showProblem(section, e);
+  } finally {
+    cancel.hidden = true;
+    refreshJobs();
+  }
+}
+
+// ---------------------------------------------------------------- 2. speed result
+export const COLORS = { rec: "#1f4e9c", diff: "#e07b00", hilb: "#2a9d4b" };
+
+export function iasStats(ias) {
+  const vals = [];
+  ias.rev_per_s.forEach((v, i) => { if (v != null && isFinite(v) && ias.valid[i]) vals.push(v); });
+  const mean = vals.length ? vals.reduce((a, b) => a + b, 0) / vals.length : null;
+  return {
+    mean, min: vals.length ? Math.min(...vals) : null, max: vals.length ? Math.max(...vals) : null,
+    nValid: vals.length,
+  };
+}
+
+export function showIas(job, result) {
+  state.ias = { job, result };
+  state.frameIndex = 0;
+  const section = $("#speed-section");
+  section.hidden = false;
+  showProblem(section, null);
+  $("#speed-job").textContent = `job ${job.id}`;
+  section.dataset.jobId = job.id;
+  $("#dl-overlay").hidden = !state.overlayJobs.has(job.id);
+  const n = result.frames.length;
+  const slider = $("#frame-slider");
+  slider.max = Math.max(0, n - 1);
+  slider.value = 0;
+  renderIas();
+  showFrame(0);
+  fillSpeedJobs();
+}
+
+export function renderIas() {
+  if (!state.ias) return;
+  const { result } = state.ias;
+  const ias = result.ias, meta = result.meta;
+  const masked = (a, valid) => a.map((v, i) => (valid && valid[i] === false ? null : speedVal(v)));
+  const rec = ias.recommended || "differencing";
+  const dif = ias.methods.differencing, hil = ias.methods.hilbert;
+  const recommended = { x: ias.t_s, y: masked(ias.rev_per_s, ias.valid), color: COLORS.rec, width: 2.5, label: `recommended: ${rec}` };
+  const series = [
+    recommended,
+    { x: ias.t_s, y: masked(dif.rev_per_s, dif.valid), color: COLORS.diff, width: 1, alpha: 0.85, label: "differencing" },
+    { x: ias.t_s, y: masked(hil.rev_per_s, hil.valid), color: COLORS.hilb, width: 1, alpha: 0.85, label: "Hilbert" },
+  ];
+  // the y range follows the recommended estimate (a method's outliers are clipped, not zoomed out to)
+  const nRec = recommended.y.filter((v) => v != null && isFinite(v)).length;
+  const yRange = nRec >= 2 ? extent([recommended.y], 0.12) : undefined;
+  const canvas = $("#ias-canvas");
+  linePlot(canvas, { series: [series[1], series[2], series[0]], xLabel: "time (s)", yLabel: `speed (${unitLabel()})`, yRange });
+  canvas._plot.series = series;
+  canvas.setAttribute("aria-label", `Shaft speed in ${unitLabel()} versus time over ${meta.n_frames} frames: ` +
+    `recommended estimate (${rec}), differencing and Hilbert methods`);
+  $("#ias-legend").replaceChildren(...series.map((s) => {
+    const li = document.createElement("li");
+    const sw = document.createElement("span");
+    sw.className = "sw"; sw.style.background = s.color; sw.style.height = s.width > 2 ? "0.35rem" : "0.2rem";
+    li.append(sw, document.createTextNode(s.label));
+    return li;
+  }));
+  const st = iasStats(ias);
+  const u = unitLabel();
+  const rows = [
+    ["mean", `Mean speed (${u})`, fmtSpeed(speedVal(st.mean))],
+    ["min", `Minimum (${u})`, fmtSpeed(speedVal(st.min))],
+    ["max", `Maximum (${u})`, fmtSpeed(speedVal(st.max))],
+    ["valid", "Valid samples", `${st.nValid} / ${ias.t_s.length}`],
+    ["frames", "Frames", `${meta.n_frames}`],
+    ["fps", "Frame rate (fps)", meta.fps_nominal.toFixed(2)],
+    ["video", "Video", `${meta.width}×${meta.height}`],
+    ["roi", "ROI centre, size (px)", `${meta.roi.center_x.toFixed(1)}, ${meta.roi.center_y.toFixed(1)}, ${meta.roi.size}`],
+    ["flagged", "Flagged frames", `${meta.n_flagged}`],
+    ["method", "Recommended method", rec],
+    ["elapsed", "Tracking time (s)", meta.elapsed_s.toFixed(1)],
+  ];
+  $("#ias-summary").replaceChildren(...rows.flatMap(([key, label, value]) => {
+    const dt = document.createElement("dt"); dt.textContent = label;
+    const dd = document.createElement("dd"); dd.textContent = value; dd.dataset.stat = key;
+    return [dt, dd];
+  }));
+}
+
+export function iasCsv(result) {
+  const ias = result.ias;
+  const f = (v) => (v == null ? "" : String(v));
+  const lines = ["t_s,rev_per_s,rpm,valid,differencing_rev_per_s,hilbert_rev_per_s"];
+  for (let i = 0; i < ias.t_s.length; i++) {
+    lines.push([ias.t_s[i], f(ias.rev_per_s[i]), f(ias.rpm[i]), ias.valid[i] ? 1 : 0,
+      f(ias.methods.differencing.rev_per_s[i]), f(ias.methods.hilbert.rev_per_s[i])].join(","));
+  }
+  return lines.join("\n") + "\n";
+}
+
+export function cropFor(cx, cy, size, width, height) {
+  size = Math.min(size, width, height);
+  let x0 = Math.round(cx - (size - 1) / 2), y0 = Math.round(cy - (size - 1) / 2);
+  x0 = Math.min(Math.max(x0, 0), width - size);
+  y0 = Math.min(Math.max(y0, 0), height - size);
+  return { x0, y0, size };
+}
+
+export async function showFrame(i) {
+  if (!state.ias) return;
+  const { job, result } = state.ias;
+  const frames = result.frames;
+  if (!frames.length) return;
+  i = Math.min(Math.max(i, 0), frames.length - 1);
+  state.frameIndex = i;
+  $("#frame-slider").value = i;
+  const fr = frames[i];
+  $("#frame-label").textContent = `${fr.index} of ${result.meta.n_frames}`;
+  const token = ++state.frameToken;
+  const roi = result.meta.roi;
+  let crop = cropFor(roi.center_x, roi.center_y, roi.size, result.meta.width, result.meta.height);
+  let bitmap = null;
+  try {
+    const q = new URLSearchParams({ center_x: roi.center_x, center_y: roi.center_y, size: roi.size });
+    const r = await api(`/v1/jobs/${job.id}/frames/${fr.index}?${q}`);
+    const x0 = parseInt(r.headers.get("x-crop-x0"), 10), y0 = parseInt(r.headers.get("x-crop-y0"), 10);
+    const sz = parseInt(r.headers.get("x-crop-size"), 10);
+    if (isFinite(x0) && isFinite(y0) && isFinite(sz)) crop = { x0, y0, size: sz };
+    bitmap = await createImageBitmap(await r.blob());
+  } catch (e) {
+    if (token === state.frameToken) $("#frame-info").textContent = e.title ? `${e.title}: ${e.detail}` : String(e);
+  }
+  if (token !== state.frameToken) return;
+  const canvas = $("#frame-canvas");
+  const side = 320, dpr = window.devicePixelRatio || 1;
+  canvas.width = side * dpr; canvas.height = side * dpr;
+  const ctx = canvas.getContext("2d");
+  ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+  ctx.fillStyle = "#111"; ctx.fillRect(0, 0, side, side);
+  const k = side / crop.size;
+  if (bitmap) { ctx.imageSmoothingEnabled = false; ctx.drawImage(bitmap, 0, 0, side, side); }
+  const P = (x, y) => [(x - crop.x0 + 0.5) * k, (y - crop.y0 + 0.5) * k];
+  const hex = (hx, color) => {
+    if (!hx) return;
+    ctx.strokeStyle = color; ctx.lineWidth = 1.6;
+    ctx.beginPath();
+    for (let j = 0; j <= 6; j++) {
+      const a = hx.theta + (j % 6) * Math.PI / 3;
+      const [px, py] = P(hx.x + hx.r * Math.cos(a), hx.y - hx.r * Math.sin(a));
+      if (j) ctx.lineTo(px, py); else ctx.moveTo(px, py);
+    }
+    ctx.stroke();
+    const [cx, cy] = P(hx.x, hx.y);
+    ctx.fillStyle = color; ctx.beginPath(); ctx.arc(cx, cy, 2.5, 0, 2 * Math.PI); ctx.fill();
+  };
+  hex(fr.outer, "#e0312b");
+  hex(fr.inner, "#d23fd2");
+  if (fr.inner && fr.angle_rad != null) {
+    const [vx, vy] = P(fr.inner.x + fr.inner.r * Math.cos(fr.angle_rad), fr.inner.y - fr.inner.r * Math.sin(fr.angle_rad));
+    const [cx, cy] = P(fr.inner.x, fr.inner.y);
+    ctx.strokeStyle = "#1e73ff"; ctx.lineWidth = 1.5;
+    ctx.beginPath(); ctx.moveTo(cx, cy); ctx.lineTo(vx, vy); ctx.stroke();
+    ctx.fillStyle = "#1e73ff"; ctx.beginPath(); ctx.arc(vx, vy, 4.5, 0, 2 * Math.PI); ctx.fill();
+  }
+  const deg = fr.angle_rad == null ? "–" : `${(fr.angle_rad * 180 / Math.PI).toFixed(1)}°`;
+  const fit = fr.fitness || {};
+  $("#frame-info").textContent = `t = ${fr.t_s.toFixed(3)} s · angle ${deg} · fitness outer ${fmtNum(fit.outer, 3)}` +
+    `${fit.inner != null ? ", inner " + fmtNum(fit.inner, 3) : ""}${fit.logo != null ? ", logo " + fmtNum(fit.logo, 3) : ""}` +
+    `${fr.flags && fr.flags.length ? " · " + fr.flags.join(", ") : ""}`;
+}
