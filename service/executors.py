@@ -4,7 +4,7 @@
   pool worker; the job tracks its frames in that process.
 * ``dask`` (``ORDERTRACK_EXECUTOR=dask``, ``ORDERTRACK_DASK_SCHEDULER=tcp://host:8786``):
   the runner drives each job from a thread of the server process and sends
-  the job's chunk tasks (``engine.tacho.pipeline._chunk_task``: a path on the
+  the job's chunk tasks (``engine.tacho.pipeline.chunk_task``: a path on the
   storage the workers share, a frame range, small per-frame records back) to
   the Dask cluster through ``distributed.Client.get_executor()``. Dask
   recomputes the chunks of a killed worker elsewhere (``retries`` on top for

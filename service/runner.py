@@ -21,6 +21,7 @@ import logging
 import multiprocessing
 import os
 import shutil
+import signal
 import socket
 import threading
 import time
@@ -55,6 +56,24 @@ def _error(slug: str, title: str, detail: str, status: int = 422) -> dict:
     from .api.problems import problem_body
 
     return problem_body(status, detail, slug=slug, title=title)
+
+
+def storage_full_error(exc: BaseException) -> bool:
+    """Whether ``exc`` (or what caused it) says the disk is full: ENOSPC / EDQUOT from a
+    write (a result file's :class:`~service.jobs.base.CannotWrite` keeps it as its cause),
+    or SQLite's "database or disk is full"."""
+    import errno
+    import sqlite3
+
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        if isinstance(exc, sqlite3.OperationalError) and "full" in str(exc).lower():
+            return True
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 def attempt_dir(jobs_dir: str, job: dict) -> str:
@@ -136,7 +155,6 @@ def run_job(db_path: str, job: dict, jobs_dir: str, backend=None) -> dict:
     job_id = job["id"]
     attempt = int(job.get("attempts") or 0)
     out_dir = attempt_dir(jobs_dir, job)
-    os.makedirs(out_dir, exist_ok=True)
     last = [0.0]
 
     def progress(done: int, total: int) -> None:
@@ -156,6 +174,7 @@ def run_job(db_path: str, job: dict, jobs_dir: str, backend=None) -> dict:
 
     watch = None
     try:
+        os.makedirs(out_dir, exist_ok=True)
         module = JOBS.get(job["kind"])
         if module is None:
             raise InputError(f"unknown job kind {job['kind']!r}")
@@ -186,6 +205,13 @@ def run_job(db_path: str, job: dict, jobs_dir: str, backend=None) -> dict:
     except TrackingError as exc:
         return failed("tracking-failed", "Tracking failed", str(exc))
     except (Exception, CancelledError) as exc:
+        if storage_full_error(exc):
+            # a half-written attempt is no use to anyone and takes the space that is missing
+            shutil.rmtree(out_dir, ignore_errors=True)
+            log.warning("job %s: the disk is full (%s); its partial files were removed", job_id, exc)
+            return failed("storage-full", "Storage full",
+                          "the server's disk filled up while the job wrote its results; its partial files were "
+                          "removed: submit it again when space has been freed", 507)
         if backend is not None and backend.scheduler_lost(exc):
             log.warning("job %s: the Dask scheduler was lost (%s); re-queued", job_id, type(exc).__name__)
             return {"status": REQUEUE, "error": None}
@@ -201,6 +227,57 @@ def run_job(db_path: str, job: dict, jobs_dir: str, backend=None) -> dict:
 
 #: A pool worker whose server died exits within this many seconds.
 ORPHAN_CHECK_S = 1.0
+#: A clean shutdown gives each pool worker this long to exit on SIGTERM before it is killed.
+WORKER_STOP_S = 5.0
+
+
+def _pid_running(pid: int | None) -> bool:
+    """Whether a process runs (a zombie, dead but not yet reaped, does not count). Not
+    ``Process.is_alive()``: the executor's own thread may reap the worker first, and then
+    that says "alive" for ever."""
+    if not pid:
+        return False
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            stat = fh.read()
+        return stat[stat.rindex(")") + 2:].split()[0] not in ("Z", "X")
+    except FileNotFoundError:
+        return False
+    except OSError:  # no /proc: ask the kernel
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
+
+
+def _stop_processes(procs: list, timeout: float) -> bool:
+    """SIGTERM, then SIGKILL after ``timeout``, to every process; True when all are gone."""
+    pids = [getattr(p, "pid", None) for p in procs]
+    for pid in pids:
+        if _pid_running(pid):
+            try:
+                os.kill(pid, signal.SIGTERM)
+            except OSError:
+                pass
+    deadline = time.monotonic() + timeout
+    while any(_pid_running(pid) for pid in pids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    for pid in pids:
+        if _pid_running(pid):
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+    deadline = time.monotonic() + 2.0
+    while any(_pid_running(pid) for pid in pids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    alive = [pid for pid in pids if _pid_running(pid)]
+    if alive:
+        log.error("pool worker(s) %s did not exit", alive)
+    return not alive
 
 
 def _exit_when_orphaned(parent: int) -> None:
@@ -222,6 +299,9 @@ def _worker_init(nice: int) -> None:
       to that).
     """
     threading.Thread(target=_exit_when_orphaned, args=(os.getppid(),), name="orphan-watch", daemon=True).start()
+    # Ctrl-C in a terminal reaches the whole process group: the server stops its workers
+    # itself (and re-queues their jobs), a worker must not die of it mid-job first
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     if nice:
         try:
             os.nice(int(nice))
@@ -304,17 +384,28 @@ class Runner:
         return True
 
     def stop(self, timeout: float = 10.0) -> None:
+        """Clean shutdown (SIGTERM / SIGINT of the server): claim nothing more, stop the
+        pool's worker processes (a running job is abandoned, not waited for) and put
+        the running jobs back in the queue. Their attempt is refunded (it was not the
+        job's fault) once their worker is known to be dead; with a Dask backend, whose
+        chunks may still run, the attempt counts."""
         self._stop.set()
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout)
-        if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
+        pool = self._pool
+        procs = list((getattr(pool, "_processes", None) or {}).values()) if isinstance(pool, ProcessPoolExecutor) \
+            else []
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
+        workers_gone = self.backend is None and _stop_processes(procs, WORKER_STOP_S)
         if self.backend is not None:
             self.backend.close()
         # Jobs still running go back to the queue for the next start.
         for job in self._running.values():
-            self.store.requeue(job["id"], job["attempts"])
+            if self.store.requeue(job["id"], job["attempts"], refund=workers_gone) and workers_gone:
+                shutil.rmtree(attempt_dir(self.jobs_dir, job), ignore_errors=True)  # its number is reused
+            log.warning("job %s went back to the queue (server shutdown)", job["id"])
         self._running.clear()
         if self._lock_fd is not None:
             os.close(self._lock_fd)  # releases the flock
@@ -410,7 +501,7 @@ class Runner:
                 continue
             ok = self.store.finish(job["id"], out["status"], attempt=job["attempts"], error=out.get("error"),
                                    result_path=out.get("result_path"), plot_path=out.get("plot_path"),
-                                   overlay_path=out.get("overlay_path"))
+                                   overlay_path=out.get("overlay_path"), quality=out.get("quality"))
             if ok and out["status"] == JobStatus.SUCCEEDED:
                 self._drop_other_attempts(job)
         if broken:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, fields, replace
 
@@ -25,6 +26,18 @@ class Settings:
     executor: str = "local"
     #: the Dask scheduler's address (executor "dask"), e.g. tcp://dask-scheduler:8786
     dask_scheduler: str | None = None
+    #: free disk space kept in reserve, MiB: below it /readyz is 503 and uploads are answered 507
+    min_free_mb: float = 100.0
+    #: memory one order analysis may take, MiB (estimated from its parameters before it starts; 422 above it)
+    max_analysis_mb: float = 1024.0
+
+    @property
+    def min_free_bytes(self) -> int:
+        return int(self.min_free_mb * 1024 * 1024)
+
+    @property
+    def max_analysis_bytes(self) -> int:
+        return int(self.max_analysis_mb * 1024 * 1024)
 
     @property
     def max_upload_bytes(self) -> int:
@@ -56,6 +69,8 @@ ENV_VARS = {
     "worker_nice": ("ORDERTRACK_WORKER_NICE", int),
     "executor": ("ORDERTRACK_EXECUTOR", str),
     "dask_scheduler": ("ORDERTRACK_DASK_SCHEDULER", str),
+    "min_free_mb": ("ORDERTRACK_MIN_FREE_MB", float),
+    "max_analysis_mb": ("ORDERTRACK_MAX_ANALYSIS_MB", float),
 }
 
 
@@ -92,6 +107,10 @@ def load_settings(env: dict | None = None, **flags) -> Settings:
         raise InputError(f"executor {settings.executor!r}: expected local or dask")
     if settings.executor == "dask" and not settings.dask_scheduler:
         raise InputError("executor dask needs the scheduler address (ORDERTRACK_DASK_SCHEDULER=tcp://host:8786)")
+    if not (settings.min_free_mb >= 0 and math.isfinite(settings.min_free_mb)):
+        raise InputError("the free-space reserve (min free MiB) must be 0 or more")
+    if not (settings.max_analysis_mb > 0 and math.isfinite(settings.max_analysis_mb)):
+        raise InputError("the order analysis memory budget (max analysis MiB) must be positive")
     if not (0 <= settings.port <= 65535):
         raise InputError(f"port {settings.port} is out of range")
     return settings

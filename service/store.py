@@ -77,7 +77,8 @@ CREATE TABLE IF NOT EXISTS jobs (
     seq INTEGER,
     options TEXT,
     overlay_path TEXT,
-    lease_owner TEXT
+    lease_owner TEXT,
+    quality TEXT
 );
 CREATE INDEX IF NOT EXISTS jobs_status ON jobs(status, seq);
 CREATE TABLE IF NOT EXISTS runner (
@@ -87,7 +88,67 @@ CREATE TABLE IF NOT EXISTS runner (
 );
 """
 #: Columns added after the first release: ``ALTER TABLE`` adds them to an older database.
-_ADDED_COLUMNS = {"options": "TEXT", "overlay_path": "TEXT", "lease_owner": "TEXT"}
+_ADDED_COLUMNS = {"options": "TEXT", "overlay_path": "TEXT", "lease_owner": "TEXT",
+                  # the tracking verdict of a succeeded video job (engine.tacho.models.Quality as JSON)
+                  "quality": "TEXT"}
+
+
+class StoreUnusable(Exception):
+    """The job store file cannot be used as it is (damaged, not a database, or emptied while the
+    data dir still holds jobs); the message says which file and what to do, in one line."""
+
+
+def check_store_file(db_path: str, data_dir: str | None = None) -> None:
+    """Refuse to start on a job store that would lose jobs silently: raises :class:`StoreUnusable`.
+
+    * a damaged or truncated file, or one that is no SQLite database at all;
+    * a 0-byte file while the data dir holds uploads or job results (SQLite would take
+      it for a new, empty store and every job would be forgotten).
+
+    A missing file is fine (a new data dir); so is a 0-byte file in an empty data dir.
+    """
+    data_dir = data_dir or os.path.dirname(os.path.abspath(db_path))
+    if not os.path.exists(db_path):
+        return
+    if os.path.isdir(db_path):
+        raise StoreUnusable(f"the job store {db_path} is a directory, not a file: move it away")
+    size = os.path.getsize(db_path)
+    if size == 0:
+        held = [name for name in ("uploads", "jobs")
+                if any(True for _ in _entries(os.path.join(data_dir, name)))]
+        if held:
+            raise StoreUnusable(
+                f"the job store {db_path} is empty (0 bytes) but {' and '.join(held)} in {data_dir} still hold "
+                f"files: it was emptied (a full disk? a bad copy?), starting on it would forget every job; restore "
+                f"it from a backup, or move {' and '.join(held)} away to start with no jobs")
+        return
+    try:
+        conn = sqlite3.connect(f"file:{os.path.abspath(db_path)}?mode=rw", uri=True, timeout=30.0)
+    except sqlite3.Error as exc:
+        raise StoreUnusable(f"the job store {db_path} cannot be opened ({exc}): check its permissions") from None
+    try:
+        rows = conn.execute("PRAGMA quick_check").fetchall()
+        problems = [r[0] for r in rows if r[0] != "ok"]
+        if problems:
+            raise sqlite3.DatabaseError(problems[0])
+        conn.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()
+    except sqlite3.DatabaseError as exc:
+        why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise StoreUnusable(
+            f"the job store {db_path} is damaged ({why}): stop every server on it, then restore it from a backup, "
+            f"or move it away (its jobs are then forgotten; the files in uploads and jobs stay)") from None
+    finally:
+        conn.close()
+
+
+def _entries(path: str):
+    try:
+        with os.scandir(path) as it:
+            for entry in it:
+                if not entry.name.endswith(".part"):
+                    yield entry
+    except OSError:
+        return
 
 
 def now() -> str:
@@ -110,6 +171,7 @@ def _row(row: sqlite3.Row | None) -> dict | None:
     d["params"] = json.loads(d["params"]) if d["params"] else {}
     d["error"] = json.loads(d["error"]) if d["error"] else None
     d["options"] = json.loads(d["options"]) if d.get("options") else {}
+    d["quality"] = json.loads(d["quality"]) if d.get("quality") else None
     d["status"] = JobStatus(d["status"])
     d["kind"] = JobKind(d["kind"])
     return d
@@ -228,29 +290,35 @@ class Store:
 
     def finish(self, job_id: str, status: JobStatus | str, *, attempt: int | None = None, error: dict | None = None,
                result_path: str | None = None, plot_path: str | None = None,
-               overlay_path: str | None = None) -> bool:
+               overlay_path: str | None = None, quality: dict | None = None) -> bool:
         """Finish a running job exactly once; False if it was not running (or,
-        with ``attempt``, not running that attempt)."""
+        with ``attempt``, not running that attempt). ``quality``: a video
+        job's tracking verdict (the result's ``meta.quality``)."""
         status = JobStatus(status)
         assert status.finished, status
         fence, args = ("", ()) if attempt is None else (" AND attempts = ?", (int(attempt),))
         with self._tx() as c:
             cur = c.execute(
                 "UPDATE jobs SET status = ?, error = ?, result_path = ?, plot_path = ?, overlay_path = ?, "
-                "finished_at = ?, lease_owner = NULL, "
+                "quality = ?, finished_at = ?, lease_owner = NULL, "
                 "progress_done = CASE WHEN ? THEN progress_total ELSE progress_done END "
                 "WHERE id = ? AND status = ?" + fence,
-                (status.value, json.dumps(error) if error else None, result_path, plot_path, overlay_path, now(),
+                (status.value, json.dumps(error) if error else None, result_path, plot_path, overlay_path,
+                 json.dumps(quality) if quality else None, now(),
                  status is JobStatus.SUCCEEDED, job_id, _RUNNING, *args),
             )
             return cur.rowcount == 1
 
-    def requeue(self, job_id: str, attempt: int | None = None) -> bool:
+    def requeue(self, job_id: str, attempt: int | None = None, *, refund: bool = False) -> bool:
+        """A running job back to the queue. ``refund``: the attempt does not count (a clean
+        shutdown stopped it, not the job's fault); only when the attempt's worker is known
+        to be gone, since the next claim reuses the attempt number as its fence."""
         fence, args = ("", ()) if attempt is None else (" AND attempts = ?", (int(attempt),))
+        back = ", attempts = MAX(attempts - 1, 0)" if refund else ""
         with self._tx() as c:
             return c.execute(
-                "UPDATE jobs SET status = ?, started_at = NULL, lease_owner = NULL "
-                "WHERE id = ? AND status = ?" + fence, (_QUEUED, job_id, _RUNNING, *args)).rowcount == 1
+                "UPDATE jobs SET status = ?, started_at = NULL, lease_owner = NULL, progress_done = 0" + back +
+                " WHERE id = ? AND status = ?" + fence, (_QUEUED, job_id, _RUNNING, *args)).rowcount == 1
 
     def recover(self, owner: str | None = None) -> int:
         """Orphans go back to the queue: jobs left ``running`` under another

@@ -57,6 +57,9 @@ from engine.orders.spectrum import (
 
 __all__ = [
     "OrderAnalysis",
+    "analysis_memory",
+    "check_analysis_memory",
+    "estimate_analysis_bytes",
     "ShaftAngle",
     "SpeedCurve",
     "analyse_orders",
@@ -91,6 +94,121 @@ def _round_list(a, nd: int | None = 10) -> list[float]:
     """JSON-ready floats; ``nd`` decimals (None: full precision, for amplitudes)."""
     a = np.asarray(a, dtype=float)
     return (a if nd is None else np.round(a, nd)).tolist()
+
+
+# --- memory ------------------------------------------------------------------------------
+#: Bytes per value of a result list (a Python float in a list, its JSON text, the array it came from).
+_LIST_VALUE_BYTES = 64
+#: Bytes per angle-domain sample: the resampled signal and its times (8 + 8), their
+#: concatenation copies and the decimator's output.
+_ANGLE_SAMPLE_BYTES = 48
+#: Bytes per sample of all segments: the segment copy, the windowed copy, the half-length
+#: complex spectrum and the power (8 + 8 + 8 + 4).
+_SEGMENT_SAMPLE_BYTES = 28
+#: The speed grids whatever the sizes (positive_runs' and the resampler's, a few arrays each).
+_GRID_BYTES = 24 << 20
+
+
+def analysis_memory(
+    params: OrderParams,
+    *,
+    n_samples: int,
+    fs_hz: float,
+    revolutions: float,
+    max_rev_per_s: float | None = None,
+    channels: int = 1,
+) -> dict[str, int]:
+    """Estimated peak memory of :func:`analyse_orders`, bytes, by the parameter that drives it.
+
+    Computed from sizes alone, before anything is allocated: ``n_samples``
+    (per channel) of a ``channels``-column signal at ``fs_hz``, the
+    ``revolutions`` of the analysed shaft over the span analysed and its top
+    speed ``max_rev_per_s`` (for the clamp of ``max_order`` to what ``fs``
+    allows; None: not clamped). Keys: ``"signal"`` (the samples themselves),
+    ``"samples_per_rev"`` or ``"max_order"`` (whichever sets the angle-domain
+    rate: the angle-domain signal, its segments and the map's, the TSA),
+    ``"overlap"`` (the segments beyond a 50 % overlap), ``"resolution"`` (the
+    spectrum's bins), ``"map_resolution"`` and ``"map_bins"`` (the map and
+    order tracks). :func:`estimate_analysis_bytes` is their sum. The map's share
+    is an upper bound (as if the speed filled every one of its speed bins).
+    """
+    p = params
+    n = max(0, int(n_samples))
+    revs = max(0.0, float(revolutions))
+    max_order = float(p.max_order)
+    if max_rev_per_s is not None and max_rev_per_s > 0 and fs_hz > 0:
+        max_order = min(max_order, max(0.01, np.floor(NYQUIST_FRACTION * 0.5 * fs_hz / max_rev_per_s * 100) / 100))
+    spr = default_samples_per_rev(max_order) if p.samples_per_rev is None else int(p.samples_per_rev)
+    n_ang = revs * spr
+    rate_param = "max_order" if p.samples_per_rev is None else "samples_per_rev"
+
+    # the spectrum's segments (as analyse_orders picks their length)
+    if p.resolution is not None:
+        r_req = float(np.ceil(1.0 / p.resolution - 1e-9))
+    else:
+        r_req = min(DEFAULT_MAX_SEGMENT_REVS, max(1.0, np.floor(revs / 4.5)))
+    r_seg = max(1.0, min(r_req, np.floor(revs + 1e-9)))
+
+    def seg_factor(r: float) -> float:  # sum of segment lengths / angle-domain length
+        hop = max(1, int(round(r * (1.0 - p.overlap))))
+        return r / hop
+
+    def seg_factor_half(r: float) -> float:  # the same at a 50 % overlap
+        return r / max(1, int(round(r * 0.5)))
+
+    # the signal as read and as floats, and the fixed-size speed grids (positive_runs, the resampler)
+    terms = {"signal": n * (channels + 3) * 8 + _GRID_BYTES, rate_param: 0, "overlap": 0, "resolution": 0,
+             "map_resolution": 0, "map_bins": 0}
+    terms[rate_param] += int(n_ang * _ANGLE_SAMPLE_BYTES + min(n_ang, 4 * n) * 16)
+    f_half, f_all = seg_factor_half(r_seg), seg_factor(r_seg)
+    terms[rate_param] += int(n_ang * min(f_half, f_all) * _SEGMENT_SAMPLE_BYTES)
+    terms["overlap"] += int(n_ang * max(0.0, f_all - f_half) * _SEGMENT_SAMPLE_BYTES)
+    n_bins = np.floor(max_order * r_seg + 1e-9) + 1
+    terms["resolution"] += int(n_bins * 2 * _LIST_VALUE_BYTES)
+    if p.map or p.track_orders:
+        r_map = max(1.0, min(np.ceil(1.0 / p.map_resolution - 1e-9), np.floor(revs + 1e-9)))
+        fm_half, fm_all = seg_factor_half(r_map), seg_factor(r_map)
+        terms[rate_param] += int(n_ang * min(fm_half, fm_all) * _SEGMENT_SAMPLE_BYTES)
+        terms["overlap"] += int(n_ang * max(0.0, fm_all - fm_half) * _SEGMENT_SAMPLE_BYTES)
+        n_bins_map = np.floor(max_order * r_map + 1e-9) + 1
+        # the map (orders x speed bins) and the order tracks (tracked orders x speed bins)
+        cells = ((n_bins_map if p.map else 0) + len(p.track_orders or ())) * p.map_bins
+        key = "map_resolution" if n_bins_map > p.map_bins else "map_bins"
+        terms[key] += int(cells * (_LIST_VALUE_BYTES + 8) + n_bins_map * _LIST_VALUE_BYTES)
+    if p.tsa:
+        terms[rate_param] += int(n_ang * 8 + spr * _LIST_VALUE_BYTES)
+    return {k: int(v) for k, v in terms.items() if v}
+
+
+def estimate_analysis_bytes(params: OrderParams, **sizes) -> int:
+    """Estimated peak memory of :func:`analyse_orders`, bytes (the sum of :func:`analysis_memory`;
+    same keyword arguments)."""
+    return int(sum(analysis_memory(params, **sizes).values()))
+
+
+def check_analysis_memory(params: OrderParams, max_bytes: int | None, **sizes) -> int:
+    """The estimate (bytes) when it is within ``max_bytes`` (None: no budget); else
+    :class:`~engine.errors.BadParameter` naming the parameter that needs the most of it."""
+    terms = analysis_memory(params, **sizes)
+    total = int(sum(terms.values()))
+    if max_bytes is None or total <= max_bytes:
+        return total
+    param, part = max(terms.items(), key=lambda kv: kv[1])
+    mib = lambda b: f"{b / 2**20:,.0f} MiB"  # noqa: E731
+    what = {
+        "signal": "the signal itself is too long: analyse a shorter part of it",
+        "samples_per_rev": f"samples_per_rev {params.samples_per_rev} over {sizes.get('revolutions', 0):,.0f} "
+                           "revolutions: lower samples_per_rev",
+        "max_order": f"max_order {params.max_order:g} sets {default_samples_per_rev(params.max_order)} samples per "
+                     f"revolution over {sizes.get('revolutions', 0):,.0f} revolutions: lower max_order",
+        "overlap": f"overlap {params.overlap:g} repeats every sample in many segments: lower overlap",
+        "resolution": f"resolution {params.resolution} makes very many order bins: raise resolution",
+        "map_resolution": f"map_resolution {params.map_resolution:g} makes very many map bins: raise map_resolution",
+        "map_bins": f"map_bins {params.map_bins} x the map's orders: lower map_bins or max_order",
+    }[param]
+    raise BadParameter(
+        f"{param}: the analysis would need about {mib(total)} of memory, over the budget of {mib(max_bytes)} "
+        f"({what}; {mib(part)} of it)", param=param)
 
 
 def positive_runs(
@@ -137,6 +255,7 @@ def analyse_orders(
     params: OrderParams | None = None,
     *,
     t0_s: float = 0.0,
+    max_bytes: int | None = None,
 ) -> OrderAnalysis:
     """Order spectrum (and map, tracks, TSA) of ``x`` given the shaft angle.
 
@@ -152,6 +271,10 @@ def analyse_orders(
         ``fs``, ``column`` and ``speed`` are ignored here (the caller has
         already resolved them); ``ratio`` too (apply it when building the
         ShaftAngle).
+    max_bytes : int, optional
+        Memory budget: when :func:`estimate_analysis_bytes` says the analysis
+        needs more, :class:`~engine.errors.BadParameter` names the parameter
+        to change, before anything large is allocated.
 
     Returns
     -------
@@ -191,6 +314,9 @@ def analyse_orders(
     if clamped:
         max_order = float(np.floor(o_lim * 100) / 100)
     spr = default_samples_per_rev(max_order) if p.samples_per_rev is None else int(p.samples_per_rev)
+    if max_bytes is not None:  # before the angle-domain signals are allocated
+        revs = sum(float(speed.angle_rev(np.array([b]))[0] - speed.angle_rev(np.array([a]))[0]) for a, b in runs)
+        check_analysis_memory(p, max_bytes, n_samples=x.size, fs_hz=fs_hz, revolutions=revs, max_rev_per_s=v_max)
 
     angle_signals: list[AngleSignal] = []
     too_short: list[tuple[float, float]] = []

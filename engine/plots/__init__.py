@@ -7,6 +7,7 @@ from importlib import import_module
 # (e.g. a pool worker importing the chunk task) does not import the rest
 _PUBLIC = {
     "plot_ias": "tacho",
+    "ias_figure": "tacho",
     "write_overlay": "tacho",
     "plot_order_spectrum": "orders",
 }

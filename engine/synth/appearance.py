@@ -7,6 +7,12 @@ in any order, groove, rims, chamfers, washer, logo style, blades, light,
 exposure blur, defocus, noise, codec quality, nut and head size), so that a
 tracker can be tuned and judged on footage it was not designed around.
 
+For rotors without a screw (scene ``round_hub``, the polar method) it also
+sets the blade count and two optional once-per-revolution marks, neither
+drawn unless asked for (``None``) and never drawn by :func:`random_appearance`:
+a round paint mark on the hub cap (``hub_mark_lum``, in the direction of the
+truth angle) and a strip of reflective tape across one blade (``tape_lum``).
+
 Luminances are linear grey, 0 black .. 1 white, before the light gain; sizes
 are relative (to the default ROI side, the nut or the head circumradius) so
 that a look means the same at every resolution.

@@ -27,7 +27,10 @@ byte as before.  ``SynthConfig.scene`` picks what is filmed:
 * ``"static"``: the same scene standing still: speed 0, constant angle;
 * ``"round_hub"``: the fan turns, but the hub carries a round cap (the nut's
   size and luminance) instead of nut, screw head and logos; the truth is the
-  true rotation, the centres are the cap's (outer) and the axis' (inner);
+  true rotation, the centres are the cap's (outer) and the axis' (inner).
+  With ``Appearance(n_blades=N)`` it is an N-bladed rotor for the polar
+  method; ``hub_mark_lum`` paints a once-per-revolution mark on the cap and
+  ``tape_lum`` tapes one blade (see :mod:`engine.synth.appearance`);
 * ``"noise"``: uniformly random pixels, new every frame;
 * ``"black"``: a black frame with sensor noise.
 

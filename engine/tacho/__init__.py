@@ -4,6 +4,8 @@ Modules: ``video`` (probe, streamed cropped frames), ``roi`` (rotation centre),
 ``preprocess``, ``templates``, ``ga``, ``kernels`` (compiled GA and scores),
 ``tracker`` (three stages), ``chunks`` (what a pool worker runs), ``ias``,
 ``pipeline`` (file -> :class:`TrackResult`), ``baseline`` (non-GA comparison),
+``evidence`` and ``quality`` (the image's own rotation; the verdict), ``polar``
+(any rotating part: the rotation of an annulus), ``calibrate``,
 ``models`` (the result contract).
 """
 
@@ -13,6 +15,10 @@ from importlib import import_module
 # (e.g. a pool worker importing the chunk task) does not import the rest
 _PUBLIC = {
     "track_video": "pipeline",
+    "track_polar": "polar",
+    "PolarResult": "polar",
+    "assess": "quality",
+    "Assessment": "quality",
     "assemble_result": "pipeline",
     "track_frames_parallel": "pipeline",
     "WorkerPool": "pipeline",

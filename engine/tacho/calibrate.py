@@ -29,6 +29,8 @@ N_FRAMES = 8
 HEX_SEEN = 0.45
 #: screw head / nut circumradius of a plausible screw (the inner search spans 0.45-0.85)
 RATIO_RANGE = (0.5, 0.82)
+#: stage-1 radius ranges (fractions of the ROI side) tried for the head alone, the full one first
+HEAD_WINDOWS = ((0.09, 0.34), (0.09, 0.2), (0.15, 0.26), (0.22, 0.34))
 
 
 @dataclass
@@ -40,6 +42,7 @@ class Calibration:
     inner_contrast: dict
     head_only: bool = False
     head_contrast: dict | None = None
+    seen: bool = False  # a hexagonal screw head was seen in the calibration frames
 
 
 def _name(c: tuple[str, bool]) -> str:
@@ -64,8 +67,8 @@ def _median(vals) -> float:
     return float(np.nanpercentile(v, 75)) if np.isfinite(v).any() else -1.0
 
 
-def _pick(scores: dict) -> tuple[str, bool]:
-    first = CANDIDATES[0]
+def _pick(scores: dict, first=None):
+    first = CANDIDATES[0] if first is None else first
     best = max(scores, key=lambda c: scores[c])
     return best if scores[best] > scores[first] + MARGIN else first
 
@@ -116,20 +119,29 @@ def calibrate(frames: list[np.ndarray], size: int, config: TrackerConfig) -> Cal
         inner, nut_score = outer, outer_scores[outer]
     head_scores = {}
     if config.stages >= 2:
+        # the head alone, over the whole radius range and over narrower bands
+        # of it: a round washer or a groove around the head is a disc that a
+        # band template fits as well as the hexagon inside it, unless the
+        # radius is held near the hexagon's
         for c in CANDIDATES:
-            cfg = replace(config, stages=1, threshold=c[0], invert=c[1], inner_threshold=None, inner_invert=None,
-                          head_only=True)
-            head_scores[c] = _median([f[0] for f in _fits(frames, size, cfg, seed)])
-        head = _pick(head_scores)
+            for window in HEAD_WINDOWS:
+                cfg = replace(config, stages=1, threshold=c[0], invert=c[1], inner_threshold=None, inner_invert=None,
+                              head_only=True, head_r_range=window)
+                head_scores[(c, window)] = _median([f[0] for f in _fits(frames, size, cfg, seed)])
+        head, window = _pick(head_scores, (CANDIDATES[0], HEAD_WINDOWS[0]))
         # the head alone when the nut layout does not see it, or sees it clearly worse
-        if head_scores[head] >= HEX_SEEN and (nut_score < HEX_SEEN or head_scores[head] > nut_score + MARGIN):
+        best = head_scores[(head, window)]
+        if best >= HEX_SEEN and (nut_score < HEX_SEEN or best > nut_score + MARGIN):
             chosen = replace(config, threshold=head[0], invert=head[1], inner_threshold=None, inner_invert=None,
-                             head_only=True)
+                             head_only=True, head_r_range=window)
             return Calibration(chosen, head, head, _named(outer_scores), _named(inner_scores), True,
-                               _named(head_scores))
+                               {f"{_name(c)} r {w[0]:.2f}-{w[1]:.2f}": round(v, 3)
+                                for (c, w), v in head_scores.items()}, seen=True)
     chosen = replace(config, threshold=outer[0], invert=outer[1], inner_threshold=inner[0], inner_invert=inner[1],
                      head_only=False)
-    return Calibration(chosen, outer, inner, _named(outer_scores), _named(inner_scores), False, _named(head_scores))
+    return Calibration(chosen, outer, inner, _named(outer_scores), _named(inner_scores), False,
+                       {f"{_name(c)} r {w[0]:.2f}-{w[1]:.2f}": round(v, 3) for (c, w), v in head_scores.items()},
+                       seen=nut_score >= HEX_SEEN)
 
 
 def _named(scores: dict) -> dict:

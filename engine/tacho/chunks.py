@@ -94,7 +94,7 @@ def track_range(
 _PROGRESS = None  # a worker's shared frame counter (set by the pool initializer)
 
 
-def _init_worker(counter) -> None:
+def init_worker(counter) -> None:
     global _PROGRESS
     _PROGRESS = counter
 
@@ -105,14 +105,14 @@ def _count_frame(done: int, _total: int) -> None:
             _PROGRESS.value += 1
 
 
-def _chunk_task(path: str, crop: tuple, config: dict, start: int, stop: int, warmup: int) -> list[FrameRecord]:
+def chunk_task(path: str, crop: tuple, config: dict, start: int, stop: int, warmup: int) -> list[FrameRecord]:
     # top-level so that a spawned worker can unpickle it; one decoder thread:
     # the workers are the parallelism
     cfg = TrackerConfig(**config)
     return track_range(path, Crop(*crop), cfg, start, stop, warmup, progress=_count_frame, decode_threads=1)
 
 
-def _warm_task(path: str) -> int:
+def warm_task(path: str) -> int:
     """Runs first on each pool worker, while the parent still places the ROI.
 
     Importing the engine (and loading its compiled kernels) and reading the

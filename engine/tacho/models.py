@@ -26,7 +26,15 @@ class TrackParams(_Model):
         None, ge=48, le=1024,
         description="ROI square side in px; default scales the paper's 191 px at 1080p with the frame height",
     )
-    method: Literal["hex"] = Field("hex", description="hex: the hexagonal screw head and its logo (the paper's method)")
+    method: Literal["hex", "polar", "auto"] = Field(
+        "hex", description="hex: the hexagonal screw head and its logo (the paper's method); polar: the rotation of "
+                           "an annulus around the axis (any rotating part; blade symmetry stated); auto: hex where a "
+                           "hexagonal screw head is seen in the first seconds, else polar")
+    symmetry: int | None = Field(None, ge=1, le=360, description="polar: the pattern repeats this many times per "
+                                                                  "turn (blades); default detected")
+    rpm_min: float | None = Field(None, description="polar: the speed lies in [rpm_min, rpm_max], rpm; both >= 0: a "
+                                                    "range of |rpm| in either direction, else signed (ccw positive)")
+    rpm_max: float | None = Field(None, description="polar: see rpm_min")
     stages: Literal[1, 2, 3] = Field(3, description="1: outer hexagon only, 2: + inner hexagon, 3: + logo")
     profile: Literal["fast", "paper"] = Field("fast", description="GA profile")
     seed: int = Field(0, ge=0, le=2**32 - 1, description="seed of every stochastic step")
@@ -43,6 +51,10 @@ class TrackParams(_Model):
     def _center_pair(self) -> "TrackParams":
         if (self.center_x is None) != (self.center_y is None):
             raise ValueError("center_x and center_y must be given together")
+        if (self.rpm_min is None) != (self.rpm_max is None):
+            raise ValueError("rpm_min and rpm_max must be given together")
+        if self.rpm_min is not None and not self.rpm_min < self.rpm_max:
+            raise ValueError("rpm_min must be below rpm_max")
         return self
 
 
@@ -151,7 +163,11 @@ class TrackMeta(_Model):
     lowpass_cutoff: float = 0.1
     n_flagged: int = 0
     engine_version: str = ""
-    method: Literal["hex"] = Field("hex", description="tracking method: hex = the hexagonal screw head and its logo")
+    method: Literal["hex", "polar"] = Field("hex", description="tracking method used: hex = the hexagonal screw "
+                                                             "head and its logo, polar = the rotation of an annulus")
+    method_reason: str | None = Field(None, description="why this method (with method=auto)")
+    ambiguity: dict | None = Field(None, description="polar: {symmetry, candidates_rpm} where the blade alias "
+                                                      "could not be resolved (give rpm_min/rpm_max)")
     quality: Quality | None = Field(None, description="verdict on the track; absent in results of older versions")
 
 

@@ -22,7 +22,7 @@ import numpy as np
 from .. import __version__
 from ..errors import InputError, NoRotation, TrackingError
 from .ias import angle_from_speed, ias_hilbert, ias_lowpassed, lowpass, resolve_angles
-from .chunks import FrameRecord, Progress, _chunk_task, _init_worker, _warm_task, frame_rng, track_range  # noqa: F401
+from .chunks import FrameRecord, Progress, chunk_task, init_worker, track_range, warm_task
 from .models import (
     FrameResult, Fitness, Hexagon, Ias, IasMethods, Logo, MethodSeries, Quality, Roi, TrackMeta, TrackParams,
     TrackResult,
@@ -81,10 +81,10 @@ class WorkerPool:
         self.counter = ctx.Value("q", 0)
         self.workers = int(workers)
         self.executor = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
-                                            initializer=_init_worker, initargs=(self.counter,))
+                                            initializer=init_worker, initargs=(self.counter,))
         if path is not None:
             for _ in range(self.workers):
-                self.executor.submit(_warm_task, path)
+                self.executor.submit(warm_task, path)
 
     def shutdown(self) -> None:
         self.executor.shutdown(wait=True, cancel_futures=True)
@@ -153,7 +153,7 @@ def track_chunks(
 
 def track_frames_parallel(
     path: str, crop: Crop, config: TrackerConfig, n_frames: int, workers: int,
-    progress: Progress | None = None, task=_chunk_task, executor=None,
+    progress: Progress | None = None, task=chunk_task, executor=None,
     pool: WorkerPool | None = None, bounds: list[tuple[int, int | None]] | None = None,
 ) -> list[FrameRecord]:
     """Track the chunks of the video's grid on a ``spawn`` process pool (or on ``executor``).
@@ -257,6 +257,8 @@ def track_video(
         Runs the chunks (e.g. a Dask cluster's) instead of a private process pool.
     """
     params = params or TrackParams()
+    if params.method == "polar":
+        return track_polar_result(path, params, max_frames=max_frames, progress=progress)
     t0 = time.perf_counter()
     info = probe(path)
     size = params.size or default_size(info.height)
@@ -289,13 +291,23 @@ def track_video(
     crop = crop_for(cx, cy, size, info.width, info.height)
     cfg = tracker_config(params)
     calibration = None
-    if params.threshold == "auto" and params.profile == "fast":  # the paper profile stays the paper's method
+    if (params.threshold == "auto" and params.profile == "fast") or params.method == "auto":
+        # (the paper profile stays the paper's method)
         try:
-            cfg, calibration = calibrated_config(path, crop, cfg, n_total, info.fps_nominal)
+            cfg_cal, calibration = calibrated_config(path, crop, cfg, n_total, info.fps_nominal)
         except BaseException:
             if pool is not None:
                 pool.shutdown()
             raise
+        if params.threshold == "auto" and params.profile == "fast":
+            cfg = cfg_cal
+        if params.method == "auto" and (calibration is None or not calibration.seen):
+            if pool is not None:
+                pool.shutdown()
+            result = track_polar_result(path, params, max_frames=max_frames, progress=progress,
+                                        center=None if unusable_because else (cx, cy))
+            result.meta.method_reason = "no hexagonal screw head seen in the first seconds: the annulus' rotation"
+            return result
     if parallel:
         records = track_frames_parallel(path, crop, cfg, n_total, workers, progress, executor=executor, pool=pool,
                                         bounds=bounds)
@@ -304,6 +316,8 @@ def track_video(
     if len(records) < 3:
         raise InputError(f"{path}: only {len(records)} decodable frames; at least 3 are needed")
     result = assemble_result(records, info, crop, params, unusable_because)
+    if params.method == "auto":
+        result.meta.method_reason = "a hexagonal screw head was seen in the first seconds"
     if calibration is not None:
         result.meta.search = {"outer": _search_name(calibration.outer), "inner": _search_name(calibration.inner),
                               "outer_contrast": calibration.outer_contrast,
@@ -480,7 +494,7 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         hilbert_wobble_px=float(np.nanmedian(hil.amplitude_px)) if np.isfinite(hil.amplitude_px).any() else None,
         hilbert_noise_px=hil.noise_px if np.isfinite(hil.noise_px) else None,
         n_evals=int(sum(r.n_evals for r in records)),
-        method=params.method, quality=Quality(**quality.as_dict()),
+        method="hex", quality=Quality(**quality.as_dict()),
     )
     return TrackResult(meta=meta, frames=frames, ias=ias)
 
@@ -526,3 +540,73 @@ def crosscheck(records: list[FrameRecord], t_angle: np.ndarray, angle: np.ndarra
         margin = np.array([nan if r.fitness[3] is None else r.fitness[3] for r in records])
         logo_seen = np.nan_to_num(margin, nan=0.0) > LOGO_CONFIDENT_MARGIN
     return CrossCheck(image=image, outer_contrast=contrast[:, 0], inner_contrast=contrast[:, 1], logo_seen=logo_seen)
+
+
+def _signed_ranges(params: TrackParams) -> list[tuple[float, float] | None]:
+    """The rpm ranges to try: the signed one, and for a range of magnitudes (both ends >= 0) either direction."""
+    if params.rpm_min is None:
+        return [None]
+    lo, hi = float(params.rpm_min), float(params.rpm_max)
+    if lo >= 0:
+        return [(lo, hi), (-hi, -lo)]
+    return [(lo, hi)]
+
+
+def track_polar_result(path: str, params: TrackParams, max_frames: int | None = None,
+                       progress: Progress | None = None, center: tuple[float, float] | None = None) -> TrackResult:
+    """The ``polar`` method (:func:`engine.tacho.polar.track_polar`) as a :class:`TrackResult`."""
+    from .polar import track_polar
+
+    if center is None and params.center_x is not None:
+        center = (params.center_x, params.center_y)
+    info = probe(path)
+    pr = None
+    for rng in _signed_ranges(params):
+        pr = track_polar(path, center_x=None if center is None else center[0],
+                         center_y=None if center is None else center[1], symmetry=params.symmetry, rpm_range=rng,
+                         readout_s=params.readout_s, lowpass_order=params.lowpass_order,
+                         lowpass_cutoff=params.lowpass_cutoff, max_frames=max_frames, progress=progress)
+        if rng is None or not pr.ambiguous:
+            break
+    n = len(pr.t_s)
+    valid = np.asarray(pr.valid, bool).copy()
+    if params.readout_s <= 0 and valid.any():
+        # as for hex: without the readout time the rows' delay is unknown while the speed changes
+        top = float(np.nanpercentile(np.abs(pr.rev_per_s[valid]), 95))
+        valid &= timing_ok(pr.t_s, pr.rev_per_s, UNKNOWN_READOUT_FRAMES / max(float(pr.fps), 1e-9), top)
+    pr.valid = valid
+
+    def num(v):
+        return None if v is None or not np.isfinite(v) else float(v)
+
+    t_frames = pr.t_s - params.readout_s * pr.center_y / max(info.height, 1)
+    frames = [FrameResult(index=int(pr.frame[k]), t_s=float(t_frames[k]), angle_rad=num(pr.angle_rad[k]),
+                          t_angle_s=float(pr.t_s[k])) for k in range(n)]
+    v = np.where(pr.valid, pr.rev_per_s, np.nan)
+    rec = [num(x) for x in v]
+    q = pr.quality
+    if q.verdict != "unusable":
+        q.valid_fraction = float(valid.mean()) if n else 0.0
+    ias = Ias(
+        t_s=[float(x) for x in pr.t_s], rev_per_s=rec, rpm=[None if x is None else 60.0 * x for x in rec],
+        valid=[bool(x) for x in pr.valid],
+        methods=IasMethods(
+            differencing=MethodSeries(rev_per_s=[num(x) for x in pr.rev_per_s], valid=[bool(x) for x in pr.valid]),
+            hilbert=MethodSeries(rev_per_s=[None] * n, valid=[False] * n),
+        ),
+        recommended="polar: differencing of the annulus' rotation",
+    )
+    r1, r2 = pr.radii_px
+    meta = TrackMeta(
+        n_frames=n, fps_nominal=info.fps_nominal, width=info.width, height=info.height,
+        roi=Roi(center_x=float(pr.center_x), center_y=float(pr.center_y), size=int(2 * round(r2) + 1)),
+        stages=params.stages, profile=params.profile, seed=params.seed, elapsed_s=float(pr.elapsed_s),
+        video=os.path.basename(path), readout_s=params.readout_s, lowpass_order=params.lowpass_order,
+        lowpass_cutoff=params.lowpass_cutoff, engine_version=__version__, fs_hz=float(pr.fps),
+        method="polar", quality=Quality(**q.as_dict()),
+        ambiguity={"symmetry": int(pr.symmetry), "candidates_rpm": [float(c) for c in pr.candidates_rpm]}
+        if pr.ambiguous else None,
+        polar={"radii_px": [float(r1), float(r2)], "symmetry": int(pr.symmetry),
+               "symmetry_source": pr.symmetry_source, "resolved_by": pr.resolved_by, "reason": pr.reason},
+    )
+    return TrackResult(meta=meta, frames=frames, ias=ias)

@@ -1,53 +1,80 @@
 """The general tachometer (the ``polar`` method): any rotating part, no screw head needed.
 
-An annulus around the rotation axis is unwrapped into a radius x angle image
-per frame (:class:`~engine.tacho.evidence.AnnulusSampler`); consecutive images
-are circularly correlated with the static scene removed
-(:func:`~engine.tacho.evidence.moving_spectra`,
-:func:`~engine.tacho.evidence.pair_rotation`: sub-degree by band-limited peak
-interpolation); the rotations are integrated to an angle track at the frames'
-real timestamps and differentiated and low-passed to the IAS exactly as the
-hex method does (:func:`~engine.tacho.ias.ias_lowpassed`).
+Measurement
+-----------
+An annulus around the rotation axis (:func:`engine.tacho.roi.auto_center`, or
+given) is unwrapped into a radius x angle image per frame
+(:class:`~engine.tacho.evidence.AnnulusSampler`); its radii are, unless given,
+where the image changes from frame to frame (the radial profile of the
+frame-to-frame change over the first block). Per block of frames
+(:data:`~engine.tacho.evidence.BLOCK_FRAMES`, the only polar images ever
+held) the angular spectra of consecutive images are circularly correlated
+(:func:`~engine.tacho.evidence.pair_rotation`: sub-degree by band-limited
+peak interpolation) with the static scene removed
+(:func:`~engine.tacho.evidence.static_spectrum`: the block mean, then split
+by least squares from the turning rotor, which a slow start leaves in the
+mean). Only the multiples of the symmetry order ``N`` are correlated: that is
+all an N-fold rotor tells anyway, and it drops the side-bands that anything
+fixed on screen (a light gradient, perspective, an axis off the annulus'
+centre, e.g. a hand-held camera drifting) puts in between. The rotations are
+integrated to an angle track at the frames' real timestamps and
+differentiated and low-passed to the IAS exactly as the hex method does
+(:func:`~engine.tacho.ias.ias_lowpassed`).
+
+Rolling shutter (``readout_s`` > 0): a row exposed later shows the rotor
+turned further, a purely angular warp of each polar row that grows with the
+*true* speed. Each block is measured again for every alias speed in question
+with that speed's warp undone, and the resolved alias' measurement is used.
 
 Symmetry and aliasing
 ---------------------
 A rotor whose pattern repeats ``N`` times per turn (``N`` blades) looks the
 same after ``360/N`` deg: one frame pair tells its rotation only modulo
-``360/N`` deg, i.e. its speed modulo ``60 * fps / N`` rpm. ``N`` is detected
-from the angular harmonics of the moving part (``symmetry=N`` overrides it).
-The increments are followed continuously (each frame's rotation is the alias
-nearest the previous speed), which fixes the speed up to one constant alias
-per stretch of video; that alias is resolved by, in this order,
+``360/N`` deg, i.e. its speed modulo ``60 * fps / N`` rpm. ``N`` is the
+strongest harmonic of the moving part's angular profile, reduced to its
+fundamental (:func:`~engine.tacho.evidence.symmetry_order`; ``symmetry=N``
+overrides it). The increments are followed continuously (each frame's
+rotation is the alias nearest the speed so far), which fixes the speed up to
+one constant alias per stretch of video (a weak stretch longer than
+``GAP_S`` starts a new one); that alias is resolved by
 
 1. ``rpm_range=(lo, hi)`` (signed rpm, counter-clockwise positive) when only
-   one alias lies in it;
-2. a once-per-revolution feature (a mark, a taped blade, a blade that differs):
-   the frames turned back by the right angle track add up to the rotor's own
-   pattern, which then shows more than its N-fold part; a track off by
-   ``k * 360/N`` deg per frame smears what is seen once per turn (what is
-   fixed on screen smears for every track alike, so a lens or perspective
-   warp cannot fake it);
+   one alias' median speed lies in it;
+2. a once-per-revolution feature (a paint mark, a taped blade, a blade that
+   differs, a hub that runs out of true): the frames turned back along the
+   right angle track add up to the rotor's own pattern, whose harmonics that
+   are not multiples of ``N`` then add up coherently; along a track off by
+   ``k * 360/N`` deg per frame they smear out, as does what is fixed on
+   screen (a track turning by about 360/p deg per frame, p <= 3, holds that
+   still and is left out of the comparison). This is the consecutive-frame
+   test "the peak at the true lag is higher than at lag + 360/N" made over
+   the whole stretch, which a lens or perspective warp cannot fake;
 3. continuity from standstill: where the rotor visibly stands still (the
-   nearest alias is ~0 for a stretch), the speed there is taken as 0 and
+   nearest alias ~0 for at least 0.2 s), the speed there is taken as 0 and
    followed from there (a rotor strobing at exactly ``k * 360/N`` deg per
    frame for that long would fool it).
 
-Otherwise the result says it is ambiguous: ``ambiguous`` is True, every
-sample is invalid, ``candidates_rpm`` lists the aliases' median speeds and
-``reason`` says what would resolve it. Without symmetry (``N = 1``) the speed
-is taken as less than half a turn per frame.
+Evidence that disagrees (a mark against a standstill) leaves it ambiguous.
+Where nothing resolves it, ``ambiguous`` is True, no sample is valid (the
+verdict is ``unusable``), ``candidates_rpm`` lists the median speed of each
+alias (nearest zero first, within half a turn per frame or within
+``rpm_range``) and ``reason`` says so in plain words. Without symmetry
+(``N = 1``) the speed is taken as less than half a turn per frame.
 
-Validity means "right to within 2 %": samples are invalid at the low-pass'
-ends, near weak correlation peaks (< 0.3) or jumps, where the low-pass bends
-the speed off, below 5 % of the top speed, and where the alias is unresolved.
-The verdict (an :class:`~engine.tacho.quality.Assessment`) is ``good``,
-``degraded`` or ``unusable`` as for the hex method.
+Validity and verdict
+--------------------
+A valid sample is meant to be right to within 2 %: samples are invalid at the
+low-pass' ends, near a weak correlation peak (< 0.3) or a jump, where the
+low-pass bends the speed off (a fast run-up), below 5 % of the top speed and
+where the alias is unresolved. The verdict is an
+:class:`~engine.tacho.quality.Assessment` (``good``, ``degraded``,
+``unusable`` with reasons; ``hexagon_found`` is always False here): no
+consistent rotation (noise, black) or nothing turning is ``unusable``.
 
 Conventions: angles in radians and speeds counter-clockwise positive as seen
-in the video (image y down, so on screen); ``rpm_range`` and
-``candidates_rpm`` are signed rpm in the same convention (a clockwise fan at
-250 rpm is ``-250``). Frames stream: only one block of polar images
-(:data:`~engine.tacho.evidence.BLOCK_FRAMES`) is held at a time.
+in the video (on screen, image y down); ``rpm_range`` and ``candidates_rpm``
+are signed rpm in the same convention (a clockwise fan at 250 rpm is
+``-250``; give ``(-300, -200)`` for it).
 
 Public API: :func:`track_polar`, :class:`PolarResult`.
 """
@@ -80,7 +107,8 @@ TWO_PI = 2.0 * np.pi
 #: a pair's correlation peak below this spoils the samples around it (not "right to 2 %")
 VALID_PEAK = 0.3
 #: radii sampled before the annulus is chosen, and the most kept
-PROBE_RADII = 40
+PROBE_RADII = 36
+MAX_RADII = 24
 #: a row belongs to the annulus when its frame-to-frame change is above this fraction of the strongest row's (amplitude)
 MOVING_ROW = 0.3
 #: highest symmetry order looked for
@@ -90,9 +118,11 @@ MARK_ORDERS = 64
 #: once-per-revolution feature: coherence of the best alias track (about 1 or less: incoherent), its lead
 #: over the next (in the same units) and its ratio to it (an alias off by k * 360/N deg per frame stays
 #: coherent in the harmonics m with m * k a multiple of N, e.g. the even ones for N = 12, k = 6)
-MARK_COHERENCE = 8.0
-MARK_MARGIN = 5.0
+MARK_COHERENCE = 3.0
+MARK_MARGIN = 2.0
 MARK_RATIO = 1.5
+#: orders of what is fixed on screen (gradients, perspective, shear) the once-per-revolution test guards against
+FIXED_ORDERS = 3
 #: standstill: the nearest alias below this per frame for at least STILL_RUN_S (and STILL_RUN_MIN pairs)
 STILL_DEG_PER_FRAME = 1.0
 STILL_RUN_S = 0.2
@@ -129,7 +159,6 @@ class PolarResult:
     rev_per_s: np.ndarray  # (n,) low-passed IAS of the chosen alias (see ``valid``)
     valid: np.ndarray  # (n,) bool: right to within 2 %
     peak: np.ndarray  # (n,) normalised correlation peak of the pair ending at the frame (NaN for frame 0)
-    offset_px: np.ndarray  # (n, 2) camera shift followed: annulus centre minus the first frame's, px
     symmetry: int  # N: the pattern repeats N times per turn
     symmetry_source: str  # "detected" or "given"
     ambiguous: bool  # the alias could not be resolved (then no sample is valid)
@@ -197,63 +226,6 @@ class PolarResult:
         }
 
 
-# --- camera motion ---------------------------------------------------------------
-
-class _CameraShift:
-    """Follows a hand-held camera: the scene's shift against a reference frame (phase correlation).
-
-    The rotor decorrelates between frames (it turns), the static scene does not:
-    the correlation peak is the camera's shift, which moves the rotation axis
-    with it. Single-frame readings are noisy (a wobbling hub, the blades), so
-    the shift followed is the median of the last readings, and only once it
-    has drifted by more than ``start_px`` (a camera on a tripod is not moved
-    by the noise).
-    """
-
-    def __init__(self, side: int, min_response: float = 0.1, max_step_px: float = 6.0, start_px: float = 2.0,
-                 window: int = 9):
-        self.scale = max(1, int(round(side / 192)))
-        self.min_response = min_response
-        self.max_step = max_step_px
-        self.start = start_px
-        self.window = window
-        self.ref = None
-        self.ref_offset = np.zeros(2)
-        self.raw = np.zeros(2)
-        self.recent: list[np.ndarray] = []
-        self.following = False
-        self.win = None
-
-    def _small(self, gray: np.ndarray) -> np.ndarray:
-        s = self.scale
-        img = cv2.resize(gray, (gray.shape[1] // s, gray.shape[0] // s), interpolation=cv2.INTER_AREA) if s > 1 else gray
-        return np.ascontiguousarray(img, dtype=np.float32)
-
-    def update(self, gray: np.ndarray) -> np.ndarray:
-        """The shift to apply to this frame's annulus centre, px."""
-        small = self._small(gray)
-        if self.ref is None:
-            self.ref = small
-            self.win = cv2.createHanningWindow((small.shape[1], small.shape[0]), cv2.CV_32F)
-            return np.zeros(2)
-        (dx, dy), response = cv2.phaseCorrelate(self.ref, small, self.win)
-        new = self.ref_offset + self.scale * np.array([dx, dy])
-        if response >= self.min_response and np.all(np.isfinite(new)) and np.abs(new - self.raw).max() <= self.max_step:
-            self.raw = new
-            if np.abs(new - self.ref_offset).max() > 0.1 * min(small.shape) * self.scale:
-                self.ref, self.ref_offset = small, new.copy()  # far from the reference: re-anchor
-        else:
-            # no consistent scene shift (too little static texture, or a jump): keep the
-            # last reading and compare with this frame from now on
-            self.ref, self.ref_offset = small, self.raw.copy()
-        self.recent.append(self.raw.copy())
-        del self.recent[:-self.window]
-        med = np.median(np.asarray(self.recent), axis=0)
-        if not self.following and np.abs(med).max() > self.start:
-            self.following = True
-        return med if self.following else np.zeros(2)
-
-
 # --- streaming measurement -------------------------------------------------------
 
 def _n_bins_for(r_max: float) -> int:
@@ -269,19 +241,16 @@ class _Measure:
     """Streams frames through the annulus, block by block; keeps only per-frame numbers."""
 
     def __init__(self, radii: np.ndarray, n_bins: int, center: tuple[float, float], probing: bool,
-                 symmetry: int | None, side: int, readout_s: float = 0.0, frame_height: int = 1080,
+                 symmetry: int | None, readout_s: float = 0.0, frame_height: int = 1080,
                  rpm_range: tuple[float, float] | None = None):
         self.readout_per_px = readout_s / frame_height  # s per image row
         self.rpm_range = rpm_range
         # rolling shutter: per alias offset k, the pairs' rotation measured with the shear of that speed undone
         self.alt: dict[int, dict[int, tuple[float, float]]] = {}
         self.sampler = AnnulusSampler(radii, n_bins, center)
-        self.center0 = np.asarray(center, dtype=np.float64)
         self.n_bins = n_bins
         self.probing = probing  # radii not chosen yet: the first block decides
         self.symmetry = symmetry
-        self.symmetry_source = "given" if symmetry is not None else "detected"
-        self.shift = _CameraShift(side)
         self.block: int | None = None
         self.polar: list[np.ndarray] = []
         self.frames: list[int] = []
@@ -290,27 +259,21 @@ class _Measure:
         # per frame
         self.index: list[int] = []
         self.t: list[float] = []
-        self.offset: list[np.ndarray] = []
         self.lag: list[float] = []
         self.height: list[float] = []
-        self.energy: list[float] = []
         self.selection: dict = {}
         self.cont = _Continuity()
         self.marks = _MarkEvidence()
-        self.pending_spec: list[tuple[int, np.ndarray]] = []
 
     def add(self, index: int, t_s: float, gray: np.ndarray) -> None:
         b = index // BLOCK_FRAMES
         if self.block is not None and b != self.block:
             self._flush()
         self.block = b
-        off = self.shift.update(gray)
-        c = self.center0 + off
-        self.polar.append(self.sampler.sample_at(gray, c[0], c[1]))
+        self.polar.append(self.sampler.sample(gray))
         self.frames.append(index)
         self.index.append(index)
         self.t.append(t_s)
-        self.offset.append(off)
 
     def _choose_rows(self, stack: np.ndarray) -> np.ndarray:
         """Rows of the annulus where things move: frame-to-frame change per radius (the probe block)."""
@@ -325,7 +288,10 @@ class _Measure:
         if not amp.max() > 0 or not np.sqrt(e.max()) > 1.5 * np.sqrt(max(floor, 1e-12)):
             return np.arange(stack.shape[1])  # nothing stands out: keep the whole probe
         rows = np.flatnonzero(amp >= MOVING_ROW * amp.max())
-        return np.arange(rows[0], rows[-1] + 1)
+        rows = np.arange(rows[0], rows[-1] + 1)
+        if rows.size > MAX_RADII:
+            rows = rows[np.round(np.linspace(0, rows.size - 1, MAX_RADII)).astype(int)]
+        return rows
 
     def _flush(self) -> None:
         if not self.frames:
@@ -413,8 +379,8 @@ class _Measure:
             ks = sorted(ks, key=lambda k: abs(base + k * spacing - mid))[:N_CANDIDATES + 2]
         else:
             half = np.pi * fps
-            ks = [k for k in range(int(np.floor((-half - base) / spacing)) - 1, int(np.ceil((half - base) / spacing)) + 2)
-                  if abs(base + k * spacing) <= 1.05 * half]
+            k_lo, k_hi = int(np.floor((-half - base) / spacing)) - 1, int(np.ceil((half - base) / spacing)) + 2
+            ks = [k for k in range(k_lo, k_hi) if abs(base + k * spacing) <= 1.05 * half]
         angle = np.asarray(cont.angle)[idx]
         radii = self.sampler.radii.astype(np.float32)[:, None]
         n_bins = self.n_bins
@@ -514,7 +480,11 @@ class _Continuity:
                 self.segment += 1
             if pred is not None:
                 d = d + period * np.round((pred - d) / period)
-                tol = min(max(np.radians(JUMP_DEG), JUMP_REL * abs(pred)), 0.4 * period)
+                # an alias track's increment is off the true one by whole symmetry angles per frame period,
+                # not per second: irregular timestamps move it off a speed's prediction by a fraction of one,
+                # so the jump guard only holds at regular ones
+                regular = self.dt_med > 0 and abs(dt / self.dt_med - m) < 0.05
+                tol = min(max(np.radians(JUMP_DEG), JUMP_REL * abs(pred)), 0.4 * period) if regular else np.inf
                 if not new_segment and abs(d - pred) > tol:
                     # a spurious peak: carry the prediction, do not trust this pair
                     self.gap_s += dt
@@ -591,6 +561,7 @@ class _Segment:
     ambiguous: bool = False
     resolved_by: str | None = None
     candidates: list = field(default_factory=list)  # (k, median rpm)
+    evidence: list = field(default_factory=list)  # what resolved it, and what agrees
     note: str = ""
 
 
@@ -614,8 +585,8 @@ def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEviden
     step = per[use] * period / dt[use]  # rad/s that one alias adds
     spacing = float(np.median(step))
     base = float(np.median(rate0))
-    # the aliases considered: within rpm_range, else within half a turn per frame (and the brief's
-    # generous N/2 turns per frame for the listing)
+    # the aliases considered: within rpm_range, else within half a turn per frame (beyond it even a
+    # marked rotor is aliased by whole turns); the listing looks as far as N/2 turns per frame
     if rpm_range is not None:
         lo, hi = (v * TWO_PI / 60.0 for v in rpm_range)
         ks = np.arange(int(np.ceil((lo - base) / spacing)) - 1, int(np.floor((hi - base) / spacing)) + 2)
@@ -648,12 +619,24 @@ def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEviden
     # once-per-revolution feature (its alias class mod N)
     k_mark, mark_note = None, ""
     coh = marks.coherence(seg_id) if n_sym > 1 else None
-    if coh is not None and marks.pairs.get(seg_id, 0) >= max(3 * n_sym, 10):
-        order = np.argsort(coh)[::-1]
-        best, second = float(coh[order[0]]), float(coh[order[1]]) if coh.size > 1 else 0.0
-        seg.note = f"once-per-revolution coherence {best:.1f} (next alias {second:.1f})"
-        if best >= MARK_COHERENCE and best - second >= MARK_MARGIN and best >= MARK_RATIO * second:
-            k_mark = int(order[0])
+    n_mark = marks.pairs.get(seg_id, 0)
+    if coh is not None and n_mark >= max(3 * n_sym, 10):
+        # an alias track that turns by about 360/p deg per frame (p <= FIXED_ORDERS) holds what is
+        # fixed on screen still in harmonic p (a light gradient, perspective, the rolling shutter's
+        # shear of the blades): its coherence proves nothing, and it is no rival either
+        d = float(np.median(inc[use] / per[use]))
+        win = max(np.radians(3.0), TWO_PI * 1.5 / n_mark)
+        fixed = np.array([any(abs((q * (d + k * period) + np.pi) % TWO_PI - np.pi) < win
+                              for q in range(1, FIXED_ORDERS + 1)) for k in range(n_sym)])
+        free = [k for k in range(n_sym) if not fixed[k]]
+        b = max(free, key=lambda k: coh[k]) if free else int(np.argmax(coh))
+        rivals = [float(coh[k]) for k in free if k != b]
+        best, second = float(coh[b]), max(rivals, default=0.0)
+        seg.note = f"coherence {best:.1f} along the best alias, {second:.1f} along the next; 1 or less is none"
+        if len(free) < 2 or fixed[b]:
+            seg.note += "; the aliases turn in step with what is fixed on screen"
+        elif best >= MARK_COHERENCE and best - second >= MARK_MARGIN and best >= MARK_RATIO * second:
+            k_mark = b
             mark_note = seg.note
     # standstill: the alias that is ~0 over a stretch
     k_still, still_s = None, 0.0
@@ -678,21 +661,36 @@ def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEviden
         still_s = votes[k_still]
         if len(votes) > 1 and sorted(votes.values())[-2] > 0.5 * still_s:
             k_still = None  # standstills at two different aliases: the tracking slipped between them
+    still_note = f"the rotor stands still for {still_s:.1f} s" if k_still is not None else ""
+    notes = {"once-per-revolution feature": mark_note, "standstill": still_note}
+
+    def supported(k):
+        ev = []
+        if k_mark is not None and (k - k_mark) % n_sym == 0:
+            ev.append("once-per-revolution feature")
+        if k_still is not None and k == k_still:
+            ev.append("standstill")
+        return ev
+
+    def settle(k, by):
+        seg.k, seg.resolved_by = k, by
+        seg.evidence = [by] + [e for e in supported(k) if e != by]
+        seg.note = "; ".join(n for n in (notes.get(e, "") for e in seg.evidence) if n) or seg.note
+
     if len(ks) == 1:
-        seg.k, seg.resolved_by = ks[0], "rpm_range" if rpm_range is not None else "no symmetry"
+        settle(ks[0], "rpm_range" if rpm_range is not None else "no symmetry")
+        return
+    if k_mark is not None and k_still is not None and (k_still - k_mark) % n_sym:
+        seg.ambiguous, seg.k = True, min(ks, key=lambda k: abs(_median_rpm(rate0, step, k)))
+        seg.note = "the once-per-revolution feature and the standstill disagree"
         return
     if k_mark is not None:
         match = [k for k in ks if (k - k_mark) % n_sym == 0]
-        if k_still is not None and (k_still - k_mark) % n_sym:
-            seg.ambiguous, seg.k = True, min(ks, key=lambda k: abs(_median_rpm(rate0, step, k)))
-            seg.note = "the once-per-revolution feature and the standstill disagree"
-            return
         if len(match) == 1:
-            seg.k, seg.resolved_by, seg.note = match[0], "once-per-revolution feature", mark_note
+            settle(match[0], "once-per-revolution feature")
             return
     if k_still is not None and k_still in ks:
-        seg.k, seg.resolved_by = k_still, "standstill"
-        seg.note = f"the rotor stands still for {still_s:.1f} s"
+        settle(k_still, "standstill")
         return
     seg.ambiguous = True
     seg.k = min(ks, key=lambda k: abs(_median_rpm(rate0, step, k)))
@@ -771,9 +769,15 @@ def track_polar(
         raise BadParameter(f"lowpass_cutoff must be in (0, 1), got {lowpass_cutoff!r}", param="lowpass_cutoff")
     if readout_s < 0:
         raise BadParameter(f"readout_s must be >= 0, got {readout_s!r}", param="readout_s")
+    if radii is not None:
+        r1, r2 = (float(v) for v in radii)
+        if not (np.isfinite(r1) and np.isfinite(r2) and 0 < r1 < r2):
+            raise BadParameter(f"radii must be (r1, r2) px with 0 < r1 < r2, got {radii!r}", param="radii")
+    if (center_x is None) != (center_y is None):
+        raise BadParameter("give both center_x and center_y, or neither", param="center")
     n_total = info.n_frames if max_frames is None else max(0, min(info.n_frames, int(max_frames)))
     unusable_because: list[str] = []
-    if center_x is None or center_y is None:
+    if center_x is None:
         try:
             cx, cy = auto_center(path)
         except NoRotation:
@@ -784,26 +788,23 @@ def track_polar(
     else:
         cx, cy = float(center_x), float(center_y)
         if not (0 <= cx < info.width and 0 <= cy < info.height):
-            raise BadParameter(f"center {cx:g},{cy:g} lies outside the {info.width}x{info.height} frame", param="center")
+            raise BadParameter(f"center {cx:g},{cy:g} lies outside the {info.width}x{info.height} frame",
+                               param="center")
     if radii is None:
         r_lo, r_hi = _auto_radii_probe(cx, cy, info.width, info.height)
         probe_radii = np.linspace(r_lo, r_hi, PROBE_RADII)
         probing = True
     else:
-        r1, r2 = (float(v) for v in radii)
-        if not (np.isfinite(r1) and np.isfinite(r2) and 0 < r1 < r2):
-            raise BadParameter(f"radii must be (r1, r2) px with 0 < r1 < r2, got {radii!r}", param="radii")
-        n_r = int(np.clip(round((r2 - r1) / 4.0), 8, 32))
+        n_r = int(np.clip(round((r2 - r1) / 4.0), 8, MAX_RADII))
         probe_radii = np.linspace(r1, r2, n_r)
         r_hi = r2
         probing = False
     n_bins = _n_bins_for(float(probe_radii[-1]))
-    margin = 8 + int(0.03 * r_hi)
-    crop = crop_for(cx, cy, int(2 * np.ceil(r_hi) + 2 * margin + 1), info.width, info.height)
-    meas = _Measure(probe_radii, n_bins, (cx - crop.x0, cy - crop.y0), probing, symmetry, crop.size,
+    crop = crop_for(cx, cy, int(2 * np.ceil(r_hi) + 7), info.width, info.height)
+    meas = _Measure(probe_radii, n_bins, (cx - crop.x0, cy - crop.y0), probing, symmetry,
                     readout_s=readout_s, frame_height=info.height, rpm_range=rpm_range)
     done = 0
-    for fr in iter_frames(path, crop, stop=n_total):
+    for fr in _prefetched(iter_frames(path, crop, stop=n_total)):
         meas.add(fr.index, fr.t_s, fr.image)
         done += 1
         if progress is not None:
@@ -817,6 +818,56 @@ def track_polar(
     return result
 
 
+def _prefetched(frames, depth: int = 6):
+    """The frames of an iterator, decoded ahead in a thread (decoding and the polar work overlap).
+
+    OpenCV's decoder and numpy release the GIL, so the two run side by side; the
+    queue is bounded, so only ``depth`` frames are held. Errors are re-raised here.
+    """
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    end = object()
+
+    def run():
+        try:
+            for fr in frames:
+                while not stop.is_set():
+                    try:
+                        q.put(fr, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    break
+            q.put((end, None))
+        except BaseException as exc:  # handed to the consumer
+            q.put((end, exc))
+
+    th = threading.Thread(target=run, name="polar-decode", daemon=True)
+    th.start()
+    try:
+        while True:
+            item = q.get()
+            if isinstance(item, tuple) and item and item[0] is end:
+                if item[1] is not None:
+                    raise item[1]
+                return
+            yield item
+    finally:
+        stop.set()
+        while th.is_alive():
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                th.join(0.05)
+        close = getattr(frames, "close", None)
+        if close is not None:
+            close()
+
+
 def _fmt_rpm(v: float) -> str:
     return f"{v:+.0f}"
 
@@ -828,10 +879,8 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     period = TWO_PI / n_sym
     n = cont.n
     frame = np.asarray(meas.index)
-    offset = np.asarray(meas.offset, dtype=np.float64).reshape(n, 2)
     # the annulus' centre row is exposed readout_s * y / height after the frame's timestamp
-    row = np.clip(cy + offset[:, 1], 0, info.height - 1)
-    t = np.asarray(meas.t, dtype=np.float64) + readout_s * row / info.height
+    t = np.asarray(meas.t, dtype=np.float64) + readout_s * float(np.clip(cy, 0, info.height - 1)) / info.height
     dts = np.diff(t)
     fps = float(1.0 / np.median(dts)) if dts.size and np.median(dts) > 0 else info.fps_nominal
     height = np.asarray(meas.height, dtype=np.float64).copy()
@@ -892,12 +941,14 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     edge = settled_mask(n, order)
     valid = fin & edge & ~bad & ~amb & bias_ok & floor_ok
     # --- the statements
-    ambiguous = bool(any(sg.ambiguous for sg in segments)) or not segments
+    # the answer is the longest stretch's (a shorter ambiguous one only loses its samples)
     main = max(segments, key=lambda sg: sg.pairs.size) if segments else None
+    ambiguous = main is None or main.ambiguous
     candidates = [round(c[1], 1) for c in (main.candidates if main else [])][:N_CANDIDATES if rpm_range is None else 12]
     spacing_rpm = 60.0 * fps / n_sym
-    sym_txt = (f"the pattern repeats {n_sym} times per turn ({'given' if given_symmetry else 'detected from its angular harmonics'})"
-               if n_sym > 1 else f"the pattern has no rotational symmetry ({'given' if given_symmetry else 'detected'})")
+    source = "given" if given_symmetry else "detected from its angular harmonics"
+    sym_txt = (f"the pattern repeats {n_sym} times per turn ({source})" if n_sym > 1
+               else f"the pattern has no rotational symmetry ({source})")
     if n_sym > 1:
         sym_txt += (f", so one frame tells the rotation only modulo {360.0 / n_sym:g} deg: the speed modulo "
                     f"{spacing_rpm:.0f} rpm at {fps:.2f} fps")
@@ -907,40 +958,56 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     elif ambiguous:
         amb_seg = max((sg for sg in segments if sg.ambiguous), key=lambda sg: sg.pairs.size)
         c_txt = ", ".join(_fmt_rpm(c[1]) for c in amb_seg.candidates[:N_CANDIDATES if rpm_range is None else 12])
-        hint = (amb_seg.note + "; ") if amb_seg.note else ""
-        why = (f"ambiguous: the speed could be {c_txt} rpm (counter-clockwise positive) - nothing in the video tells "
-               f"these aliases apart ({hint}no once-per-revolution feature, no standstill); give rpm_range (or "
-               "film a mark on the rotor)")
         if amb_seg.note.startswith("no alias"):
             why = f"ambiguous: {amb_seg.note}; the nearest aliases are {c_txt} rpm"
+        elif "disagree" in amb_seg.note:
+            why = (f"ambiguous: the speed could be {c_txt} rpm (counter-clockwise positive): {amb_seg.note}; "
+                   "give rpm_range")
+        else:
+            mark = f" ({amb_seg.note})" if amb_seg.note else ""
+            why = (f"ambiguous: the speed could be {c_txt} rpm (counter-clockwise positive) and nothing in the video "
+                   f"tells these aliases apart: no once-per-revolution feature{mark} and no standstill; give "
+                   "rpm_range=(lo, hi) in signed rpm, or put a mark on the rotor")
     else:
         how = {
-            "rpm_range": f"only one alias lies in rpm_range {list(rpm_range) if rpm_range else ''}",
+            "rpm_range": (f"rpm_range: only one alias lies in [{rpm_range[0]:g}, {rpm_range[1]:g}] rpm"
+                          if rpm_range else "rpm_range"),
             "once-per-revolution feature": "a once-per-revolution feature: the rotor's pattern is coherent only "
                                            "along this alias' angle track",
             "standstill": "continuity from standstill: the rotor is seen standing still and followed from there",
             "no symmetry": "the pattern is not symmetric (taken as less than half a turn per frame)",
         }
         why = "resolved by " + "; ".join(how[r] for r in resolved)
-        if main.note and main.resolved_by in ("standstill", "once-per-revolution feature"):
+        also = [e for e in main.evidence[1:]]
+        if also:
+            why += "; " + " and ".join({"once-per-revolution feature": "a once-per-revolution feature",
+                                        "standstill": "continuity from standstill"}[e] for e in also) + " agree"
+        if main.note and set(main.evidence) & {"standstill", "once-per-revolution feature"}:
             why += f" ({main.note})"
     reason = f"{sym_txt}; {why}"
     # --- the verdict
     quality = _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin)
     if quality.verdict == "unusable":
         valid[:] = False
+    if not quality.rotating:
+        # no alias question without a consistent rotation: say what is wrong instead
+        ambiguous, candidates = False, []
+        reason = "; ".join(quality.reasons)
+        for sg in segments:
+            sg.resolved_by = None
     stats = {
         "row_selection": meas.selection,
         "rolling_shutter_corrected_pairs": unsheared,
         "segments": [{"first_frame": int(frame[sg.pairs[0]]), "last_frame": int(frame[sg.pairs[-1]]),
-                      "k": sg.k, "ambiguous": sg.ambiguous, "resolved_by": sg.resolved_by, "note": sg.note,
+                      "k": sg.k, "ambiguous": sg.ambiguous, "resolved_by": sg.resolved_by,
+                      "evidence": list(sg.evidence), "note": sg.note,
                       "candidates_rpm": [round(c[1], 1) for c in sg.candidates]} for sg in segments],
     }
     radii = meas.sampler.radii
     return PolarResult(
         path=path, center_x=float(cx), center_y=float(cy), radii_px=(float(radii[0]), float(radii[-1])),
         n_bins=meas.n_bins, fps=fps, frame=frame, t_s=t, angle_rad=angle, increment_rad=inc, rev_per_s=v,
-        valid=valid, peak=height, offset_px=offset, symmetry=n_sym,
+        valid=valid, peak=height, symmetry=n_sym,
         symmetry_source="given" if given_symmetry else "detected", ambiguous=ambiguous,
         resolved_by=None if ambiguous else (main.resolved_by if main else None), candidates_rpm=candidates,
         reason=reason, quality=quality, readout_s=readout_s, lowpass_order=order, lowpass_cutoff=cutoff,
@@ -989,7 +1056,8 @@ def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segme
     elif judged < GOOD_VALID or len(reasons) > 0:
         verdict = "degraded"
         if judged < GOOD_VALID:
-            reasons.append(f"{_pct(1.0 - judged)} of the speed samples (away from the filter's ends) are marked invalid")
+            reasons.append(f"{_pct(1.0 - judged)} of the speed samples (away from the filter's ends) "
+                           "are marked invalid")
     else:
         verdict = "good"
     return Assessment(verdict=verdict, valid_fraction=valid_fraction, reasons=reasons, hexagon_found=False,

@@ -12,9 +12,11 @@ from contextlib import asynccontextmanager
 
 from fastapi import APIRouter, Depends, FastAPI
 
+from engine.errors import InputError
+
 from ..runner import Runner
 from ..settings import Settings, load_settings
-from ..store import Store
+from ..store import Store, StoreUnusable, check_store_file
 from .deps import require_api_key
 from .openapi import use_problem_openapi
 from .problems import add_exception_handlers, problem_responses
@@ -23,11 +25,28 @@ from .routes import web as web_routes
 from .uploads import PART_SUFFIX, remove
 
 
+def check_data_dir(settings: Settings) -> None:
+    """Before serving: a job store that would lose jobs (damaged, or emptied while uploads and
+    results remain) stops the start with one line saying which file and what to do
+    (an :class:`~engine.errors.InputError`: ``ordertrack serve`` exits with status 2)."""
+    try:
+        check_store_file(settings.db_path, settings.data_dir)
+    except StoreUnusable as exc:
+        raise InputError(str(exc)) from None
+
+
 def create_app(settings: Settings | None = None, web: bool = True) -> FastAPI:
-    """The API app; ``web``: with the browser page and its support endpoints."""
+    """The API app; ``web``: with the browser page and its support endpoints.
+
+    With ``settings`` (``ordertrack serve``) the data dir is checked at once
+    (:func:`check_data_dir`); without, when the app starts."""
+    if settings is not None:
+        check_data_dir(settings)
+
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         s = settings or load_settings()
+        check_data_dir(s)
         os.makedirs(s.uploads_dir, exist_ok=True)
         os.makedirs(s.jobs_dir, exist_ok=True)
         for name in os.listdir(s.uploads_dir):  # partial uploads of a dead server

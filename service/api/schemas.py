@@ -10,7 +10,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
-from engine.tacho.models import Roi
+from engine.tacho.models import Quality, Roi
 
 from .. import store
 
@@ -56,6 +56,10 @@ class JobStatus(BaseModel):
     params: dict[str, Any]
     input: JobInput
     error: ProblemDetail | None = None
+    quality: Quality | None = Field(
+        None, description="a succeeded video job's tracking verdict (its result's meta.quality): good, degraded "
+                          "or unusable, with the reasons; a job succeeds even when its video is unusable. "
+                          "Null for order jobs, unfinished jobs and results without a verdict")
 
 
 class JobList(BaseModel):
@@ -91,5 +95,5 @@ def job_status(row: dict) -> JobStatus:
         created_at=row["created_at"], started_at=row["started_at"], finished_at=row["finished_at"],
         params=row["params"],
         input=JobInput(filename=row["input_filename"], bytes=row["input_bytes"], sha256=row["input_sha256"]),
-        error=row["error"],
+        error=row["error"], quality=row.get("quality"),
     )

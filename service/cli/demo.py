@@ -16,18 +16,34 @@ import sys
 
 import numpy as np
 
+from .common import examples
+
+
+DESCRIPTION = """\
+Render a short synthetic phone video of a fan with a known speed, track it
+(through the REST service started in this process, or with --direct in this
+process), print the measured against the true speed, and write the video, the
+result JSON, the speed plot and the overlay sheet to --out-dir."""
+
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("demo", help="render a short synthetic fan video, track it and compare with the truth")
-    p.add_argument("--out-dir", default="demo-out", help="where the video, result and plots go (default: demo-out)")
-    p.add_argument("--seconds", type=float, default=6.0)
-    p.add_argument("--width", type=int, default=1280)
-    p.add_argument("--height", type=int, default=720)
-    p.add_argument("--profile", default="runup", choices=("runup", "steady", "rundown", "stopstart", "constant"))
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
-                   help="tracking processes with --direct (the service runs one job per pool worker)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--quiet", action="store_true")
+    p = sub.add_parser(
+        "demo", help="render a short synthetic fan video, track it and compare with the truth",
+        description=DESCRIPTION,
+        epilog=examples("ordertrack demo", "ordertrack demo --seconds 3 --width 640 --height 360 --direct"),
+    )
+    p.add_argument("--out-dir", default="demo-out", metavar="DIR",
+                   help="folder for the video, result and plots (created when missing)")
+    p.add_argument("--seconds", type=float, default=6.0, metavar="S", help="length of the video, seconds, at least 2")
+    p.add_argument("--width", type=int, default=1280, metavar="PX", help="frame width, pixels, even")
+    p.add_argument("--height", type=int, default=720, metavar="PX", help="frame height, pixels, even")
+    p.add_argument("--profile", default="runup", choices=("runup", "steady", "rundown", "stopstart", "constant"),
+                   help="speed over time (up to 10 rev/s = 600 rpm)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N",
+                   help="tracking processes with --direct; the service runs one job per pool worker "
+                        f"(default: the number of cores, {os.cpu_count() or 1} here)")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the video and the tracking")
+    p.add_argument("--quiet", action="store_true", help="no progress bars on stderr")
     p.add_argument("--direct", action="store_true",
                    help="track with the engine in this process instead of through the REST service")
     p.set_defaults(func=run)
@@ -122,7 +138,15 @@ def run(args: argparse.Namespace) -> int:
     cfg = preset("phone", width=args.width, height=args.height, seconds=args.seconds, profile=args.profile,
                  max_rev_per_s=10.0, seed=args.seed)
     print(f"rendering {args.seconds:g} s synthetic phone video {args.width}x{args.height} -> {video}")
-    render_video(video, cfg)
+    sys.stdout.flush()
+    from .synth import frames_reported
+
+    render_bar = ProgressBar("rendering", enabled=not args.quiet)
+    try:
+        with frames_reported(render_bar):
+            render_video(video, cfg)
+    finally:
+        render_bar.close()
     truth = read_truth(video + ".truth.csv")
     from engine.tacho.kernels import warm
 

@@ -14,19 +14,43 @@ import sys
 
 from engine.errors import InputError, MissingParameter
 
+from .common import HelpFormatter, examples
+
 # Subcommand modules, in the order ``ordertrack --help`` lists them.
 _SUBCOMMANDS = ("service.cli.demo", "service.cli.track", "service.cli.synth", "service.cli.orders", "service.cli.serve")
 
 
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kw):
+        kw.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kw)
+
     def error(self, message: str) -> None:  # one line, exit 2
         sys.stderr.write(f"ordertrack: error: {message}\n")
         raise SystemExit(2)
 
 
+def version() -> str:
+    """``engine.__version__``: what every result records as ``meta.engine_version``
+    (pyproject.toml gives the package the same number)."""
+    from engine import __version__
+
+    return __version__
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="ordertrack", description="Video tachometer and computed order tracking.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parser = _Parser(
+        prog="ordertrack",
+        description="Video tachometer and computed order tracking: the speed of a shaft from a phone video\n"
+                    "of its screw head, and the order spectrum of a vibration signal resampled at that speed.",
+        epilog=examples("ordertrack track fan.mp4 --out result.json --csv speed.csv --plot ias.png",
+                        "ordertrack orders acc.wav --speed result.json --plot spectrum.png",
+                        "ordertrack COMMAND --help   (the options of one command)"),
+    )
+    parser.add_argument("--version", action="version", version=f"ordertrack {version()}",
+                        help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND",
+                                title="commands")
     for name in _SUBCOMMANDS:
         try:
             module = importlib.import_module(name)
@@ -47,7 +71,8 @@ FLAGS = {
     "time_offset_s": "--time-offset-s",
 }
 #: An output of a job (``CannotWrite.output``) as the command line names it.
-OUTPUT_FLAGS = {"result": "--out", "plot": "--plot", "overlay": "--overlay", "angle": "--angle-out"}
+OUTPUT_FLAGS = {"result": "--out", "plot": "--plot", "overlay": "--overlay", "angle": "--angle-out",
+                "csv": "--csv", "video": "OUT"}
 
 
 def error_message(exc: InputError) -> str:

@@ -1,6 +1,6 @@
 """``ordertrack orders``: order spectrum of a vibration signal.
 
-    ordertrack orders SIGNAL [--fs HZ] [--column N]
+    ordertrack orders SIGNAL [--fs HZ] [--column N] [--quiet]
         (--speed RESULT.json [--time-offset-s S] | --rpm PROFILE.csv
          | --tacho-column N [--pulses-per-rev K] [--trigger V])
         [--ratio R] [--max-order O] [--resolution R]
@@ -21,42 +21,88 @@ from pydantic import ValidationError
 
 from engine.errors import InputError
 
+from .common import examples
+
+
+DESCRIPTION = """\
+Computed order tracking: resample a vibration signal at uniform shaft angle,
+using a speed record, and return its order spectrum (amplitude against
+multiples of the shaft speed). The speed comes from a video's tracking result
+(--speed, from ordertrack track --out), an rpm profile (--rpm) or a tacho
+column of the signal file (--tacho-column); exactly one is required.
+
+The signal's time axis is sample index / --fs; a warning line says when it
+spans a clearly different time than the speed record (a wrong --fs, or the
+wrong pair of files). Without --out the result JSON goes to stdout, with it a
+one-line summary to stderr. Columns are 0-based."""
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "orders",
         help="order spectrum (computed order tracking) of a signal",
-        description="Resample a signal at uniform shaft angle and return its order spectrum.",
+        description=DESCRIPTION,
+        epilog=examples("ordertrack orders acc.csv --fs 2000 --speed result.json --max-order 10 --out spectrum.json",
+                        "ordertrack orders run.wav --tacho-column 1 --pulses-per-rev 2 --map --plot spectrum.png"),
     )
-    p.add_argument("signal", metavar="SIGNAL", help="WAV, CSV/TXT or NPY file")
-    p.add_argument("--fs", type=float, help="sample rate, Hz (required unless WAV)")
-    p.add_argument("--column", type=int, default=0, help="0-based signal column (default 0)")
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--speed", metavar="RESULT.json", help="video tracking result (ias series)")
-    src.add_argument("--rpm", metavar="PROFILE.csv", help="speed profile: time s, speed rpm (optional header)")
-    src.add_argument("--tacho-column", type=int, metavar="N", help="0-based column of a tacho signal in SIGNAL")
-    p.add_argument("--time-offset-s", type=float, default=0.0, help="t_signal = t_speed + offset (--speed, --rpm)")
-    p.add_argument("--pulses-per-rev", type=int, default=1, help="tacho pulses per revolution (default 1)")
-    p.add_argument("--trigger", type=float, help="tacho trigger level (default mid-range)")
-    p.add_argument("--hysteresis", type=float, help="tacho hysteresis width (default 20%% of the range)")
-    p.add_argument("--smooth-pulses", type=int, help="tacho: spline knot every N pulses (default max(4, K); 0: interpolate)")
-    p.add_argument("--ratio", type=float, default=1.0, help="speed-source shaft to analysed shaft ratio")
-    p.add_argument("--max-order", type=float, default=20.0, help="highest order (default 20)")
-    p.add_argument("--resolution", type=float, help="order resolution (default 0.01 or what the length allows)")
-    p.add_argument("--samples-per-rev", type=int, help="angle-domain samples per revolution (default 2.56 x max order)")
-    p.add_argument("--window", choices=("flattop", "hann", "rect"), default="flattop")
-    p.add_argument("--amplitude", choices=("rms", "peak", "power"), default="rms")
-    p.add_argument("--overlap", type=float, default=0.5, help="segment overlap fraction (default 0.5)")
-    p.add_argument("--interpolation", choices=("cubic", "linear", "sinc"), default="cubic")
-    p.add_argument("--min-rev-per-s", type=float, help="skip spans at or below this speed (default 2%% of peak)")
-    p.add_argument("--map", action="store_true", help="also compute the rpm-order map")
-    p.add_argument("--map-resolution", type=float, default=0.125, help="order resolution of the map (default 0.125)")
-    p.add_argument("--map-bins", type=int, default=40, help="speed bins of the map (default 40)")
-    p.add_argument("--track-orders", metavar="O1,O2,...", help="orders to track versus speed")
-    p.add_argument("--tsa", action="store_true", help="also return the time-synchronous average")
-    p.add_argument("--out", metavar="SPECTRUM.json", help="write the result here (default stdout)")
-    p.add_argument("--plot", metavar="SPECTRUM.png", help="plot the spectrum (and map)")
-    p.add_argument("--angle-out", metavar="ANGLE.npy|csv", help="write the angle-domain signal (angle rev, t s, x)")
+    p.add_argument("signal", metavar="SIGNAL", help="WAV, CSV/TXT (one column per channel) or NPY file")
+    p.add_argument("--fs", type=float, metavar="HZ", help="sample rate of SIGNAL, Hz (required unless WAV, "
+                   "which carries its own; default: the WAV's)")
+    p.add_argument("--column", type=int, default=0, metavar="N", help="0-based column of SIGNAL to analyse")
+    src = p.add_argument_group("speed source (exactly one is required)").add_mutually_exclusive_group(required=True)
+    src.add_argument("--speed", metavar="RESULT.json",
+                     help="the result JSON of ordertrack track (its speed series); required: this or --rpm "
+                          "or --tacho-column")
+    src.add_argument("--rpm", metavar="PROFILE.csv",
+                     help="speed profile: two columns, time in s and speed in rpm (an optional header line); "
+                          "required: this or --speed or --tacho-column")
+    src.add_argument("--tacho-column", type=int, metavar="N",
+                     help="0-based column of SIGNAL holding a tacho (pulse) signal; required: this or --speed "
+                          "or --rpm")
+    g = p.add_argument_group("speed options")
+    g.add_argument("--time-offset-s", type=float, default=0.0, metavar="S",
+                   help="clock offset of --speed and --rpm, seconds: t_signal = t_speed + offset")
+    g.add_argument("--pulses-per-rev", type=int, default=1, metavar="K", help="tacho pulses per revolution")
+    g.add_argument("--trigger", type=float, metavar="V",
+                   help="tacho trigger level, in the signal's units (default: mid-range)")
+    g.add_argument("--hysteresis", type=float, metavar="V",
+                   help="tacho hysteresis width, in the signal's units (default: 20%% of the range)")
+    g.add_argument("--smooth-pulses", type=int, metavar="N",
+                   help="tacho: a spline knot every N pulses, 0 = interpolate (default: max(4, K))")
+    g.add_argument("--ratio", type=float, default=1.0, metavar="R",
+                   help="speed of the analysed shaft / speed of the source's shaft (gear ratio)")
+    g.add_argument("--min-rev-per-s", type=float, metavar="V",
+                   help="skip spans at or below this speed, rev/s (default: 2%% of the peak)")
+    g = p.add_argument_group("spectrum")
+    g.add_argument("--max-order", type=float, default=20.0, metavar="O",
+                   help="highest order, cycles per revolution (clamped to what --fs allows)")
+    g.add_argument("--resolution", type=float, metavar="R",
+                   help="order resolution, orders (default: 0.01, or what the length allows)")
+    g.add_argument("--samples-per-rev", type=int, metavar="N",
+                   help="angle-domain samples per revolution (default: 2.56 x --max-order)")
+    g.add_argument("--window", choices=("flattop", "hann", "rect"), default="flattop",
+                   help="segment window: flattop (accurate amplitudes), hann (finer peaks), rect")
+    g.add_argument("--amplitude", choices=("rms", "peak", "power"), default="rms",
+                   help="amplitude scale, in the signal's units (power: units squared)")
+    g.add_argument("--overlap", type=float, default=0.5, metavar="F", help="segment overlap, fraction 0..<1")
+    g.add_argument("--interpolation", choices=("cubic", "linear", "sinc"), default="cubic",
+                   help="resampling of the signal at the uniform angles")
+    g.add_argument("--map", action="store_true", help="also compute the rpm-order map")
+    g.add_argument("--map-resolution", type=float, default=0.125, metavar="R", help="order resolution of the map")
+    g.add_argument("--map-bins", type=int, default=40, metavar="N", help="speed bins of the map")
+    g.add_argument("--track-orders", metavar="O1,O2,...",
+                   help="orders whose amplitude to track against speed (default: none)")
+    g.add_argument("--tsa", action="store_true", help="also return the time-synchronous average (one revolution)")
+    g.add_argument("--max-analysis-mb", type=float, default=None, metavar="MIB",
+                   help="memory the analysis may take, estimated from the parameters before it starts "
+                        "(env ORDERTRACK_MAX_ANALYSIS_MB, default 1024)")
+    g = p.add_argument_group("outputs (each folder is checked before the analysis starts)")
+    g.add_argument("--out", metavar="SPECTRUM.json",
+                   help="the result JSON; '-' = stdout (default: stdout)")
+    g.add_argument("--plot", metavar="SPECTRUM.png", help="picture of the spectrum, and the map (default: none)")
+    g.add_argument("--angle-out", metavar="ANGLE.npy|csv",
+                   help="the angle-domain signal, rows of (angle rev, t s, x); .npy, else CSV (default: none)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar (shown on a terminal only, after 2 s)")
     p.set_defaults(func=run)
     return p
 
@@ -98,22 +144,74 @@ def _validation_message(exc: ValidationError) -> str:
     return f"{flag}: {e.get('msg', 'invalid')}".replace("Value error, ", "")
 
 
+#: spans of the signal and the speed record that differ by more than this fraction get a warning
+SPAN_TOLERANCE = 0.05
+
+
+def span_warning(meta: dict) -> str | None:
+    """The warning line when the signal and the speed record span clearly different times, else None."""
+    try:
+        sig = [float(v) for v in meta["signal_span_s"]]
+        spd = [float(v) for v in meta["speed_span_s"]]
+    except (KeyError, TypeError, ValueError):
+        return None
+    if (meta.get("speed") or {}).get("source") == "tacho":
+        return None  # the speed is measured in the signal itself
+    d_sig, d_spd = sig[1] - sig[0], spd[1] - spd[0]
+    if abs(d_sig - d_spd) <= SPAN_TOLERANCE * max(d_sig, d_spd, 1e-12):
+        return None
+    shared = max(0.0, min(sig[1], spd[1]) - max(sig[0], spd[0]))
+    fs = meta.get("fs_hz")
+    at = f" at {float(fs):g} Hz" if fs else ""
+    return (f"ordertrack: warning: the signal spans {d_sig:.3g} s ({meta.get('n_samples', '?')} samples{at}) but the "
+            f"speed record {d_spd:.3g} s ({spd[0]:.3g}..{spd[1]:.3g} s); only the {shared:.3g} s they share is "
+            f"analysed (check --fs, --time-offset-s and that the files belong together)")
+
+
+def max_analysis_bytes(flag: float | None) -> int:
+    """The analysis memory budget: --max-analysis-mb, else ORDERTRACK_MAX_ANALYSIS_MB, else 1024 MiB."""
+    raw = flag if flag is not None else os.environ.get("ORDERTRACK_MAX_ANALYSIS_MB") or 1024
+    try:
+        mb = float(raw)
+    except ValueError:
+        raise InputError(f"ORDERTRACK_MAX_ANALYSIS_MB={raw!r} is not a number") from None
+    if not (mb > 0 and np.isfinite(mb)):
+        raise InputError(f"--max-analysis-mb must be positive, got {raw}")
+    return int(mb * 2**20)
+
+
 def run(args) -> int:
     from ..jobs import orders
+    from .common import check_outputs
+    from .progress import ProgressBar
 
     try:
         params = _params(args)
     except ValidationError as exc:
         raise InputError(_validation_message(exc)) from None
-    outputs = orders.OrderOutputs(result=args.out, plot=args.plot, angle=args.angle_out)
-    result = orders.run(args.signal, params, outputs, signal_name=os.path.basename(args.signal)).result
-    if not args.out:
+    to_stdout = args.out in (None, "-")
+    out = None if to_stdout else args.out
+    check_outputs({"result": out, "plot": args.plot, "angle": args.angle_out})
+    outputs = orders.OrderOutputs(result=out, plot=args.plot, angle=args.angle_out)
+    # a few coarse steps: worth a bar on a terminal when they take a while, never lines in a log
+    bar = ProgressBar("orders", unit="steps", enabled=not args.quiet and sys.stderr.isatty(), delay_s=2.0)
+    try:
+        result = orders.run(args.signal, params, outputs, progress=bar,
+                            signal_name=os.path.basename(args.signal),
+                            max_analysis_bytes=max_analysis_bytes(args.max_analysis_mb)).result
+        bar(orders.STEPS, orders.STEPS)
+    finally:
+        bar.close()
+    warning = span_warning(result.meta)
+    if warning:
+        sys.stderr.write(warning + "\n")
+    if to_stdout:
         sys.stdout.write(result.model_dump_json() + "\n")
     else:
         peaks = _top_orders(result)
         sys.stderr.write(
             f"orders: {result.revolutions:.1f} rev analysed, resolution {result.resolution_orders:.4g} orders, "
-            f"top orders {peaks}\n"
+            f"top orders {peaks}; wrote {', '.join(p for p in (out, args.plot, args.angle_out) if p)}\n"
         )
     return 0
 

@@ -51,7 +51,7 @@ import httpx
 if TYPE_CHECKING:  # pragma: no cover
     import numpy as np
 
-    from engine.tacho.models import TrackResult
+    from engine.tacho.models import Quality, TrackResult
     from engine.orders.models import OrderSpectrumResult
 
 __all__ = [
@@ -258,7 +258,13 @@ def error_from_response(response: httpx.Response) -> ApiError:
 # -- job status ---------------------------------------------------------------
 @dataclass(frozen=True)
 class JobStatus:
-    """``GET /v1/jobs/{id}``, parsed. ``retry_after`` is the server's polling hint (s)."""
+    """``GET /v1/jobs/{id}``, parsed. ``retry_after`` is the server's polling hint (s).
+
+    ``quality``: a succeeded video job's tracking verdict, the engine's
+    :class:`~engine.tacho.models.Quality` (``verdict`` good / degraded /
+    unusable, ``valid_fraction``, ``reasons``); None for order jobs and
+    unfinished ones. A job whose video is unusable still *succeeded*: check
+    ``quality.verdict`` before trusting its speed."""
 
     id: str
     kind: str
@@ -272,6 +278,7 @@ class JobStatus:
     input: dict[str, Any] = field(default_factory=dict)
     error: Problem | None = None
     retry_after: float | None = None
+    quality: "Quality | None" = None
 
     @property
     def finished(self) -> bool:
@@ -290,7 +297,16 @@ class JobStatus:
                    created_at=body.get("created_at"), started_at=body.get("started_at"),
                    finished_at=body.get("finished_at"), params=body.get("params") or {},
                    input=body.get("input") or {}, error=Problem.from_json(err) if err else None,
-                   retry_after=retry_after)
+                   retry_after=retry_after, quality=_quality(body.get("quality")))
+
+
+def _quality(body: dict | None) -> "Quality | None":
+    """The status's verdict as the engine's model (imported only when there is one)."""
+    if not body:
+        return None
+    from engine.tacho.models import Quality
+
+    return Quality.model_validate(body)
 
 
 # -- uploads ------------------------------------------------------------------
@@ -926,7 +942,9 @@ class Job:
 
     def wait(self, timeout: float | None = None, on_progress: ProgressCallback | None = None,
              poll_interval: float | None = None, events: bool = False) -> "Job":
-        """Block until the job finishes; returns the job when it succeeded.
+        """Block until the job finishes; returns the job when it succeeded
+        (``job.last_status`` is its final status, with the verdict ``quality``:
+        an unusable video is a succeeded job, not an error).
 
         Polls at the server's ``Retry-After`` hint (or every ``poll_interval``
         s), or follows the Server-Sent Events stream with ``events=True``.

@@ -52,13 +52,15 @@ def read_input(signal: str, fs: float | None) -> tuple[np.ndarray, float]:
 
 def run(signal: str, params: OrderParams, outputs: OrderOutputs = OrderOutputs(), *,
         progress: Progress | None = None, track_result: bytes | str | None = None,
-        signal_name: str | None = None, meta: dict | None = None):
+        signal_name: str | None = None, meta: dict | None = None, max_analysis_bytes: int | None = None):
     """Order spectrum of ``signal`` (column ``params.column``); writes ``outputs`` and returns the
     :class:`~engine.orders.analysis.OrderAnalysis`.
 
     ``track_result``: the IAS speed source's result JSON when the caller resolved it (the
     service); otherwise ``params.speed.path`` is read. ``signal_name`` goes into
-    ``meta.signal``, ``meta`` into the result's meta.
+    ``meta.signal``, ``meta`` into the result's meta. ``max_analysis_bytes``: the memory
+    budget of the analysis (a :class:`~engine.errors.BadParameter` naming the parameter
+    when its estimate is over it, before it allocates).
     """
     from engine.orders.analysis import analyse_orders, shaft_from_params
 
@@ -69,7 +71,7 @@ def run(signal: str, params: OrderParams, outputs: OrderOutputs = OrderOutputs()
         raise BadParameter(f"column {params.column}: {signal} has {data.shape[1]} column(s)", param="column")
     progress(1, STEPS)
     shaft = shaft_from_params(params, data=data, fs_hz=fs, track_result=track_result)
-    analysis = analyse_orders(data[:, params.column], fs, shaft, params)
+    analysis = analyse_orders(data[:, params.column], fs, shaft, params, max_bytes=max_analysis_bytes)
     result = analysis.result
     result.meta["signal"] = signal_name
     result.meta.update(meta or {})
@@ -108,6 +110,8 @@ def run_job(job: JobRun) -> dict[str, str]:
         meta["speed_job_id"] = params.speed.job_id
     files = {"result_path": os.path.join(job.out_dir, "result.json"),
              "plot_path": os.path.join(job.out_dir, "plot.png")}
+    budget_mb = job.options.get("max_analysis_mb")
     run(job.input_path, params, OrderOutputs(result=files["result_path"], plot=files["plot_path"]),
-        progress=job.progress, track_result=track_result, signal_name=job.input_filename, meta=meta)
+        progress=job.progress, track_result=track_result, signal_name=job.input_filename, meta=meta,
+        max_analysis_bytes=int(budget_mb * 2**20) if budget_mb else None)
     return files

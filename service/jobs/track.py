@@ -60,14 +60,17 @@ def write_outputs(video: str, result: TrackResult, outputs: TrackOutputs) -> Non
         publish("overlay", outputs.overlay, lambda tmp: write_overlay(video, result, tmp))
 
 
-def run_job(job: JobRun) -> dict[str, str]:
+def run_job(job: JobRun) -> dict:
     """A stored video job: ``result.json``, ``plot.png`` (and ``overlay.mp4``) in ``job.out_dir``;
-    returns their paths by store column."""
+    returns their paths by store column, and ``quality``: the result's verdict
+    (``meta.quality`` as a dict, None for a result without one) for the job's status."""
     files = {"result_path": os.path.join(job.out_dir, "result.json"),
              "plot_path": os.path.join(job.out_dir, "plot.png")}
     if job.options.get("overlay"):
         files["overlay_path"] = os.path.join(job.out_dir, "overlay.mp4")
-    run(job.input_path, TrackParams(**job.params),
-        TrackOutputs(result=files["result_path"], plot=files["plot_path"], overlay=files.get("overlay_path")),
-        progress=job.progress, workers=job.workers, executor=job.executor, video_name=job.input_filename)
-    return files
+    result = run(job.input_path, TrackParams(**job.params),
+                 TrackOutputs(result=files["result_path"], plot=files["plot_path"],
+                              overlay=files.get("overlay_path")),
+                 progress=job.progress, workers=job.workers, executor=job.executor, video_name=job.input_filename)
+    quality = result.meta.quality
+    return {**files, "quality": quality.model_dump(mode="json") if quality is not None else None}

@@ -64,6 +64,14 @@ export function renderJobs() {
     badge.textContent = job.status;
     st.append(badge);
     if (job.error) st.title = `${job.error.title}: ${job.error.detail}`;
+    const q = job.quality;
+    if (q && (q.verdict === "degraded" || q.verdict === "unusable")) {  // succeeded, but the speed is not (all) trustworthy
+      const vb = document.createElement("span");
+      vb.className = "badge " + q.verdict;
+      vb.textContent = q.verdict;
+      vb.title = (q.reasons || []).join("; ");
+      st.append(vb);
+    }
     const pr = document.createElement("td");
     if (job.status === "queued" || job.status === "running") {
       const bar = document.createElement("progress");
@@ -193,7 +201,7 @@ function init() {
   hoverReadout($("#ias-canvas"), $("#ias-readout"), (i) => {
     const ias = state.ias.result.ias;
     const v = (a) => fmtSpeed(speedVal(a[i]));
-    return `t = ${ias.t_s[i].toFixed(3)} s · recommended ${ias.valid[i] ? v(ias.rev_per_s) : "–"} · ` +
+    return `t = ${ias.t_s[i].toFixed(3)} s · recommended ${ias.valid[i] ? v(ias.rev_per_s) : "– (not confirmed)"} · ` +
       `differencing ${v(ias.methods.differencing.rev_per_s)} · Hilbert ${v(ias.methods.hilbert.rev_per_s)} ${unitLabel()}`;
   });
   hoverReadout($("#spectrum-canvas"), $("#spectrum-readout"), (i) => {

@@ -221,7 +221,44 @@ export async function trackJob(job) {
 }
 
 // ---------------------------------------------------------------- 2. speed result
-export const COLORS = { rec: "#1f4e9c", diff: "#e07b00", hilb: "#2a9d4b" };
+export const COLORS = { rec: "#1f4e9c", diff: "#e07b00", hilb: "#2a9d4b", corr: "#8e44ad", unconfirmed: "#a4acb6" };
+
+/** The tracking verdict of a video job: its status's ``quality`` (the result's meta.quality for
+ * an older server); null when there is none. */
+export function qualityOf(job, result) {
+  return (job && job.quality) || (result && result.meta && result.meta.quality) || null;
+}
+
+const sentence = (text) => (text ? text.charAt(0).toUpperCase() + text.slice(1) : text);
+
+/** The banner over the speed result: a warning for a degraded track, an error for an unusable one. */
+export function showQuality(quality) {
+  const box = $("#quality-banner");
+  const verdict = quality && quality.verdict;
+  if (verdict !== "degraded" && verdict !== "unusable") {
+    box.hidden = true;
+    box.className = "quality-banner";
+    delete box.dataset.verdict;
+    return;
+  }
+  const pct = Math.round(100 * (quality.valid_fraction || 0));
+  box.className = `quality-banner ${verdict}`;
+  box.dataset.verdict = verdict;
+  box.setAttribute("role", verdict === "unusable" ? "alert" : "status");
+  $(".quality-title", box).textContent = verdict === "unusable"
+    ? "Unusable video: no speed could be confirmed"
+    : `Partly confirmed speed: ${pct} % of the speed samples are valid`;
+  $(".quality-detail", box).textContent = verdict === "unusable"
+    ? "The job finished, but this video gives no speed that can be trusted. Why:"
+    : "Use the coloured parts of the curve only; grey parts are measured but not confirmed. Why:";
+  const reasons = (quality.reasons && quality.reasons.length) ? quality.reasons : ["no reason given (see meta.quality in the result JSON)"];
+  $(".quality-reasons", box).replaceChildren(...reasons.map((r) => {
+    const li = document.createElement("li");
+    li.textContent = sentence(r);
+    return li;
+  }));
+  box.hidden = false;
+}
 
 export function iasStats(ias) {
   const vals = [];
@@ -242,6 +279,7 @@ export function showIas(job, result) {
   $("#speed-job").textContent = `job ${job.id}`;
   section.dataset.jobId = job.id;
   $("#dl-overlay").hidden = !state.overlayJobs.has(job.id);
+  showQuality(qualityOf(job, result));
   const n = result.frames.length;
   const slider = $("#frame-slider");
   slider.max = Math.max(0, n - 1);
@@ -255,23 +293,40 @@ export function renderIas() {
   if (!state.ias) return;
   const { result } = state.ias;
   const ias = result.ias, meta = result.meta;
+  // invalid samples (ias.valid, methods.*.valid false) are never drawn in colour: a method's
+  // unconfirmed samples are drawn grey underneath, so what was measured but not confirmed shows
   const masked = (a, valid) => a.map((v, i) => (valid && valid[i] === false ? null : speedVal(v)));
+  const unconfirmed = (a, valid) => a.map((v, i) => (valid && valid[i] === false ? speedVal(v) : null));
   const rec = ias.recommended || "differencing";
-  const dif = ias.methods.differencing, hil = ias.methods.hilbert;
+  const dif = ias.methods.differencing, hil = ias.methods.hilbert, cor = ias.methods.correlation;
   const recommended = { x: ias.t_s, y: masked(ias.rev_per_s, ias.valid), color: COLORS.rec, width: 2.5, label: `recommended: ${rec}` };
   const series = [
     recommended,
     { x: ias.t_s, y: masked(dif.rev_per_s, dif.valid), color: COLORS.diff, width: 1, alpha: 0.85, label: "differencing" },
     { x: ias.t_s, y: masked(hil.rev_per_s, hil.valid), color: COLORS.hilb, width: 1, alpha: 0.85, label: "Hilbert" },
   ];
-  // the y range follows the recommended estimate (a method's outliers are clipped, not zoomed out to)
+  if (cor) series.push({ x: ias.t_s, y: masked(cor.rev_per_s, cor.valid), color: COLORS.corr, width: 1, alpha: 0.85, label: "image rotation" });
+  // grey: the differencing estimate (what the recommended one is built on) where it is not confirmed;
+  // drawn with the neighbouring samples so that an isolated invalid sample is still a visible segment
+  const greyY = unconfirmed(dif.rev_per_s, ias.valid).map((v, i, a) => {
+    if (v != null) return v;
+    const near = (a[i - 1] != null || a[i + 1] != null) && ias.valid[i];
+    return near ? speedVal(dif.rev_per_s[i]) : null;
+  });
+  const nGrey = ias.valid.filter((v) => !v).length;
+  const grey = { x: ias.t_s, y: greyY, color: COLORS.unconfirmed, width: 1.5, alpha: 0.9, label: `not confirmed (${nGrey} samples)` };
+  // the y range follows the recommended estimate (a method's outliers are clipped, not zoomed out to);
+  // with nothing confirmed, it follows the grey curve
   const nRec = recommended.y.filter((v) => v != null && isFinite(v)).length;
   const yRange = nRec >= 2 ? extent([recommended.y], 0.12) : undefined;
   const canvas = $("#ias-canvas");
-  linePlot(canvas, { series: [series[1], series[2], series[0]], xLabel: "time (s)", yLabel: `speed (${unitLabel()})`, yRange });
+  const drawn = nGrey ? [grey, ...series.slice(1), series[0]] : [...series.slice(1), series[0]];
+  linePlot(canvas, { series: drawn, xLabel: "time (s)", yLabel: `speed (${unitLabel()})`, yRange });
   canvas._plot.series = series;
   canvas.setAttribute("aria-label", `Shaft speed in ${unitLabel()} versus time over ${meta.n_frames} frames: ` +
-    `recommended estimate (${rec}), differencing and Hilbert methods`);
+    `recommended estimate (${rec}), differencing and Hilbert methods` + (cor ? ", the image's own rotation" : "") +
+    (nGrey ? `; ${nGrey} of ${ias.t_s.length} samples not confirmed (grey)` : ""));
+  if (nGrey) series.push(grey); // in the legend
   $("#ias-legend").replaceChildren(...series.map((s) => {
     const li = document.createElement("li");
     const sw = document.createElement("span");
@@ -285,6 +340,7 @@ export function renderIas() {
     ["mean", `Mean speed (${u})`, fmtSpeed(speedVal(st.mean))],
     ["min", `Minimum (${u})`, fmtSpeed(speedVal(st.min))],
     ["max", `Maximum (${u})`, fmtSpeed(speedVal(st.max))],
+    ["verdict", "Verdict", (qualityOf(state.ias.job, result) || {}).verdict || "–"],
     ["valid", "Valid samples", `${st.nValid} / ${ias.t_s.length}`],
     ["frames", "Frames", `${meta.n_frames}`],
     ["fps", "Frame rate (fps)", meta.fps_nominal.toFixed(2)],

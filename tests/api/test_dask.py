@@ -97,7 +97,7 @@ def test_dask_job_matches_local_pool(dask_server, cluster, tmp_path):
     result = _result(dask_server, job_id)
     _assert_same(result, local)
     # the chunks really ran on the cluster, on both workers
-    chunks = [t for t in stream.data if "_chunk_task" in t["key"]]
+    chunks = [t for t in stream.data if "chunk_task" in t["key"]]
     assert len(chunks) >= 2 and len({t["worker"] for t in chunks}) == 2, chunks
 
 

@@ -56,3 +56,29 @@ def test_serve_flags_reach_the_settings():
     assert (args.max_queued, args.upload_idle_timeout_s, args.worker_nice) == (4, 9.0, 3)
     # no total request timeout (long uploads), only idle keep-alive and shutdown bounds
     assert set(cli_serve.UVICORN_TIMEOUTS) == {"timeout_keep_alive", "timeout_graceful_shutdown"}
+
+
+def test_disk_reserve_and_analysis_budget():
+    s = load_settings(env={})
+    assert (s.min_free_mb, s.max_analysis_mb) == (100.0, 1024.0) and s.max_analysis_bytes == 1024 * 2**20
+    env = {"ORDERTRACK_MIN_FREE_MB": "0", "ORDERTRACK_MAX_ANALYSIS_MB": "256"}
+    s = load_settings(env=env)
+    assert (s.min_free_bytes, s.max_analysis_bytes) == (0, 256 * 2**20)
+    assert load_settings(env=env, max_analysis_mb=64).max_analysis_mb == 64
+
+
+@pytest.mark.parametrize("env", [{"ORDERTRACK_MIN_FREE_MB": "-1"}, {"ORDERTRACK_MAX_ANALYSIS_MB": "0"},
+                                 {"ORDERTRACK_MAX_ANALYSIS_MB": "nan"}, {"ORDERTRACK_MAX_ANALYSIS_MB": "lots"}])
+def test_bad_reserve_and_budget(env):
+    with pytest.raises(InputError):
+        load_settings(env=env)
+
+
+def test_serve_max_analysis_flag():
+    import argparse
+
+    from service.cli import serve as cli_serve
+
+    parser = argparse.ArgumentParser()
+    cli_serve.add_parser(parser.add_subparsers())
+    assert parser.parse_args(["serve", "--max-analysis-mb", "300"]).max_analysis_mb == 300.0

@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from service.runner import Runner, attempt_dir, run_job
-from service.store import Store
+from service.store import JobKind, JobStatus, Store
 
 
 def _orders_job(store: Store, tmp_path, seconds=2.0, fs=2000.0) -> dict:
@@ -123,3 +123,41 @@ def test_one_runner_owns_the_pool_and_a_standby_takes_over(tmp_path):
         assert second.alive()
     finally:
         second.stop()
+
+
+def test_quality_column_is_added_and_kept(tmp_path):
+    import sqlite3
+
+    db = str(tmp_path / "jobs.sqlite3")
+    conn = sqlite3.connect(db)  # a store of the release before the verdict: no quality column
+    conn.execute("CREATE TABLE jobs (id TEXT PRIMARY KEY, kind TEXT NOT NULL, status TEXT NOT NULL, "
+                 "params TEXT NOT NULL, progress_done INTEGER NOT NULL DEFAULT 0, progress_total INTEGER NOT NULL "
+                 "DEFAULT 0, attempts INTEGER NOT NULL DEFAULT 0, error TEXT, input_filename TEXT, input_bytes "
+                 "INTEGER, input_sha256 TEXT, input_path TEXT, result_path TEXT, plot_path TEXT, cancel_requested "
+                 "INTEGER NOT NULL DEFAULT 0, created_at TEXT NOT NULL, started_at TEXT, finished_at TEXT, "
+                 "heartbeat_at TEXT, seq INTEGER, options TEXT, overlay_path TEXT, lease_owner TEXT)")
+    conn.execute("INSERT INTO jobs (id, kind, status, params, created_at, seq) "
+                 "VALUES ('old', 'video', 'succeeded', '{}', '2024-01-01T00:00:00.000Z', 1)")
+    conn.commit()
+    conn.close()
+    store = Store(db)
+    assert store.get("old")["quality"] is None  # an old job: no verdict, not an error
+    job = store.create(JobKind.VIDEO, {})
+    claimed = store.claim("me")
+    q = {"verdict": "unusable", "valid_fraction": 0.0, "reasons": ["no hexagonal screw head found"]}
+    assert store.finish(job["id"], JobStatus.SUCCEEDED, attempt=claimed["attempts"], quality=q)
+    assert Store(db).get(job["id"])["quality"] == q  # persisted, read back by a new connection
+
+
+def test_requeue_with_refund_gives_the_attempt_back(tmp_path):
+    store = Store(str(tmp_path / "jobs.sqlite3"))
+    job = store.create(JobKind.VIDEO, {})
+    a1 = store.claim("me")
+    assert a1["attempts"] == 1
+    assert store.requeue(job["id"], a1["attempts"], refund=True)
+    row = store.get(job["id"])
+    assert row["status"] == "queued" and row["attempts"] == 0 and row["lease_owner"] is None
+    a2 = store.claim("me")
+    assert a2["attempts"] == 1  # the same attempt number again: only safe once the first worker is dead
+    assert store.requeue(job["id"], a2["attempts"])  # without refund the attempt counts
+    assert store.get(job["id"])["attempts"] == 1

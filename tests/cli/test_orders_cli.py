@@ -101,3 +101,37 @@ def test_cli_bad_input_exit_2_one_line(files, args, needle):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("ordertrack: error:"), r.stderr
     assert needle in lines[0]
+
+
+# --- row 4 of "the first hour": the signal and the speed record span different times -------------
+
+@pytest.mark.parametrize("fs, sig_s", [(2000.0, "20 s"), (32000.0, "1.25 s")])
+def test_cli_warns_when_spans_differ(files, fs, sig_s):
+    """A 5 s rpm profile with an 8 kHz signal read at the wrong rate: it spans 20 s (or 1.25 s)."""
+    d, sig, rpm = files
+    r = run_cli(str(sig), "--fs", str(fs), "--rpm", str(rpm), "--max-order", "5", "--out", str(d / "w.json"))
+    assert r.returncode == 0, r.stderr
+    warnings = [ln for ln in r.stderr.splitlines() if ln.startswith("ordertrack: warning:")]
+    assert len(warnings) == 1, r.stderr
+    w = warnings[0]
+    assert f"the signal spans {sig_s} (40000 samples at {fs:g} Hz) but the speed record 5 s (0..5 s)" in w, w
+    assert "check --fs" in w
+
+
+def test_cli_no_warning_when_spans_agree(files):
+    d, sig, rpm = files
+    r = run_cli(str(sig), "--fs", str(FS), "--rpm", str(rpm), "--max-order", "5", "--out", str(d / "ok.json"))
+    assert r.returncode == 0, r.stderr
+    assert "warning" not in r.stderr
+    assert r.stderr.startswith("orders: ") and len(r.stderr.splitlines()) == 1
+
+
+def test_span_warning_rules():
+    from service.cli.orders import span_warning
+
+    meta = {"signal_span_s": [0.0, 10.0], "speed_span_s": [0.0, 9.8], "n_samples": 100, "fs_hz": 10.0,
+            "speed": {"source": "ias"}}
+    assert span_warning(meta) is None  # 2 %: within a few %
+    assert "the signal spans 10 s" in span_warning({**meta, "speed_span_s": [0.0, 9.0]})
+    assert span_warning({**meta, "speed_span_s": [0.0, 2.0], "speed": {"source": "tacho"}}) is None
+    assert span_warning({}) is None

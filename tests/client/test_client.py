@@ -216,6 +216,26 @@ def test_failed_job(client, api, tmp_path):
     assert e.detail.endswith("; give center_x and center_y")  # the API's parameters, not the CLI's --center
 
 
+def test_unusable_video_is_a_succeeded_job_with_its_verdict(client, tmp_path):
+    from engine.synth.video import preset, render_video
+    from engine.tacho.models import Quality, TrackResult
+
+    path = str(tmp_path / "hub.mp4")  # a round hub: it turns, but there is no hexagonal screw head to track
+    render_video(path, preset("phone", width=640, height=360, seconds=2, scene="round_hub"))
+    job = client.submit_video(path)
+    assert job.last_status.quality is None  # not known before the job has run
+    assert job.wait(timeout=120) is job  # succeeded: no exception for an unusable video ...
+    final = job.last_status
+    assert final.succeeded and isinstance(final.quality, Quality)  # ... but the status says so
+    assert final.quality.verdict == "unusable" and final.quality.reasons
+    st = job.status()
+    assert st.quality == final.quality
+    assert isinstance(job.result(), TrackResult) and job.result().meta.quality == st.quality
+    listed = {j.id: j for j in client.jobs(kind="video")}
+    assert listed[job.id].last_status.quality == st.quality
+    assert job.wait(events=True).last_status.quality == st.quality  # the SSE final event carries it too
+
+
 def test_payload_too_large(client, api, tmp_path):
     big = tmp_path / "big.mp4"
     big.write_bytes(b"\x00\x00\x00\x18ftypmp42" + os.urandom(700_000))  # over 0.5 MiB
@@ -270,8 +290,14 @@ def test_order_spectrum_with_profile_and_video_speed(client, tmp_path_factory):
         client.order_spectrum(np.column_stack([x, x]), fs=fs, column=5, speed=([0.0, 4.0], [speed, speed]))
     assert ei.value.errors[0]["loc"][-1] == "column"
 
-    # a clip whose speed the engine confirms (it judges the 360p small clip's screw head too small to trust)
-    video = client.submit_video(runup_clip(tmp_path_factory), seed=1).wait(timeout=120)
+    # a clip whose speed the engine confirms (a 2.5 s run-up from standstill it cannot confirm to 2 %:
+    # the low-pass rounds all of it off)
+    from engine.synth.video import preset, render_video
+
+    steady = str(tmp_path_factory.mktemp("steady") / "steady.mp4")
+    render_video(steady, preset("phone", width=1280, height=720, seconds=3.0, profile="steady", seed=1))
+    video = client.submit_video(steady, seed=1, readout_s=0.02).wait(timeout=120)
+    assert video.last_status.quality.verdict != "unusable"
     tv, _ = oc.ias_arrays(video.result())
     acc = np.random.default_rng(0).normal(size=int((tv[-1] + 0.5) * 2000))
     orders = client.order_spectrum(acc, fs=2000.0, speed=video, max_order=5)  # speed = the video's IAS

@@ -14,14 +14,8 @@ import os
 from tests.server import ROOT
 
 PACKAGES = ("engine", "service")
-#: Private imports that are someone else's to remove (module, imported name); keep this list short.
-KNOWN = {
-    # engine/tacho (owned by the tracking work): pipeline re-exports the chunk tasks that pool and Dask
-    # workers import by these names
-    ("engine.tacho.pipeline", "engine.tacho.chunks._chunk_task"),
-    ("engine.tacho.pipeline", "engine.tacho.chunks._init_worker"),
-    ("engine.tacho.pipeline", "engine.tacho.chunks._warm_task"),
-}
+#: Private imports that are someone else's to remove (module, imported name): none left.
+KNOWN: set = set()
 
 
 def _modules():

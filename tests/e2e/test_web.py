@@ -430,6 +430,49 @@ def test_job_list_open_and_delete(web, tab):
     page.wait_for_function(f"() => document.querySelector('#speed-section').dataset.jobId === '{_CLIP['job']}'")
 
 
+@pytest.mark.parametrize("scene", ["noise", "fan"])
+def test_verdict_banner_and_unconfirmed_samples(web, tab, tmp_path, scene):
+    """An unusable video (noise) shows an error banner with the reasons, a degraded one a warning;
+    the job list marks them; invalid samples are never drawn in the method colours."""
+    from engine.synth.video import preset, render_video
+
+    path = str(tmp_path / f"{scene}.mp4")
+    if scene == "noise":
+        render_video(path, preset("phone", width=640, height=360, seconds=2, scene="noise"))
+    else:
+        render_video(path, preset("phone", width=1280, height=720, seconds=3))
+    r = web.client.post("/v1/videos", content=open(path, "rb").read(), headers={"Content-Type": "video/mp4"})
+    assert r.status_code == 202, r.text
+    job = wait_job(web, r.json()["id"], timeout=120)
+    assert job["status"] == "succeeded"
+    q = job["quality"]
+    page = tab.page
+    page.click("#jobs-refresh")
+    row = page.locator(f"#jobs-table tr[data-job-id='{job['id']}']")
+    row.wait_for()
+    if q["verdict"] != "good":
+        assert row.locator(f".badge.{q['verdict']}").inner_text() == q["verdict"]
+    row.get_by_role("button", name=re.compile("^Open")).click()
+    page.wait_for_function(f"() => document.querySelector('#speed-section').dataset.jobId === '{job['id']}'")
+    banner = page.locator("#quality-banner")
+    if q["verdict"] == "good":
+        assert banner.is_hidden()
+        return
+    banner.wait_for(state="visible")
+    assert banner.get_attribute("data-verdict") == q["verdict"]
+    assert banner.get_attribute("role") == ("alert" if q["verdict"] == "unusable" else "status")
+    title = banner.locator(".quality-title").inner_text()
+    assert ("Unusable" in title) if q["verdict"] == "unusable" else (f"{round(100 * q['valid_fraction'])} %" in title)
+    reasons = [t.strip().lower() for t in banner.locator(".quality-reasons li").all_inner_texts()]
+    assert reasons == [t.lower() for t in q["reasons"]]
+    assert _stat(page, "verdict") == q["verdict"]
+    if q["verdict"] == "unusable":  # nothing valid: nothing in the recommended colour, the rest grey
+        assert _ink(page, "#ias-canvas", (31, 78, 156), tol=30) == 0
+    assert "not confirmed" in page.inner_text("#ias-legend")
+    tab.shot(f"10-verdict-{q['verdict']}", full=True)
+    page.locator("#video-section").scroll_into_view_if_needed()
+
+
 def test_cancel_a_running_job(web, tab, clip):
     page = tab.page
     r = web.client.post("/v1/videos", params={"profile": "paper"}, content=open(clip, "rb").read(),

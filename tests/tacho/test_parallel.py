@@ -95,17 +95,17 @@ def _dies_once(path, crop, config, start, stop, warmup):
     if start > 0 and not os.path.exists(marker):
         open(marker, "w").close()
         os.kill(os.getpid(), 9)
-    from engine.tacho.pipeline import _chunk_task
+    from engine.tacho.pipeline import chunk_task
 
-    return _chunk_task(path, crop, config, start, stop, warmup)
+    return chunk_task(path, crop, config, start, stop, warmup)
 
 
 def _always_dies(path, crop, config, start, stop, warmup):
     if start > 0:
         os.kill(os.getpid(), 9)
-    from engine.tacho.pipeline import _chunk_task
+    from engine.tacho.pipeline import chunk_task
 
-    return _chunk_task(path, crop, config, start, stop, warmup)
+    return chunk_task(path, crop, config, start, stop, warmup)
 
 
 def test_a_killed_worker_is_retried_then_fails_clearly(phone_clip, tmp_path, monkeypatch):

@@ -82,8 +82,10 @@ def test_cli_track_writes_result_plot_and_overlay(phone_clip, tmp_path):
     out, plot, overlay = tmp_path / "r.json", tmp_path / "ias.png", tmp_path / "ov.png"
     p = _cli("track", path, "--max-frames", "40", "--workers", "1", "--out", str(out), "--plot", str(plot),
              "--overlay", str(overlay), "--seed", "1")
-    assert p.returncode == 0, p.stderr
     res = TrackResult.model_validate_json(out.read_text())
+    # the first 40 frames of a run-up from standstill confirm little: the verdict sets the exit status
+    # (3 for unusable, the result written all the same), never an error
+    assert p.returncode == (3 if res.meta.quality.verdict == "unusable" else 0), p.stderr
     assert res.meta.n_frames == 40 and res.meta.seed == 1 and res.meta.profile == "fast"
     assert set(json.loads(out.read_text())) == {"meta", "frames", "ias"}
     assert plot.read_bytes()[:4] == b"\x89PNG" and overlay.read_bytes()[:4] == b"\x89PNG"

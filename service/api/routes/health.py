@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from ..deps import RunnerDep, StoreDep
+from ..deps import RunnerDep, SettingsDep, StoreDep
 from ..problems import Problem, problem_responses
 from ..schemas import Health
+from ..uploads import low_space_reason
 
 router = APIRouter()
 
@@ -16,8 +17,12 @@ def healthz():
     return Health(status="ok")
 
 
-@router.get("/readyz", response_model=Health, responses=problem_responses(503), summary="Store writable and pool alive")
-def readyz(store: StoreDep, runner: RunnerDep):
+@router.get("/readyz", response_model=Health, responses=problem_responses(503),
+            summary="Store writable, pool alive and room on the disk")
+def readyz(store: StoreDep, runner: RunnerDep, settings: SettingsDep):
+    low = low_space_reason(settings)
+    if low:  # uploads are refused (507) and results may not fit: not ready until space is freed
+        raise Problem(503, low, slug="not-ready", title="Not ready")
     if not store.writable():
         raise Problem(503, "the job store is not writable", slug="not-ready", title="Not ready")
     if not runner.alive():

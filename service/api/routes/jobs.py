@@ -36,10 +36,30 @@ def status_response(row: dict, status_code: int = 200, headers: dict | None = No
     return JSONResponse(job_status(row).model_dump(mode="json"), status_code=status_code, headers=headers)
 
 
+#: A cursor is a job's ``seq``, an SQLite INTEGER: at most 2**63 - 1 (19 digits).
+MAX_CURSOR = 2**63 - 1
+
+
+def cursor_seq(cursor: str | None) -> int | None:
+    """The ``seq`` a ``?cursor=`` names; 422 naming ``cursor`` when it cannot be one."""
+    if cursor is None:
+        return None
+    value = int(cursor)  # the pattern made sure it is digits only
+    if value > MAX_CURSOR:
+        raise Problem(422, f"cursor: {cursor[:40]}{'...' if len(cursor) > 40 else ''} is not a cursor this server "
+                           "gave (out of range); pass a next_cursor of an earlier page, or none",
+                      slug="validation-error", title="Invalid request parameters",
+                      errors=[{"loc": ["query", "cursor"], "msg": f"out of range (at most {MAX_CURSOR})",
+                               "type": "less_than_equal"}])
+    return value
+
+
 @router.get("/jobs", response_model=JobList, responses=problem_responses(422), summary="List jobs, newest first")
 def list_jobs(store: StoreDep, status: StatusValue | None = Query(None), kind: KindValue | None = Query(None),
-              limit: int = Query(50, ge=1, le=500), cursor: str | None = Query(None, pattern=r"^[0-9]+$")):
-    rows = store.list(status=status, kind=kind, limit=limit + 1, before_seq=int(cursor) if cursor else None)
+              limit: int = Query(50, ge=1, le=500),
+              cursor: str | None = Query(None, pattern=r"^[0-9]+$", max_length=400,
+                                         description="next_cursor of the previous page")):
+    rows = store.list(status=status, kind=kind, limit=limit + 1, before_seq=cursor_seq(cursor))
     nxt = str(rows[limit - 1]["seq"]) if len(rows) > limit else None
     return JobList(jobs=[job_status(r) for r in rows[:limit]], next_cursor=nxt)
 

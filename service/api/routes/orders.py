@@ -9,6 +9,7 @@ path); its result is copied next to the new job at submission.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import uuid
@@ -18,14 +19,15 @@ from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 
 from engine.errors import InputError
-from engine.orders.models import IasSpeed, OrderParams, TachoSpeed
+from engine.orders.models import IasSpeed, OrderParams, ProfileSpeed, TachoSpeed
 
 from ...jobs.orders import STEPS, speed_result_path
 from ...store import FINISHED, JobKind, JobStatus, Store
 from ..deps import RunnerDep, SettingsDep, StoreDep, check_queue
 from ..problems import Problem, empty_upload, problem_responses, queue_full, validation_errors
 from ..schemas import JobStatus as JobStatusBody
-from ..uploads import PART_SUFFIX, Sink, body_chunks, missing_part, parse_multipart, probe_slots, remove, safe_filename
+from ..uploads import (MULTIPART_OVERHEAD, PART_SUFFIX, Sink, body_chunks, check_upload_room, disk_full,
+                       missing_part, parse_multipart, probe_slots, remove, safe_filename, storage_full)
 from .jobs import status_response
 
 #: Largest ``params`` part of an order-spectrum request (a speed profile can be long).
@@ -63,8 +65,9 @@ def _read_wav(path: str):
         return wavfile.read(path)
 
 
-def probe_signal(path: str, kind: str, fs: float | None) -> tuple[int, float | None]:
-    """(channels, sample rate from the file or None) without loading the whole file; InputError when unreadable."""
+def probe_signal(path: str, kind: str, fs: float | None) -> tuple[int, float | None, int]:
+    """(channels, sample rate from the file or None, samples per channel: estimated from the
+    first 64 KiB for a CSV) without loading the whole file; InputError when unreadable."""
     import numpy as np
 
     name = "the signal"
@@ -78,9 +81,10 @@ def probe_signal(path: str, kind: str, fs: float | None) -> tuple[int, float | N
         if arr.ndim not in (1, 2) or arr.size == 0:
             raise InputError(f"{name}: expected samples x channels, got shape {arr.shape}")
         if arr.ndim == 1:
-            return 1, None
+            return 1, None, int(arr.shape[0])
         rows, cols = arr.shape
-        return (rows if rows < cols and rows <= 16 else cols), None
+        transposed = rows < cols and rows <= 16
+        return (rows if transposed else cols), None, int(cols if transposed else rows)
     if kind == "wav":
         try:
             rate, data = _read_wav(path)
@@ -90,14 +94,15 @@ def probe_signal(path: str, kind: str, fs: float | None) -> tuple[int, float | N
             raise InputError(f"{name}: the WAV file has no samples")
         if fs is not None and abs(float(fs) - rate) > 1e-6 * rate:
             raise InputError(f"fs {fs:g} contradicts the WAV rate {rate} Hz")
-        return (1 if data.ndim == 1 else int(data.shape[1])), float(rate)
+        return (1 if data.ndim == 1 else int(data.shape[1])), float(rate), int(data.shape[0])
     from engine.orders.io import read_table
 
     with open(path, "rb") as fh:
         head = fh.read(1 << 16)
         more = bool(fh.read(1))
     if more and b"\n" in head:
-        head = head[: head.rindex(b"\n")]
+        head = head[: head.rindex(b"\n") + 1]
+    total = os.path.getsize(path)
     tmp = path + ".head.csv"
     try:
         with open(tmp, "wb") as fh:
@@ -108,11 +113,45 @@ def probe_signal(path: str, kind: str, fs: float | None) -> tuple[int, float | N
             raise InputError(str(exc).replace(tmp, name)) from None
     finally:
         remove(tmp)
-    return int(arr.shape[1]), None
+    rows = int(arr.shape[0])
+    n = rows if not more else int(np.ceil(rows * total / max(1, len(head))))  # the head's rows per byte
+    return int(arr.shape[1]), None, n
 
 
 def param_problem(detail: str, errors: list[dict]) -> Problem:
     return Problem(422, detail, slug="validation-error", title="Invalid order parameters", errors=errors)
+
+
+#: Highest sample rate accepted, Hz (a vibration DAQ samples at most a few hundred kHz).
+MAX_FS_HZ = 10_000_000.0
+#: Range of the gear ratio between the speed source's shaft and the analysed one.
+RATIO_RANGE = (1e-6, 1e6)
+
+
+def non_finite(obj, loc: tuple = ()) -> list[tuple]:
+    """Paths of the NaN / Infinity numbers in a parsed JSON value (Python's json reads
+    ``NaN``, ``Infinity`` and ``1e999`` as such)."""
+    if isinstance(obj, float):
+        return [] if math.isfinite(obj) else [loc]
+    if isinstance(obj, dict):
+        return [p for k, v in obj.items() for p in non_finite(v, loc + (str(k),))]
+    if isinstance(obj, list):
+        return [p for i, v in enumerate(obj) for p in non_finite(v, loc + (str(i),))]
+    return []
+
+
+def check_ranges(params: OrderParams) -> None:
+    """What the model lets through but no analysis can use: 422 naming the field."""
+    errors = []
+    if params.fs is not None and params.fs > MAX_FS_HZ:
+        errors.append({"loc": ["body", "params", "fs"], "type": "less_than_equal",
+                       "msg": f"{params.fs:g} Hz is out of range (at most {MAX_FS_HZ:g} Hz)"})
+    lo, hi = RATIO_RANGE
+    if not (lo <= params.ratio <= hi):
+        errors.append({"loc": ["body", "params", "ratio"], "type": "value_error",
+                       "msg": f"{params.ratio:g} is out of range ({lo:g} .. {hi:g})"})
+    if errors:
+        raise param_problem("; ".join(f"{'.'.join(e['loc'][2:])}: {e['msg']}" for e in errors), errors)
 
 
 def order_params_from_json(raw: bytes) -> OrderParams:
@@ -131,11 +170,16 @@ def order_params_from_json(raw: bytes) -> OrderParams:
         raise param_problem("params.speed.path: server-side paths are not accepted; give the job_id of a video job",
                             [{"loc": ["body", "params", "speed", "path"], "msg": "not accepted from clients",
                               "type": "extra_forbidden"}])
+    bad = non_finite(obj)
+    if bad:
+        errors = [{"loc": ["body", "params", *p], "msg": "must be a finite number (not NaN or infinity)",
+                   "type": "finite_number"} for p in bad]
+        raise param_problem("; ".join(f"{'.'.join(e['loc'][2:])}: {e['msg']}" for e in errors), errors)
     if speed is None:
         raise param_problem("params.speed: a speed source is required",
                             [{"loc": ["body", "params", "speed"], "msg": "field required", "type": "missing"}])
     try:
-        return OrderParams.model_validate(obj)
+        params = OrderParams.model_validate(obj)
     except ValidationError as exc:
         errors = []
         for e in validation_errors(exc.errors()):
@@ -143,6 +187,8 @@ def order_params_from_json(raw: bytes) -> OrderParams:
             errors.append(e)
         raise param_problem("invalid order parameters: " + "; ".join(
             f"{'.'.join(e['loc'][2:]) or 'params'}: {e['msg']}" for e in errors), errors) from None
+    check_ranges(params)
+    return params
 
 
 def speed_job_result(store: Store, speed_job_id: str) -> str:
@@ -169,6 +215,56 @@ def speed_job_result(store: Store, speed_job_id: str) -> str:
     return path
 
 
+def ias_curve(path: str) -> tuple[list[float], list[float | None]]:
+    """(t_s, rev_per_s) of a video job's result file (null where the speed is unknown)."""
+    try:
+        with open(path, "rb") as fh:
+            ias = json.load(fh)["ias"]
+        return ias["t_s"], ias["rev_per_s"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return [], []
+
+
+def speed_span_revolutions(t_s, rev_per_s, offset_s: float, ratio: float, duration_s: float) -> tuple[float, float]:
+    """(revolutions, top speed) of the analysed shaft over the part of a speed curve that
+    overlaps the signal (times shifted by ``offset_s``; unknown samples skipped)."""
+    import numpy as np
+
+    t = np.asarray(t_s, dtype=float)
+    v = np.array([np.nan if x is None else x for x in rev_per_s], dtype=float) if len(rev_per_s) else np.zeros(0)
+    keep = np.isfinite(t) & np.isfinite(v) if t.size == v.size else np.zeros(0, bool)
+    t, v = t[keep] + offset_s, np.clip(v[keep], 0, None) * ratio
+    if t.size < 2:
+        return 0.0, 0.0
+    inside = (t >= 0) & (t <= duration_s)
+    lo, hi = max(0.0, float(t[0])), min(duration_s, float(t[-1]))
+    if hi <= lo:
+        return 0.0, 0.0
+    grid = np.union1d(t[inside], [lo, hi])
+    vg = np.interp(grid, t, v)
+    return float(np.trapezoid(vg, grid) if hasattr(np, "trapezoid") else np.trapz(vg, grid)), float(vg.max())
+
+
+def check_memory(params: OrderParams, settings, n_samples: int, channels: int, fs_hz: float | None,
+                 curve) -> None:
+    """422 naming the parameter when the analysis would need more memory than
+    ``max_analysis_mb`` (the engine's estimate, from the sizes known at submission)."""
+    from engine.errors import BadParameter
+    from engine.orders.analysis import check_analysis_memory
+
+    if not fs_hz:
+        return
+    offset = getattr(params.speed, "time_offset_s", 0.0) or 0.0
+    revs, v_max = speed_span_revolutions(curve[0], curve[1], offset, params.ratio, n_samples / fs_hz)
+    try:
+        check_analysis_memory(params, settings.max_analysis_bytes, n_samples=n_samples, fs_hz=fs_hz,
+                              revolutions=revs, max_rev_per_s=v_max or None, channels=channels)
+    except BadParameter as exc:
+        loc = ["body", "signal"] if exc.param == "signal" else ["body", "params", exc.param]
+        raise Problem(422, str(exc), slug="analysis-too-large", title="Analysis too large",
+                      errors=[{"loc": loc, "msg": str(exc).split(": ", 1)[-1], "type": "too_large"}]) from None
+
+
 def orders_openapi() -> dict:
     return {"requestBody": {
         "required": True,
@@ -184,7 +280,7 @@ def orders_openapi() -> dict:
 
 
 @router.post("/order-spectra", status_code=202, response_model=JobStatusBody, openapi_extra=orders_openapi(),
-             responses=problem_responses(400, 404, 408, 409, 413, 415, 422, 429),
+             responses=problem_responses(400, 404, 408, 409, 413, 415, 422, 429, 507),
              summary="Start an order-spectrum job")
 async def post_order_spectrum(request: Request, settings: SettingsDep, store: StoreDep, runner: RunnerDep):
     await check_queue(store, settings)
@@ -192,10 +288,11 @@ async def post_order_spectrum(request: Request, settings: SettingsDep, store: St
     if not content_type.lower().startswith("multipart/form-data"):
         raise Problem(415, "send multipart/form-data with a 'signal' file part and a 'params' JSON part",
                       slug="unsupported-media", title="Unsupported media type")
+    check_upload_room(request, settings, MAX_PARAMS_BYTES + MULTIPART_OVERHEAD)
     job_id = str(uuid.uuid4())
     part = os.path.join(settings.uploads_dir, job_id + PART_SUFFIX)
     job_dir = os.path.join(settings.jobs_dir, job_id)
-    sink = Sink(part, settings.max_upload_bytes)
+    sink = Sink(part, settings.max_upload_bytes, min_free=settings.min_free_bytes)
     final = None
     try:
         filenames, values = await parse_multipart(body_chunks(request, settings.upload_idle_timeout_s), content_type,
@@ -215,7 +312,7 @@ async def post_order_spectrum(request: Request, settings: SettingsDep, store: St
         os.replace(part, final)
         try:
             async with probe_slots():
-                channels, file_fs = await run_in_threadpool(probe_signal, final, kind, params.fs)
+                channels, file_fs, n_samples = await run_in_threadpool(probe_signal, final, kind, params.fs)
         except InputError as exc:
             raise Problem(422, str(exc), slug="unreadable-signal", title="Signal cannot be read") from None
         errors = []
@@ -230,18 +327,31 @@ async def post_order_spectrum(request: Request, settings: SettingsDep, store: St
                            "msg": f"the signal has {channels} column(s)"})
         if errors:
             raise param_problem("; ".join(f"{'.'.join(e['loc'][2:])}: {e['msg']}" for e in errors), errors)
+        fs_hz = params.fs if params.fs is not None else file_fs
+        speed_curve = None
         if isinstance(params.speed, IasSpeed):
             src = await run_in_threadpool(speed_job_result, store, params.speed.job_id)
             os.makedirs(job_dir, exist_ok=True)
+            copy = speed_result_path(settings.jobs_dir, job_id)
             try:
-                await run_in_threadpool(shutil.copyfile, src, speed_result_path(settings.jobs_dir, job_id))
+                await run_in_threadpool(shutil.copyfile, src, copy)
             except FileNotFoundError:  # deleted meanwhile
                 raise Problem(409, f"speed.job_id: video job {params.speed.job_id} has no result",
                               slug="speed-job-has-no-result", title="Speed job has no result") from None
+            except OSError as exc:
+                if disk_full(exc):
+                    raise storage_full("the server's disk is full: the job cannot be stored; "
+                                       "try again when space has been freed") from None
+                raise
+            speed_curve = await run_in_threadpool(ias_curve, copy)
+        elif isinstance(params.speed, ProfileSpeed):
+            speed_curve = (params.speed.t_s, params.speed.speed_rev_per_s())
+        if speed_curve is not None:  # a tacho's speed is known only once the job reads it: checked there
+            await run_in_threadpool(check_memory, params, settings, n_samples, channels, fs_hz, speed_curve)
         row = await run_in_threadpool(
             store.create, JobKind.ORDERS, params.model_dump(mode="json"), job_id=job_id, input_filename=filename,
             input_bytes=sink.bytes, input_sha256=sink.sha.hexdigest(), input_path=final, total=STEPS,
-            max_queued=settings.max_queued)
+            max_queued=settings.max_queued, options={"max_analysis_mb": settings.max_analysis_mb})
         if row is None:
             raise queue_full()
     except BaseException:

@@ -6,6 +6,7 @@ The tracking parameters are query parameters, checked by the same
 
 from __future__ import annotations
 
+import math
 import uuid
 
 from fastapi import APIRouter, Request
@@ -48,7 +49,11 @@ def track_params_from_query(request: Request) -> TrackParams:
         elif len(items) > 1:
             errors.append({"loc": ["query", key], "msg": "given more than once", "type": "duplicate"})
         else:
-            values[key] = _coerce(items[0])
+            value = _coerce(items[0])
+            if isinstance(value, float) and not math.isfinite(value):  # "nan", "inf", "1e999"
+                errors.append({"loc": ["query", key], "msg": "must be a finite number", "type": "finite_number"})
+            else:
+                values[key] = value
     if not errors:
         try:
             return TrackParams(**values)
@@ -56,8 +61,25 @@ def track_params_from_query(request: Request) -> TrackParams:
             for e in validation_errors(exc.errors()):
                 e["loc"] = ["query"] + (e["loc"] or ["parameters"])
                 errors.append(e)
-    raise Problem(422, "invalid tracking parameters: " + "; ".join(f"{e['loc'][-1]}: {e['msg']}" for e in errors),
-                  slug="validation-error", title="Invalid request parameters", errors=errors)
+    raise params_problem(errors)
+
+
+def params_problem(errors: list[dict]) -> Problem:
+    return Problem(422, "invalid tracking parameters: " + "; ".join(f"{e['loc'][-1]}: {e['msg']}" for e in errors),
+                   slug="validation-error", title="Invalid request parameters", errors=errors)
+
+
+def check_center_in_frame(params: TrackParams, width: int, height: int) -> None:
+    """422 naming ``center_x`` / ``center_y`` when the ROI centre lies outside the frame
+    (known once the upload is probed)."""
+    errors = []
+    for name, value, side in (("center_x", params.center_x, width), ("center_y", params.center_y, height)):
+        if value is not None and not (0 <= value <= side - 1):
+            errors.append({"loc": ["query", name], "type": "value_error",
+                           "msg": f"{value:g} is outside the frame (0..{side - 1} px: the video is "
+                                  f"{width}x{height})"})
+    if errors:
+        raise params_problem(errors)
 
 
 def bool_query(request: Request, name: str) -> bool:
@@ -98,7 +120,7 @@ def track_query_openapi() -> dict:
 
 
 @router.post("/videos", status_code=202, response_model=JobStatus, openapi_extra=track_query_openapi(),
-             responses=problem_responses(400, 408, 413, 415, 422, 429), summary="Start a video tracking job")
+             responses=problem_responses(400, 408, 413, 415, 422, 429, 507), summary="Start a video tracking job")
 async def post_video(request: Request, settings: SettingsDep, store: StoreDep, runner: RunnerDep):
     params = track_params_from_query(request)
     overlay = bool_query(request, "overlay")
@@ -109,6 +131,7 @@ async def post_video(request: Request, settings: SettingsDep, store: StoreDep, r
         from engine.tacho.video import probe
 
         info = await probe_upload(upload, probe)
+        check_center_in_frame(params, info.width, info.height)
         row = await run_in_threadpool(
             store.create, JobKind.VIDEO, params.model_dump(exclude_defaults=False), job_id=job_id,
             input_filename=upload.filename, input_bytes=upload.bytes, input_sha256=upload.sha256,

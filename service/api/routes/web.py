@@ -119,7 +119,8 @@ def frame_jpeg(path: str, index: int, crop) -> bytes | None:
     return _encode_jpeg(img)
 
 
-@router.post("/videos/preview", response_model=VideoPreview, responses=problem_responses(400, 408, 413, 415, 422),
+@router.post("/videos/preview", response_model=VideoPreview,
+             responses=problem_responses(400, 408, 413, 415, 422, 507),
              summary="First frame and automatic ROI of a video, without starting a job",
              openapi_extra={"requestBody": {
                  "required": True,

@@ -1,0 +1,83 @@
+"""``ordertrack track`` says what the tracking verdict is (run as a subprocess on rendered videos).
+
+unusable: the result is written, one stderr line names the reason, exit status 3;
+degraded: one warning line on stderr, exit status 0; good: nothing on stderr.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def run_track(*args: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""), MPLBACKEND="Agg")
+    return subprocess.run([sys.executable, "-m", "service.cli", "track", *args, "--workers", "1"],
+                          capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def clips(tmp_path_factory):
+    from engine.synth.video import preset, render_video
+
+    d = tmp_path_factory.mktemp("verdict_clips")
+    noise, normal = str(d / "noise.mp4"), str(d / "normal.mp4")
+    render_video(noise, preset("phone", width=640, height=360, seconds=2, scene="noise"))
+    render_video(normal, preset("phone", width=1280, height=720, seconds=3))
+    return {"noise": noise, "normal": normal}
+
+
+def test_unusable_exits_3_with_one_line_and_writes_the_result(clips, tmp_path):
+    from engine.tacho.models import TrackResult
+
+    out = tmp_path / "r.json"
+    r = run_track(clips["noise"], "--out", str(out), "--quiet")
+    assert r.returncode == 3, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    result = TrackResult.model_validate_json(out.read_text())  # written all the same
+    q = result.meta.quality
+    assert q.verdict == "unusable" and q.reasons
+    assert "unusable" in lines[0] and q.reasons[0] in lines[0]  # names the reason
+
+
+def test_degraded_warns_once_and_exits_0(clips, tmp_path):
+    from engine.tacho.models import TrackResult
+
+    out = tmp_path / "r.json"
+    r = run_track(clips["normal"], "--out", str(out), "--quiet")
+    result = TrackResult.model_validate_json(out.read_text())
+    q = result.meta.quality
+    assert r.returncode == 0, r.stderr
+    lines = r.stderr.strip().splitlines()
+    if q.verdict == "good":  # the engine's verdict of this clip may improve: then nothing is said
+        assert lines == []
+        return
+    assert q.verdict == "degraded"
+    assert len(lines) == 1 and "warning" in lines[0] and "degraded" in lines[0], r.stderr
+    assert f"{100 * q.valid_fraction:.0f} %" in lines[0] and q.reasons[0] in lines[0]
+
+
+def test_verdict_status_directly(capsys):
+    from engine.tacho.models import Quality
+
+    from service.cli.track import EXIT_UNUSABLE, verdict_status
+
+    class R:  # only meta.quality is read
+        def __init__(self, q):
+            self.meta = type("M", (), {"quality": q})()
+
+    assert verdict_status(R(None)) == 0 and verdict_status(R(Quality(verdict="good", valid_fraction=1.0))) == 0
+    assert capsys.readouterr().err == ""
+    assert verdict_status(R(Quality(verdict="degraded", valid_fraction=0.5, reasons=["a", "b"]))) == 0
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "50 %" in err and "a; b" in err
+    assert verdict_status(R(Quality(verdict="unusable", valid_fraction=0.0, reasons=[]))) == EXIT_UNUSABLE == 3
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unusable" in err
+

@@ -1,0 +1,55 @@
+"""The tracking methods through track_video: hex, polar and auto give one TrackResult shape."""
+
+import os
+
+import numpy as np
+import pytest
+
+from engine.synth.appearance import Appearance
+from engine.synth.video import preset, render_video, scene_params
+from engine.tacho.models import TrackParams
+from engine.tacho.pipeline import track_video
+
+from ..conftest import ROOT
+
+FANREAL = os.path.join(os.path.dirname(ROOT), "shared", "real-videos", "fanreal.mp4")
+
+
+def _arr(v):
+    return np.array([np.nan if x is None else x for x in v], dtype=float)
+
+
+def test_auto_picks_hex_on_a_screw_head_and_matches_it_exactly(phone_clip):
+    path, cfg, _ = phone_clip
+    hexed = track_video(path, TrackParams(method="hex", readout_s=0.02))
+    auto = track_video(path, TrackParams(method="auto", readout_s=0.02))
+    assert auto.meta.method == "hex" and "hexagonal screw head" in auto.meta.method_reason
+    assert auto.ias == hexed.ias and auto.frames == hexed.frames
+
+
+def test_auto_falls_back_to_polar_on_a_rotor_without_a_screw(tmp_path):
+    path = str(tmp_path / "rotor.mp4")
+    look = Appearance(n_blades=5, hub_mark_lum=0.9)
+    cfg = preset("phone", width=1280, height=720, seconds=4.0, profile="runup", max_rev_per_s=3.0, seed=7,
+                 scene="round_hub", appearance=look)
+    render_video(path, cfg)
+    res = track_video(path, TrackParams(method="auto"))
+    assert res.meta.method == "polar" and res.meta.method_reason
+    t = np.asarray(res.ias.t_s)
+    v, ok = _arr(res.ias.rev_per_s), np.asarray(res.ias.valid)
+    true_v = scene_params(cfg).profile.rev_per_s(t)
+    top = np.abs(true_v).max()
+    assert ok.any()
+    assert not (ok & (np.abs(v - true_v) > 0.02 * np.maximum(np.abs(true_v), 0.05 * top))).any()
+
+
+@pytest.mark.skipif(not os.path.exists(FANREAL), reason="the shared real clips are not beside this checkout")
+def test_real_fan_polar_states_the_alias_or_takes_the_hint():
+    plain = track_video(FANREAL, TrackParams(method="polar"))
+    assert plain.meta.ambiguity is not None and plain.meta.ambiguity["symmetry"] == 3
+    assert min(abs(abs(c) - 249.0) for c in plain.meta.ambiguity["candidates_rpm"]) < 0.03 * 249
+    assert not any(plain.ias.valid)
+    hinted = track_video(FANREAL, TrackParams(method="polar", rpm_min=200, rpm_max=300))
+    rpm = _arr(hinted.ias.rpm)[np.asarray(hinted.ias.valid)]
+    assert rpm.size > 0.5 * len(hinted.ias.valid)
+    assert abs(np.median(np.abs(rpm)) - 249.0) < 0.03 * 249

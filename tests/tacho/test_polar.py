@@ -1,0 +1,211 @@
+"""The general tachometer (``polar`` method): rendered rotors against the renderer's truth, and a real clip.
+
+Rotors are the renderer's ``round_hub`` scene (a fan with a plain round cap, no screw) with 3-12
+blades, with and without a once-per-revolution mark (a paint mark on the cap, reflective tape on a
+blade), below and above the blade-pass aliasing limit (360/N/2 deg per frame), filmed with the
+phone defects (rolling shutter, blur, wobble, autofocus, light drift and gradient, highlight,
+noise, codec). "Right" means: the IAS of the valid samples within 0.3 % RMS of the top speed and
+none of them more than 2 % off the true speed.
+"""
+
+import os
+
+import cv2
+import numpy as np
+import pytest
+
+from engine.errors import BadParameter
+from engine.synth.appearance import Appearance
+from engine.synth.video import preset, render_frame, render_video, scene_params
+from engine.tacho.evidence import AnnulusSampler, pair_rotation, static_spectrum, symmetry_order
+from engine.tacho.polar import track_polar
+
+from ..conftest import ROOT
+
+FANREAL = os.path.join(ROOT, "..", "shared", "real-videos", "fanreal.mp4")
+
+_CLIPS: dict = {}
+
+
+def _rotor(tmp_path_factory, name, n_blades, profile, rev_per_s, seconds=4.0, seed=1, direction=1, scene="round_hub",
+           wobble_px=None, size=(1280, 720), **look):
+    """A rendered rotor clip, 720p unless told (cached per test session), and its config."""
+    if name not in _CLIPS:
+        cfg = preset("phone", width=size[0], height=size[1], seconds=seconds, profile=profile, max_rev_per_s=rev_per_s,
+                     seed=seed, direction=direction, scene=scene, appearance=Appearance(n_blades=n_blades, **look),
+                     wobble_px=wobble_px)
+        path = str(tmp_path_factory.mktemp("polar") / f"{name}.mp4")
+        render_video(path, cfg)
+        _CLIPS[name] = (path, cfg)
+    return _CLIPS[name]
+
+
+def _track(path, cfg, **kw):
+    return track_polar(path, readout_s=scene_params(cfg).readout_s, **kw)
+
+
+def _errors(result, cfg):
+    """RMS error of the valid samples / top speed, and their largest error / true speed."""
+    truth = scene_params(cfg).profile.rev_per_s(result.t_s)
+    top = float(np.abs(truth).max())
+    ok = result.valid
+    assert ok.any()
+    err = result.rev_per_s[ok] - truth[ok]
+    return float(np.sqrt(np.mean(err ** 2)) / top), float(np.max(np.abs(err) / np.abs(truth[ok])))
+
+
+def _median_rpm(cfg, result):
+    return float(np.median(scene_params(cfg).profile.rev_per_s(result.t_s)) * 60.0)
+
+
+# --- the building blocks ------------------------------------------------------------
+
+
+def test_pair_rotation_is_sub_degree_with_the_static_scene_removed():
+    n, rng = 241, np.random.default_rng(4)
+    base = cv2.GaussianBlur(rng.random((n, n)).astype(np.float32), (0, 0), 2.0)
+    static = np.zeros((n, n), np.float32)
+    static[30:60, 150:200] = 0.8  # a highlight fixed on screen
+    c = (n - 1) / 2.0
+    sampler = AnnulusSampler(np.linspace(15, 110, 24), 720, (c, c))
+    for step_deg in (7.3, 33.33, -0.77):
+        frames = []
+        for k in range(16):
+            m = cv2.getRotationMatrix2D((c, c), step_deg * k, 1.0)  # counter-clockwise on screen
+            frames.append(sampler.sample(cv2.warpAffine(base, m, (n, n), flags=cv2.INTER_CUBIC,
+                                                        borderMode=cv2.BORDER_REFLECT) + static))
+        spec = np.fft.rfft(np.stack(frames), axis=2)
+        harm = np.arange(1, spec.shape[2])
+        lag, height = pair_rotation(spec[:, :, harm] - static_spectrum(spec[:, :, harm]), harm, 720)
+        assert np.isnan(lag[0])
+        d = np.degrees((lag[1:] + np.pi) % (2 * np.pi) - np.pi)
+        assert np.abs(d - step_deg).max() < 0.05 * max(1.0, abs(step_deg)) + 0.02, step_deg
+        assert np.all(height[1:] > 0.9)
+
+
+def test_symmetry_order_is_the_blade_count():
+    p = np.zeros(100)
+    p[[3, 6, 9]] = [5.0, 7.0, 1.0]  # the second harmonic of a 3-blade pattern is the strongest
+    assert symmetry_order(p) == 3
+    p = np.zeros(100)
+    p[[12, 24, 1, 5]] = [9.0, 3.0, 0.5, 0.4]  # 12-fold with a weak once-per-rev part
+    assert symmetry_order(p) == 12
+    assert symmetry_order(np.zeros(50)) == 1
+
+
+def test_marks_render_where_the_truth_angle_points():
+    look = dict(width=640, height=360, seconds=1.0, profile="constant", max_rev_per_s=1.0, seed=3, scene="round_hub")
+    plain = preset("clean", **look, appearance=Appearance(n_blades=5), angle0_rad=0.0)
+    marked = preset("clean", **look, appearance=Appearance(n_blades=5, hub_mark_lum=0.02, tape_lum=0.95),
+                    angle0_rad=0.0)
+    a = cv2.cvtColor(render_frame(plain, 0.0), cv2.COLOR_RGB2GRAY).astype(float)
+    b = cv2.cvtColor(render_frame(marked, 0.0), cv2.COLOR_RGB2GRAY).astype(float)
+    cx, cy = scene_params(marked).center_xy
+    cap = scene_params(marked).look.cap_1080 * 360 / 1080
+    darker = np.argwhere(b < a - 40)  # the paint mark
+    assert darker.size
+    yx = darker.mean(axis=0)
+    # at angle 0 (+x), 0.55 cap radii from the axis
+    assert abs(yx[1] - (cx + 0.55 * cap)) < 2.0 and abs(yx[0] - cy) < 2.0
+    assert np.count_nonzero(b > a + 60) > 20  # the tape on one blade
+
+
+# --- rendered rotors -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name, n_blades, rev_per_s, direction", [
+    ("runup3", 3, 2.0, 1),    # top 24 deg/frame: below the 60 deg/frame limit
+    ("runup5", 5, 5.0, -1),   # top 60 deg/frame clockwise: above the 36 deg/frame limit
+])
+def test_runup_from_standstill_is_followed_through_the_aliases(tmp_path_factory, name, n_blades, rev_per_s, direction):
+    path, cfg = _rotor(tmp_path_factory, name, n_blades, "runup", rev_per_s, direction=direction)
+    r = _track(path, cfg)
+    assert r.symmetry == n_blades and r.symmetry_source == "detected"
+    # (the renderer's hub wobbles once per turn: a genuine once-per-revolution feature, which must agree)
+    assert not r.ambiguous and r.resolved_by in ("standstill", "once-per-revolution feature"), r.reason
+    assert "standstill" in r.reason
+    assert r.verdict in ("good", "degraded")
+    assert r.valid.mean() > 0.4
+    rms, worst = _errors(r, cfg)
+    assert rms <= 0.003 and worst <= 0.02, (rms, worst)
+
+
+@pytest.mark.parametrize("name, n_blades, rev_per_s, look", [
+    ("mark7", 7, 3.5, dict(hub_mark_lum=0.05)),  # 42 deg/frame, limit 25.7
+    ("tape12", 12, 2.0, dict(tape_lum=0.95)),    # 24 deg/frame, limit 15
+])
+def test_once_per_revolution_feature_resolves_the_alias(tmp_path_factory, name, n_blades, rev_per_s, look):
+    path, cfg = _rotor(tmp_path_factory, name, n_blades, "steady", rev_per_s, seconds=3.0, **look)
+    r = _track(path, cfg)
+    assert r.symmetry == n_blades
+    assert not r.ambiguous and r.resolved_by == "once-per-revolution feature", r.reason
+    assert r.verdict == "good"
+    rms, worst = _errors(r, cfg)
+    assert rms <= 0.003 and worst <= 0.02, (rms, worst)
+
+
+@pytest.mark.parametrize("name, n_blades, rev_per_s, direction", [
+    ("plain4", 4, 5.0, 1),    # 60 deg/frame, above the 45 deg/frame limit
+    ("plain6", 6, 1.0, -1),   # 12 deg/frame clockwise, below the limit: still nothing to tell the aliases apart
+])
+def test_symmetric_rotor_without_evidence_is_ambiguous(tmp_path_factory, name, n_blades, rev_per_s, direction):
+    # wobble_px=0: the renderer's hub otherwise wobbles once per turn, a (genuine) once-per-revolution feature
+    path, cfg = _rotor(tmp_path_factory, name, n_blades, "steady", rev_per_s, seconds=3.0, direction=direction,
+                       wobble_px=0.0)
+    r = _track(path, cfg)
+    true_rpm = _median_rpm(cfg, r)
+    assert r.symmetry == n_blades
+    assert r.ambiguous and r.resolved_by is None
+    assert r.verdict == "unusable" and not r.valid.any()
+    assert "ambiguous" in r.reason and "rpm_range" in r.reason
+    assert min(abs(c - true_rpm) for c in r.candidates_rpm) <= 0.01 * abs(true_rpm), (true_rpm, r.candidates_rpm)
+
+
+def test_rpm_range_resolves_an_ambiguous_rotor(tmp_path_factory):
+    path, cfg = _rotor(tmp_path_factory, "plain4", 4, "steady", 5.0, seconds=3.0, wobble_px=0.0)
+    true_rpm = 5.0 * 60.0
+    r = _track(path, cfg, rpm_range=(0.8 * true_rpm, 1.2 * true_rpm), symmetry=4)
+    assert r.symmetry_source == "given"
+    assert not r.ambiguous and r.resolved_by == "rpm_range", r.reason
+    assert r.candidates_rpm and abs(r.candidates_rpm[0] - true_rpm) < 0.02 * true_rpm
+    rms, worst = _errors(r, cfg)
+    assert rms <= 0.003 and worst <= 0.02, (rms, worst)
+    # an rpm_range holding no alias says so
+    r2 = _track(path, cfg, rpm_range=(350.0, 400.0))
+    assert r2.ambiguous and "rpm_range" in r2.reason and not r2.valid.any()
+
+
+@pytest.mark.parametrize("scene", ["noise", "black"])
+def test_noise_and_black_are_unusable(tmp_path_factory, scene):
+    # (small: random pixels make a large file that decodes slowly)
+    path, cfg = _rotor(tmp_path_factory, scene, 5, "constant", 2.0, seconds=1.5, scene=scene, size=(640, 360))
+    r = track_polar(path)
+    assert r.verdict == "unusable" and not r.valid.any()
+    assert not r.ambiguous
+    assert any("no consistent rotation" in x for x in r.reasons)
+
+
+def test_bad_parameters(tmp_path_factory):
+    path, _ = _rotor(tmp_path_factory, "black", 5, "constant", 2.0, seconds=1.5, scene="black", size=(640, 360))
+    for kw in (dict(rpm_range=(300, 200)), dict(radii=(50, 20)), dict(symmetry=0), dict(center_x=-5, center_y=10),
+               dict(center_x=100.0), dict(lowpass_cutoff=1.5)):
+        with pytest.raises(BadParameter):
+            track_polar(path, max_frames=10, **kw)
+
+
+# --- a real phone clip ---------------------------------------------------------------------
+
+
+@pytest.mark.skipif(not os.path.exists(FANREAL), reason="real clip ../shared/real-videos/fanreal.mp4 not present")
+def test_real_ceiling_fan():
+    # a hand-held clip of a 3-blade ceiling fan from below, turning clockwise at about 249 rpm
+    # (49.8 deg/frame at 30 fps), i.e. -249 rpm counter-clockwise positive
+    hinted = track_polar(FANREAL, rpm_range=(-300.0, -200.0))
+    assert hinted.symmetry == 3 and not hinted.ambiguous and hinted.resolved_by == "rpm_range"
+    assert hinted.verdict in ("good", "degraded") and hinted.valid.mean() > 0.5
+    assert abs(abs(hinted.median_rpm) - 249.0) <= 0.03 * 249.0, hinted.median_rpm
+    assert hinted.median_rpm < 0  # clockwise
+    free = track_polar(FANREAL)
+    assert free.ambiguous and free.verdict == "unusable" and not free.valid.any()
+    assert min(abs(c + 249.0) for c in free.candidates_rpm) <= 0.03 * 249.0, free.candidates_rpm
+    assert "ambiguous" in free.reason
