@@ -56,7 +56,8 @@ def _fits(frames, size, cfg: TrackerConfig, seed: int) -> list:
         fit = tracker.update(0.0, gray, np.random.default_rng([seed, 7919, k]))
         c = [hexagon_shape(gray, None if h is None else (h.x, h.y, h.r, h.theta)) for h in (fit.outer, fit.inner)]
         ratio = fit.inner.r / fit.outer.r if fit.inner is not None else np.nan
-        out.append((c[0], c[1], ratio))
+        head = fit.inner if fit.inner is not None else fit.outer
+        out.append((c[0], c[1], ratio, head.x, head.y))
     return out
 
 
@@ -134,14 +135,25 @@ def calibrate(frames: list[np.ndarray], size: int, config: TrackerConfig) -> Cal
         if best >= HEX_SEEN and (nut_score < HEX_SEEN or best > nut_score + MARGIN):
             chosen = replace(config, threshold=head[0], invert=head[1], inner_threshold=None, inner_invert=None,
                              head_only=True, head_r_range=window)
-            return Calibration(chosen, head, head, _named(outer_scores), _named(inner_scores), True,
-                               {f"{_name(c)} r {w[0]:.2f}-{w[1]:.2f}": round(v, 3)
-                                for (c, w), v in head_scores.items()}, seen=True)
+            return _with_axis(Calibration(chosen, head, head, _named(outer_scores), _named(inner_scores), True,
+                                          {f"{_name(c)} r {w[0]:.2f}-{w[1]:.2f}": round(v, 3)
+                                           for (c, w), v in head_scores.items()}, seen=True), frames, size)
     chosen = replace(config, threshold=outer[0], invert=outer[1], inner_threshold=inner[0], inner_invert=inner[1],
                      head_only=False)
-    return Calibration(chosen, outer, inner, _named(outer_scores), _named(inner_scores), False,
-                       {f"{_name(c)} r {w[0]:.2f}-{w[1]:.2f}": round(v, 3) for (c, w), v in head_scores.items()},
-                       seen=nut_score >= HEX_SEEN)
+    return _with_axis(Calibration(chosen, outer, inner, _named(outer_scores), _named(inner_scores), False,
+                                  {f"{_name(c)} r {w[0]:.2f}-{w[1]:.2f}": round(v, 3)
+                                   for (c, w), v in head_scores.items()}, seen=nut_score >= HEX_SEEN), frames, size)
+
+
+def _with_axis(cal: Calibration, frames, size: int) -> Calibration:
+    """The rotation axis (ROI px): the median centre of the chosen layout's head over the frames it is seen in."""
+    fits = _fits(frames, size, cal.config, cal.config.seed)
+    stage = 1 if cal.config.stages >= 2 and not cal.config.head_only else 0
+    pts = np.array([(f[3], f[4]) for f in fits if np.nan_to_num(f[stage], nan=-1.0) >= HEX_SEEN])
+    if len(pts) >= 2:
+        axis = (float(np.round(np.median(pts[:, 0]), 2)), float(np.round(np.median(pts[:, 1]), 2)))
+        cal.config = replace(cal.config, axis=axis)
+    return cal
 
 
 def _named(scores: dict) -> dict:

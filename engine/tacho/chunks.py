@@ -72,7 +72,7 @@ def track_range(
 ) -> list[FrameRecord]:
     """Track frames ``[start, stop)``; the ``warmup`` frames before ``start`` only prime the tracker."""
     tracker = FrameTracker(crop.size, config)
-    rotation = RotationEvidence(crop.size)
+    rotation = RotationEvidence(crop.size, center=config.axis)
     first = max(0, start - warmup)
     out: list[FrameRecord] = []
     for fr in iter_frames(path, crop=crop, start=first, stop=stop, decode_threads=decode_threads):

@@ -44,13 +44,15 @@ class PolarSampler:
         Radii, evenly from ``r_lo`` to ``r_hi`` times the ROI half side.
     """
 
-    def __init__(self, size: int, n_bins: int = 720, n_radii: int = 16, r_lo: float = 0.12, r_hi: float = 0.95):
-        c = (size - 1) / 2.0
+    def __init__(self, size: int, n_bins: int = 720, n_radii: int = 16, r_lo: float = 0.12, r_hi: float = 0.95,
+                 center: tuple[float, float] | None = None):
+        # ``center``: the rotation axis in ROI px, when known better than the ROI's middle
+        cx, cy = ((size - 1) / 2.0, (size - 1) / 2.0) if center is None else (float(center[0]), float(center[1]))
         half = size / 2.0
         r = np.linspace(r_lo * half, r_hi * half, n_radii)[:, None]
         phi = TWO_PI * np.arange(n_bins)[None, :] / n_bins
-        self.map_x = (c + r * np.cos(phi)).astype(np.float32)
-        self.map_y = (c - r * np.sin(phi)).astype(np.float32)
+        self.map_x = (cx + r * np.cos(phi)).astype(np.float32)
+        self.map_y = (cy - r * np.sin(phi)).astype(np.float32)
         # arc length per bin grows with the radius: weight rows by it so that
         # every px of the annulus counts about equally
         self.row_weight = np.sqrt(r[:, 0] / r[-1, 0]).astype(np.float32)[:, None]
@@ -152,8 +154,8 @@ class RotationEvidence:
     its predecessor), never on where a worker's chunk started.
     """
 
-    def __init__(self, size: int):
-        self.sampler = PolarSampler(size)
+    def __init__(self, size: int, center: tuple[float, float] | None = None):
+        self.sampler = PolarSampler(size, center=center)
         self.block: int | None = None
         self.frames: list[int] = []
         self.polar: list[np.ndarray] = []

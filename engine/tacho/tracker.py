@@ -63,6 +63,9 @@ class TrackerConfig:
     head_only: bool = False
     # cold-start circumradius range of stage 1, fractions of the ROI side
     outer_r_range: tuple[float, float] = (0.22, 0.5)
+    # the rotation axis in ROI px as calibration measured it (the image's own
+    # rotation is sampled about it; None: the ROI's middle)
+    axis: tuple[float, float] | None = None
     head_r_range: tuple[float, float] = (0.09, 0.34)
     blur_sigma_px: float = 0.8
     # band thickness as a fraction of the fitted circumradius; the outside

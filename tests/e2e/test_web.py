@@ -160,9 +160,18 @@ def runup_clip_path() -> str:
     return _CLIP["path"]
 
 
+#: the page's clip: a steady 2.5 s 720p render whose speed the engine confirms (a run-up that short
+#: from standstill it cannot confirm to 2 %: the low-pass rounds all of it off)
+CLIP_CFG = dict(width=1280, height=720, seconds=2.5, profile="steady", seed=1)
+
+
 @pytest.fixture(scope="module", autouse=True)
 def clip(tmp_path_factory):
-    _CLIP["path"] = runup_clip(tmp_path_factory)
+    from engine.synth.video import preset, render_video
+
+    path = str(tmp_path_factory.mktemp("web_clip") / "steady.mp4")
+    render_video(path, preset("phone", **CLIP_CFG))
+    _CLIP["path"] = path
     return _CLIP["path"]
 
 
@@ -218,7 +227,7 @@ def test_bad_file_shows_the_server_problem(web, tab, tmp_path):
 def test_video_preview_click_track_and_numbers(web, tab, clip):
     from engine.synth.video import preset, scene_params
 
-    cx, cy = scene_params(preset("phone", width=1280, height=720, seconds=2.5, profile="runup", seed=1)).center_xy
+    cx, cy = scene_params(preset("phone", **CLIP_CFG)).center_xy
     page = tab.page
     page.set_input_files("#video-file", clip)
     page.wait_for_selector("#preview-figure:not([hidden])")
@@ -308,7 +317,7 @@ def test_video_preview_click_track_and_numbers(web, tab, clip):
 def _accelerometer() -> bytes:
     from engine.synth.video import preset, scene_params
 
-    cfg = preset("phone", width=1280, height=720, seconds=2.5, profile="runup", seed=1)
+    cfg = preset("phone", **CLIP_CFG)
     theta = scene_params(cfg).profile.angle_rad(np.arange(int(cfg.seconds * FS)) / FS)
     x = sum(a * np.sin(o * theta) for o, a in ORDERS.items())
     x = x + 0.01 * np.random.default_rng(0).standard_normal(theta.size)
@@ -548,7 +557,8 @@ def test_page_support_endpoints(web, clip):
         jobs = [wait_job(web, r.json()["id"], timeout=120)]
         assert jobs[0]["status"] == "succeeded", jobs[0]
     job = jobs[0]
-    roi = web.client.get(f"/v1/jobs/{job['id']}/result").json()["meta"]["roi"]
+    meta = web.client.get(f"/v1/jobs/{job['id']}/result").json()["meta"]
+    roi, n_frames = meta["roi"], meta["n_frames"]  # (the newest video job: another test's clip may be longer)
     f = web.client.get(f"/v1/jobs/{job['id']}/frames/10", params=roi)
     assert f.status_code == 200 and f.headers["content-type"] == "image/jpeg"
     crop = cv2.imdecode(np.frombuffer(f.content, np.uint8), cv2.IMREAD_COLOR)
@@ -556,7 +566,7 @@ def test_page_support_endpoints(web, clip):
     assert abs(int(f.headers["x-crop-x0"]) + (roi["size"] - 1) / 2 - roi["center_x"]) <= 0.5
     whole = web.client.get(f"/v1/jobs/{job['id']}/frames/0")
     assert cv2.imdecode(np.frombuffer(whole.content, np.uint8), cv2.IMREAD_COLOR).shape == (720, 1280, 3)
-    for path, params, status in ((f"/v1/jobs/{job['id']}/frames/75", {}, 404),
+    for path, params, status in ((f"/v1/jobs/{job['id']}/frames/{n_frames}", {}, 404),
                                  (f"/v1/jobs/{job['id']}/frames/3", {"center_x": 5}, 422),
                                  ("/v1/jobs/00000000-0000-4000-8000-000000000000/frames/0", {}, 404),
                                  (f"/v1/jobs/{job['id']}/frames/-1", {}, 422)):
