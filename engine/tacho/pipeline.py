@@ -29,7 +29,7 @@ from .models import (
 )
 from .evidence import N_PEAKS
 from .quality import (
-    ImageSpeed, above_floor, agreement, assess, fuse, image_rate, image_speed, precise, settled_mask, smoothing_bias,
+    ImageSpeed, above_floor, agreement, assess, image_rate, image_speed, precise, settled_mask, smoothing_bias,
     speed_noise, timing_ok, unbiased, unsupported_near,
 )
 from .roi import auto_center, default_size
@@ -406,42 +406,24 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
     hil_valid &= agreement(hil_f, img, order) & judgeable
     bias_ok = np.ones(n, bool)
     noise_ok = np.ones(n, bool)
-    fused = np.full(n, nan)
-    fused_valid = np.zeros(n, bool)
     if params.stages >= 2 and np.isfinite(angle).sum() > 3:
         # the low-pass itself bends the speed off where it changes fast (a run-up from standstill)
         bias_ok = unbiased(diff, smoothing_bias(t_angle, angle, order, cutoff), top)
-        hex_noise = speed_noise(t_angle, angle, order, cutoff)
-        img_noise = speed_noise(t_angle, img.angle_rad, order, cutoff)
-        # the image referees: where it is steady (2 sigma within half the
-        # tolerance) agreeing with it is enough, else the track must be steady itself
-        diff_valid &= bias_ok & (precise(img.rev_per_s, 2.0 * img_noise, top) | precise(diff, hex_noise, top))
-        hil_valid &= bias_ok
-        # the two independent speeds weighed by their noise: where the fits are
-        # noisy but the image's rotation is steady, the image carries the
-        # precision and the track its sector and its agreement
         # without the readout time, the screw rows' delay after the timestamp is unknown (up to ~0.3 frame)
         if params.readout_s <= 0:
             bias_ok &= timing_ok(t_angle, diff, UNKNOWN_READOUT_FRAMES / fs, top)
-            diff_valid &= bias_ok
-            hil_valid &= bias_ok
-        fused, fused_noise, fused_ok = fuse(diff, hex_noise, img, img_noise, top, order)
-        # the image's speed carries a bias of its own (0.1-0.3 %: an axis off
-        # the ROI centre, the static scene): where the track alone is precise
-        # enough it is the answer, the fused speed only where it is not
-        alone = diff_valid.copy()
-        fused = np.where(alone, diff, fused)
-        fused_noise = np.where(alone, hex_noise, fused_noise)
-        noise_ok = precise(fused, fused_noise, top)
-        fused_valid = alone | (fused_ok & noise_ok & bias_ok & judgeable & np.isfinite(diff))
-        for k, fl in enumerate(flags):
-            if "stage_failed" in fl:
-                fused_valid[max(0, k - 1) : k + 2] = False
+        # the track must be steady itself: the image's speed can carry a bias of
+        # its own (an axis off, the static scene), so agreeing with it within
+        # its noise does not make a noisy track right (seen: an image 2.3 % off
+        # vouching for a noisy track); for the same reason the two are not fused
+        noise_ok = precise(diff, speed_noise(t_angle, angle, order, cutoff), top)
+        diff_valid &= bias_ok & noise_ok
+        hil_valid &= bias_ok
     if params.stages >= 2:
         # (the Hilbert speed stays in the methods; a few times noisier, it is no
         # stand-in for a confirmed angle track)
-        rec = np.where(fused_valid, fused, nan)
-        recommended = "differencing; where it is too unsteady alone, fused with the image correlation"
+        rec = np.where(diff_valid, diff, nan)
+        recommended = "differencing, where the image's own rotation confirms it"
     else:
         rec = np.where(hil_valid, hil_f, nan)
         recommended = "hilbert"

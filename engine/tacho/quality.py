@@ -141,29 +141,6 @@ def unsupported_near(img: ImageSpeed, order: int) -> np.ndarray:
     return np.convolve(bad.astype(float), np.ones(2 * reach + 1), mode="same") > 0
 
 
-def fuse(v_track: np.ndarray, track_noise: np.ndarray, img: ImageSpeed, img_noise: np.ndarray, top: float,
-         order: int = 50) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Inverse-variance mean of the tracked and the image's speed, its noise, and where they agree.
-
-    They agree where they differ by at most ``AGREE_REL`` of the speed or two
-    standard deviations of their difference, whichever is larger, where the
-    track's own noise is below 2 % (a track that noisy vouches for nothing)
-    and where every frame pair in reach is supported by the image.
-    """
-    v, vi = np.asarray(v_track, float), img.rev_per_s
-    s1 = np.maximum(np.asarray(track_noise, float), 1e-9)
-    s2 = np.maximum(np.asarray(img_noise, float), 1e-9)
-    w1, w2 = 1.0 / s1**2, 1.0 / s2**2
-    with np.errstate(invalid="ignore"):
-        fused = (w1 * v + w2 * vi) / (w1 + w2)
-        noise = 1.0 / np.sqrt(w1 + w2)
-        scale = np.maximum(np.abs(vi), SPEED_FLOOR_REL * top)
-        tol = np.maximum(AGREE_REL * scale, 2.0 * np.sqrt(s1**2 + s2**2))
-        ok = np.isfinite(fused) & (np.abs(v - vi) <= tol) & (s1 <= 2.0 * AGREE_REL * scale)
-    ok &= ~unsupported_near(img, order)
-    return fused, noise, ok
-
-
 def agreement(v_track: np.ndarray, img: ImageSpeed, order: int = 50) -> np.ndarray:
     """Samples where a tracked speed is confirmed by the image's speed.
 

@@ -191,8 +191,9 @@ def test_configuration_table_matches_the_settings():
 
 def _demo(tmp_path, *extra):
     out = tmp_path / ("direct" if extra else "served")
-    r = subprocess.run([sys.executable, "-m", "service.cli", "demo", "--seconds", "2", "--out-dir", str(out),
-                        "--workers", "1", *extra], cwd=tmp_path, env=_env(tmp_path, ""), capture_output=True,
+    # a steady 2 s clip: a run-up that short from standstill cannot be confirmed to 2 % (all invalid)
+    r = subprocess.run([sys.executable, "-m", "service.cli", "demo", "--seconds", "2", "--profile", "steady",
+                        "--out-dir", str(out), "--workers", "1", *extra], cwd=tmp_path, env=_env(tmp_path, ""), capture_output=True,
                        text=True, timeout=180)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return out, r.stdout, r.stderr
