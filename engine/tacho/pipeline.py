@@ -20,7 +20,7 @@ from concurrent.futures.process import BrokenProcessPool
 import numpy as np
 
 from .. import __version__
-from ..errors import InputError, NoRotation, TrackingError
+from ..errors import InputError, TrackingError
 from .ias import angle_from_speed, ias_hilbert, ias_lowpassed, lowpass, resolve_angles
 from .chunks import FrameRecord, Progress, chunk_task, init_worker, track_range, warm_task
 from .models import (
@@ -32,7 +32,7 @@ from .quality import (
     ImageSpeed, above_floor, agreement, assess, image_rate, image_speed, precise, settled_mask, smoothing_bias,
     speed_noise, timing_ok, unbiased, unsupported_near,
 )
-from .roi import auto_center, default_size
+from .roi import default_size, rotation_center
 from .tracker import TrackerConfig
 from .video import Crop, crop_for, probe
 
@@ -268,26 +268,13 @@ def track_video(
     parallel = len(bounds) > 1 and (workers > 1 or executor is not None)
     # the pool starts (and its workers import the engine) while the ROI is placed here
     pool = WorkerPool(min(workers, len(bounds)), path) if parallel and executor is None else None
-    unusable_because: list[str] = []
     try:
-        if params.center_x is None:
-            try:
-                cx, cy = auto_center(path)
-            except NoRotation:
-                # still a result, with the verdict that says why (a black or
-                # still video): tracked about the frame centre, nothing valid
-                if info.n_frames < 2:
-                    raise
-                cx, cy = (info.width - 1) / 2.0, (info.height - 1) / 2.0
-                unusable_because.append("nothing turns in the first seconds: no rotation centre found (give the centre of the screw head)")
-        else:
-            cx, cy = params.center_x, params.center_y
-            if not (0 <= cx < info.width and 0 <= cy < info.height):
-                raise InputError(f"center {cx:g},{cy:g} lies outside the {info.width}x{info.height} frame")
+        cx, cy, why = rotation_center(path, info, params.center_x, params.center_y)
     except BaseException:
         if pool is not None:
             pool.shutdown()
         raise
+    unusable_because = [why] if why else []
     crop = crop_for(cx, cy, size, info.width, info.height)
     cfg = tracker_config(params)
     calibration = None

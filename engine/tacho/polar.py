@@ -88,7 +88,7 @@ from typing import Callable
 import cv2
 import numpy as np
 
-from ..errors import BadParameter, InputError, NoRotation
+from ..errors import BadParameter, InputError
 from .evidence import (
     BLOCK_FRAMES, AnnulusSampler, harmonic_power, pair_rotation, rotor_pattern, static_spectrum, symmetry_order,
 )
@@ -97,7 +97,7 @@ from .quality import (
     GOOD_VALID, MIN_PEAK, SPEED_FLOOR_REL, STILL_RAD_PER_FRAME, USABLE_VALID, Assessment, settled_mask,
     smoothing_bias, unbiased,
 )
-from .roi import auto_center
+from .roi import rotation_center
 from .video import crop_for, iter_frames, probe
 
 __all__ = ["track_polar", "PolarResult"]
@@ -776,20 +776,8 @@ def track_polar(
     if (center_x is None) != (center_y is None):
         raise BadParameter("give both center_x and center_y, or neither", param="center")
     n_total = info.n_frames if max_frames is None else max(0, min(info.n_frames, int(max_frames)))
-    unusable_because: list[str] = []
-    if center_x is None:
-        try:
-            cx, cy = auto_center(path)
-        except NoRotation:
-            if info.n_frames < 2:
-                raise
-            cx, cy = (info.width - 1) / 2.0, (info.height - 1) / 2.0
-            unusable_because.append("nothing turns in the first seconds: no rotation centre found (give the centre)")
-    else:
-        cx, cy = float(center_x), float(center_y)
-        if not (0 <= cx < info.width and 0 <= cy < info.height):
-            raise BadParameter(f"center {cx:g},{cy:g} lies outside the {info.width}x{info.height} frame",
-                               param="center")
+    cx, cy, why = rotation_center(path, info, center_x, center_y)
+    unusable_because: list[str] = [why] if why else []
     if radii is None:
         r_lo, r_hi = _auto_radii_probe(cx, cy, info.width, info.height)
         probe_radii = np.linspace(r_lo, r_hi, PROBE_RADII)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..errors import NoRotation
+from ..errors import BadParameter, NoRotation
 from .preprocess import luminance
 from .video import iter_frames, probe
 
@@ -97,3 +97,31 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     mean_roi = luminance(full[y0 : y0 + size, x0 : x0 + size] / count)
     fx, fy, _ = symmetry_center(mean_roi.astype(np.float64))
     return x0 + fx, y0 + fy
+
+
+#: the reason a result gets when nothing turns and no centre was given
+NO_ROTATION_REASON = "nothing turns in the first seconds: no rotation centre found (give the centre of the rotating part)"
+
+
+def rotation_center(path: str, info, center_x: float | None = None,
+                    center_y: float | None = None) -> tuple[float, float, str | None]:
+    """The rotation centre to track about, full-frame px, and why the result is unusable if it is.
+
+    A given centre is checked against the frame (:class:`BadParameter`
+    ``center`` outside it). Without one, :func:`auto_center`; where nothing
+    turns (a black or still video) the frame's middle is returned with
+    :data:`NO_ROTATION_REASON`, so that the caller still gives a result with
+    a verdict that says why. ``info`` is the file's :func:`probe`.
+    """
+    if center_x is None:
+        try:
+            cx, cy = auto_center(path)
+        except NoRotation:
+            if info.n_frames < 2:
+                raise
+            return (info.width - 1) / 2.0, (info.height - 1) / 2.0, NO_ROTATION_REASON
+        return cx, cy, None
+    cx, cy = float(center_x), float(center_y)
+    if not (0 <= cx < info.width and 0 <= cy < info.height):
+        raise BadParameter(f"center {cx:g},{cy:g} lies outside the {info.width}x{info.height} frame", param="center")
+    return cx, cy, None
