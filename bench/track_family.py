@@ -74,12 +74,12 @@ def judge(t: np.ndarray, v: np.ndarray, valid: np.ndarray, truth_v: np.ndarray) 
                 valid=float(ok.mean()), top=top)
 
 
-def run_draw(seed: int, appearance: str, out_dir: str, workers: int) -> dict:
+def run_draw(seed: int, appearance: str, out_dir: str, workers: int, method: str = "hex") -> dict:
     cfg = draw_config(seed, appearance)
     path = os.path.join(out_dir, f"draw{seed}.mp4")
     synth.render_video(path, cfg)
     sp = synth.scene_params(cfg)
-    res = track_video(path, TrackParams(readout_s=sp.readout_s), workers=workers)
+    res = track_video(path, TrackParams(readout_s=sp.readout_s, method=method), workers=workers)
     t = np.asarray(res.ias.t_s, float)
     row = judge(t, _arr(res.ias.rev_per_s), np.asarray(res.ias.valid, bool), sp.profile.rev_per_s(t))
     row.update(seed=seed, profile=cfg.profile, fps=cfg.fps, height=cfg.height, top=row["top"],
@@ -98,7 +98,7 @@ def run_draw(seed: int, appearance: str, out_dir: str, workers: int) -> dict:
     return row
 
 
-def must_be_unusable(out_dir: str, workers: int) -> list[tuple[str, object]]:
+def must_be_unusable(out_dir: str, workers: int, method: str = "hex") -> list[tuple[str, object]]:
     cases = []
     for scene in ("noise", "black", "static", "round_hub"):
         cfg = synth.preset("phone", width=1280, height=720, seconds=4.0, seed=5, scene=scene)
@@ -110,7 +110,7 @@ def must_be_unusable(out_dir: str, workers: int) -> list[tuple[str, object]]:
     out = []
     for name, path in cases:
         try:
-            res = track_video(path, TrackParams(), workers=workers)
+            res = track_video(path, TrackParams(method=method), workers=workers)
             q = res.meta.quality
             out.append((name, f"{q.verdict:9s} valid {100 * float(np.mean(res.ias.valid)):5.1f} %  {q.reasons[:2]}"))
         except Exception as exc:  # a crash is a finding here, not the end of the bench
@@ -124,6 +124,7 @@ def main(argv=None) -> int:
     ap.add_argument("--draws", type=int, default=30)
     ap.add_argument("--seed-base", type=int, default=1000, help="first seed (tune on 0-99, report on 1000+)")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--method", default="hex", choices=("hex", "polar", "auto"))
     ap.add_argument("--no-unusable", action="store_true", help="skip the must-be-unusable cases")
     args = ap.parse_args(argv)
     out_dir = tempfile.mkdtemp(prefix="track_family_")
@@ -133,7 +134,7 @@ def main(argv=None) -> int:
         for k in range(args.draws):
             seed = args.seed_base + k
             try:
-                row = run_draw(seed, args.appearance, out_dir, args.workers)
+                row = run_draw(seed, args.appearance, out_dir, args.workers, args.method)
             except Exception as exc:
                 row = dict(seed=seed, verdict="ERROR", reasons=[f"{type(exc).__name__}: {exc}"], rms=np.nan,
                            lies_rel=0, lies_top=0, valid=0.0, baseline_rms=np.nan, profile="?", fps=0, height=0)
@@ -143,7 +144,7 @@ def main(argv=None) -> int:
                   f"(baseline {row['baseline_rms']:7.3f} %) lies {row['lies_rel']}/{row['lies_top']} "
                   f"{(row.get('search') or {}).get('outer', '')}{'/head-only' if (row.get('search') or {}).get('head_only') else ''} "
                   f"{row['reasons'][:1]}", flush=True)
-        unusable = [] if args.no_unusable else must_be_unusable(out_dir, args.workers)
+        unusable = [] if args.no_unusable else must_be_unusable(out_dir, args.workers, args.method)
     finally:
         shutil.rmtree(out_dir, ignore_errors=True)
     rms = np.array([r["rms"] for r in rows], float)

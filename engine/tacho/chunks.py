@@ -14,7 +14,7 @@ from typing import Callable
 
 import numpy as np
 
-from .evidence import N_PEAKS, RotationEvidence, hexagon_shape
+from .evidence import N_PEAKS, RotationEvidence, SixfoldSampler, hexagon_shape
 from .tracker import FrameTracker, TrackerConfig
 from .video import Crop, iter_frames
 
@@ -44,6 +44,8 @@ class FrameRecord:
     hex_contrast: tuple = (None, None)
     rot_lag: tuple = ()
     rot_height: tuple = ()
+    # the six-fold angular harmonics of the ROI about the axis (SixfoldSampler; None: not sampled)
+    six: np.ndarray | None = None
 
 
 def _record(index: int, t_s: float, fit, crop: Crop, gray=None) -> FrameRecord:
@@ -73,6 +75,7 @@ def track_range(
     """Track frames ``[start, stop)``; the ``warmup`` frames before ``start`` only prime the tracker."""
     tracker = FrameTracker(crop.size, config)
     rotation = RotationEvidence(crop.size, center=config.axis)
+    sixfold = SixfoldSampler(crop.size, center=config.axis)
     first = max(0, start - warmup)
     out: list[FrameRecord] = []
     for fr in iter_frames(path, crop=crop, start=first, stop=stop, decode_threads=decode_threads):
@@ -81,6 +84,7 @@ def track_range(
             rotation.add(fr.index, fr.image)
         if fr.index >= start:
             out.append(_record(fr.index, fr.t_s, fit, crop, fr.image))
+            out[-1].six = sixfold.sample(fr.image)
             if progress is not None:
                 progress(len(out), -1)
     peaks = rotation.finish()

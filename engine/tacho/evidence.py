@@ -194,6 +194,34 @@ class RotationEvidence:
         return self.out
 
 
+#: angular harmonics of a hexagon (every sixth): what :class:`SixfoldSampler` keeps
+SIX_HARMONICS = np.array([6, 12, 18, 24])
+SIX_RADII = np.linspace(0.05, 0.95, 32)  # radii sampled, fractions of the ROI half side
+SIX_BINS = 360  # 1 deg: ample for harmonic 24
+
+
+class SixfoldSampler:
+    """The six-fold part of the ROI's angular pattern per radius, about the rotation axis.
+
+    What :func:`engine.tacho.sixfold.sixfold_angles` turns into the hexagon's
+    rotation mod 60 deg without any binarisation: harmonic ``m`` of a pattern
+    turned counter-clockwise by ``theta`` carries ``exp(-1j m theta)``.
+    ``sample`` returns complex64, shape ``(len(SIX_RADII), len(SIX_HARMONICS))``.
+    """
+
+    def __init__(self, size: int, center: tuple[float, float] | None = None):
+        cx, cy = ((size - 1) / 2.0, (size - 1) / 2.0) if center is None else (float(center[0]), float(center[1]))
+        r = (SIX_RADII * size / 2.0)[:, None]
+        phi = TWO_PI * np.arange(SIX_BINS)[None, :] / SIX_BINS
+        self.map_x = (cx + r * np.cos(phi)).astype(np.float32)
+        self.map_y = (cy - r * np.sin(phi)).astype(np.float32)
+        self.radii_px = r[:, 0].astype(np.float64)
+
+    def sample(self, gray: np.ndarray) -> np.ndarray:
+        p = cv2.remap(gray, self.map_x, self.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return np.fft.rfft(p, axis=1)[:, SIX_HARMONICS].astype(np.complex64)
+
+
 _SHAPE_BINS = 180
 _SHAPE_RADII = np.linspace(0.72, 1.2, 25)
 

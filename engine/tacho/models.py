@@ -166,6 +166,9 @@ class TrackMeta(_Model):
     method: Literal["hex", "polar"] = Field("hex", description="tracking method used: hex = the hexagonal screw "
                                                              "head and its logo, polar = the rotation of an annulus")
     method_reason: str | None = Field(None, description="why this method (with method=auto)")
+    angle_source: str | None = Field(None, description="hex: what measured the head's rotation mod 60 deg: "
+                                                        "'hexagon fit', 'six-fold pattern' (the grey image's "
+                                                        "six-fold harmonics) or both; the steadiest speed is kept")
     ambiguity: dict | None = Field(None, description="polar: {symmetry, candidates_rpm} where the blade alias "
                                                       "could not be resolved (give rpm_min/rpm_max)")
     quality: Quality | None = Field(None, description="verdict on the track; absent in results of older versions")

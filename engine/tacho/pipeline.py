@@ -27,7 +27,8 @@ from .models import (
     FrameResult, Fitness, Hexagon, Ias, IasMethods, Logo, MethodSeries, Quality, Roi, TrackMeta, TrackParams,
     TrackResult,
 )
-from .evidence import N_PEAKS
+from .evidence import N_PEAKS, SIX_RADII
+from .sixfold import fused, sixfold_angles
 from .quality import (
     ImageSpeed, above_floor, agreement, assess, image_rate, image_speed, precise, settled_mask, smoothing_bias,
     speed_noise, timing_ok, unbiased, unsupported_near,
@@ -343,13 +344,27 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
     hil = ias_hilbert(t, ox, oy)
     hil_f = lowpass(hil.rev_per_s, order, cutoff)
     hil_valid = hil.valid & np.isfinite(hil_f)
+    angle_source = "hexagon fit"
     if params.stages >= 2:
         # which 60 deg sector: the logo votes; between votes, the image's own
         # rotation (as reliable as a logo vote), else the centre wobble (weakly)
         img_rate = image_rate(t_angle, *rotation_peak_arrays(records))
         fallback = np.where(np.isfinite(img_rate), img_rate, np.where(hil_valid, hil_f * 2.0 * np.pi, np.nan))
         weight = np.where(np.isfinite(img_rate), 8.0, 1.0)
-        resolved = resolve_angles(t_angle, inner_theta, raw, margin, fallback_speed=fallback, fallback_weight=weight)
+
+        def resolve(theta):
+            return resolve_angles(t_angle, theta, raw, margin, fallback_speed=fallback, fallback_weight=weight)
+
+        resolved = resolve(inner_theta)
+        if params.profile == "fast":
+            # the rotation mod 60 deg measured three ways: the fits, the grey
+            # image's six-fold pattern, their weighted mean; the steadiest
+            # speed wins (the paper profile keeps the paper's fits)
+            for name, theta in _sixfold_candidates(records, inner_theta, crop.size):
+                other = resolve(theta)
+                if _median_noise(t_angle, other.angle_rad, order, cutoff) < \
+                        _median_noise(t_angle, resolved.angle_rad, order, cutoff):
+                    resolved, angle_source = other, name
         angle, flags = resolved.angle_rad, resolved.flags
     diff = ias_lowpassed(t_angle, angle, order, cutoff) if params.stages >= 2 else np.full(n, nan)
     # a running-mean window of about two revolutions: it sets the low-speed
@@ -403,7 +418,7 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         # its own (an axis off, the static scene), so agreeing with it within
         # its noise does not make a noisy track right (seen: an image 2.3 % off
         # vouching for a noisy track); for the same reason the two are not fused
-        noise_ok = precise(diff, speed_noise(t_angle, angle, order, cutoff), top)
+        noise_ok = precise(diff, speed_noise(t_angle, angle, order, cutoff, measured="angles"), top)
         diff_valid &= bias_ok & noise_ok
         hil_valid &= bias_ok
     if params.stages >= 2:
@@ -463,9 +478,28 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         hilbert_wobble_px=float(np.nanmedian(hil.amplitude_px)) if np.isfinite(hil.amplitude_px).any() else None,
         hilbert_noise_px=hil.noise_px if np.isfinite(hil.noise_px) else None,
         n_evals=int(sum(r.n_evals for r in records)),
-        method="hex", quality=Quality(**quality.as_dict()),
+        method="hex", quality=Quality(**quality.as_dict()), angle_source=angle_source if params.stages >= 2 else None,
     )
     return TrackResult(meta=meta, frames=frames, ias=ias)
+
+
+def _sixfold_candidates(records: list[FrameRecord], inner_theta: np.ndarray, size: int) -> list[tuple[str, np.ndarray]]:
+    """The head's rotation mod 60 deg from the six-fold pattern, and its mean with the fits'."""
+    six = [r.six for r in records]
+    r_head = np.array([np.nan if r.inner is None else r.inner[2] for r in records])
+    if not any(s is not None for s in six) or not np.isfinite(r_head).any():
+        return []
+    index = np.array([r.index for r in records])
+    theta6 = sixfold_angles(index, six, inner_theta, float(np.nanmedian(r_head)), SIX_RADII * size / 2.0)
+    if not np.isfinite(theta6).sum() >= 8:
+        return []
+    return [("six-fold pattern", np.where(np.isfinite(theta6), theta6, inner_theta)),
+            ("hexagon fit and six-fold pattern", fused(inner_theta, theta6))]
+
+
+def _median_noise(t_s: np.ndarray, angle_rad: np.ndarray, order: int, cutoff: float) -> float:
+    noise = speed_noise(t_s, angle_rad, order, cutoff, measured="angles")
+    return float(np.nanmedian(noise)) if np.isfinite(noise).any() else np.inf
 
 
 def rotation_peak_arrays(records: list[FrameRecord]) -> tuple[np.ndarray, np.ndarray]:

@@ -57,6 +57,7 @@ class ImageSpeed:
     increment_rad: np.ndarray  # (n,) the image's increment nearest the tracked one (NaN unsupported)
     peak: np.ndarray  # (n,) best correlation peak height
     angle_rad: np.ndarray | None = None  # (n,) integrated image increments (tracked ones where unsupported)
+    noise: np.ndarray | None = None  # (n,) standard deviation of rev_per_s from its own frame-to-frame scatter
 
 
 def image_speed(
@@ -100,7 +101,9 @@ def image_speed(
     carried[0] = 0.0
     angle = np.cumsum(carried)
     v = ias_lowpassed(t_s, angle, order, cutoff)
-    return ImageSpeed(rev_per_s=v, supported=supported, increment_rad=img_inc, peak=best, angle_rad=angle)
+    noise = speed_noise(t_s, angle, order, cutoff)
+    return ImageSpeed(rev_per_s=v, supported=supported, increment_rad=img_inc, peak=best, angle_rad=angle,
+                      noise=noise)
 
 
 def image_rate(t_s: np.ndarray, lag_rad: np.ndarray, height: np.ndarray) -> np.ndarray:
@@ -155,8 +158,18 @@ def agreement(v_track: np.ndarray, img: ImageSpeed, order: int = 50) -> np.ndarr
         return ok
     top = float(np.nanpercentile(np.abs(vi[ok]), 95))
     tol = AGREE_REL * np.maximum(np.abs(vi), SPEED_FLOOR_REL * top)
+    d = np.where(ok, v - vi, 0.0)
+    # The image's own speed scatters (0.2-1 % on a blurred, compressed head):
+    # a sample's difference may reach the tolerance plus that scatter, while
+    # the difference's running mean over the filter's length, where the
+    # scatter averages out and a bias does not, must stay within the tolerance.
+    w = np.ones(max(1, min(order + 1, v.size - (1 - v.size % 2))))  # odd, no longer than the track
+    count = np.convolve(ok.astype(float), w, mode="same")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_d = np.convolve(d, w, mode="same") / count
+    spread = 2.0 * np.nan_to_num(img.noise, nan=0.0) if img.noise is not None else 0.0
     with np.errstate(invalid="ignore"):
-        ok &= np.abs(v - vi) <= tol
+        ok &= (np.abs(mean_d) <= tol) & (np.abs(d) <= tol + spread)
     # an unsupported frame pair spoils the filtered speed around it: a few
     # frames either side (the filter's central lobe)
     ok &= ~unsupported_near(img, order)
@@ -179,7 +192,7 @@ def smoothing_bias(t_s: np.ndarray, angle_rad: np.ndarray, order: int = 50, cuto
     ok = np.isfinite(d)
     out = np.full(d.size, np.nan)
     if ok.sum() > 3 * order:
-        out[ok] = lowpass(d[ok], order, cutoff)
+        out[ok] = lowpass(d[ok], order, min(0.95, 1.5 * cutoff))
     elif ok.any():
         out[ok] = d[ok]
     return out
@@ -193,7 +206,7 @@ def unbiased(v: np.ndarray, bias: np.ndarray, top_rev_per_s: float) -> np.ndarra
 
 
 def speed_noise(t_s: np.ndarray, angle_rad: np.ndarray, order: int = 50, cutoff: float = 0.1,
-                window: int = 61) -> np.ndarray:
+                window: int = 61, measured: str = "increments") -> np.ndarray:
     """Standard deviation of the low-passed speed due to the angle's frame-to-frame noise (rev/s).
 
     The raw per-frame speed's scatter about its low-passed version (a running
@@ -224,6 +237,29 @@ def speed_noise(t_s: np.ndarray, angle_rad: np.ndarray, order: int = 50, cutoff:
         mad = np.nanmedian(np.lib.stride_tricks.sliding_window_view(pad, window), axis=1)
     impulse = np.zeros(4 * order + 1)
     impulse[2 * order] = 1.0
+    if measured == "angles":
+        # each frame's angle measured on its own (a fit): the error is white in
+        # the angle, so the speed's is differenced and the low-pass keeps far
+        # less of it than of white increments. The angle's scatter from its
+        # second difference (var = 1.5 sigma^2 for white errors).
+        sd = np.full(n, np.nan)
+        sd[1:-1] = a[1:-1] - 0.5 * (a[:-2] + a[2:])
+        # (less its smooth part: an acceleration curves the angle by a'' dt^2 / 2, about a degree at 5 rev/s^2)
+        fin = np.isfinite(sd)
+        if fin.sum() < 8:
+            return out
+        trend = np.full(n, np.nan)
+        trend[fin] = lowpass(sd[fin], order, cutoff)
+        pad = np.concatenate([np.full(half, np.nan), np.abs(sd - trend), np.full(half, np.nan)])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mad_a = np.nanmedian(np.lib.stride_tricks.sliding_window_view(pad, window), axis=1)
+        step = np.zeros_like(impulse)
+        step[2 * order], step[2 * order + 1] = -1.0, 1.0
+        gain_a = float(np.linalg.norm(lowpass(step, order, cutoff)))
+        dt_med = float(np.median(dt)) if np.isfinite(dt).any() else np.nan
+        out[:] = 1.4826 * mad_a / np.sqrt(1.5) * gain_a / dt_med / TWO_PI
+        return out
     gain = float(np.linalg.norm(lowpass(impulse, order, cutoff)))
     out[:] = 1.4826 * mad * gain
     return out
