@@ -30,6 +30,7 @@ from .models import (
 from .evidence import N_PEAKS, SIX_RADII
 from .sixfold import fused, sixfold_angles
 from .quality import (
+    GOOD_VALID,
     ImageSpeed, above_floor, agreement, assess, image_rate, image_speed, precise, settled_mask, smoothing_bias,
     speed_noise, timing_ok, unbiased, unsupported_near,
 )
@@ -390,6 +391,7 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
     # the quarter-turn limit judged on the better speed: an aliased wobble
     # reads slow, and must not vouch for itself
     hil_valid &= ~(np.abs(np.nan_to_num(diff, nan=0.0)) > HILBERT_MAX_TURN_PER_FRAME * fs)
+    hil_own = hil_valid.copy()  # before the image vouches for it: the image can be aliased itself
     diff_valid = np.isfinite(diff)
     for k, fl in enumerate(flags):
         if "stage_failed" in fl:
@@ -418,9 +420,33 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         # its own (an axis off, the static scene), so agreeing with it within
         # its noise does not make a noisy track right (seen: an image 2.3 % off
         # vouching for a noisy track); for the same reason the two are not fused
-        noise_ok = precise(diff, speed_noise(t_angle, angle, order, cutoff, measured="angles"), top)
+        noise_ok = precise(diff, speed_noise(t_angle, angle, order, cutoff), top)
         diff_valid &= bias_ok & noise_ok
         hil_valid &= bias_ok
+    sector_doubt = np.zeros(n, bool)
+    if params.stages >= 2:
+        # Above 30 deg per frame a hexagon (and the image of it) looks the same
+        # after a turn of +-60 deg: the image's rotation cannot tell the speed
+        # from its alias (seen: 3.3 rev/s confirmed where 8.3 was true). The
+        # sector must be vouched for by the logo near the sample, or by the
+        # centre's once-per-turn wobble, an estimate the hexagon's symmetry
+        # does not alias.
+        with np.errstate(invalid="ignore"):
+            fast_turn = np.abs(np.nan_to_num(diff, nan=0.0)) / fs >= 1.0 / 12.0
+            hil_agrees = hil_own & (np.abs(hil_f - diff) <= 0.1 * np.abs(diff))
+            hil_contradicts = hil_own & (np.abs(hil_f - diff) > 0.25 * np.abs(diff))
+        vouched = hil_agrees.copy()
+        if check.logo_seen is not None:
+            # several confident logo readings near the sample, more agreeing with the track than not
+            # (one reading the track then follows vouches for nothing)
+            seen = check.logo_seen & np.isfinite(raw) & np.isfinite(angle)
+            off = np.abs((np.nan_to_num(angle) - np.nan_to_num(raw) + np.pi) % TWO_PI - np.pi)
+            win = np.ones(min(order + 1, max(1, n - 1 + n % 2)))
+            agree = np.convolve((seen & (off < np.pi / 6)).astype(float), win, mode="same")
+            disagree = np.convolve((seen & (off >= np.pi / 6)).astype(float), win, mode="same")
+            vouched |= (agree >= 3) & (agree > 2 * disagree)
+        sector_doubt = fast_turn & (~vouched | hil_contradicts) & judgeable
+        diff_valid &= ~sector_doubt
     if params.stages >= 2:
         # (the Hilbert speed stays in the methods; a few times noisier, it is no
         # stand-in for a confirmed angle track)
@@ -434,6 +460,14 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
     quality = assess(valid, params.stages, check.outer_contrast, check.inner_contrast, check.image, image_ok,
                      logo_seen=check.logo_seen, bias_ok=bias_ok | ~judgeable, noise_ok=noise_ok | ~judgeable,
                      judgeable=judgeable)
+    doubt = float(sector_doubt.mean()) if n else 0.0
+    if doubt > 1.0 - GOOD_VALID:
+        quality.reasons.append(
+            f"above 30 deg per frame the hexagon looks the same after every 60 deg: in {doubt * 100:.0f} % of "
+            "samples neither the logo nor the centre's wobble tells the speed from its alias, so they are "
+            "marked invalid")
+        if quality.verdict == "good":
+            quality.verdict = "degraded"
     if unusable_because:
         quality.verdict, quality.valid_fraction = "unusable", 0.0
         quality.reasons = list(unusable_because) + [r for r in quality.reasons if r not in unusable_because]
