@@ -44,6 +44,8 @@ class FrameRecord:
     hex_contrast: tuple = (None, None)
     rot_lag: tuple = ()
     rot_height: tuple = ()
+    # the non-six-fold pattern's correlation at the best lag + j * 60 deg, j = 0..5 (tells hexagon aliases apart)
+    rot_alias: tuple = ()
     # the six-fold angular harmonics of the ROI about the axis (SixfoldSampler; None: not sampled)
     six: np.ndarray | None = None
 
@@ -90,8 +92,9 @@ def track_range(
     peaks = rotation.finish()
     nan = (float("nan"),) * N_PEAKS
     for rec in out:
-        lag, height = peaks.get(rec.index, (nan, nan))
+        lag, height, alias = peaks.get(rec.index, (nan, nan, (float("nan"),) * 6))
         rec.rot_lag, rec.rot_height = tuple(map(float, lag)), tuple(map(float, height))
+        rec.rot_alias = tuple(map(float, alias))
     return out
 
 

@@ -85,7 +85,7 @@ def _peaks(c: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     return lags, heights
 
 
-def rotation_peaks(polar: np.ndarray, k: int = N_PEAKS) -> tuple[np.ndarray, np.ndarray]:
+def rotation_peaks(polar: np.ndarray, k: int = N_PEAKS, with_aliases: bool = False):
     """Rotation between consecutive frames supported by the image.
 
     Parameters
@@ -104,13 +104,19 @@ def rotation_peaks(polar: np.ndarray, k: int = N_PEAKS) -> tuple[np.ndarray, np.
     height : ndarray, shape (n, k)
         Normalised correlation at each peak (1: the turned image equals the
         previous one); NaN where there is no peak.
+    aliases : ndarray, shape (n, 6)
+        Only with ``with_aliases``: the correlation of what is not six-fold in
+        the pattern (every harmonic but multiples of 6: a logo, marks, an odd
+        number of blades) at the best peak's lag plus ``j * 60 deg``; a
+        hexagon looks the same at all six, these tell them apart.
     """
     n = polar.shape[0]
     lags = np.full((n, k), np.nan)
     heights = np.full((n, k), np.nan)
     if n < 2:
-        return lags, heights
-    lags, heights = _correlate(polar, polar.mean(axis=0, dtype=np.float64), k)
+        return (lags, heights, np.full((n, 6), np.nan)) if with_aliases else (lags, heights)
+    static = polar.mean(axis=0, dtype=np.float64)
+    lags, heights = _correlate(polar, static, k)
     # The plain mean holds some of the turning pattern where the block turned
     # unevenly (a run-up from standstill: the slow first frames weigh as much
     # as the fast ones), and what is left of it pulls every peak towards zero.
@@ -122,7 +128,28 @@ def rotation_peaks(polar: np.ndarray, k: int = N_PEAKS) -> tuple[np.ndarray, np.
         w = step / step.sum()
         static = np.tensordot(w, polar.astype(np.float64), axes=(0, 0))
         lags, heights = _correlate(polar, static, k)
+    if with_aliases:
+        return lags, heights, _alias_scores(polar, static, lags[:, 0])
     return lags, heights
+
+
+def _alias_scores(polar: np.ndarray, static: np.ndarray, lag0: np.ndarray) -> np.ndarray:
+    """Correlation of the non-six-fold pattern between consecutive frames at ``lag0 + j * 60 deg``."""
+    n, _, n_bins = polar.shape
+    out = np.full((n, 6), np.nan)
+    moving = polar.astype(np.float32) - static.astype(np.float32)
+    spec = np.fft.rfft(moving, axis=2)
+    spec[:, :, ::6] = 0.0  # the mean and every sixth harmonic: what a hexagon (or 6, 12 blades) puts there
+    energy = (np.abs(spec) ** 2).sum(axis=(1, 2))
+    c = np.fft.irfft((spec[1:] * np.conj(spec[:-1])).sum(axis=1), UPSAMPLE * n_bins, axis=1)
+    norm = np.sqrt(energy[1:] * energy[:-1])
+    good = (norm > 1e-12) & np.isfinite(lag0[1:])
+    m = UPSAMPLE * n_bins
+    c = c * m / np.where(good, norm, 1.0)[:, None]  # the same scale for all six lags of a pair
+    idx = np.round((np.nan_to_num(lag0[1:])[:, None] + np.arange(6)[None, :] * (np.pi / 3)) / TWO_PI * m)
+    vals = np.take_along_axis(c, idx.astype(np.int64) % m, axis=1)
+    out[1:][good] = vals[good]
+    return out
 
 
 def _correlate(polar: np.ndarray, static: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -180,16 +207,16 @@ class RotationEvidence:
         lead = self.before is not None and self.before[0] == self.frames[0] - 1
         if lead:
             stack = np.concatenate([self.before[1][None], stack])
-        lags, heights = rotation_peaks(stack)
+        lags, heights, aliases = rotation_peaks(stack, with_aliases=True)
         if lead:
-            lags, heights = lags[1:], heights[1:]
+            lags, heights, aliases = lags[1:], heights[1:], aliases[1:]
         for j, idx in enumerate(self.frames):
-            self.out[idx] = (lags[j], heights[j])
+            self.out[idx] = (lags[j], heights[j], aliases[j])
         self.before = (self.frames[-1], self.polar[-1])
         self.frames, self.polar = [], []
 
     def finish(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        """Flush the last block; ``{frame index: (lag_rad (k,), height (k,))}``."""
+        """Flush the last block; ``{frame index: (lag_rad (k,), height (k,), aliases (6,))}``."""
         self._flush()
         return self.out
 

@@ -30,7 +30,7 @@ from .models import (
 from .evidence import N_PEAKS, SIX_RADII
 from .sixfold import fused, sixfold_angles
 from .quality import (
-    GOOD_VALID,
+    GOOD_VALID, alias_evidence,
     ImageSpeed, above_floor, agreement, assess, image_rate, image_speed, precise, settled_mask, smoothing_bias,
     speed_noise, timing_ok, unbiased, unsupported_near,
 )
@@ -420,22 +420,33 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         # its own (an axis off, the static scene), so agreeing with it within
         # its noise does not make a noisy track right (seen: an image 2.3 % off
         # vouching for a noisy track); for the same reason the two are not fused
-        noise_ok = precise(diff, speed_noise(t_angle, angle, order, cutoff), top)
+        noise_ok = precise(diff, speed_noise(t_angle, angle, order, cutoff, measured="angles"), top)
         diff_valid &= bias_ok & noise_ok
         hil_valid &= bias_ok
     sector_doubt = np.zeros(n, bool)
     if params.stages >= 2:
-        # Above 30 deg per frame a hexagon (and the image of it) looks the same
-        # after a turn of +-60 deg: the image's rotation cannot tell the speed
-        # from its alias (seen: 3.3 rev/s confirmed where 8.3 was true). The
-        # sector must be vouched for by the logo near the sample, or by the
-        # centre's once-per-turn wobble, an estimate the hexagon's symmetry
+        # A hexagon (and the image of it) looks the same after a turn of +-60
+        # deg: the image's rotation cannot tell the speed from its aliases, one
+        # per 60 deg per frame (seen: 3.3 rev/s confirmed where 8.3 was true).
+        # Which one it is must be vouched for by the logo near the sample, or
+        # by the centre's once-per-turn wobble, which the hexagon's symmetry
         # does not alias.
         with np.errstate(invalid="ignore"):
-            fast_turn = np.abs(np.nan_to_num(diff, nan=0.0)) / fs >= 1.0 / 12.0
             hil_agrees = hil_own & (np.abs(hil_f - diff) <= 0.1 * np.abs(diff))
             hil_contradicts = hil_own & (np.abs(hil_f - diff) > 0.25 * np.abs(diff))
+        # the image's non-six-fold pattern (a logo, marks, an odd blade count) between frames
+        lag_all, _h = rotation_peak_arrays(records)
+        alias_cols = np.array([r.rot_alias if len(r.rot_alias) == 6 else (nan,) * 6 for r in records], float)
+        inc_track = np.full(n, nan)
+        inc_track[1:] = np.diff(angle)
+        _alias_ok, alias_bad = alias_evidence(inc_track, lag_all[:, 0], alias_cols, order)
+        # A static residue in the image favours the smaller of two turns, so
+        # the image's marks can make an alias look confirmed (seen on tuning
+        # draws: -16 deg per frame where -131 was true, 40 where 100 was): they
+        # only ever contradict a track. And any track needs a voucher: a
+        # slow-looking one can be a fast one's alias too.
         vouched = hil_agrees.copy()
+        hil_contradicts = hil_contradicts | alias_bad
         if check.logo_seen is not None:
             # several confident logo readings near the sample, more agreeing with the track than not
             # (one reading the track then follows vouches for nothing)
@@ -445,7 +456,10 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
             agree = np.convolve((seen & (off < np.pi / 6)).astype(float), win, mode="same")
             disagree = np.convolve((seen & (off >= np.pi / 6)).astype(float), win, mode="same")
             vouched |= (agree >= 3) & (agree > 2 * disagree)
-        sector_doubt = fast_turn & (~vouched | hil_contradicts) & judgeable
+        # an alias step leaks through the low-pass for the filter's whole length
+        doubtful = (~vouched | hil_contradicts).astype(float)
+        reach = np.ones(min(order + 1, max(1, n - 1 + n % 2)))
+        sector_doubt = (np.convolve(doubtful, reach, mode="same") > 0) & judgeable
         diff_valid &= ~sector_doubt
     if params.stages >= 2:
         # (the Hilbert speed stays in the methods; a few times noisier, it is no
@@ -463,8 +477,8 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
     doubt = float(sector_doubt.mean()) if n else 0.0
     if doubt > 1.0 - GOOD_VALID:
         quality.reasons.append(
-            f"above 30 deg per frame the hexagon looks the same after every 60 deg: in {doubt * 100:.0f} % of "
-            "samples neither the logo nor the centre's wobble tells the speed from its alias, so they are "
+            f"the hexagon looks the same after every 60 deg: in {doubt * 100:.0f} % of the samples neither the "
+            "logo nor the centre's wobble tells the speed from its aliases (60 deg per frame apart), so they are "
             "marked invalid")
         if quality.verdict == "good":
             quality.verdict = "degraded"

@@ -418,3 +418,55 @@ def assess(
         verdict = "good"
     return Assessment(verdict=verdict, valid_fraction=valid_fraction, reasons=reasons,
                       hexagon_found=hexagon_found, rotating=rotating, stats=stats)
+
+
+#: how many standard errors the track's alias must beat every other by (frames in a window are not
+#: quite independent: a generous margin)
+ALIAS_T = 5.0
+ALIAS_MIN_FRAMES = 10
+
+
+def alias_evidence(increment_rad: np.ndarray, lag0_rad: np.ndarray, aliases: np.ndarray,
+                   order: int = 50) -> tuple[np.ndarray, np.ndarray]:
+    """Does the image's non-six-fold pattern confirm the track's turn per frame, or another +-60 deg one?
+
+    A hexagon turned by ``x`` or ``x + 60 deg`` looks the same; a logo, marks
+    or an odd number of blades do not. Per frame the track's increment is one
+    of the six lags ``lag0 + j * 60 deg`` (``aliases`` holds the non-six-fold
+    correlation at each, :func:`engine.tacho.evidence.rotation_peaks`); over
+    the low-pass's length around each sample, the track's lag must beat each
+    of the five others by ``ALIAS_T`` standard errors (confirmed), or one of
+    them beats it so (contradicted).
+
+    Returns
+    -------
+    confirmed, contradicted : ndarray of bool, shape (n,)
+    """
+    inc = np.asarray(increment_rad, dtype=np.float64)
+    lag0 = np.asarray(lag0_rad, dtype=np.float64)
+    al = np.asarray(aliases, dtype=np.float64)
+    n = inc.size
+    no = np.zeros(n, bool)
+    if al.ndim != 2 or al.shape[1] != 6 or n < ALIAS_MIN_FRAMES:
+        return no, no.copy()
+    sixty = np.pi / 3.0
+    off = (inc - lag0 + np.pi) % TWO_PI - np.pi
+    j0 = np.round(off / sixty)
+    res = off - j0 * sixty
+    use = np.isfinite(res) & (np.abs(res) < np.radians(6.0)) & np.isfinite(al).all(axis=1)
+    j0 = np.nan_to_num(j0).astype(np.int64) % 6
+    rows = np.arange(n)[:, None]
+    e = al[rows, (j0[:, None] + np.arange(6)[None, :]) % 6]  # column 0: the track's lag
+    d = np.where(use[:, None], e[:, :1] - e[:, 1:], 0.0)  # (n, 5)
+    w = np.ones(min(order + 1, n - 1 + n % 2))
+    cnt = np.convolve(use.astype(float), w, mode="same")
+    s1 = np.stack([np.convolve(d[:, m], w, mode="same") for m in range(5)], axis=1)
+    s2 = np.stack([np.convolve(d[:, m] ** 2, w, mode="same") for m in range(5)], axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = s1 / cnt[:, None]
+        var = np.maximum(s2 / cnt[:, None] - mean ** 2, 0.0) * cnt[:, None] / np.maximum(cnt[:, None] - 1, 1)
+        t = mean * np.sqrt(cnt[:, None]) / np.sqrt(var)
+    enough = cnt >= ALIAS_MIN_FRAMES
+    confirmed = enough & np.all(np.nan_to_num(t, nan=0.0) > ALIAS_T, axis=1)
+    contradicted = enough & np.any(np.nan_to_num(t, nan=0.0) < -ALIAS_T, axis=1)
+    return confirmed, contradicted

@@ -57,3 +57,43 @@ def test_angle_noise_model_predicts_the_low_passed_speed_scatter():
     assert 0.75 < predicted / actual < 1.33, (predicted, actual)
     # taken as white increments, the same scatter would be judged several times larger
     assert np.nanmedian(speed_noise(t, angle, 50, 0.1)) > 2.5 * actual
+
+
+def _turning_polar(n: int, step_deg: float, logo: float, rng: np.random.Generator) -> np.ndarray:
+    """Polar images (n, radii, bins) of a hexagon-like six-fold pattern with a faint one-off mark, turning."""
+    bins, radii = 720, 8
+    phi = 2 * np.pi * np.arange(bins) / bins
+    out = np.empty((n, radii, bins), np.float32)
+    for k in range(n):
+        th = np.radians(step_deg * k)
+        d = (phi - th - 1.0 + np.pi) % (2 * np.pi) - np.pi  # the mark sits at 1 rad in the rotor
+        row = np.cos(6 * (phi - th)) + logo * np.exp(-0.5 * (d / 0.08) ** 2)
+        out[k] = row[None, :] + rng.normal(0.0, 0.3, (radii, bins))
+    return out
+
+
+def test_a_faint_mark_tells_a_turn_from_its_sixty_degree_aliases():
+    from engine.tacho.evidence import rotation_peaks
+    from engine.tacho.quality import alias_evidence
+
+    rng = np.random.default_rng(5)
+    n, step = 120, 64.0  # a hexagon turning 64 deg per frame looks like one turning 4 deg
+    lags, _h, aliases = rotation_peaks(_turning_polar(n, step, 0.5, rng), with_aliases=True)
+    true_inc = np.full(n, np.radians(step))
+    ok, bad = alias_evidence(true_inc, lags[:, 0], aliases, order=50)
+    assert ok[30:-30].all() and not bad.any()
+    for alias in (step - 60.0, step + 60.0, step - 180.0):
+        ok, bad = alias_evidence(np.full(n, np.radians(alias)), lags[:, 0], aliases, order=50)
+        assert bad[30:-30].all() and not ok.any(), alias
+
+
+def test_without_a_mark_no_alias_is_confirmed():
+    from engine.tacho.evidence import rotation_peaks
+    from engine.tacho.quality import alias_evidence
+
+    rng = np.random.default_rng(6)
+    n, step = 120, 64.0
+    lags, _h, aliases = rotation_peaks(_turning_polar(n, step, 0.0, rng), with_aliases=True)
+    for inc in (step, step - 60.0):
+        ok, bad = alias_evidence(np.full(n, np.radians(inc)), lags[:, 0], aliases, order=50)
+        assert ok.mean() < 0.05 and bad.mean() < 0.05, (inc, ok.mean(), bad.mean())
