@@ -18,6 +18,7 @@ from ..runner import Runner
 from ..settings import Settings, load_settings
 from ..store import Store, StoreUnusable, check_store_file
 from .deps import require_api_key
+from .docs import add_offline_docs
 from .openapi import use_problem_openapi
 from .problems import add_exception_handlers, problem_responses
 from .routes import health, jobs, orders, videos
@@ -64,8 +65,9 @@ def create_app(settings: Settings | None = None, web: bool = True) -> FastAPI:
         finally:
             runner.stop()
 
-    app = FastAPI(title="ordertrack", version="1.0.0", lifespan=lifespan,
+    app = FastAPI(title="ordertrack", version="1.0.0", lifespan=lifespan, docs_url=None, redoc_url=None,
                   description="Video tachometer and computed order tracking: jobs over HTTP.")
+    add_offline_docs(app)
     v1 = APIRouter(prefix="/v1", dependencies=[Depends(require_api_key)], responses=problem_responses(401))
     for module in (videos, orders, jobs):
         v1.include_router(module.router)
