@@ -456,6 +456,7 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
             agree = np.convolve((seen & (off < np.pi / 6)).astype(float), win, mode="same")
             disagree = np.convolve((seen & (off >= np.pi / 6)).astype(float), win, mode="same")
             vouched |= (agree >= 3) & (agree > 2 * disagree)
+        vouched = _vouched_by_continuity(angle, vouched, hil_contradicts)
         # an alias step leaks through the low-pass for the filter's whole length
         doubtful = (~vouched | hil_contradicts).astype(float)
         reach = np.ones(min(order + 1, max(1, n - 1 + n % 2)))
@@ -529,6 +530,38 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         method="hex", quality=Quality(**quality.as_dict()), angle_source=angle_source if params.stages >= 2 else None,
     )
     return TrackResult(meta=meta, frames=frames, ias=ias)
+
+
+#: a change of the turn per frame this large between two frames starts a new stretch (an alias
+#: changes it by 60 deg; a shaft speeding up at 6 rev/s^2 by 2.4 deg at 30 fps)
+ALIAS_JUMP_RAD = np.pi / 6
+#: directly vouched samples a stretch needs before all of it is
+MIN_VOUCHED = 10
+
+
+def _vouched_by_continuity(angle: np.ndarray, vouched: np.ndarray, contradicted: np.ndarray) -> np.ndarray:
+    """Spread a voucher along a stretch whose turn per frame never jumps by 30 deg or more.
+
+    A track changes from one alias to another only by a 60 deg jump of its
+    turn per frame; along a stretch without such a jump, the alias is the same
+    throughout, so what the logo or the wobble vouches for in part of it holds
+    for all of it, unless something contradicts it there.
+    """
+    n = angle.size
+    out = vouched.copy()
+    inc = np.full(n, np.nan)
+    inc[1:] = np.diff(angle)
+    step = np.abs((np.diff(inc) + np.pi) % TWO_PI - np.pi)  # step[k-1]: frame k-1 -> k
+    breaks = np.zeros(n, bool)
+    breaks[0] = True
+    breaks[1] = True  # the first increment is only defined from frame 1 on
+    breaks[2:] = ~(step[1:] < ALIAS_JUMP_RAD)  # NaN (a missing frame) breaks too
+    seg = np.cumsum(breaks)
+    for s_id in np.unique(seg):
+        sel = seg == s_id
+        if vouched[sel].sum() >= MIN_VOUCHED and not contradicted[sel].any():
+            out[sel] = True
+    return out
 
 
 def _sixfold_candidates(records: list[FrameRecord], inner_theta: np.ndarray, size: int) -> list[tuple[str, np.ndarray]]:
