@@ -30,7 +30,7 @@ from .models import (
 from .evidence import N_PEAKS, SIX_RADII
 from .sixfold import fused, sixfold_angles
 from .quality import (
-    GOOD_VALID, alias_evidence,
+    GOOD_VALID, alias_doubt,
     ImageSpeed, above_floor, agreement, assess, image_rate, image_speed, precise, settled_mask, smoothing_bias,
     speed_noise, timing_ok, unbiased, unsupported_near,
 )
@@ -425,42 +425,11 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         hil_valid &= bias_ok
     sector_doubt = np.zeros(n, bool)
     if params.stages >= 2:
-        # A hexagon (and the image of it) looks the same after a turn of +-60
-        # deg: the image's rotation cannot tell the speed from its aliases, one
-        # per 60 deg per frame (seen: 3.3 rev/s confirmed where 8.3 was true).
-        # Which one it is must be vouched for by the logo near the sample, or
-        # by the centre's once-per-turn wobble, which the hexagon's symmetry
-        # does not alias.
-        with np.errstate(invalid="ignore"):
-            hil_agrees = hil_own & (np.abs(hil_f - diff) <= 0.1 * np.abs(diff))
-            hil_contradicts = hil_own & (np.abs(hil_f - diff) > 0.25 * np.abs(diff))
-        # the image's non-six-fold pattern (a logo, marks, an odd blade count) between frames
+        # which alias of the speed (60 deg per frame apart) it is must be vouched for
         lag_all, _h = rotation_peak_arrays(records)
         alias_cols = np.array([r.rot_alias if len(r.rot_alias) == 6 else (nan,) * 6 for r in records], float)
-        inc_track = np.full(n, nan)
-        inc_track[1:] = np.diff(angle)
-        _alias_ok, alias_bad = alias_evidence(inc_track, lag_all[:, 0], alias_cols, order)
-        # A static residue in the image favours the smaller of two turns, so
-        # the image's marks can make an alias look confirmed (seen on tuning
-        # draws: -16 deg per frame where -131 was true, 40 where 100 was): they
-        # only ever contradict a track. And any track needs a voucher: a
-        # slow-looking one can be a fast one's alias too.
-        vouched = hil_agrees.copy()
-        hil_contradicts = hil_contradicts | alias_bad
-        if check.logo_seen is not None:
-            # several confident logo readings near the sample, more agreeing with the track than not
-            # (one reading the track then follows vouches for nothing)
-            seen = check.logo_seen & np.isfinite(raw) & np.isfinite(angle)
-            off = np.abs((np.nan_to_num(angle) - np.nan_to_num(raw) + np.pi) % TWO_PI - np.pi)
-            win = np.ones(min(order + 1, max(1, n - 1 + n % 2)))
-            agree = np.convolve((seen & (off < np.pi / 6)).astype(float), win, mode="same")
-            disagree = np.convolve((seen & (off >= np.pi / 6)).astype(float), win, mode="same")
-            vouched |= (agree >= 3) & (agree > 2 * disagree)
-        vouched = _vouched_by_continuity(angle, vouched, hil_contradicts)
-        # an alias step leaks through the low-pass for the filter's whole length
-        doubtful = (~vouched | hil_contradicts).astype(float)
-        reach = np.ones(min(order + 1, max(1, n - 1 + n % 2)))
-        sector_doubt = (np.convolve(doubtful, reach, mode="same") > 0) & judgeable
+        sector_doubt = alias_doubt(angle, diff, hil_f, hil_own, raw, check.logo_seen, lag_all[:, 0], alias_cols,
+                                   order) & judgeable
         diff_valid &= ~sector_doubt
     if params.stages >= 2:
         # (the Hilbert speed stays in the methods; a few times noisier, it is no
@@ -530,38 +499,6 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         method="hex", quality=Quality(**quality.as_dict()), angle_source=angle_source if params.stages >= 2 else None,
     )
     return TrackResult(meta=meta, frames=frames, ias=ias)
-
-
-#: a change of the turn per frame this large between two frames starts a new stretch (an alias
-#: changes it by 60 deg; a shaft speeding up at 6 rev/s^2 by 2.4 deg at 30 fps)
-ALIAS_JUMP_RAD = np.pi / 6
-#: directly vouched samples a stretch needs before all of it is
-MIN_VOUCHED = 10
-
-
-def _vouched_by_continuity(angle: np.ndarray, vouched: np.ndarray, contradicted: np.ndarray) -> np.ndarray:
-    """Spread a voucher along a stretch whose turn per frame never jumps by 30 deg or more.
-
-    A track changes from one alias to another only by a 60 deg jump of its
-    turn per frame; along a stretch without such a jump, the alias is the same
-    throughout, so what the logo or the wobble vouches for in part of it holds
-    for all of it, unless something contradicts it there.
-    """
-    n = angle.size
-    out = vouched.copy()
-    inc = np.full(n, np.nan)
-    inc[1:] = np.diff(angle)
-    step = np.abs((np.diff(inc) + np.pi) % TWO_PI - np.pi)  # step[k-1]: frame k-1 -> k
-    breaks = np.zeros(n, bool)
-    breaks[0] = True
-    breaks[1] = True  # the first increment is only defined from frame 1 on
-    breaks[2:] = ~(step[1:] < ALIAS_JUMP_RAD)  # NaN (a missing frame) breaks too
-    seg = np.cumsum(breaks)
-    for s_id in np.unique(seg):
-        sel = seg == s_id
-        if vouched[sel].sum() >= MIN_VOUCHED and not contradicted[sel].any():
-            out[sel] = True
-    return out
 
 
 def _sixfold_candidates(records: list[FrameRecord], inner_theta: np.ndarray, size: int) -> list[tuple[str, np.ndarray]]:

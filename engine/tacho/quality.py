@@ -470,3 +470,105 @@ def alias_evidence(increment_rad: np.ndarray, lag0_rad: np.ndarray, aliases: np.
     confirmed = enough & np.all(np.nan_to_num(t, nan=0.0) > ALIAS_T, axis=1)
     contradicted = enough & np.any(np.nan_to_num(t, nan=0.0) < -ALIAS_T, axis=1)
     return confirmed, contradicted
+
+
+#: a change of the turn per frame this large between two frames starts a new stretch (an alias
+#: changes it by 60 deg; a shaft speeding up at 6 rev/s^2 by 2.4 deg at 30 fps)
+ALIAS_JUMP_RAD = np.pi / 6
+#: directly vouched samples a stretch needs before all of it is
+MIN_VOUCHED = 10
+#: a wobble speed this close to the track's vouches for its alias; this far off contradicts it
+WOBBLE_AGREES, WOBBLE_CONTRADICTS = 0.1, 0.25
+#: confident logo readings near a sample that vouch for its alias (more than twice those against)
+LOGO_VOTES = 3
+
+
+def _window(order: int, n: int) -> np.ndarray:
+    return np.ones(min(order + 1, max(1, n - 1 + n % 2)))  # odd, no longer than the track
+
+
+def _vouched_by_continuity(angle: np.ndarray, vouched: np.ndarray, contradicted: np.ndarray) -> np.ndarray:
+    """Spread a voucher along a stretch whose turn per frame never jumps by ``ALIAS_JUMP_RAD`` or more.
+
+    A track changes from one alias to another only by a 60 deg jump of its
+    turn per frame; along a stretch without such a jump the alias is the same
+    throughout, so what the logo or the wobble vouches for in part of it holds
+    for all of it, unless something contradicts it there.
+    """
+    n = angle.size
+    out = vouched.copy()
+    if n < 3:
+        return out
+    inc = np.full(n, np.nan)
+    inc[1:] = np.diff(angle)
+    step = np.abs((np.diff(inc) + np.pi) % TWO_PI - np.pi)  # step[k - 1]: frame k - 1 -> k
+    breaks = np.zeros(n, bool)
+    breaks[0] = True  # (frame 0 has no increment: it goes with frame 1's stretch)
+    with np.errstate(invalid="ignore"):
+        breaks[2:] = ~(step[1:] < ALIAS_JUMP_RAD)  # NaN (a missing frame) breaks too
+    seg = np.cumsum(breaks)
+    for s_id in np.unique(seg):
+        sel = seg == s_id
+        if vouched[sel].sum() >= MIN_VOUCHED and not contradicted[sel].any():
+            out[sel] = True
+    return out
+
+
+def alias_doubt(angle_rad: np.ndarray, v_track: np.ndarray, v_wobble: np.ndarray, wobble_ok: np.ndarray,
+                logo_angle_rad: np.ndarray, logo_seen: np.ndarray | None, lag0_rad: np.ndarray,
+                aliases: np.ndarray, order: int = 50) -> np.ndarray:
+    """Samples whose speed could be one of its aliases (60 deg per frame apart) for all the video tells.
+
+    A hexagon, and the image of it, looks the same after a turn of +-60 deg,
+    so the image's rotation cannot tell a speed from its aliases (seen: 3.3
+    rev/s confirmed where 8.3 was true). A sample's alias must be vouched
+    for by the logo (``LOGO_VOTES`` confident readings near it, mostly
+    agreeing with the track: one reading the track then follows vouches for
+    nothing) or by the centre's once-per-turn wobble (the Hilbert speed,
+    which the hexagon's symmetry does not alias), directly or along a stretch
+    without alias jumps (:func:`_vouched_by_continuity`). The image's
+    non-six-fold pattern (:func:`alias_evidence`) only ever contradicts: a
+    static residue favours the smaller of two turns, so it can make an alias
+    look confirmed (seen on tuning draws: -16 deg per frame where -131 was
+    true, 40 where 100 was). A slow-looking track needs a voucher too: it can
+    be a fast one's alias. The doubt then covers the low-pass's length, as an
+    alias step leaks through it.
+
+    Parameters
+    ----------
+    angle_rad : ndarray, shape (n,)
+        The resolved track (the logo-marked vertex), rad.
+    v_track, v_wobble : ndarray, shape (n,)
+        Low-passed speeds of the track and of the wobble, rev/s.
+    wobble_ok : ndarray of bool, shape (n,)
+        Where the wobble speed is valid on its own (not judged by the image).
+    logo_angle_rad : ndarray, shape (n,)
+        The logo's own reading of the vertex angle, rad (NaN: none).
+    logo_seen : ndarray of bool, shape (n,), optional
+        Confident logo readings.
+    lag0_rad, aliases : ndarray, shapes (n,), (n, 6)
+        The image's best rotation per frame pair and the non-six-fold
+        correlation at its six aliases (:func:`engine.tacho.evidence.rotation_peaks`).
+    order : int
+        The IAS low-pass order.
+    """
+    a = np.asarray(angle_rad, dtype=np.float64)
+    v = np.asarray(v_track, dtype=np.float64)
+    n = a.size
+    with np.errstate(invalid="ignore"):
+        err = np.abs(np.asarray(v_wobble, dtype=np.float64) - v)
+        vouched = wobble_ok & (err <= WOBBLE_AGREES * np.abs(v))
+        contradicted = wobble_ok & (err > WOBBLE_CONTRADICTS * np.abs(v))
+    inc = np.full(n, np.nan)
+    inc[1:] = np.diff(a)
+    contradicted |= alias_evidence(inc, lag0_rad, aliases, order)[1]
+    win = _window(order, n)
+    if logo_seen is not None:
+        raw = np.asarray(logo_angle_rad, dtype=np.float64)
+        seen = logo_seen & np.isfinite(raw) & np.isfinite(a)
+        off = np.abs((np.nan_to_num(a) - np.nan_to_num(raw) + np.pi) % TWO_PI - np.pi)
+        agree = np.convolve((seen & (off < np.pi / 6)).astype(float), win, mode="same")
+        disagree = np.convolve((seen & (off >= np.pi / 6)).astype(float), win, mode="same")
+        vouched |= (agree >= LOGO_VOTES) & (agree > 2 * disagree)
+    vouched = _vouched_by_continuity(a, vouched, contradicted)
+    return np.convolve((~vouched | contradicted).astype(float), win, mode="same") > 0

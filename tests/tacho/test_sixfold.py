@@ -97,3 +97,47 @@ def test_without_a_mark_no_alias_is_confirmed():
     for inc in (step, step - 60.0):
         ok, bad = alias_evidence(np.full(n, np.radians(inc)), lags[:, 0], aliases, order=50)
         assert ok.mean() < 0.05 and bad.mean() < 0.05, (inc, ok.mean(), bad.mean())
+
+
+def _steady_track(n=300, fs=30.0, rev_per_s=5.0, alias_from=None):
+    """A steadily turning vertex angle; from frame ``alias_from`` on, 60 deg per frame slower (an alias)."""
+    inc = np.full(n, 2 * np.pi * rev_per_s / fs)
+    if alias_from is not None:
+        inc[alias_from:] -= np.pi / 3
+    inc[0] = 0.0
+    angle = np.cumsum(inc)
+    v = np.gradient(angle) * fs / (2 * np.pi)
+    return angle, v
+
+
+def test_a_speed_is_doubted_unless_the_wobble_or_the_logo_vouches_for_its_alias():
+    from engine.tacho.quality import alias_doubt
+
+    n = 300
+    angle, v = _steady_track(n)
+    nan6 = np.full((n, 6), np.nan)
+    none = np.zeros(n, bool)
+    # nothing vouches: every sample is in doubt
+    assert alias_doubt(angle, v, v, none, np.full(n, np.nan), None, np.full(n, np.nan), nan6).all()
+    # the wobble agrees in the first third: along the jump-free track, all of it is vouched for
+    first = np.arange(n) < 100
+    assert not alias_doubt(angle, v, v, first, np.full(n, np.nan), None, np.full(n, np.nan), nan6).any()
+    # a wobble 60 % off contradicts the track there, and the doubt reaches the low-pass's length around
+    wob = np.where(np.arange(n) > 200, 0.4 * v, v)
+    d = alias_doubt(angle, v, wob, np.ones(n, bool), np.full(n, np.nan), None, np.full(n, np.nan), nan6, order=50)
+    assert d[180:].all() and not d[:140].any()
+    # confident logo readings agreeing with the track vouch as well
+    seen = np.zeros(n, bool)
+    seen[::20] = True
+    assert not alias_doubt(angle, v, v, none, angle, seen, np.full(n, np.nan), nan6).any()
+
+
+def test_a_voucher_does_not_carry_across_an_alias_jump():
+    from engine.tacho.quality import alias_doubt
+
+    n = 300
+    angle, v = _steady_track(n, alias_from=150)
+    nan6 = np.full((n, 6), np.nan)
+    first = np.arange(n) < 100
+    d = alias_doubt(angle, v, v, first, np.full(n, np.nan), None, np.full(n, np.nan), nan6, order=50)
+    assert not d[:100].any() and d[150:].all()
