@@ -14,7 +14,7 @@ from typing import Callable
 
 import numpy as np
 
-from .evidence import N_PEAKS, RotationEvidence, SixfoldSampler, hexagon_shape
+from .evidence import N_PEAKS, RotationEvidence, SixfoldSampler, hexagon_seen
 from .tracker import FrameTracker, TrackerConfig
 from .video import Crop, iter_frames
 
@@ -64,7 +64,8 @@ def _record(index: int, t_s: float, fit, crop: Crop, gray=None) -> FrameRecord:
     )
     contrast = (None, None)
     if gray is not None:
-        contrast = tuple(None if h is None else hexagon_shape(gray, (h.x, h.y, h.r, h.theta))
+        # a hexagon by the shape of its strongest edges, or by where its edges lie (circles removed)
+        contrast = tuple(None if h is None else hexagon_seen(gray, (h.x, h.y, h.r, h.theta))
                          for h in (fit.outer, fit.inner))
     return FrameRecord(index, t_s, hx(fit.outer), hx(fit.inner), logo, fitness, fit.raw_angle_rad, fit.n_evals,
                        hex_contrast=contrast)

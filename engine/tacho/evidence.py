@@ -287,6 +287,55 @@ def hexagon_shape(gray: np.ndarray, hexagon) -> float:
     return float((m * e).sum() / den) if den > 0 else 0.0
 
 
+_EDGE_RADII = np.linspace(0.8, 1.05, 11)
+
+
+def hexagon_edges(gray: np.ndarray, hexagon) -> float:
+    """Correlation of the image's edge strength with the fitted hexagon's outline, circles removed (-1..1).
+
+    The gradient magnitude is sampled on circles from 0.8 to 1.05 ``r``
+    around the fit; each circle's mean is removed (a round groove, washer or
+    rim: as strong at every angle), and what is left is correlated with
+    where the fitted outline crosses that circle (near the apothem at the
+    edge middles, near ``r`` at the corners). Complements
+    :func:`hexagon_shape`, which takes the strongest edge per direction and
+    so sees the circle when a groove or a washer's edge is stronger than the
+    head's. About 0 for a round hub, noise or blades; 0.4-0.95 for a head.
+    """
+    if hexagon is None:
+        return float("nan")
+    x, y, r, theta = hexagon
+    if not r > 2.0:
+        return float("nan")
+    phi = TWO_PI * np.arange(_SHAPE_BINS) / _SHAPE_BINS
+    rr = r * _EDGE_RADII[:, None]
+    mx = (x + rr * np.cos(phi)[None]).astype(np.float32)
+    my = (y - rr * np.sin(phi)[None]).astype(np.float32)
+    # only the neighbourhood of the outline is filtered
+    x0, y0 = max(0, int(x - 1.2 * r) - 3), max(0, int(y - 1.2 * r) - 3)
+    x1, y1 = min(gray.shape[1], int(x + 1.2 * r) + 4), min(gray.shape[0], int(y + 1.2 * r) + 4)
+    if x1 - x0 < 5 or y1 - y0 < 5:
+        return float("nan")
+    g = cv2.GaussianBlur(gray[y0:y1, x0:x1].astype(np.float32), (0, 0), 1.0)
+    mag = cv2.magnitude(cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3))
+    e = cv2.remap(mag, mx - x0, my - y0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    psi = (phi - theta) % (np.pi / 3) - np.pi / 6
+    outline = np.cos(np.pi / 6) / np.cos(psi)  # radius of the outline per direction, fraction of r
+    model = np.exp(-0.5 * ((_EDGE_RADII[:, None] - outline[None, :]) / 0.04) ** 2)
+    m = model - model.mean(axis=1, keepdims=True)
+    ee = e - e.mean(axis=1, keepdims=True)
+    den = float(np.sqrt((m * m).sum() * (ee * ee).sum()))
+    return float((m * ee).sum() / den) if den > 0 else 0.0
+
+
+def hexagon_seen(gray: np.ndarray, hexagon) -> float:
+    """How clearly the image shows the fitted hexagon: the better of :func:`hexagon_shape` and :func:`hexagon_edges`."""
+    values = [v for v in (hexagon_shape(gray, hexagon), hexagon_edges(gray, hexagon)) if np.isfinite(v)]
+    # rounded: OpenCV's filters differ in the last bits between a pool worker and
+    # the parent, and a result must not depend on where a chunk ran
+    return round(max(values), 6) if values else float("nan")
+
+
 # --- the general rotation measurement (engine.tacho.polar) ------------------------
 #
 # The polar method measures any rotor from the image alone. The functions below

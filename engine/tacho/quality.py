@@ -37,7 +37,7 @@ MIN_PEAK = 0.25
 PEAK_SET = 0.6
 #: the image's nearest rotation may differ from the tracked increment by this much before it is "unsupported"
 MAX_INCREMENT_ERR_RAD = np.radians(6.0)
-#: hexagon shape score (engine.tacho.evidence.hexagon_shape) of a seen hexagon
+#: hexagon score (engine.tacho.evidence.hexagon_seen) of a seen hexagon
 HEX_SEEN = 0.45
 #: fraction of frames in which the hexagon must be seen for "found"
 HEX_FOUND_FRACTION = 0.2

@@ -2,6 +2,7 @@
 
 import cv2
 import numpy as np
+import pytest
 
 from engine.tacho.evidence import SIX_RADII, SixfoldSampler
 from engine.tacho.ias import ias_lowpassed
@@ -141,3 +142,35 @@ def test_a_voucher_does_not_carry_across_an_alias_jump():
     first = np.arange(n) < 100
     d = alias_doubt(angle, v, v, first, np.full(n, np.nan), None, np.full(n, np.nan), nan6, order=50)
     assert not d[:100].any() and d[150:].all()
+
+
+def _head(theta: float, groove: bool, hexagon: bool = True) -> np.ndarray:
+    """A bright head (a hexagon, or a disc) inside a dark groove ring, supersampled, slightly blurred."""
+    k, c = 8, (SIZE - 1) / 2.0
+    img = np.full((SIZE * k, SIZE * k), 0.5, np.float32)
+    if groove:
+        cv2.circle(img, (int(c * k), int(c * k)), int(1.15 * R_HEAD * k), 0.05, -1, lineType=cv2.LINE_AA)
+    if hexagon:
+        j = np.arange(6)
+        pts = np.stack([c + R_HEAD * np.cos(theta + j * SIXTY), c - R_HEAD * np.sin(theta + j * SIXTY)], axis=1)
+        cv2.fillPoly(img, [np.round(pts * k).astype(np.int32)], 0.62, lineType=cv2.LINE_AA)
+    else:
+        cv2.circle(img, (int(c * k), int(c * k)), int(0.93 * R_HEAD * k), 0.62, -1, lineType=cv2.LINE_AA)
+    img = cv2.resize(img, (SIZE, SIZE), interpolation=cv2.INTER_AREA)
+    return cv2.GaussianBlur(img, (0, 0), 1.0)
+
+
+def test_a_head_next_to_a_strong_round_groove_is_still_seen_as_a_hexagon():
+    from engine.tacho.evidence import hexagon_edges, hexagon_seen, hexagon_shape
+
+    c = (SIZE - 1) / 2.0
+    th = np.radians(17.0)
+    fit = (c, c, R_HEAD, th)
+    grooved = _head(th, groove=True)
+    assert hexagon_edges(grooved, fit) > 0.6
+    assert hexagon_seen(grooved, fit) == pytest.approx(max(hexagon_shape(grooved, fit), hexagon_edges(grooved, fit)), abs=1e-6)
+    # a round head in the same groove, and a hexagon fit turned by 30 deg, are not hexagons there
+    assert hexagon_edges(_head(th, groove=True, hexagon=False), fit) < 0.2
+    assert hexagon_edges(grooved, (c, c, R_HEAD, th + np.radians(30.0))) < 0.0
+    rng = np.random.default_rng(1)
+    assert abs(hexagon_edges(rng.random((SIZE, SIZE)).astype(np.float32), fit)) < 0.2
