@@ -74,7 +74,8 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
         small = small.astype(np.float64)
         if acc is None:
             acc, acc2 = np.zeros_like(small), np.zeros_like(small)
-            full = np.zeros(fr.image.shape, np.float64)
+            # float32 holds the sum of up to 65 793 frames of 8-bit values exactly, at half the memory traffic
+            full = np.zeros(fr.image.shape, np.float32)
         acc += small
         acc2 += small * small
         cv2.accumulate(fr.image, full)
@@ -94,7 +95,7 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     y0 = int(round(cy)) - half
     x0 = min(max(x0, 0), info.width - size)
     y0 = min(max(y0, 0), info.height - size)
-    mean_roi = luminance(full[y0 : y0 + size, x0 : x0 + size] / count)
+    mean_roi = luminance(full[y0 : y0 + size, x0 : x0 + size].astype(np.float64) / count)
     fx, fy, _ = symmetry_center(mean_roi.astype(np.float64))
     return x0 + fx, y0 + fy
 
