@@ -33,7 +33,10 @@ export function sectionOf(el) { return el.closest("section"); }
 export function showProblem(section, err) {
   const box = $(".problem", section);
   if (!err) { box.hidden = true; box.replaceChildren(); return; }
-  const p = err instanceof ApiProblem ? err : new ApiProblem({ title: "Error", detail: String(err && err.message || err) });
+  // an ApiProblem, a job's stored problem (a plain {title, detail}) or any other error
+  const p = err instanceof ApiProblem ? err
+    : err && typeof err === "object" && (err.title || err.detail) ? new ApiProblem(err)
+      : new ApiProblem({ title: "Error", detail: String((err && err.message) || err) });
   const title = document.createElement("strong");
   title.className = "problem-title";
   title.textContent = p.title;

@@ -572,3 +572,30 @@ def test_page_support_endpoints(web, clip):
                                  (f"/v1/jobs/{job['id']}/frames/-1", {}, 422)):
         e = web.client.get(path, params=params)
         assert e.status_code == status and e.headers["content-type"].startswith("application/problem+json"), path
+
+
+def test_a_failed_jobs_problem_is_shown_in_plain_words(web, tab):
+    """"Why?" on a failed job shows the problem's title and detail, not "[object Object]"."""
+    import io
+    import json as _json
+
+    import numpy as np
+
+    buf = io.BytesIO()
+    np.save(buf, np.random.default_rng(2).standard_normal(4000))
+    # a valid upload whose speed never overlaps the signal: the job fails with a problem
+    params = {"fs": 1000, "speed": {"t_s": [100, 101], "rev_per_s": [5, 5]}}
+    r = web.client.post("/v1/order-spectra", files={"signal": ("a.npy", buf.getvalue()),
+                                                    "params": (None, _json.dumps(params))})
+    assert r.status_code == 202, r.text
+    job = wait_job(web, r.json()["id"])
+    assert job["status"] == "failed" and job["error"]["title"]
+    page = tab.page
+    page.click("#jobs-refresh")
+    row = page.locator(f"#jobs-table tr[data-job-id='{job['id']}']")
+    row.wait_for()
+    row.get_by_role("button", name=re.compile("^Show the error of")).click()
+    title, detail = _problem(page, "#jobs-section")
+    assert title == job["error"]["title"] and detail == job["error"]["detail"]
+    assert "object Object" not in title + detail
+    page.locator("#jobs-section .problem-close").click()
