@@ -385,7 +385,7 @@ export async function showFrame(i) {
   state.frameIndex = i;
   $("#frame-slider").value = i;
   const fr = frames[i];
-  $("#frame-label").textContent = `${fr.index} of ${result.meta.n_frames}`;
+  $("#frame-label").textContent = `frame ${fr.index + 1} of ${result.meta.n_frames}`;  // counted from 1, as the total
   const token = ++state.frameToken;
   const roi = result.meta.roi;
   let crop = cropFor(roi.center_x, roi.center_y, roi.size, result.meta.width, result.meta.height);
@@ -432,7 +432,9 @@ export async function showFrame(i) {
     ctx.beginPath(); ctx.moveTo(cx, cy); ctx.lineTo(vx, vy); ctx.stroke();
     ctx.fillStyle = "#1e73ff"; ctx.beginPath(); ctx.arc(vx, vy, 4.5, 0, 2 * Math.PI); ctx.fill();
   }
-  const deg = fr.angle_rad == null ? "–" : `${(fr.angle_rad * 180 / Math.PI).toFixed(1)}°`;
+  // the tracked angle keeps counting turns: shown within one turn, with the turn it is in
+  const total = fr.angle_rad == null ? null : Math.round(fr.angle_rad * 1800 / Math.PI) / 10;  // deg, 0.1 deg
+  const deg = total == null ? "–" : `${(((total % 360) + 360) % 360).toFixed(1)}° (turn ${Math.floor(total / 360)})`;
   const fit = fr.fitness || {};
   $("#frame-info").textContent = `t = ${fr.t_s.toFixed(3)} s · angle ${deg} · fitness outer ${fmtNum(fit.outer, 3)}` +
     `${fit.inner != null ? ", inner " + fmtNum(fit.inner, 3) : ""}${fit.logo != null ? ", logo " + fmtNum(fit.logo, 3) : ""}` +

@@ -289,8 +289,18 @@ def test_video_preview_click_track_and_numbers(web, tab, clip):
     page.wait_for_function("() => document.querySelector('#frame-info').textContent.startsWith('t = ')")
     assert _ink(page, "#frame-canvas", (224, 49, 43), tol=60) > 30  # the red outer hexagon
     page.locator("#frame-slider").fill(str(len(result["frames"]) // 2))
-    idx = result["frames"][len(result["frames"]) // 2]["index"]
-    page.wait_for_function(f"() => document.querySelector('#frame-label').textContent.startsWith('{idx} of')")
+    mid = result["frames"][len(result["frames"]) // 2]
+    idx = mid["index"]
+    # counted from 1 like the total; the angle within one turn, with its turn
+    page.wait_for_function(f"() => document.querySelector('#frame-label').textContent === "
+                           f"'frame {idx + 1} of {result['meta']['n_frames']}'")
+    page.wait_for_function(f"() => document.querySelector('#frame-info').textContent.includes('t = {mid['t_s']:.3f} s')")
+    if mid["angle_rad"] is not None:
+        deg = np.degrees(mid["angle_rad"])
+        shown = re.search(r"angle ([0-9.]+)° \(turn (-?\d+)\)", page.inner_text("#frame-info"))
+        assert shown, page.inner_text("#frame-info")
+        assert 0.0 <= float(shown.group(1)) < 360.0
+        assert abs((float(shown.group(1)) + 360.0 * int(shown.group(2))) - deg) < 0.06
 
     # rpm -> rev/s
     page.check("input[name=unit][value=revs]")
