@@ -12,7 +12,7 @@
 import { $, $$, download, downloadFrom, fmtBytes, fmtNum, fmtSpeed, fmtTime, showProblem, speedVal, state, unitLabel } from "./page.js";
 import { api, ApiProblem, askKey, getJSON } from "./api.js";
 import { hoverReadout } from "./plots.js";
-import { drawPreview, iasCsv, nudgeRoi, renderIas, setFile, setRoiFromClick, showFrame, showIas, startTracking, useAutoRoi } from "./video.js";
+import { drawPreview, iasCsv, nudgeRoi, refreshStart, renderIas, setFile, setRoiFromClick, showFrame, showIas, startTracking, useAutoRoi } from "./video.js";
 import { ordersCsv, renderOrders, showOrders, startOrders } from "./orders.js";
 
 // ---------------------------------------------------------------- server status & jobs list
@@ -183,7 +183,7 @@ function init() {
   $("#preview-canvas").addEventListener("click", setRoiFromClick);
   $("#preview-canvas").addEventListener("keydown", nudgeRoi);
   ["#roi-x", "#roi-y", "#roi-size"].forEach((s) => $(s).addEventListener("input", () => {
-    state.roiSource = "typed"; $("#roi-source").textContent = "ROI as typed."; drawPreview();
+    state.roiSource = "typed"; $("#roi-source").textContent = "ROI as typed."; refreshStart(); drawPreview();
   }));
   $("#roi-auto").addEventListener("click", useAutoRoi);
   $("#track-form").addEventListener("submit", startTracking);

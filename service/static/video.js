@@ -10,7 +10,7 @@ export function setFile(file) {
   showProblem(section, null);
   state.file = file;
   state.preview = null;
-  $("#track-start").disabled = true;
+  refreshStart();
   $("#roi-auto").disabled = true;
   $("#preview-figure").hidden = true;
   if (!file) return;
@@ -68,8 +68,21 @@ export async function loadPreview(file) {
   }
   $("#roi-auto").disabled = !preview.auto_roi;
   $("#preview-figure").hidden = false;
-  $("#track-start").disabled = false;
+  refreshStart();
   drawPreview();
+}
+
+/** A centre to track about is set (automatic, clicked, keyed or typed). */
+export function centreSet() {
+  return Number.isFinite(parseFloat($("#roi-x").value)) && Number.isFinite(parseFloat($("#roi-y").value));
+}
+
+/** Start only with a video and a centre: without one the job could only fail. */
+export function refreshStart() {
+  const start = $("#track-start");
+  start.disabled = !state.preview || !centreSet();
+  const hint = $("#track-start-hint");
+  if (hint) hint.hidden = !(state.preview && !centreSet());
 }
 
 export function useAutoRoi() {
@@ -125,6 +138,7 @@ export function setRoiFromClick(ev) {
   $("#roi-y").value = Math.min(Math.max(y, 0), p.height - 1).toFixed(1);
   state.roiSource = "click";
   $("#roi-source").textContent = "ROI centred where you clicked.";
+  refreshStart();
   drawPreview();
 }
 
@@ -138,6 +152,7 @@ export function nudgeRoi(ev) {
   $("#roi-y").value = y.toFixed(1);
   state.roiSource = "keys";
   $("#roi-source").textContent = `ROI centre ${x.toFixed(1)}, ${y.toFixed(1)}.`;
+  refreshStart();
   drawPreview();
 }
 
@@ -179,7 +194,7 @@ export async function startTracking(ev) {
   } catch (e) {
     showProblem(section, e);
   } finally {
-    start.disabled = !state.preview;
+    refreshStart();
   }
 }
 

@@ -609,3 +609,25 @@ def test_a_failed_jobs_problem_is_shown_in_plain_words(web, tab):
     assert title == job["error"]["title"] and detail == job["error"]["detail"]
     assert "object Object" not in title + detail
     page.locator("#jobs-section .problem-close").click()
+
+
+def test_start_waits_for_a_centre_when_nothing_is_seen_turning(web, tab, tmp_path):
+    """A video in which nothing turns (a black one) has no automatic ROI: Start stays disabled, with a plain explanation, until a
+    centre is clicked."""
+    from engine.synth.video import preset, render_video
+
+    path = str(tmp_path / "still.mp4")
+    render_video(path, preset("phone", width=640, height=360, seconds=2, scene="black"))
+    assert httpx.post(web.url + "/v1/videos/preview", content=open(path, "rb").read()).json()["auto_roi"] is None
+    page = tab.page
+    page.set_input_files("#video-file", path)
+    page.wait_for_selector("#preview-figure:not([hidden])")
+    assert page.is_disabled("#track-start")
+    hint = page.locator("#track-start-hint")
+    assert hint.is_visible() and "click the centre" in hint.inner_text()
+    canvas = page.locator("#preview-canvas")
+    box = canvas.bounding_box()
+    canvas.click(position={"x": box["width"] / 2, "y": box["height"] / 2})
+    page.wait_for_function("() => !document.querySelector('#track-start').disabled")
+    assert hint.is_hidden()
+    assert page.input_value("#roi-x") and page.input_value("#roi-y")
