@@ -37,6 +37,13 @@ export async function startOrders(ev) {
   const button = $("#orders-start");
   try {
     if (!file) throw new ApiProblem({ title: "No signal file", detail: "choose an accelerometer file (WAV, CSV/TXT or NPY)" });
+    // only a WAV file carries its sample rate: ask before uploading the whole file for nothing
+    const wav = /\.wav$/i.test(file.name) || (file.type || "").includes("wav");
+    if (!wav && $("#sig-fs").value.trim() === "") {
+      $("#sig-fs").focus();
+      throw new ApiProblem({ title: "Sample rate needed", status: 422,
+        detail: `${file.name} has no sample rate of its own (only WAV files do): give it in "Sample rate (Hz)"` });
+    }
     const params = { speed: speedSpec(), window: $("#ord-window").value, amplitude: $("#ord-amp").value, map: $("#ord-map").checked };
     const num = (sel) => { const v = $(sel).value.trim(); return v === "" ? null : Number(v); };
     if (num("#sig-fs") != null) params.fs = num("#sig-fs");

@@ -631,3 +631,23 @@ def test_start_waits_for_a_centre_when_nothing_is_seen_turning(web, tab, tmp_pat
     page.wait_for_function("() => !document.querySelector('#track-start').disabled")
     assert hint.is_hidden()
     assert page.input_value("#roi-x") and page.input_value("#roi-y")
+
+
+def test_a_signal_without_a_sample_rate_is_refused_before_the_upload(web, tab, tmp_path):
+    """A CSV has no sample rate: the page says so once, and sends nothing."""
+    acc = tmp_path / "acc.csv"
+    acc.write_text("\n".join(f"{v:.5f}" for v in np.sin(np.arange(20000) * 0.01)))
+    uploads = os.path.join(web.data_dir, "uploads")
+    before = sorted(os.listdir(uploads))
+    page = tab.page
+    page.set_input_files("#sig-file", str(acc))
+    page.fill("#sig-fs", "")
+    page.click("#orders-start")
+    title, detail = _problem(page, "#orders-section")
+    assert title == "Sample rate needed" and "acc.csv" in detail and "Sample rate (Hz)" in detail
+    assert page.locator("#orders-section .problem").count() == 1
+    assert page.evaluate("document.activeElement.id") == "sig-fs"
+    # nothing was uploaded (the list is newest first)
+    assert not any((j.get("input") or {}).get("filename") == "acc.csv" for j in web.client.get("/v1/jobs").json()["jobs"])
+    assert sorted(os.listdir(uploads)) == before
+    page.locator("#orders-section .problem-close").click()
