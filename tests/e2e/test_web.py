@@ -651,3 +651,24 @@ def test_a_signal_without_a_sample_rate_is_refused_before_the_upload(web, tab, t
     assert not any((j.get("input") or {}).get("filename") == "acc.csv" for j in web.client.get("/v1/jobs").json()["jobs"])
     assert sorted(os.listdir(uploads)) == before
     page.locator("#orders-section .problem-close").click()
+
+
+def test_a_phone_screen_needs_no_sideways_scrolling(browser, web, clip):
+    """390 px wide (a phone): the page, with a tracked result on it, fits the screen."""
+    ctx = browser.new_context(viewport={"width": 390, "height": 844})
+    try:
+        page = ctx.new_page()
+        page.set_default_timeout(20_000)
+        page.goto(web.url + "/")
+        page.wait_for_load_state("networkidle")
+        page.set_input_files("#video-file", clip)
+        page.wait_for_selector("#preview-figure:not([hidden])")
+        wide = page.evaluate(
+            """() => [...document.querySelectorAll('body *')]
+                 .filter(e => !e.closest('.table-wrap') && e.getClientRects().length
+                              && e.getBoundingClientRect().right > window.innerWidth + 0.5)
+                 .map(e => e.tagName + '#' + e.id + '.' + e.className)""")
+        assert wide == [], wide
+        assert page.evaluate("document.documentElement.scrollWidth") <= 390
+    finally:
+        ctx.close()
