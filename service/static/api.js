@@ -60,11 +60,15 @@ export function askKey(reason) {
 
 export async function on401(problem) {
   if (state.keyDeclined && !state.keyPrompt) return false;
+  // a key was sent and refused: say so, the dialog must not look as if nothing happened
+  const refused = Boolean(state.key);
   if (state.key) {
     state.key = null;
     sessionStorage.removeItem(KEY_STORE);
   }
-  return askKey(`${problem.title}: ${problem.detail}. Enter the server's API key (kept for this tab only).`);
+  return askKey(refused
+    ? "That key was not accepted by the server. Check it and enter it again (kept for this tab only)."
+    : `${problem.title}: ${problem.detail}. Enter the server's API key (kept for this tab only).`);
 }
 
 /** fetch() with the key; a problem+json error is thrown as ApiProblem; 401 asks for the key and retries. */

@@ -517,7 +517,9 @@ def test_api_key_is_asked_once(browser, tmp_path_factory):
         t.shot("10-api-key")
         page.fill("#key-input", "wrong")
         page.click("#key-dialog button[value=ok]")
-        page.wait_for_selector("#key-dialog[open]")  # asked again: that key was refused
+        page.wait_for_selector("#key-dialog[open]")  # asked again: that key was refused, and it says so
+        page.wait_for_function("() => document.querySelector('#key-why').textContent.includes('not accepted')")
+        assert page.locator("#key-input").input_value() == ""
         page.fill("#key-input", "s3cret-key")
         page.click("#key-dialog button[value=ok]")
         page.wait_for_selector("#jobs-empty:not([hidden])")
