@@ -107,8 +107,17 @@ export function renderJobs() {
     tr.append(created, kind, input, st, pr, act);
     return tr;
   });
+  // a keyboard user keeps their place: the rows are rebuilt, the focus goes back to the same job
+  // (the same button if it is still there: Cancel becomes Delete), else to the refresh button
+  const focused = document.activeElement;
+  const kept = focused && focused.closest ? focused.closest("#jobs-table tr[data-job-id]") : null;
   tbody.replaceChildren(...rows);
   $("#jobs-empty").hidden = rows.length > 0;
+  if (kept) {
+    const row = rows.find((r) => r.dataset.jobId === kept.dataset.jobId);
+    const buttons = row ? [...row.querySelectorAll("button")] : [];
+    (buttons.find((b) => b.textContent === focused.textContent) || buttons[0] || $("#jobs-refresh")).focus();
+  }
 }
 
 export async function cancelJob(job) {

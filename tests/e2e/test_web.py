@@ -505,6 +505,9 @@ def test_cancel_a_running_job(web, tab, clip):
         f"""() => document.querySelector("#jobs-table tr[data-job-id='{job_id}'] .badge")?.textContent === 'cancelled'""",
         timeout=30_000)
     assert web.client.get(f"/v1/jobs/{job_id}").json()["status"] == "cancelled"
+    # the focus stays with the job (its Cancel button became Delete), not lost to the page
+    page.wait_for_function(f"""() => document.activeElement?.closest("tr")?.dataset.jobId === '{job_id}'""")
+    assert page.evaluate("document.activeElement.textContent") == "Delete"
 
 
 def test_api_key_is_asked_once(browser, tmp_path_factory):
