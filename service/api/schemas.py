@@ -56,6 +56,8 @@ class JobStatus(BaseModel):
     params: dict[str, Any]
     input: JobInput
     error: ProblemDetail | None = None
+    overlay: bool = Field(False, description="a video job submitted with overlay=true: its fitted templates over "
+                                             "the frames are at GET /v1/jobs/{id}/overlay.mp4 once it succeeded")
     quality: Quality | None = Field(
         None, description="a succeeded video job's tracking verdict (its result's meta.quality): good, degraded "
                           "or unusable, with the reasons; a job succeeds even when its video is unusable. "
@@ -96,4 +98,5 @@ def job_status(row: dict) -> JobStatus:
         params=row["params"],
         input=JobInput(filename=row["input_filename"], bytes=row["input_bytes"], sha256=row["input_sha256"]),
         error=row["error"], quality=row.get("quality"),
+        overlay=bool((row.get("options") or {}).get("overlay")),
     )

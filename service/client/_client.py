@@ -279,6 +279,7 @@ class JobStatus:
     error: Problem | None = None
     retry_after: float | None = None
     quality: "Quality | None" = None
+    overlay: bool = False  # submitted with overlay=True: Job.overlay(path) saves it once it succeeded
 
     @property
     def finished(self) -> bool:
@@ -297,7 +298,8 @@ class JobStatus:
                    created_at=body.get("created_at"), started_at=body.get("started_at"),
                    finished_at=body.get("finished_at"), params=body.get("params") or {},
                    input=body.get("input") or {}, error=Problem.from_json(err) if err else None,
-                   retry_after=retry_after, quality=_quality(body.get("quality")))
+                   retry_after=retry_after, quality=_quality(body.get("quality")),
+                   overlay=bool(body.get("overlay")))
 
 
 def _quality(body: dict | None) -> "Quality | None":

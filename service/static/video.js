@@ -293,7 +293,7 @@ export function showIas(job, result) {
   showProblem(section, null);
   $("#speed-job").textContent = `job ${job.id}`;
   section.dataset.jobId = job.id;
-  $("#dl-overlay").hidden = !state.overlayJobs.has(job.id);
+  $("#dl-overlay").hidden = !(job.overlay || state.overlayJobs.has(job.id));  // the job says so, after a reload too
   showQuality(qualityOf(job, result));
   const n = result.frames.length;
   const slider = $("#frame-slider");

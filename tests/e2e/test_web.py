@@ -677,3 +677,32 @@ def test_a_phone_screen_needs_no_sideways_scrolling(browser, web, clip):
         assert page.evaluate("document.documentElement.scrollWidth") <= 390
     finally:
         ctx.close()
+
+
+def test_an_overlay_is_offered_with_its_job_after_a_reload(web, browser, clip):
+    """The overlay MP4 belongs to the job: a new tab opening the job from the list offers it."""
+    r = web.client.post("/v1/videos", params={"overlay": "true"}, content=open(clip, "rb").read(),
+                        headers={"Content-Type": "video/mp4"})
+    assert r.status_code == 202 and r.json()["overlay"] is True
+    job = wait_job(web, r.json()["id"], timeout=120)
+    assert job["status"] == "succeeded" and job["overlay"] is True
+    assert web.client.get(f"/v1/jobs/{job['id']}/overlay.mp4").status_code == 200
+    t = Page(browser, web.url)  # a fresh tab: it did not submit the job
+    try:
+        page = t.page
+        page.click("#jobs-refresh")
+        row = page.locator(f"#jobs-table tr[data-job-id='{job['id']}']")
+        row.get_by_role("button", name=re.compile("^Open")).click()
+        page.wait_for_function(f"() => document.querySelector('#speed-section').dataset.jobId === '{job['id']}'")
+        assert page.is_visible("#dl-overlay")
+        # a job without one does not offer it
+        plain = [j for j in web.client.get("/v1/jobs").json()["jobs"]
+                 if j["kind"] == "video" and j["status"] == "succeeded" and not j["overlay"]]
+        if plain:
+            page.locator(f"#jobs-table tr[data-job-id='{plain[0]['id']}']").get_by_role(
+                "button", name=re.compile("^Open")).click()
+            page.wait_for_function(
+                f"() => document.querySelector('#speed-section').dataset.jobId === '{plain[0]['id']}'")
+            assert page.is_hidden("#dl-overlay")
+    finally:
+        t.close()
