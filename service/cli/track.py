@@ -11,6 +11,7 @@ from pydantic import ValidationError
 from engine.errors import InputError
 from engine.tacho.models import TrackParams
 
+from ..jobs.track import CSV_METHODS, speed_csv  # noqa: F401 (speed_csv: also this module's name for it)
 from .common import examples
 from .progress import ProgressBar
 
@@ -142,36 +143,6 @@ def add_parser(sub) -> None:
                         ".mp4 of every frame (default: not drawn)")
     g.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
     p.set_defaults(func=run)
-
-
-#: the methods of ``--csv``, after t_s, rev_per_s, rpm, valid (the first four columns of the web page's CSV)
-CSV_METHODS = ("differencing", "hilbert", "correlation")
-
-
-def speed_csv(result) -> str:
-    """``--csv``: one row per speed sample; empty cells where a value is unknown, valid as 1/0."""
-    ias = result.ias
-
-    def num(v) -> str:
-        return "" if v is None else f"{v:.10g}"
-
-    def flag(v) -> str:
-        return "" if v is None else ("1" if v else "0")
-
-    n = len(ias.t_s)
-    cols = [[num(v) for v in ias.t_s], [num(v) for v in ias.rev_per_s], [num(v) for v in ias.rpm],
-            [flag(v) for v in ias.valid]]
-    header = ["t_s", "rev_per_s", "rpm", "valid"]
-    for name in CSV_METHODS:
-        series = getattr(ias.methods, name, None)
-        header += [f"{name}_rev_per_s", f"{name}_valid"]
-        if series is None:
-            cols += [[""] * n, [""] * n]
-            continue
-        cols.append([num(v) for v in series.rev_per_s])
-        cols.append([flag(v) for v in series.valid] if series.valid is not None else [""] * n)
-    lines = [",".join(header)] + [",".join(row) for row in zip(*cols)]
-    return "\n".join(lines) + "\n"
 
 
 def summary_line(result, written: list[str]) -> str:

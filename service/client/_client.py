@@ -969,6 +969,11 @@ class Job:
         """Save the overlay video (when asked for at submission with ``overlay=True``) to ``path``."""
         return self.client._run(self.client._op_download(self.url + "/overlay.mp4", path))
 
+    def speed_csv(self, path: str | os.PathLike) -> str:
+        """Save a video job's speed samples as CSV to ``path`` (t_s, rev_per_s, rpm, valid, then each
+        method's rev_per_s and valid: what ``ordertrack track --csv`` writes); returns the path."""
+        return self.client._run(self.client._op_download(self.url + "/result.csv", path))
+
     def cancel(self) -> JobStatus:
         """Cancel the job if it is queued or running (a finished job is left alone)."""
         return self.client._run(self._op_cancel())

@@ -74,3 +74,34 @@ def run_job(job: JobRun) -> dict:
                  progress=job.progress, workers=job.workers, executor=job.executor, video_name=job.input_filename)
     quality = result.meta.quality
     return {**files, "quality": quality.model_dump(mode="json") if quality is not None else None}
+
+
+#: the methods of ``--csv``, after t_s, rev_per_s, rpm, valid (the first four columns of the web page's CSV)
+CSV_METHODS = ("differencing", "hilbert", "correlation")
+
+
+def speed_csv(result) -> str:
+    """The speed samples as CSV (``ordertrack track --csv``, ``GET /v1/jobs/{id}/result.csv``): one row per
+    sample; empty cells where a value is unknown, valid as 1/0."""
+    ias = result.ias
+
+    def num(v) -> str:
+        return "" if v is None else f"{v:.10g}"
+
+    def flag(v) -> str:
+        return "" if v is None else ("1" if v else "0")
+
+    n = len(ias.t_s)
+    cols = [[num(v) for v in ias.t_s], [num(v) for v in ias.rev_per_s], [num(v) for v in ias.rpm],
+            [flag(v) for v in ias.valid]]
+    header = ["t_s", "rev_per_s", "rpm", "valid"]
+    for name in CSV_METHODS:
+        series = getattr(ias.methods, name, None)
+        header += [f"{name}_rev_per_s", f"{name}_valid"]
+        if series is None:
+            cols += [[""] * n, [""] * n]
+            continue
+        cols.append([num(v) for v in series.rev_per_s])
+        cols.append([flag(v) for v in series.valid] if series.valid is not None else [""] * n)
+    lines = [",".join(header)] + [",".join(row) for row in zip(*cols)]
+    return "\n".join(lines) + "\n"

@@ -60,6 +60,18 @@ def test_round_trip_matches_engine(server, clip, tmp_path_factory):
             assert abs(a - b) <= 1e-9
     assert result.meta.roi == expected.meta.roi
 
+    # the same samples as a table
+    import csv
+    import io
+
+    r = server.client.get(f"/v1/jobs/{job['id']}/result.csv")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    rows = list(csv.reader(io.StringIO(r.text)))
+    assert rows[0][:4] == ["t_s", "rev_per_s", "rpm", "valid"] and len(rows) == 1 + len(result.ias.t_s)
+    for row, t, v, ok in zip(rows[1:], result.ias.t_s, result.ias.rev_per_s, result.ias.valid):
+        assert abs(float(row[0]) - t) <= 1e-9 * max(1.0, abs(t)) and row[3] == ("1" if ok else "0")
+        assert (row[1] == "") == (v is None) and (v is None or abs(float(row[1]) - v) <= 1e-9 * max(1.0, abs(v)))
+
     r = server.client.get(f"/v1/jobs/{job['id']}/plot.png")
     assert r.status_code == 200 and r.headers["content-type"] == "image/png"
     assert r.content.startswith(b"\x89PNG\r\n\x1a\n")

@@ -100,6 +100,9 @@ def test_video_job_speed_drives_order_spectrum(osrv, steady):
     done = wait_job(osrv, job["id"])
     assert done["status"] == "succeeded", done
     assert done["progress"]["done"] == done["progress"]["total"]
+    # an order job has no speed table (its video job has)
+    assert "no-csv" in assert_problem(osrv.client.get(f"/v1/jobs/{job['id']}/result.csv"), 404)["type"]
+    assert osrv.client.get(f"/v1/jobs/{video['id']}/result.csv").status_code == 200
 
     r = osrv.client.get(f"/v1/jobs/{job['id']}/result")
     assert r.status_code == 200 and r.headers["content-type"].startswith("application/json")

@@ -85,6 +85,9 @@ def test_submit_wait_result_matches_engine(client, small_clip, tmp_path):
 
     png = job.plot(tmp_path / "ias.png")
     assert open(png, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    table = open(job.speed_csv(tmp_path / "speed.csv")).read().splitlines()
+    assert table[0].startswith("t_s,rev_per_s,rpm,valid,") and len(table) == 1 + len(result.ias.t_s)
+    assert [r.split(",")[3] for r in table[1:]] == ["1" if ok else "0" for ok in result.ias.valid]
     assert not os.path.exists(str(tmp_path / "ias.png") + ".part")
 
     again = client.job(job.id)  # a handle by id knows nothing until asked

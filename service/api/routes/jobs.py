@@ -14,6 +14,7 @@ from fastapi.responses import FileResponse, JSONResponse, Response, StreamingRes
 from engine.orders.models import OrderSpectrumResult
 from engine.tacho.models import TrackResult
 
+from ...jobs.track import speed_csv
 from ...store import FINISHED, JobKind, JobStatus
 from ..deps import SettingsDep, StoreDep, job_or_404
 from ..problems import Problem, problem_responses
@@ -122,6 +123,21 @@ def finished_file(store, job_id: str, key: str) -> str:
             summary="Result JSON (the same JSON the CLI writes)")
 def get_result(store: StoreDep, job_id: str):
     return FileResponse(finished_file(store, job_id, "result_path"), media_type="application/json")
+
+
+@router.get("/jobs/{job_id}/result.csv", response_class=Response,
+            responses={200: {"content": {"text/csv": {}}}, **problem_responses(404, 409)},
+            summary="A video job's speed samples as CSV: t_s, rev_per_s, rpm, valid, then each method's "
+                    "rev_per_s and valid (the CLI's --csv)")
+def get_result_csv(store: StoreDep, job_id: str):
+    row = job_or_404(store, job_id)
+    if row["kind"] != JobKind.VIDEO:
+        raise Problem(404, f"job {job_id} is an order job: its result is the JSON at /v1/jobs/{job_id}/result",
+                      slug="no-csv", title="No speed table")
+    with open(finished_file(store, job_id, "result_path")) as fh:
+        result = TrackResult.model_validate_json(fh.read())
+    return Response(speed_csv(result), media_type="text/csv",
+                    headers={"Content-Disposition": f'attachment; filename="ordertrack-{job_id[:8]}-speed.csv"'})
 
 
 @router.get("/jobs/{job_id}/plot.png", response_class=FileResponse,
