@@ -253,6 +253,18 @@ _SHAPE_BINS = 180
 _SHAPE_RADII = np.linspace(0.72, 1.2, 25)
 
 
+def _circles(x: float, y: float, r: float, radii: np.ndarray):
+    """Directions (``_SHAPE_BINS``, ccw) and remap coordinates of circles of ``radii * r`` about ``(x, y)``."""
+    phi = TWO_PI * np.arange(_SHAPE_BINS) / _SHAPE_BINS
+    rr = r * radii[:, None]
+    return phi, (x + rr * np.cos(phi)[None]).astype(np.float32), (y - rr * np.sin(phi)[None]).astype(np.float32)
+
+
+def _from_edge_middle(phi: np.ndarray, theta: float) -> np.ndarray:
+    """Angle of each direction from the nearest edge middle of a hexagon with vertices at ``theta``."""
+    return (phi - theta) % (np.pi / 3) - np.pi / 6
+
+
 def hexagon_shape(gray: np.ndarray, hexagon) -> float:
     """Correlation of the outline's radius with a hexagon's, around the fitted centre (-1..1).
 
@@ -264,23 +276,17 @@ def hexagon_shape(gray: np.ndarray, hexagon) -> float:
     strength alone cannot tell a smeared hexagon from a circle. About 0 for a
     circle or noise, 0.5-0.95 for a hexagon. NaN without a fit.
     """
-    if hexagon is None:
+    if hexagon is None or not hexagon[2] > 2.0:
         return float("nan")
     x, y, r, theta = hexagon
-    if not r > 2.0:
-        return float("nan")
-    phi = TWO_PI * np.arange(_SHAPE_BINS) / _SHAPE_BINS
-    rr = r * _SHAPE_RADII[:, None]
-    mx = (x + rr * np.cos(phi)[None]).astype(np.float32)
-    my = (y - rr * np.sin(phi)[None]).astype(np.float32)
+    phi, mx, my = _circles(x, y, r, _SHAPE_RADII)
     g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.0)
     polar = cv2.remap(g, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     edge = np.abs(np.diff(polar, axis=0))
     if not edge.max() > 1e-6:
         return 0.0
     measured = r * 0.5 * (_SHAPE_RADII[1:] + _SHAPE_RADII[:-1])[np.argmax(edge, axis=0)]
-    psi = (phi - theta) % (np.pi / 3) - np.pi / 6  # angle from the nearest edge middle (vertices at theta)
-    expected = r * np.cos(np.pi / 6) / np.cos(psi)
+    expected = r * np.cos(np.pi / 6) / np.cos(_from_edge_middle(phi, theta))
     m = measured - measured.mean()
     e = expected - expected.mean()
     den = float(np.sqrt((m * m).sum() * (e * e).sum()))
@@ -302,15 +308,10 @@ def hexagon_edges(gray: np.ndarray, hexagon) -> float:
     so sees the circle when a groove or a washer's edge is stronger than the
     head's. About 0 for a round hub, noise or blades; 0.4-0.95 for a head.
     """
-    if hexagon is None:
+    if hexagon is None or not hexagon[2] > 2.0:
         return float("nan")
     x, y, r, theta = hexagon
-    if not r > 2.0:
-        return float("nan")
-    phi = TWO_PI * np.arange(_SHAPE_BINS) / _SHAPE_BINS
-    rr = r * _EDGE_RADII[:, None]
-    mx = (x + rr * np.cos(phi)[None]).astype(np.float32)
-    my = (y - rr * np.sin(phi)[None]).astype(np.float32)
+    phi, mx, my = _circles(x, y, r, _EDGE_RADII)
     # only the neighbourhood of the outline is filtered
     x0, y0 = max(0, int(x - 1.2 * r) - 3), max(0, int(y - 1.2 * r) - 3)
     x1, y1 = min(gray.shape[1], int(x + 1.2 * r) + 4), min(gray.shape[0], int(y + 1.2 * r) + 4)
@@ -319,8 +320,7 @@ def hexagon_edges(gray: np.ndarray, hexagon) -> float:
     g = cv2.GaussianBlur(gray[y0:y1, x0:x1].astype(np.float32), (0, 0), 1.0)
     mag = cv2.magnitude(cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3))
     e = cv2.remap(mag, mx - x0, my - y0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    psi = (phi - theta) % (np.pi / 3) - np.pi / 6
-    outline = np.cos(np.pi / 6) / np.cos(psi)  # radius of the outline per direction, fraction of r
+    outline = np.cos(np.pi / 6) / np.cos(_from_edge_middle(phi, theta))  # the outline's radius, fraction of r
     model = np.exp(-0.5 * ((_EDGE_RADII[:, None] - outline[None, :]) / 0.04) ** 2)
     m = model - model.mean(axis=1, keepdims=True)
     ee = e - e.mean(axis=1, keepdims=True)
