@@ -256,24 +256,20 @@ def _pid_running(pid: int | None) -> bool:
 def _stop_processes(procs: list, timeout: float) -> bool:
     """SIGTERM, then SIGKILL after ``timeout``, to every process; True when all are gone."""
     pids = [getattr(p, "pid", None) for p in procs]
-    for pid in pids:
-        if _pid_running(pid):
-            try:
-                os.kill(pid, signal.SIGTERM)
-            except OSError:
-                pass
-    deadline = time.monotonic() + timeout
-    while any(_pid_running(pid) for pid in pids) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    for pid in pids:
-        if _pid_running(pid):
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except OSError:
-                pass
-    deadline = time.monotonic() + 2.0
-    while any(_pid_running(pid) for pid in pids) and time.monotonic() < deadline:
-        time.sleep(0.05)
+
+    def send(sig: int, wait_s: float) -> None:
+        for pid in pids:
+            if _pid_running(pid):
+                try:
+                    os.kill(pid, sig)
+                except OSError:
+                    pass
+        deadline = time.monotonic() + wait_s
+        while any(_pid_running(pid) for pid in pids) and time.monotonic() < deadline:
+            time.sleep(0.05)
+
+    send(signal.SIGTERM, timeout)
+    send(signal.SIGKILL, 2.0)
     alive = [pid for pid in pids if _pid_running(pid)]
     if alive:
         log.error("pool worker(s) %s did not exit", alive)
