@@ -163,7 +163,7 @@ def agreement(v_track: np.ndarray, img: ImageSpeed, order: int = 50) -> np.ndarr
     # a sample's difference may reach the tolerance plus that scatter, while
     # the difference's running mean over the filter's length, where the
     # scatter averages out and a bias does not, must stay within the tolerance.
-    w = np.ones(max(1, min(order + 1, v.size - (1 - v.size % 2))))  # odd, no longer than the track
+    w = _window(order, v.size)
     count = np.convolve(ok.astype(float), w, mode="same")
     with np.errstate(invalid="ignore", divide="ignore"):
         mean_d = np.convolve(d, w, mode="same") / count
@@ -458,7 +458,7 @@ def alias_evidence(increment_rad: np.ndarray, lag0_rad: np.ndarray, aliases: np.
     rows = np.arange(n)[:, None]
     e = al[rows, (j0[:, None] + np.arange(6)[None, :]) % 6]  # column 0: the track's lag
     d = np.where(use[:, None], e[:, :1] - e[:, 1:], 0.0)  # (n, 5)
-    w = np.ones(min(order + 1, n - 1 + n % 2))
+    w = _window(order, n)
     cnt = np.convolve(use.astype(float), w, mode="same")
     s1 = np.stack([np.convolve(d[:, m], w, mode="same") for m in range(5)], axis=1)
     s2 = np.stack([np.convolve(d[:, m] ** 2, w, mode="same") for m in range(5)], axis=1)
