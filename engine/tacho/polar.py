@@ -55,8 +55,9 @@ one constant alias per stretch of video (a weak stretch longer than
    frame for that long would fool it).
 
 Evidence that disagrees (a mark against a standstill) leaves it ambiguous.
-Where nothing resolves it, ``ambiguous`` is True, no sample is valid (the
-verdict is ``unusable``), ``candidates_rpm`` lists the median speed of each
+Where nothing resolves it, ``ambiguous`` is True, no sample is valid and the
+verdict is ``degraded`` (the rotation is measured, only its alias is not
+known; noise, black or no rotation stay ``unusable``), ``candidates_rpm`` lists the median speed of each
 alias (nearest zero first, within half a turn per frame or within
 ``rpm_range``) and ``reason`` says so in plain words. Without symmetry
 (``N = 1``) the speed is taken as less than half a turn per frame.
@@ -559,6 +560,9 @@ class _Segment:
     pairs: np.ndarray  # indices of the segment's pairs
     k: int = 0  # the chosen alias offset (multiples of 360/N per frame period)
     ambiguous: bool = False
+    #: why it stays ambiguous (typed, so that the statement never parses its own note):
+    #: "few_pairs", "outside_range", "disagree" or "unresolved"
+    ambiguous_why: str | None = None
     resolved_by: str | None = None
     candidates: list = field(default_factory=list)  # (k, median rpm)
     evidence: list = field(default_factory=list)  # what resolved it, and what agrees
@@ -579,7 +583,7 @@ def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEviden
     dt = t[idx] - t[idx - 1]
     use = strong & (dt > 0)
     if use.sum() < 2:
-        seg.ambiguous, seg.note = True, "too few measurable frame pairs"
+        seg.ambiguous, seg.ambiguous_why, seg.note = True, "few_pairs", "too few measurable frame pairs"
         return
     rate0 = inc[use] / dt[use]
     step = per[use] * period / dt[use]  # rad/s that one alias adds
@@ -611,7 +615,7 @@ def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEviden
     listing.sort(key=lambda c: abs(c[1]))
     seg.candidates = sorted(cands, key=lambda c: abs(c[1])) or listing[:N_CANDIDATES]
     if not cands:
-        seg.ambiguous = True
+        seg.ambiguous, seg.ambiguous_why = True, "outside_range"
         seg.k = listing[0][0] if listing else 0
         seg.note = f"no alias of the {n_sym}-fold pattern has its median speed within rpm_range {list(rpm_range)}"
         return
@@ -682,6 +686,7 @@ def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEviden
         return
     if k_mark is not None and k_still is not None and (k_still - k_mark) % n_sym:
         seg.ambiguous, seg.k = True, min(ks, key=lambda k: abs(_median_rpm(rate0, step, k)))
+        seg.ambiguous_why = "disagree"
         seg.note = "the once-per-revolution feature and the standstill disagree"
         return
     if k_mark is not None:
@@ -692,7 +697,7 @@ def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEviden
     if k_still is not None and k_still in ks:
         settle(k_still, "standstill")
         return
-    seg.ambiguous = True
+    seg.ambiguous, seg.ambiguous_why = True, "unresolved"
     seg.k = min(ks, key=lambda k: abs(_median_rpm(rate0, step, k)))
 
 
@@ -946,9 +951,9 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     elif ambiguous:
         amb_seg = max((sg for sg in segments if sg.ambiguous), key=lambda sg: sg.pairs.size)
         c_txt = ", ".join(_fmt_rpm(c[1]) for c in amb_seg.candidates[:N_CANDIDATES if rpm_range is None else 12])
-        if amb_seg.note.startswith("no alias"):
+        if amb_seg.ambiguous_why == "outside_range":
             why = f"ambiguous: {amb_seg.note}; the nearest aliases are {c_txt} rpm"
-        elif "disagree" in amb_seg.note:
+        elif amb_seg.ambiguous_why == "disagree":
             why = (f"ambiguous: the speed could be {c_txt} rpm (counter-clockwise positive): {amb_seg.note}; "
                    "give rpm_range")
         else:
@@ -1036,10 +1041,15 @@ def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segme
         part = [sg for sg in segments if sg.ambiguous]
         if part:
             reasons.append("part of the video stays ambiguous (its samples are invalid)")
-    if unusable_because or not rotating or ambiguous or judged < USABLE_VALID:
+    if unusable_because or not rotating or (not ambiguous and judged < USABLE_VALID):
         verdict = "unusable"
         if rotating and not ambiguous and not unusable_because:
             reasons.append(f"only {_pct(judged)} of the speed samples are right to within 2 %")
+        valid_fraction = 0.0
+    elif ambiguous:
+        # the rotation is measured, only its alias is not known: a result that
+        # states its candidates (none of its samples is valid: none is known to 2 %)
+        verdict = "degraded"
         valid_fraction = 0.0
     elif judged < GOOD_VALID or len(reasons) > 0:
         verdict = "degraded"

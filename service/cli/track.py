@@ -229,6 +229,8 @@ def verdict_status(result) -> int:
                          f"(counter-clockwise positive); give --rpm-range LO,HI to settle it\n")
     if q is None or q.verdict == "good":
         return 0
+    if amb and q.verdict == "degraded":
+        return 0  # the line above says what is wrong and what settles it
     why = "; ".join(q.reasons) if q.reasons else "see meta.quality"
     if q.verdict == "degraded":
         sys.stderr.write(f"ordertrack: warning: degraded result, {100 * q.valid_fraction:.0f} % of the speed "

@@ -167,6 +167,15 @@ export async function startTracking(ev) {
   const roi = currentRoi();
   if (roi.x != null && roi.y != null) { q.set("center_x", roi.x); q.set("center_y", roi.y); }
   if (roi.size) q.set("size", roi.size);
+  q.set("method", $("#opt-method").value);
+  const symmetry = parseInt($("#opt-symmetry").value, 10);
+  if (symmetry > 0) q.set("symmetry", symmetry);
+  const rpmMin = parseFloat($("#opt-rpm-min").value), rpmMax = parseFloat($("#opt-rpm-max").value);
+  if (isFinite(rpmMin) !== isFinite(rpmMax)) {
+    showProblem(section, { title: "Speed range incomplete", detail: "give both ends of the speed range (rpm), or neither" });
+    return;
+  }
+  if (isFinite(rpmMin)) { q.set("rpm_min", rpmMin); q.set("rpm_max", rpmMax); }
   q.set("profile", $("#opt-profile").value);
   q.set("stages", $("#opt-stages").value);
   const readout = parseFloat($("#opt-readout").value);
@@ -246,9 +255,17 @@ export function qualityOf(job, result) {
 
 const sentence = (text) => (text ? text.charAt(0).toUpperCase() + text.slice(1) : text);
 
-/** The banner over the speed result: a warning for a degraded track, an error for an unusable one. */
-export function showQuality(quality) {
+/** The banner over the speed result: a warning for a degraded track, an error for an unusable one;
+ * with ``ambiguity`` (a blade alias left open, meta.ambiguity) the candidate speeds. */
+export function showQuality(quality, ambiguity) {
   const box = $("#quality-banner");
+  const cand = $(".quality-candidates", box);
+  const c = ambiguity && ambiguity.candidates_rpm && ambiguity.candidates_rpm.length ? ambiguity.candidates_rpm : null;
+  cand.hidden = !c;
+  cand.textContent = c
+    ? `A ${ambiguity.symmetry}-fold pattern: the speed is one of ${c.slice(0, 6).map((v) => `${v > 0 ? "+" : ""}${Math.round(v)}`).join(", ")} rpm ` +
+      "(counter-clockwise positive). Give a speed range under Tracking and start again to settle it."
+    : "";
   const verdict = quality && quality.verdict;
   if (verdict !== "degraded" && verdict !== "unusable") {
     box.hidden = true;
@@ -262,7 +279,8 @@ export function showQuality(quality) {
   box.setAttribute("role", verdict === "unusable" ? "alert" : "status");
   $(".quality-title", box).textContent = verdict === "unusable"
     ? "Unusable video: no speed could be confirmed"
-    : `Partly confirmed speed: ${pct} % of the speed samples are valid`;
+    : c ? "Speed known only up to a blade alias: no sample is confirmed"
+      : `Partly confirmed speed: ${pct} % of the speed samples are valid`;
   $(".quality-detail", box).textContent = verdict === "unusable"
     ? "The job finished, but this video gives no speed that can be trusted. Why:"
     : "Use the coloured parts of the curve only; grey parts are measured but not confirmed. Why:";
@@ -294,7 +312,7 @@ export function showIas(job, result) {
   $("#speed-job").textContent = `job ${job.id}`;
   section.dataset.jobId = job.id;
   $("#dl-overlay").hidden = !(job.overlay || state.overlayJobs.has(job.id));  // the job says so, after a reload too
-  showQuality(qualityOf(job, result));
+  showQuality(qualityOf(job, result), result && result.meta ? result.meta.ambiguity : null);
   const n = result.frames.length;
   const slider = $("#frame-slider");
   slider.max = Math.max(0, n - 1);

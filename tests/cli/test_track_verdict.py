@@ -81,3 +81,26 @@ def test_verdict_status_directly(capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "unusable" in err
 
+
+
+def test_an_ambiguous_rotor_warns_once_with_its_candidates_and_exits_0(tmp_path):
+    """A plain 4-bladed rotor at 60 deg/frame: measured, but only modulo 90 deg per frame."""
+    from engine.synth.appearance import Appearance
+    from engine.synth.video import preset, render_video
+    from engine.tacho.models import TrackResult
+
+    clip, out = str(tmp_path / "rotor4.mp4"), tmp_path / "r.json"
+    # wobble_px=0: the renderer's hub otherwise wobbles once per turn, a (genuine) once-per-revolution feature
+    render_video(clip, preset("phone", width=1280, height=720, seconds=3.0, profile="steady", max_rev_per_s=5.0,
+                              seed=1, scene="round_hub", appearance=Appearance(n_blades=4), wobble_px=0.0))
+    r = run_track(clip, "--method", "polar", "--out", str(out), "--quiet")
+    assert r.returncode == 0, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--rpm-range" in lines[0], r.stderr
+    result = TrackResult.model_validate_json(out.read_text())
+    q, amb = result.meta.quality, result.meta.ambiguity
+    assert q.verdict == "degraded" and q.valid_fraction == 0.0 and not any(result.ias.valid)
+    assert amb["symmetry"] == 4
+    # the true 300 rpm is among the candidates, and the line names them
+    near = min(amb["candidates_rpm"], key=lambda c: abs(c - 300.0))
+    assert abs(near - 300.0) < 3.0 and f"{near:.0f}" in lines[0]

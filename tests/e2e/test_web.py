@@ -706,3 +706,55 @@ def test_an_overlay_is_offered_with_its_job_after_a_reload(web, browser, clip):
             assert page.is_hidden("#dl-overlay")
     finally:
         t.close()
+
+
+def test_a_bladed_rotor_by_polar_shows_its_candidates_and_a_range_settles_it(web, tab, tmp_path):
+    """The method selector sends method/rpm_min/rpm_max; an ambiguous rotor's banner lists the
+    candidate speeds, and the range taken from them gives a confirmed speed near the truth."""
+    from engine.synth.appearance import Appearance
+    from engine.synth.video import preset, render_video
+
+    path = str(tmp_path / "rotor4.mp4")
+    # 4 blades at 5 rev/s and 30 fps: 60 deg/frame, past the 45 deg/frame limit; no hub wobble (a
+    # once-per-revolution feature of the renderer's own)
+    render_video(path, preset("phone", width=1280, height=720, seconds=3.0, profile="steady", max_rev_per_s=5.0,
+                              seed=1, scene="round_hub", appearance=Appearance(n_blades=4), wobble_px=0.0))
+    page = tab.page
+    page.set_input_files("#video-file", path)
+    page.wait_for_selector("#preview-figure:not([hidden])")
+    assert page.input_value("#opt-method") == "auto"
+    page.select_option("#opt-method", "polar")
+
+    def run() -> dict:
+        before = page.get_attribute("#speed-section", "data-job-id")
+        page.wait_for_function("() => !document.querySelector('#track-start').disabled")
+        page.click("#track-start")
+        page.wait_for_function(f"() => document.querySelector('#speed-section').dataset.jobId !== '{before}' && "
+                               "!document.querySelector('#speed-section').hidden && "
+                               "document.querySelector('#track-text').textContent.startsWith('succeeded')",
+                               timeout=120_000)
+        job_id = page.get_attribute("#speed-section", "data-job-id")
+        return web.client.get(f"/v1/jobs/{job_id}").json()
+
+    job = run()
+    assert job["params"]["method"] == "polar" and job["quality"]["verdict"] == "degraded"
+    cand = page.locator("#quality-banner .quality-candidates")
+    cand.wait_for(state="visible")
+    text = cand.inner_text()
+    assert "4-fold" in text and "speed range" in text, text
+    shown = [float(x) for x in re.findall(r"[+-]\d+", text.split("one of", 1)[1].split("rpm", 1)[0])]
+    result = web.client.get(f"/v1/jobs/{job['id']}/result").json()
+    assert shown == [round(c) for c in result["meta"]["ambiguity"]["candidates_rpm"][:6]]
+    assert min(abs(c - 300.0) for c in shown) < 0.02 * 300.0  # the true 300 rpm is among them
+    assert "blade alias" in page.inner_text("#quality-banner .quality-title")
+    tab.shot("12-rotor-ambiguous", full=True)
+    # settle it with a range around the candidate that is right
+    page.fill("#opt-rpm-min", "250")
+    page.fill("#opt-rpm-max", "350")
+    job = run()
+    assert job["params"]["rpm_min"] == 250 and job["params"]["rpm_max"] == 350
+    assert job["quality"]["verdict"] in ("good", "degraded") and job["quality"]["valid_fraction"] > 0.5
+    assert page.locator("#quality-banner .quality-candidates").is_hidden()
+    result = web.client.get(f"/v1/jobs/{job['id']}/result").json()
+    rpm = [v for v, ok in zip(result["ias"]["rpm"], result["ias"]["valid"]) if ok]
+    assert abs(np.median(rpm) - 300.0) < 0.02 * 300.0

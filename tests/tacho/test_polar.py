@@ -156,7 +156,8 @@ def test_symmetric_rotor_without_evidence_is_ambiguous(tmp_path_factory, name, n
     true_rpm = _median_rpm(cfg, r)
     assert r.symmetry == n_blades
     assert r.ambiguous and r.resolved_by is None
-    assert r.verdict == "unusable" and not r.valid.any()
+    # measured but not settled: degraded, stating the candidates, with no sample valid
+    assert r.verdict == "degraded" and not r.valid.any() and r.quality.valid_fraction == 0.0
     assert "ambiguous" in r.reason and "rpm_range" in r.reason
     assert min(abs(c - true_rpm) for c in r.candidates_rpm) <= 0.01 * abs(true_rpm), (true_rpm, r.candidates_rpm)
 
@@ -206,6 +207,6 @@ def test_real_ceiling_fan():
     assert abs(abs(hinted.median_rpm) - 249.0) <= 0.03 * 249.0, hinted.median_rpm
     assert hinted.median_rpm < 0  # clockwise
     free = track_polar(FANREAL)
-    assert free.ambiguous and free.verdict == "unusable" and not free.valid.any()
+    assert free.ambiguous and free.verdict == "degraded" and not free.valid.any()
     assert min(abs(c + 249.0) for c in free.candidates_rpm) <= 0.03 * 249.0, free.candidates_rpm
     assert "ambiguous" in free.reason
