@@ -27,9 +27,10 @@ class TrackParams(_Model):
         description="ROI square side in px; default scales the paper's 191 px at 1080p with the frame height",
     )
     method: Literal["hex", "polar", "auto"] = Field(
-        "hex", description="hex: the hexagonal screw head and its logo (the paper's method); polar: the rotation of "
-                           "an annulus around the axis (any rotating part; blade symmetry stated); auto: hex where a "
-                           "hexagonal screw head is seen in the first seconds, else polar")
+        "auto", description="hex: the hexagonal screw head and its logo (the paper's method); polar: the rotation of "
+                            "an annulus around the axis (any rotating part; blade symmetry stated); auto (default): hex "
+                            "where a hexagonal screw head is seen in the first seconds, else polar; meta.method and "
+                            "meta.method_reason say which")
     symmetry: int | None = Field(None, ge=1, le=360, description="polar: the pattern repeats this many times per "
                                                                   "turn (blades); default detected")
     rpm_min: float | None = Field(None, description="polar: the speed lies in [rpm_min, rpm_max], rpm; both >= 0: a "

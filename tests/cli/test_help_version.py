@@ -77,7 +77,7 @@ def test_track_help():
         assert needle in entries[flag], (flag, needle, entries[flag])
     for flag, default in (("--stages", "3"), ("--profile", "fast"), ("--seed", "0"), ("--lowpass-order", "50"),
                           ("--lowpass-cutoff", "0.1"), ("--threshold", "auto"), ("--sensitivity", "0.7"),
-                          ("--method", "hex"), ("--readout-s", "0.0"), ("--units", "rpm")):
+                          ("--method", "auto"), ("--readout-s", "0.0"), ("--units", "rpm")):
         assert f"(default: {default})" in entries[flag], (flag, entries[flag])
     for flag in ("--workers", "--center", "--size", "--out", "--csv", "--plot", "--overlay"):
         assert "default: " in entries[flag], (flag, entries[flag])

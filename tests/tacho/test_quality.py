@@ -77,17 +77,20 @@ def test_image_speed_confirms_a_right_track_and_rejects_a_wrong_one():
     assert not agreement(np.full(n, 3.15), wrong)[30:-30].any()
 
 
-@pytest.mark.parametrize("scene", ["noise", "black", "static", "round_hub"])
-def test_scenes_without_a_turning_screw_are_unusable(tmp_path, scene):
+@pytest.mark.parametrize("method, scene", [("hex", "noise"), ("hex", "black"), ("hex", "static"),
+                                           ("hex", "round_hub"),
+                                           # the default looks for any rotating part: a round hub is one
+                                           ("auto", "noise"), ("auto", "black"), ("auto", "static")])
+def test_scenes_without_a_turning_screw_are_unusable(tmp_path, method, scene):
     path = str(tmp_path / f"{scene}.mp4")
     render_video(path, preset("phone", width=640, height=360, seconds=2.0, seed=4, scene=scene))
-    res = track_video(path, TrackParams())
+    res = track_video(path, TrackParams(method=method))
     q = res.meta.quality
     assert q.verdict == "unusable", q
     assert np.mean(res.ias.valid) <= 0.05
     assert q.reasons and all(isinstance(r, str) and r for r in q.reasons)
     assert all(v is None for v in res.ias.rev_per_s)
-    assert res.meta.method == "hex"
+    assert res.meta.method == ("hex" if method == "hex" else "polar")
 
 
 def test_a_rendered_phone_video_is_confirmed_and_tells_no_lies(phone_clip):
@@ -106,9 +109,22 @@ def test_a_rendered_phone_video_is_confirmed_and_tells_no_lies(phone_clip):
 
 
 @pytest.mark.skipif(not os.path.isdir(REAL), reason="the shared real clips are not beside this checkout")
-def test_real_clip_without_a_hex_screw_is_unusable():
-    res = track_video(os.path.join(REAL, "fanreal.mp4"), TrackParams(), max_frames=90)
+def test_real_clip_without_a_hex_screw_is_unusable_for_the_hex_method():
+    res = track_video(os.path.join(REAL, "fanreal.mp4"), TrackParams(method="hex"), max_frames=90)
     q = res.meta.quality
     assert q.verdict == "unusable"
     assert not any(res.ias.valid)
     assert any("hexagonal" in r for r in q.reasons)
+
+
+@pytest.mark.skipif(not os.path.isdir(REAL), reason="the shared real clips are not beside this checkout")
+def test_real_fan_by_default_states_its_blade_alias_and_confirms_nothing():
+    """The default (auto) finds no screw head on the ceiling fan and goes to polar: a 3-fold pattern at
+    ~49.8 deg/frame is measured, but its alias is not known, so nothing is valid and 249 rpm clockwise
+    (-249 counter-clockwise positive) is among the candidates."""
+    res = track_video(os.path.join(REAL, "fanreal.mp4"), TrackParams())
+    q = res.meta.quality
+    assert res.meta.method == "polar" and "no hexagonal screw head" in res.meta.method_reason
+    assert q.verdict == "degraded" and q.valid_fraction == 0.0 and not any(res.ias.valid)
+    assert res.meta.ambiguity["symmetry"] == 3
+    assert min(abs(c + 249.0) for c in res.meta.ambiguity["candidates_rpm"]) < 0.03 * 249.0
