@@ -229,6 +229,9 @@ def track_baseline(
     t = np.asarray(times) + readout_s * center_y / info.height
     wrapped = (TWO_PI / n_bins) * np.asarray(shifts)
     wrapped = (wrapped + np.pi) % TWO_PI - np.pi
+    # the first frame against itself is 0 by definition (its own correlation's
+    # interpolated peak can come out a rounding error off, e.g. 4e-16 with numpy 2.4)
+    wrapped[0] = 0.0
     angle = unwrap_predicted(t, wrapped)
     raw = ias_differencing(t, angle)
     ias = lowpass(raw, lowpass_order, lowpass_cutoff)

@@ -13,7 +13,7 @@ threshold is kept unless another candidate is clearly better.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -61,6 +61,40 @@ def _fits(frames, size, cfg: TrackerConfig, seed: int) -> list:
     return out
 
 
+def fits_task(frames, size, config: dict, seed: int) -> list:
+    """:func:`_fits` on a pool worker (top level, so that a spawned worker can unpickle it)."""
+    return _fits(frames, size, TrackerConfig(**config), seed)
+
+
+class _Here:
+    """A future already computed here (calibration without an executor)."""
+
+    def __init__(self, value):
+        self._value = value
+
+    def result(self):
+        return self._value
+
+
+class _Fitter:
+    """Cold fits of the calibration frames per candidate config, here or on an executor.
+
+    Every candidate's fits are independent and seeded per frame, so running them
+    on a pool's workers gives the very same numbers as running them here, in any
+    order; only the choice that needs earlier scores waits for them.
+    """
+
+    def __init__(self, frames, size: int, seed: int, executor=None):
+        self.frames, self.size, self.seed, self.executor = frames, size, seed, executor
+
+    def submit(self, cfg: TrackerConfig):
+        if self.executor is None:
+            return _Here(_fits(self.frames, self.size, cfg, self.seed))
+        # shallow: the nested GA settings stay dataclasses
+        config = {f.name: getattr(cfg, f.name) for f in fields(cfg)}
+        return self.executor.submit(fits_task, self.frames, self.size, config, self.seed)
+
+
 def _median(vals) -> float:
     # the upper quartile: a hexagon seen clearly in the slower frames counts,
     # though blur rounds it off in the fastest (a run-down starts at full speed)
@@ -74,7 +108,7 @@ def _pick(scores: dict, first=None):
     return best if scores[best] > scores[first] + MARGIN else first
 
 
-def calibrate(frames: list[np.ndarray], size: int, config: TrackerConfig) -> Calibration:
+def calibrate(frames: list[np.ndarray], size: int, config: TrackerConfig, executor=None) -> Calibration:
     """Choose each hexagon stage's search image on a few ROI frames.
 
     Two layouts are tried: a nut with the screw head inside it (stage 1 the
@@ -91,25 +125,39 @@ def calibrate(frames: list[np.ndarray], size: int, config: TrackerConfig) -> Cal
         ROI side, px.
     config : TrackerConfig
         The run's settings; its search-image fields are replaced.
+    executor : concurrent.futures.Executor, optional
+        Runs the candidates' fits (e.g. the tracking pool, while it waits for
+        its chunks); the result is the same as without.
 
     Returns
     -------
     Calibration
         The chosen config and the median contrast of every candidate, per stage.
     """
-    seed = config.seed
-    outer_scores = {}
-    for c in CANDIDATES:
-        cfg = replace(config, stages=1, threshold=c[0], invert=c[1], inner_threshold=None, inner_invert=None,
-                      head_only=False)
-        outer_scores[c] = _median([f[0] for f in _fits(frames, size, cfg, seed)])
+    fitter = _Fitter(frames, size, config.seed, executor)
+    # all that does not depend on a choice is submitted at once: the nut layout's
+    # outer stage and the head alone's radius bands
+    outer_jobs = {c: fitter.submit(replace(config, stages=1, threshold=c[0], invert=c[1], inner_threshold=None,
+                                           inner_invert=None, head_only=False)) for c in CANDIDATES}
+    head_jobs = {}
+    if config.stages >= 2:
+        # the head alone, over the whole radius range and over narrower bands
+        # of it: a round washer or a groove around the head is a disc that a
+        # band template fits as well as the hexagon inside it, unless the
+        # radius is held near the hexagon's
+        head_jobs = {(c, window): fitter.submit(replace(config, stages=1, threshold=c[0], invert=c[1],
+                                                        inner_threshold=None, inner_invert=None, head_only=True,
+                                                        head_r_range=window))
+                     for c in CANDIDATES for window in HEAD_WINDOWS}
+    outer_scores = {c: _median([f[0] for f in job.result()]) for c, job in outer_jobs.items()}
     outer = _pick(outer_scores)
     inner_scores, ratio = {}, {}
     if config.stages >= 2:
-        for c in CANDIDATES:
-            cfg = replace(config, stages=2, threshold=outer[0], invert=outer[1], inner_threshold=c[0],
-                          inner_invert=c[1], head_only=False)
-            fits = _fits(frames, size, cfg, seed)
+        inner_jobs = {c: fitter.submit(replace(config, stages=2, threshold=outer[0], invert=outer[1],
+                                               inner_threshold=c[0], inner_invert=c[1], head_only=False))
+                      for c in CANDIDATES}
+        for c, job in inner_jobs.items():
+            fits = job.result()
             inner_scores[c] = _median([f[1] for f in fits])
             ratio[c] = _median([f[2] for f in fits])
         inner = _pick(inner_scores)
@@ -120,15 +168,7 @@ def calibrate(frames: list[np.ndarray], size: int, config: TrackerConfig) -> Cal
         inner, nut_score = outer, outer_scores[outer]
     head_scores = {}
     if config.stages >= 2:
-        # the head alone, over the whole radius range and over narrower bands
-        # of it: a round washer or a groove around the head is a disc that a
-        # band template fits as well as the hexagon inside it, unless the
-        # radius is held near the hexagon's
-        for c in CANDIDATES:
-            for window in HEAD_WINDOWS:
-                cfg = replace(config, stages=1, threshold=c[0], invert=c[1], inner_threshold=None, inner_invert=None,
-                              head_only=True, head_r_range=window)
-                head_scores[(c, window)] = _median([f[0] for f in _fits(frames, size, cfg, seed)])
+        head_scores = {key: _median([f[0] for f in job.result()]) for key, job in head_jobs.items()}
         head, window = _pick(head_scores, (CANDIDATES[0], HEAD_WINDOWS[0]))
         # the head alone when the nut layout does not see it, or sees it clearly worse
         best = head_scores[(head, window)]
@@ -137,17 +177,17 @@ def calibrate(frames: list[np.ndarray], size: int, config: TrackerConfig) -> Cal
                              head_only=True, head_r_range=window)
             return _with_axis(Calibration(chosen, head, head, _named(outer_scores), _named(inner_scores), True,
                                           {f"{_name(c)} r {w[0]:.2f}-{w[1]:.2f}": round(v, 3)
-                                           for (c, w), v in head_scores.items()}, seen=True), frames, size)
+                                           for (c, w), v in head_scores.items()}, seen=True), fitter)
     chosen = replace(config, threshold=outer[0], invert=outer[1], inner_threshold=inner[0], inner_invert=inner[1],
                      head_only=False)
     return _with_axis(Calibration(chosen, outer, inner, _named(outer_scores), _named(inner_scores), False,
                                   {f"{_name(c)} r {w[0]:.2f}-{w[1]:.2f}": round(v, 3)
-                                   for (c, w), v in head_scores.items()}, seen=nut_score >= HEX_SEEN), frames, size)
+                                   for (c, w), v in head_scores.items()}, seen=nut_score >= HEX_SEEN), fitter)
 
 
-def _with_axis(cal: Calibration, frames, size: int) -> Calibration:
+def _with_axis(cal: Calibration, fitter: _Fitter) -> Calibration:
     """The rotation axis (ROI px): the median centre of the chosen layout's head over the frames it is seen in."""
-    fits = _fits(frames, size, cal.config, cal.config.seed)
+    fits = fitter.submit(cal.config).result()
     stage = 1 if cal.config.stages >= 2 and not cal.config.head_only else 0
     pts = np.array([(f[3], f[4]) for f in fits if np.nan_to_num(f[stage], nan=-1.0) >= HEX_SEEN])
     if len(pts) >= 2:

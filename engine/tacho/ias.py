@@ -150,9 +150,9 @@ def resolve_angles(
         back: list[np.ndarray] = []
         for j in range(2, m):
             # speeds of the previous step for each pair (a, b), expanded to (a, b, c)
-            d = np.empty((6, 6, 6))
-            for a in range(6):
-                d[a] = increments(j, w[a])  # rows b, cols c
+            # increments(j, w[a]) for every a at once (the same arithmetic, elementwise)
+            d0 = _wrap((base[j] + SIXTY * S[None, :]) - (base[j - 1] + SIXTY * S[:, None]))  # (b, c)
+            d = d0[None] + TWO_PI * np.round((w[:, :, None] * dt[j - 1] - d0[None]) / TWO_PI)  # (a, b, c)
             w_new = d / dt[j - 1]
             accel = (w_new - w[:, :, None]) / sig
             total = cost[:, :, None] + accel**2 + obs_cost(j)[None, None, :]

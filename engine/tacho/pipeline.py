@@ -61,8 +61,11 @@ def tracker_config(params: TrackParams) -> TrackerConfig:
 CALIBRATION_SECONDS = 5.0  # the calibration frames are spread over the first seconds
 
 
-def calibrated_config(path: str, crop: Crop, cfg: TrackerConfig, n_frames: int, fps: float):
-    """``cfg`` with each stage's search image chosen on a few frames (:mod:`engine.tacho.calibrate`)."""
+def calibrated_config(path: str, crop: Crop, cfg: TrackerConfig, n_frames: int, fps: float, executor=None):
+    """``cfg`` with each stage's search image chosen on a few frames (:mod:`engine.tacho.calibrate`).
+
+    ``executor``: the tracking pool, which fits the candidates in parallel (the same result).
+    """
     from .calibrate import N_FRAMES, calibrate
     from .video import iter_frames
 
@@ -71,7 +74,7 @@ def calibrated_config(path: str, crop: Crop, cfg: TrackerConfig, n_frames: int, 
     frames = [fr.image for fr in iter_frames(path, crop=crop, stop=span, step=step)][:N_FRAMES]
     if not frames:
         return cfg, None
-    calibration = calibrate(frames, crop.size, cfg)
+    calibration = calibrate(frames, crop.size, cfg, executor=executor)
     return calibration.config, calibration
 
 
@@ -283,7 +286,8 @@ def track_video(
     if (params.threshold == "auto" and params.profile == "fast") or params.method == "auto":
         # (the paper profile stays the paper's method)
         try:
-            cfg_cal, calibration = calibrated_config(path, crop, cfg, n_total, info.fps_nominal)
+            cfg_cal, calibration = calibrated_config(path, crop, cfg, n_total, info.fps_nominal,
+                                                     executor=None if pool is None else pool.executor)
         except BaseException:
             if pool is not None:
                 pool.shutdown()

@@ -54,7 +54,7 @@ for path in sys.argv[4:]:
     r.meta.elapsed_s = 0.0
     res[path] = json.loads(r.model_dump_json())
 json.dump(res, open(out, "w"))
-""".replace("PARAMS", "TrackParams(seed=3, readout_s=0.02)")
+""".replace("PARAMS", "TrackParams(method=\"hex\", seed=3, readout_s=0.02)")
 
 
 def _track(paths: list[str], workers: int, cache_dir: str, out: str) -> dict:
@@ -107,7 +107,7 @@ def runs(clips, tmp_path_factory) -> dict[str, dict]:
         mp.setattr(pipeline, "CHUNK_FRAMES", CHUNK_FRAMES)
         assert len(pipeline.chunk_bounds(90)) == 4  # more chunks than workers
         for path in paths:
-            r = pipeline.track_video(path, TrackParams(seed=3, readout_s=0.02), workers=2)
+            r = pipeline.track_video(path, TrackParams(method="hex", seed=3, readout_s=0.02), workers=2)
             r.meta.elapsed_s = 0.0
             two[path] = json.loads(r.model_dump_json())
     out["2 workers"] = two
