@@ -42,24 +42,27 @@ def _ring(grey, cx, cy, r_px, n=720):
 
 # --- the original look is untouched ------------------------------------------------
 
-# sha256 of frames rendered before the appearance family existed (numpy 2.4.6, OpenCV 5.1.0)
+# sha256 of frames rendered before the appearance family existed (numpy 2.4.6, OpenCV 5.1.0, the
+# code at 904e99b). One case has two: OpenCV's SIMD dispatch rounds one blur differently on a CPU
+# without AVX-512 (the second digest: 904e99b itself rendered on an AMD EPYC, 2026-12-18)
 _GOLDEN = [
     (dict(name="phone", width=320, height=240, seed=5), 0.37, 11,
-     "c2cc3769655a14c885aed6cda0e60a2ed99b045e57ab204f87332854a15803ff"),
+     {"c2cc3769655a14c885aed6cda0e60a2ed99b045e57ab204f87332854a15803ff"}),
     (dict(name="spot_faint", width=1280, height=720, seed=7), 0.37, 11,
-     "5fdbc4a1545da2b3ffffca225863c217ba1bac0d3bf42d719f12b4d72d15d1b3"),
+     {"5fdbc4a1545da2b3ffffca225863c217ba1bac0d3bf42d719f12b4d72d15d1b3",
+      "477cdd9bfec5392bc0ca7f1a2a90e17b8f9bef819dc31502c58e77b27b3e8fb0"}),
     (dict(name="blurred_runup", width=960, height=540, seed=1, seconds=4.0), 1.9, 57,
-     "4eb7de0e09b0007c3fedbd98f713a69f8ce13d8441ad487d2d5c4dd9798c37e2"),
+     {"4eb7de0e09b0007c3fedbd98f713a69f8ce13d8441ad487d2d5c4dd9798c37e2"}),
 ]
 
 
 @pytest.mark.skipif((np.__version__, cv2.__version__) != ("2.4.6", "5.1.0"),
                     reason="golden frames were recorded with numpy 2.4.6 / OpenCV 5.1.0")
-@pytest.mark.parametrize("kw,t_s,index,digest", _GOLDEN)
+@pytest.mark.parametrize("kw,t_s,index,digest", _GOLDEN, ids=["phone", "spot_faint", "blurred_runup"])
 def test_no_appearance_renders_the_original_bytes(kw, t_s, index, digest):
     kw = dict(kw)
     cfg = preset(kw.pop("name"), **kw)
-    assert hashlib.sha256(render_frame(cfg, t_s, frame_index=index).tobytes()).hexdigest() == digest
+    assert hashlib.sha256(render_frame(cfg, t_s, frame_index=index).tobytes()).hexdigest() in digest
 
 
 def test_ours_is_none():
