@@ -67,13 +67,22 @@ def main() -> int:
     for stages in (1, 3):
         for workers in (1, 2):
             t0 = time.perf_counter()
-            res = track_video(path, TrackParams(stages=stages, profile="fast", readout_s=0.02), workers=workers)
+            res = track_video(path, TrackParams(method="hex", stages=stages, profile="fast", readout_s=0.02),
+                              workers=workers)
             fps = res.meta.n_frames / (time.perf_counter() - t0)
             rows[(stages, workers)] = fps
             print(f"{f'fast, stages {stages}, {workers} worker(s)':44s} {fps:8.1f} frames/s   "
                   f"{fps / dec:5.2f} x decode")
+    for workers in (1, 2):
+        # the method for any rotating part (issue 14's target: >= 1.0 x decode at 1080p with 2 workers)
+        t0 = time.perf_counter()
+        res = track_video(path, TrackParams(method="polar", readout_s=0.02), workers=workers)
+        fps = res.meta.n_frames / (time.perf_counter() - t0)
+        rows[("polar", workers)] = fps
+        print(f"{f'polar, {workers} worker(s)':44s} {fps:8.1f} frames/s   {fps / dec:5.2f} x decode")
     t0 = time.perf_counter()
-    res = track_video(path, TrackParams(profile="paper", readout_s=0.02), workers=1, max_frames=args.paper_frames)
+    res = track_video(path, TrackParams(method="hex", profile="paper", readout_s=0.02), workers=1,
+                      max_frames=args.paper_frames)
     paper = res.meta.n_frames / (time.perf_counter() - t0)
     print(f"{f'paper, stages 3, 1 worker, {args.paper_frames} frames':44s} {paper:8.2f} frames/s")
     try:
@@ -89,6 +98,7 @@ def main() -> int:
     best = rows[(3, 2)]
     print(f"fast stage-3 2 workers / decode = {best / dec:.2f}   fast / paper = {best / paper:.0f}x   "
           f"paper's MATLAB reference 14 s/frame = {best * 14:.0f}x slower than fast")
+    print(f"polar 2 workers / decode = {rows[('polar', 2)] / dec:.2f}")
     rss_self = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     rss_kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     print(f"peak RSS: main process {rss_self:.0f} MB, largest worker {rss_kids:.0f} MB")

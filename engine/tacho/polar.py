@@ -88,6 +88,7 @@ from typing import Callable
 
 import cv2
 import numpy as np
+import scipy.fft
 
 from ..errors import BadParameter, InputError
 from .evidence import (
@@ -308,7 +309,7 @@ class _Measure:
             stack = np.concatenate([self.before[1][None], stack])
         self.before = (self.frames[-1], stack[-1])
         own = slice(1 if lead else 0, None)
-        spec = np.fft.rfft(stack, axis=2)
+        spec = scipy.fft.rfft(stack, axis=2)  # (scipy's pocketfft keeps float32: ~3x numpy's here)
         k_top = spec.shape[2] - 1
         moving = spec - spec.mean(axis=0)
         p = harmonic_power(moving[own])
@@ -396,7 +397,7 @@ class _Measure:
                 for _ in range(3):
                     src = phi - beta * np.sin(src)
                 warped[j] = cv2.remap(stack[j], src * scale, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
-            sub = np.fft.rfft(warped, axis=2)[:, :, harm]
+            sub = scipy.fft.rfft(warped, axis=2)[:, :, harm]
             del warped
             sub = sub - static_spectrum(sub, angle, harm)
             lag, height = pair_rotation(sub, harm, n_bins)
@@ -797,7 +798,7 @@ def track_polar(
     meas = _Measure(probe_radii, n_bins, (cx - crop.x0, cy - crop.y0), probing, symmetry,
                     readout_s=readout_s, frame_height=info.height, rpm_range=rpm_range)
     done = 0
-    for fr in _prefetched(iter_frames(path, crop, stop=n_total)):
+    for fr in _prefetched(iter_frames(path, crop, stop=n_total, luma_plane=True)):
         meas.add(fr.index, fr.t_s, fr.image)
         done += 1
         if progress is not None:

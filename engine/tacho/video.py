@@ -9,6 +9,7 @@ phone videos get their real times.
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass
 from typing import Iterator
@@ -124,6 +125,7 @@ def iter_frames(
     gray: bool = True,
     step: int = 1,
     decode_threads: int = 0,
+    luma_plane: bool = False,
 ) -> Iterator[Frame]:
     """Stream frames ``start <= index < stop`` (every ``step``-th) in order.
 
@@ -131,12 +133,21 @@ def iter_frames(
     to BT.601 luminance; only the crop is ever converted. Seeking to
     ``start`` is frame accurate (see :func:`open_at`). ``decode_threads``:
     the decoder's threads (0 = one per core).
+
+    ``luma_plane`` (with ``gray``): the image is the decoder's own Y plane
+    (``Y / 255``, video range), which spares the colour conversion of every
+    full frame (about 1.3-1.7x the decode rate at 1080p); where the stream's
+    pixel format has no 8-bit luma plane (:func:`has_luma_plane`), the
+    colour path as without it.
     """
-    # The decoder's own Y plane (CAP_PROP_CONVERT_RGB off) would spare the
-    # full-frame colour conversion, but measured worse on faint logos: the
-    # BGR round trip's rounding dithers the 219-level luma, which the
-    # threshold and the logo match profit from.
+    # The hexagon path keeps the colour round trip: the Y plane measured worse
+    # on faint logos there (the BGR conversion's rounding dithers the
+    # 219-level luma, which the threshold and the logo match profit from).
+    # The polar path correlates grey levels and is indifferent to that.
+    luma_plane = bool(luma_plane and gray and has_luma_plane(path))
     cap, index = open_at(path, start, threads=decode_threads)
+    if luma_plane:
+        cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
     try:
         fps = float(cap.get(cv2.CAP_PROP_FPS) or 30.0) or 30.0
         while stop is None or index < stop:
@@ -145,7 +156,17 @@ def iter_frames(
             if not ok:
                 break
             if want:
-                ok, img = cap.retrieve()
+                if luma_plane:
+                    # OpenCV warns once per process that it hands out the Y plane as
+                    # 8UC1: that is what is asked for here, not worth a stderr line
+                    level = cv2.utils.logging.getLogLevel()
+                    cv2.utils.logging.setLogLevel(min(level, cv2.utils.logging.LOG_LEVEL_ERROR))
+                    try:
+                        ok, img = cap.retrieve()
+                    finally:
+                        cv2.utils.logging.setLogLevel(level)
+                else:
+                    ok, img = cap.retrieve()
                 if not ok or img is None:
                     break
                 t_s = cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
@@ -153,10 +174,44 @@ def iter_frames(
                     t_s = index / fps
                 if crop is not None:
                     img = img[crop.y0 : crop.y0 + crop.size, crop.x0 : crop.x0 + crop.size]
-                yield Frame(index, t_s, luminance(img) if gray else img)
+                if luma_plane:
+                    if img.ndim != 2 or img.dtype != np.uint8:
+                        raise InputError(f"{path}: the decoder gave no 8-bit luma plane (shape {img.shape}, "
+                                         f"{img.dtype}) for frame {index}")
+                    yield Frame(index, t_s, img.astype(np.float32) * np.float32(1.0 / 255.0))
+                else:
+                    yield Frame(index, t_s, luminance(img) if gray else img)
             index += 1
     finally:
         cap.release()
+
+
+#: planar (or NV12) 8-bit pixel formats whose first plane is the full-size luma (FFmpeg names)
+_LUMA_FORMATS = frozenset({"yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p", "yuvj444p", "yuv440p",
+                           "yuvj440p", "yuv411p", "yuv410p", "nv12", "nv21", "gray"})
+
+
+@functools.lru_cache(maxsize=64)
+def _pix_fmt(path: str, mtime_ns: int, size: int) -> str | None:
+    try:
+        import av
+    except ImportError:  # pragma: no cover - av is a base dependency
+        return None
+    try:
+        with av.open(path) as container:
+            return container.streams.video[0].codec_context.pix_fmt
+    except Exception:
+        return None
+
+
+def has_luma_plane(path: str) -> bool:
+    """Whether the video's pixel format is 8-bit with a full-size Y plane first (what
+    :func:`iter_frames` ``luma_plane`` reads without a colour conversion)."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return False
+    return _pix_fmt(path, st.st_mtime_ns, st.st_size) in _LUMA_FORMATS
 
 
 def packet_timestamps(path: str) -> np.ndarray | None:

@@ -75,3 +75,26 @@ def test_truncated_and_missing_files(tmp_path, numbered_video):
     p.write_bytes(data[:200])
     with pytest.raises(InputError):
         probe(str(p))
+
+
+def test_the_luma_plane_is_the_luminance_without_the_colour_round_trip(tmp_path, capfd):
+    """iter_frames(luma_plane=True) reads the decoder's Y plane: the BT.601 luminance of the colour
+    path up to the video range's affine map (Y = 16 + 219 * lum), the same crop and timestamps, and
+    OpenCV's "treated as 8UC1" notice does not reach stderr."""
+    from engine.synth.video import preset, render_video
+    from engine.tacho.video import has_luma_plane
+
+    path = str(tmp_path / "clip.mp4")
+    render_video(path, preset("phone", width=640, height=360, seconds=1.0, seed=3))
+    assert has_luma_plane(path)
+    crop = crop_for(320, 180, 128, 640, 360)
+    colour = list(iter_frames(path, crop, stop=10))
+    luma = list(iter_frames(path, crop, stop=10, luma_plane=True))
+    assert [f.index for f in luma] == [f.index for f in colour] and [f.t_s for f in luma] == [f.t_s for f in colour]
+    for a, b in zip(colour, luma):
+        assert b.image.shape == a.image.shape == (128, 128) and b.image.dtype == np.float32
+        slope, icpt = np.polyfit(a.image.ravel(), b.image.ravel(), 1)
+        assert abs(slope - 219 / 255) < 0.03 and abs(icpt - 16 / 255) < 0.02, (slope, icpt)
+        assert np.abs(b.image - (16 + 219 * a.image) / 255).max() < 6 / 255  # chroma rounding only
+    assert "8UC1" not in capfd.readouterr().err
+    assert not has_luma_plane(str(tmp_path / "missing.mp4"))
