@@ -619,8 +619,11 @@ _SUBMIT_VIDEO_DOC = """Upload a video (streamed from disk) and start a tracking 
         position) or bytes. ``center`` is the ROI centre ``(x, y)`` in
         full-frame px (automatic when omitted), ``size`` the ROI side; other
         keyword arguments are passed as query parameters (``lowpass_order``,
-        ``threshold``, ``overlay=True``, ...), validated by the server (422
-        :class:`ValidationFailed` on a bad one). ``on_upload(sent_bytes,
+        ``threshold``, ``overlay=True``, ``method="polar"`` for any rotating
+        part, ``symmetry``, ``rpm_min``/``rpm_max`` to settle a blade alias,
+        ...), validated by the server (422 :class:`ValidationFailed` on a bad
+        one). A blade alias left open is a ``degraded`` result whose
+        ``meta.ambiguity`` lists the candidate speeds. ``on_upload(sent_bytes,
         total_bytes)`` follows the upload.
         """
 

@@ -225,7 +225,7 @@ def test_unusable_video_is_a_succeeded_job_with_its_verdict(client, tmp_path):
 
     path = str(tmp_path / "hub.mp4")  # a round hub: it turns, but there is no hexagonal screw head to track
     render_video(path, preset("phone", width=640, height=360, seconds=2, scene="round_hub"))
-    job = client.submit_video(path)
+    job = client.submit_video(path, method="hex")
     assert job.last_status.quality is None  # not known before the job has run
     assert job.wait(timeout=120) is job  # succeeded: no exception for an unusable video ...
     final = job.last_status
@@ -237,6 +237,25 @@ def test_unusable_video_is_a_succeeded_job_with_its_verdict(client, tmp_path):
     listed = {j.id: j for j in client.jobs(kind="video")}
     assert listed[job.id].last_status.quality == st.quality
     assert job.wait(events=True).last_status.quality == st.quality  # the SSE final event carries it too
+
+
+def test_a_rotor_by_polar_states_its_alias_and_a_speed_range_settles_it(client, tmp_path):
+    """method/rpm_min/rpm_max as keyword arguments; the ambiguity and the settled speed in the results."""
+    from engine.synth.appearance import Appearance
+    from engine.synth.video import preset, render_video
+
+    path = str(tmp_path / "rotor4.mp4")  # 4 blades at 60 deg/frame, no hub wobble: nothing settles the alias
+    render_video(path, preset("phone", width=1280, height=720, seconds=3.0, profile="steady", max_rev_per_s=5.0,
+                              seed=1, scene="round_hub", appearance=Appearance(n_blades=4), wobble_px=0.0))
+    free = client.submit_video(path, method="polar").wait(timeout=120)
+    res = free.result()
+    assert free.last_status.quality.verdict == "degraded" and res.meta.method == "polar"
+    assert res.meta.ambiguity["symmetry"] == 4 and not any(res.ias.valid)
+    assert min(abs(c - 300.0) for c in res.meta.ambiguity["candidates_rpm"]) < 0.02 * 300.0
+    hinted = client.submit_video(path, method="polar", rpm_min=250, rpm_max=350).wait(timeout=120)
+    arr = oc.track_arrays(hinted.result())
+    assert hinted.result().meta.ambiguity is None and arr.valid.mean() > 0.5
+    assert abs(np.median(arr.rpm[arr.valid]) - 300.0) < 0.02 * 300.0
 
 
 def test_payload_too_large(client, api, tmp_path):
