@@ -12,7 +12,7 @@
 import { $, $$, download, downloadFrom, fmtBytes, fmtNum, fmtSpeed, fmtTime, showProblem, speedVal, state, unitLabel } from "./page.js";
 import { api, ApiProblem, askKey, getJSON } from "./api.js";
 import { hoverReadout } from "./plots.js";
-import { drawPreview, iasCsv, nudgeRoi, refreshStart, renderIas, setFile, setRoiFromClick, showFrame, showIas, startTracking, useAutoRoi } from "./video.js";
+import { drawPreview, frameAtTime, iasCsv, nextFlagged, nudgeRoi, refreshStart, renderIas, setFile, setRoiFromClick, showFrame, showIas, startTracking, useAutoRoi } from "./video.js";
 import { ordersCsv, renderOrders, showOrders, startOrders } from "./orders.js";
 
 // ---------------------------------------------------------------- server status & jobs list
@@ -233,6 +233,25 @@ function init() {
   slider.addEventListener("input", () => { clearTimeout(frameTimer); frameTimer = setTimeout(() => showFrame(+slider.value), 60); });
   $("#frame-prev").addEventListener("click", () => showFrame(state.frameIndex - 1));
   $("#frame-next").addEventListener("click", () => showFrame(state.frameIndex + 1));
+  $("#frame-flagged").addEventListener("click", () => {
+    const i = nextFlagged(state.ias.result, state.frameIndex);
+    if (i >= 0) showFrame(i);
+  });
+  // the speed plot's legend switches its methods' curves; a click on the plot shows that frame
+  $("#ias-legend").addEventListener("change", (ev) => {
+    const key = ev.target.dataset.series;
+    if (!key) return;
+    if (ev.target.checked) state.hiddenSeries.delete(key); else state.hiddenSeries.add(key);
+    renderIas();
+  });
+  $("#ias-canvas").addEventListener("click", (ev) => {
+    const p = $("#ias-canvas")._plot;
+    if (!p || !state.ias) return;
+    const rect = ev.currentTarget.getBoundingClientRect();
+    const x = ev.clientX - rect.left;
+    if (x < p.m.l || x > p.m.l + p.pw) return;
+    showFrame(frameAtTime(state.ias.result, p.x0 + ((x - p.m.l) / p.pw) * (p.x1 - p.x0)));
+  });
 
   const os = $("#orders-section");
   $("#orders-form").addEventListener("submit", startOrders);

@@ -23,6 +23,7 @@ export const state = {
   jobs: [],
   frameIndex: 0,
   frameToken: 0,
+  hiddenSeries: new Set(), // speed-plot methods switched off in its legend (keys of renderIas' series)
 };
 window.ordertrack = state; // for debugging and the browser tests
 

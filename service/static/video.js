@@ -332,13 +332,13 @@ export function renderIas() {
   const unconfirmed = (a, valid) => a.map((v, i) => (valid && valid[i] === false ? speedVal(v) : null));
   const rec = ias.recommended || "differencing";
   const dif = ias.methods.differencing, hil = ias.methods.hilbert, cor = ias.methods.correlation;
-  const recommended = { x: ias.t_s, y: masked(ias.rev_per_s, ias.valid), color: COLORS.rec, width: 2.5, label: `recommended: ${rec}` };
+  const recommended = { key: "recommended", x: ias.t_s, y: masked(ias.rev_per_s, ias.valid), color: COLORS.rec, width: 2.5, label: `recommended: ${rec}` };
   const series = [
     recommended,
-    { x: ias.t_s, y: masked(dif.rev_per_s, dif.valid), color: COLORS.diff, width: 1, alpha: 0.85, label: "differencing" },
-    { x: ias.t_s, y: masked(hil.rev_per_s, hil.valid), color: COLORS.hilb, width: 1, alpha: 0.85, label: "Hilbert" },
+    { key: "differencing", x: ias.t_s, y: masked(dif.rev_per_s, dif.valid), color: COLORS.diff, width: 1, alpha: 0.85, label: "differencing" },
+    { key: "hilbert", x: ias.t_s, y: masked(hil.rev_per_s, hil.valid), color: COLORS.hilb, width: 1, alpha: 0.85, label: "Hilbert" },
   ];
-  if (cor) series.push({ x: ias.t_s, y: masked(cor.rev_per_s, cor.valid), color: COLORS.corr, width: 1, alpha: 0.85, label: "image rotation" });
+  if (cor) series.push({ key: "correlation", x: ias.t_s, y: masked(cor.rev_per_s, cor.valid), color: COLORS.corr, width: 1, alpha: 0.85, label: "image rotation" });
   // grey: the differencing estimate (what the recommended one is built on) where it is not confirmed;
   // drawn with the neighbouring samples so that an isolated invalid sample is still a visible segment
   const greyY = unconfirmed(dif.rev_per_s, ias.valid).map((v, i, a) => {
@@ -347,26 +347,36 @@ export function renderIas() {
     return near ? speedVal(dif.rev_per_s[i]) : null;
   });
   const nGrey = ias.valid.filter((v) => !v).length;
-  const grey = { x: ias.t_s, y: greyY, color: COLORS.unconfirmed, width: 1.5, alpha: 0.9, label: `not confirmed (${nGrey} samples)` };
+  const grey = { key: "unconfirmed", x: ias.t_s, y: greyY, color: COLORS.unconfirmed, width: 1.5, alpha: 0.9, label: `not confirmed (${nGrey} samples)` };
+  // (the recommended curve is drawn last, over the method it is built on: switch it off to see that one)
+  const shown = (s) => !state.hiddenSeries.has(s.key);
   // the y range follows the recommended estimate (a method's outliers are clipped, not zoomed out to);
   // with nothing confirmed, it follows the grey curve
   const nRec = recommended.y.filter((v) => v != null && isFinite(v)).length;
   const yRange = nRec >= 2 ? extent([recommended.y], 0.12) : undefined;
   const canvas = $("#ias-canvas");
-  const drawn = nGrey ? [grey, ...series.slice(1), series[0]] : [...series.slice(1), series[0]];
+  const drawn = (nGrey ? [grey, ...series.slice(1), series[0]] : [...series.slice(1), series[0]]).filter(shown);
   linePlot(canvas, { series: drawn, xLabel: "time (s)", yLabel: `speed (${unitLabel()})`, yRange });
   canvas._plot.series = series;
   canvas.setAttribute("aria-label", `Shaft speed in ${unitLabel()} versus time over ${meta.n_frames} frames: ` +
     `recommended estimate (${rec}), differencing and Hilbert methods` + (cor ? ", the image's own rotation" : "") +
     (nGrey ? `; ${nGrey} of ${ias.t_s.length} samples not confirmed (grey)` : ""));
   if (nGrey) series.push(grey); // in the legend
+  // the legend is also the switch of each curve
   $("#ias-legend").replaceChildren(...series.map((s) => {
     const li = document.createElement("li");
     const sw = document.createElement("span");
     sw.className = "sw"; sw.style.background = s.color; sw.style.height = s.width > 2 ? "0.35rem" : "0.2rem";
-    li.append(sw, document.createTextNode(s.label));
+    const label = document.createElement("label");
+    const box = document.createElement("input");
+    box.type = "checkbox"; box.dataset.series = s.key; box.checked = shown(s);
+    label.append(box, sw, document.createTextNode(s.label));
+    li.append(label);
     return li;
   }));
+  const flagged = result.frames.some((f) => f.flags && f.flags.length);
+  $("#frame-flagged").disabled = !flagged;
+  $("#frame-flagged").title = flagged ? "" : "no frame of this job is flagged";
   const st = iasStats(ias);
   const u = unitLabel();
   const rows = [
@@ -399,6 +409,24 @@ export function iasCsv(result) {
       f(ias.methods.differencing.rev_per_s[i]), f(ias.methods.hilbert.rev_per_s[i])].join(","));
   }
   return lines.join("\n") + "\n";
+}
+
+/** The frame nearest time ``t_s`` of the speed plot (a sample per frame, at its angle's time). */
+export function frameAtTime(result, t_s) {
+  const t = result.ias.t_s;
+  let best = 0;
+  for (let i = 1; i < t.length; i++) if (Math.abs(t[i] - t_s) < Math.abs(t[best] - t_s)) best = i;
+  return Math.min(best, result.frames.length - 1);
+}
+
+/** The next flagged frame after ``from`` (wrapping round), or -1 when none is flagged. */
+export function nextFlagged(result, from) {
+  const n = result.frames.length;
+  for (let k = 1; k <= n; k++) {
+    const i = (from + k) % n;
+    if (result.frames[i].flags && result.frames[i].flags.length) return i;
+  }
+  return -1;
 }
 
 export function cropFor(cx, cy, size, width, height) {

@@ -758,3 +758,61 @@ def test_a_bladed_rotor_by_polar_shows_its_candidates_and_a_range_settles_it(web
     result = web.client.get(f"/v1/jobs/{job['id']}/result").json()
     rpm = [v for v, ok in zip(result["ias"]["rpm"], result["ias"]["valid"]) if ok]
     assert abs(np.median(rpm) - 300.0) < 0.02 * 300.0
+
+
+def test_speed_plot_methods_switch_and_a_click_shows_that_frame(web, tab, clip):
+    """The legend switches each curve (the recommended one off shows the method under it); a click on the curve
+    shows the frame nearest that time; "Next flagged frame" walks the frames the tracker flagged."""
+    r = web.client.post("/v1/videos", content=open(clip, "rb").read(), headers={"Content-Type": "video/mp4"})
+    assert r.status_code == 202, r.text
+    job = wait_job(web, r.json()["id"], timeout=120)
+    assert job["status"] == "succeeded"
+    result = web.client.get(f"/v1/jobs/{job['id']}/result").json()
+    page = tab.page
+    page.click("#jobs-refresh")
+    row = page.locator(f"#jobs-table tr[data-job-id='{job['id']}']")
+    row.get_by_role("button", name=re.compile("^Open")).click()
+    page.wait_for_function(f"() => document.querySelector('#speed-section').dataset.jobId === '{job['id']}'")
+    # COLORS.rec in video.js, and COLORS.diff drawn at alpha 0.85 over white
+    blue, orange = (31, 78, 156), tuple(round(0.85 * c + 0.15 * 255) for c in (224, 123, 0))
+    rec = page.locator("#ias-legend input[data-series='recommended']")
+    dif = page.locator("#ias-legend input[data-series='differencing']")
+    assert rec.is_checked() and dif.is_checked()
+    blue_on, orange_on = _ink(page, "#ias-canvas", blue, tol=30), _ink(page, "#ias-canvas", orange, tol=40)
+    assert blue_on > 50
+    # the recommended curve lies over the differencing one it is built on: off, that one shows
+    rec.uncheck()
+    page.wait_for_function("() => window.ordertrack.hiddenSeries.has('recommended')")
+    assert _ink(page, "#ias-canvas", blue, tol=30) < 0.05 * blue_on
+    orange_alone = _ink(page, "#ias-canvas", orange, tol=40)
+    assert orange_alone > max(50, orange_on)
+    page.locator("#ias-legend").scroll_into_view_if_needed()
+    tab.shot("13-speed-methods-switched")
+    dif.uncheck()
+    page.wait_for_function("() => window.ordertrack.hiddenSeries.has('differencing')")
+    assert _ink(page, "#ias-canvas", orange, tol=40) < 0.05 * orange_alone
+    rec.check()
+    dif.check()
+    page.wait_for_function("() => window.ordertrack.hiddenSeries.size === 0")
+    assert _ink(page, "#ias-canvas", blue, tol=30) > 0.9 * blue_on
+    # a click at 3/4 of the plot's width: the frame nearest that time
+    plot = page.evaluate("() => { const p = document.querySelector('#ias-canvas')._plot; "
+                         "return {l: p.m.l, pw: p.pw, x0: p.x0, x1: p.x1}; }")
+    canvas = page.locator("#ias-canvas")
+    h = canvas.bounding_box()["height"]
+    # a click on sample 70 % of the way (on its time: half a sample, ~15 px, either side is still it)
+    want = int(0.7 * len(result["ias"]["t_s"]))
+    t_want = result["ias"]["t_s"][want]
+    canvas.click(position={"x": plot["l"] + (t_want - plot["x0"]) / (plot["x1"] - plot["x0"]) * plot["pw"], "y": h / 2})
+    n = result["meta"]["n_frames"]
+    page.wait_for_function(f"() => document.querySelector('#frame-label').textContent === "
+                           f"'frame {result['frames'][want]['index'] + 1} of {n}'")
+    assert int(page.input_value("#frame-slider")) == want
+    flagged = [i for i, f in enumerate(result["frames"]) if f["flags"]]
+    button = page.locator("#frame-flagged")
+    if not flagged:
+        assert button.is_disabled()
+        return
+    button.click()
+    nxt = next((i for i in flagged if i > want), flagged[0])
+    page.wait_for_function(f"() => +document.querySelector('#frame-slider').value === {nxt}")
