@@ -8,7 +8,10 @@ every order peak within 0.5 x resolution of its true order, amplitude error
 <= 0.5 %; the fixed line forms no order peak. Also printed: a plain FFT of
 the same signals (orders smeared), the interpolation methods (amplitude error
 and run time) beside the x15-upsample + linear reference, aliasing of a high
-order / high-frequency line, and the tacho path (jitter + a missed pulse).
+order / high-frequency line, the tacho path (jitter + a missed pulse), and
+(issue 15) the phase: orders x = A cos(2 pi o theta + phi) with known phi, the
+phase_deg of the spectrum and of the order tracks against phi (relative to
+the speed source's angle zero; target <= 0.5 deg on clean synthetic orders).
 
     PYTHONPATH=. python bench/orders_accuracy.py [--duration 10]
 """
@@ -64,6 +67,73 @@ def plain_fft(x, fs, prof):
     bands = [spec[(f >= o * v.min() - 1) & (f <= o * v.max() + 1)].max() / (a * RMS) for o, a in DEFAULT_ORDERS]
     line = spec[np.abs(f - LINE_HZ) < 2].max() / (LINE_AMP * RMS)
     return bands, line
+
+
+PHASE_TARGET_DEG = 0.5
+
+
+def _dphase(a, b):
+    return (np.asarray(a, dtype=float) - np.asarray(b, dtype=float) + 180.0) % 360.0 - 180.0
+
+
+def phased_signal(theta_rev, t_s, phases_deg, *, noise_rms=0.01, seed=0):
+    """DEFAULT_ORDERS as cosines with the given phases (deg), the 400 Hz line and white noise."""
+    rng = np.random.default_rng(seed)
+    x = sum(a * np.cos(2 * np.pi * o * theta_rev + np.radians(ph)) for (o, a), ph in zip(DEFAULT_ORDERS, phases_deg))
+    return x + LINE_AMP * np.sin(2 * np.pi * LINE_HZ * t_s) + noise_rms * rng.standard_normal(theta_rev.size)
+
+
+def phase_errors(res, phases_deg, shift_deg=lambda o: 0.0):
+    """Phase error (deg) of each of DEFAULT_ORDERS at its bin; NaN where the phase was withheld."""
+    o = np.asarray(res.orders)
+    out = []
+    for (ot, _), ph in zip(DEFAULT_ORDERS, phases_deg):
+        v = res.phase_deg[int(np.argmin(np.abs(o - ot)))]
+        out.append(np.nan if v is None else float(_dphase(v, ph + shift_deg(ot))))
+    return out
+
+
+def phase_section(duration_s: float) -> bool:
+    print("\n5. phase vs truth: orders 1, 2.5, 7.3 as A cos(2 pi o theta + phi), phi drawn per run, + the 400 Hz"
+          " line (flattop, max order 10): phase_deg of the spectrum with 0.01 noise, of the order tracks vs time"
+          " (one 8-rev segment each) without noise and with it (noise-limited: not a target)")
+    worst, ok = 0.0, True
+    rng = np.random.default_rng(15)
+    for fs in (51200.0, 1000.0):
+        for kind in ("const", "runup", "runup_quad", "rundown", "fluct"):
+            prof = profile(kind, duration_s)
+            t = np.arange(int(round(prof.duration_s * fs))) / fs
+            phases = rng.uniform(-180.0, 180.0, len(DEFAULT_ORDERS))
+            params = OrderParams(max_order=10, track_orders=[1, 2.5])
+            tr_errs = []
+            for noise in (0.0, 0.01):
+                x = phased_signal(prof.angle_rev(t), t, phases, noise_rms=noise, seed=5)
+                res = order_spectrum(x, fs, true_shaft(prof), params)
+                tr = np.asarray(res.tracks.vs_time.phase_deg, dtype=float)
+                tr_errs.append(max(float(np.nanmax(np.abs(_dphase(tr[i], phases[i])))) for i in range(2)))
+            errs = phase_errors(res, phases)  # the noisy one
+            row_ok = all(np.isfinite(errs)) and max(map(abs, errs)) <= PHASE_TARGET_DEG
+            row_ok &= tr_errs[0] <= PHASE_TARGET_DEG
+            worst = max(worst, max(map(abs, errs)), tr_errs[0])
+            ok &= row_ok
+            print(f"   {fs:7.0f} {kind:11s} spectrum phase error deg " + " ".join(f"{e:+.3f}" for e in errs)
+                  + f" | tracks vs time (1, 2.5; {tr.shape[1]} segments) max {tr_errs[0]:.3f} clean, "
+                  f"{tr_errs[1]:.3f} with noise" + ("" if row_ok else "   <-- FAIL"))
+    fs, prof = 51200.0, profile("runup", duration_s)
+    tach, t_rise = render_tacho(prof, fs, pulses_per_rev=2, jitter_s=5e-6, drop=(57,), seed=4)
+    t = np.arange(tach.size) / fs
+    phases = rng.uniform(-180.0, 180.0, len(DEFAULT_ORDERS))
+    x = phased_signal(prof.angle_rev(t), t, phases, seed=6)
+    res = order_spectrum(x, fs, shaft_from_tacho(tach, fs, pulses_per_rev=2), OrderParams(max_order=10))
+    theta0 = float(prof.angle_rev(t_rise[0]))  # the tacho's zero: its first pulse
+    errs = phase_errors(res, phases, shift_deg=lambda o: 360.0 * o * theta0)
+    row_ok = all(np.isfinite(errs)) and max(map(abs, errs)) <= PHASE_TARGET_DEG
+    worst, ok = max(worst, max(map(abs, errs))), ok and row_ok
+    print(f"   tacho (2/rev, 5 us jitter, a missed pulse; zero = first pulse) phase error deg "
+          + " ".join(f"{e:+.3f}" for e in errs) + ("" if row_ok else "   <-- FAIL"))
+    print(f"   phase error max {worst:.3f} deg (spectrum, clean tracks, tacho; target <= {PHASE_TARGET_DEG} deg): "
+          + ("met" if ok else "NOT met"))
+    return ok
 
 
 def main(argv=None) -> int:
@@ -142,6 +212,8 @@ def main(argv=None) -> int:
         print(f"   {label:36s} missed {sh.info['n_missed']} extra {sh.info['n_extra']}: speed error max {100 * np.abs(err).max():.3f} % "
               f"rms {100 * np.sqrt(np.mean(err**2)):.3f} %; order amplitude errors % "
               + " ".join(f"{e:+.3f}" for _, _, e in errs))
+
+    all_ok &= phase_section(args.duration)
 
     print(f"\nall targets {'met' if all_ok else 'NOT met'}")
     return 0 if all_ok else 1

@@ -13,6 +13,15 @@ windowed spectra of whole-revolution segments across all runs
 and the time-synchronous average. Speed sources are in
 :mod:`engine.orders.speed`, file readers in :mod:`engine.orders.io`.
 
+Phase: ``phase_deg`` (per order bin, and in the order tracks) is the cosine
+phase relative to shaft angle 0 of the speed source (``meta.phase_reference``
+says which instant that is), from the coherent (complex) average of the
+segments (:mod:`engine.orders.spectrum`).
+
+``max_order`` above what ``fs`` allows at the top speed (``NYQUIST_FRACTION``
+of the Nyquist frequency) is clamped: ``max_order_used`` says to what, and
+``warnings`` carries a line naming max_order.
+
 Zero or negative speed: spans where the speed is at or below
 ``min_rev_per_s`` (default 2 % of the peak) are *skipped* and listed in
 ``meta.skipped_spans_s``; the spectrum averages segments of the remaining
@@ -33,6 +42,7 @@ from engine.orders.models import (
     OrderParams,
     OrderSpectrumResult,
     OrderTracks,
+    OrderTracksVsTime,
     ProfileSpeed,
     TachoSpeed,
     Tsa,
@@ -49,10 +59,15 @@ from engine.orders.speed import (
 )
 from engine.orders.spectrum import (
     averaged_order_spectrum,
+    coherent_order_spectrum,
+    main_lobe_half_width_bins,
+    order_track_phases,
     order_tracks,
+    order_tracks_vs_time,
     rpm_order_map,
     segment_power,
     time_synchronous_average,
+    track_bins,
 )
 
 __all__ = [
@@ -79,6 +94,13 @@ DEFAULT_MAX_SEGMENT_REVS = 100
 #: Highest usable order: this fraction of the time-domain Nyquist at top speed.
 NYQUIST_FRACTION = 0.8
 MIN_SAMPLES = 64
+#: What shaft angle 0 (the zero of every phase) is, by speed source.
+_PHASE_REFERENCE = {
+    "profile": "shaft angle 0 rev = the rpm profile's first time (after time_offset_s); cosine phase",
+    "tacho": "shaft angle 0 rev = the first tacho pulse (its trigger crossing); cosine phase",
+    "ias": "shaft angle 0 rev = the video's angle zero (its frames' angle_rad; else its first valid speed sample), "
+           "after time_offset_s; cosine phase",
+}
 
 
 @dataclass
@@ -94,6 +116,12 @@ def _round_list(a, nd: int | None = 10) -> list[float]:
     """JSON-ready floats; ``nd`` decimals (None: full precision, for amplitudes)."""
     a = np.asarray(a, dtype=float)
     return (a if nd is None else np.round(a, nd)).tolist()
+
+
+def _phase_list(a) -> list[float | None]:
+    """JSON-ready phases, degrees (6 decimals); NaN (undefined) becomes None, JSON null."""
+    a = np.round(np.asarray(a, dtype=float), 6)
+    return [None if v != v else v for v in a.tolist()]
 
 
 # --- memory ------------------------------------------------------------------------------
@@ -171,10 +199,17 @@ def analysis_memory(
         terms[rate_param] += int(n_ang * min(fm_half, fm_all) * _SEGMENT_SAMPLE_BYTES)
         terms["overlap"] += int(n_ang * max(0.0, fm_all - fm_half) * _SEGMENT_SAMPLE_BYTES)
         n_bins_map = np.floor(max_order * r_map + 1e-9) + 1
-        # the map (orders x speed bins) and the order tracks (tracked orders x speed bins)
-        cells = ((n_bins_map if p.map else 0) + len(p.track_orders or ())) * p.map_bins
+        # the map (orders x speed bins) and the order tracks (tracked orders x speed bins, amplitude
+        # and phase)
+        cells = ((n_bins_map if p.map else 0) + 2 * len(p.track_orders or ())) * p.map_bins
         key = "map_resolution" if n_bins_map > p.map_bins else "map_bins"
         terms[key] += int(cells * (_LIST_VALUE_BYTES + 8) + n_bins_map * _LIST_VALUE_BYTES)
+        if p.track_orders:
+            # the tracks versus time: per map segment, amplitude and phase of each order (and the
+            # complex amplitudes of its bins, 16 bytes each), plus t_s and rev_per_s
+            n_seg_map = revs / max(1, int(round(r_map * (1.0 - p.overlap)))) + 1
+            per_seg = 2 * len(p.track_orders) * (_LIST_VALUE_BYTES + 8) + 3 * len(p.track_orders) * 16
+            terms["map_resolution"] += int(n_seg_map * (per_seg + 2 * _LIST_VALUE_BYTES))
     if p.tsa:
         terms[rate_param] += int(n_ang * 8 + spr * _LIST_VALUE_BYTES)
     return {k: int(v) for k, v in terms.items() if v}
@@ -311,8 +346,13 @@ def analyse_orders(
     o_lim = NYQUIST_FRACTION * 0.5 * fs_hz / v_max
     max_order = float(p.max_order)
     clamped = max_order > o_lim
+    warnings: list[str] = []
     if clamped:
         max_order = float(np.floor(o_lim * 100) / 100)
+        warnings.append(
+            f"max_order {p.max_order:g} is above what fs {fs_hz:g} Hz allows at the top speed {v_max:.4g} rev/s "
+            f"({NYQUIST_FRACTION:g} x Nyquist / speed = {o_lim:.4g}); max_order_used {max_order:g}"
+        )
     spr = default_samples_per_rev(max_order) if p.samples_per_rev is None else int(p.samples_per_rev)
     if max_bytes is not None:  # before the angle-domain signals are allocated
         revs = sum(float(speed.angle_rev(np.array([b]))[0] - speed.angle_rev(np.array([a]))[0]) for a, b in runs)
@@ -343,16 +383,24 @@ def analyse_orders(
         r_req = r_req - r_req % 10 if r_req >= 20 else r_req
     r_seg = int(max(1, min(r_req, np.floor(longest + 1e-9))))
     n_bins = int(np.floor(max_order * r_seg + 1e-9)) + 1
-    pieces = [(s.x, s.t_s) for s in angle_signals]
+    # the angle of each run's first sample: phases are referred to shaft angle 0, so runs (and
+    # segments) average coherently
+    pieces = [(s.x, s.t_s, s.angle0_rev) for s in angle_signals]
     segs = segment_power(pieces, spr, r_seg, overlap=p.overlap, window_name=p.window, max_bins=n_bins)
     orders, amp = averaged_order_spectrum(segs, p.amplitude)
+    _, phase, _ = coherent_order_spectrum(segs)
 
     res_map = None
     res_tracks = None
     if p.map or p.track_orders:
         r_map = int(max(1, min(np.ceil(1.0 / p.map_resolution - 1e-9), np.floor(longest + 1e-9))))
         n_bins_map = int(np.floor(max_order * r_map + 1e-9)) + 1
-        msegs = segment_power(pieces, spr, r_map, overlap=p.overlap, window_name=p.window, max_bins=n_bins_map)
+        keep = None
+        if p.track_orders:  # the tracks' bins keep their complex amplitude in every segment
+            m_orders_all = np.arange(n_bins_map) / r_map
+            keep = np.concatenate(track_bins(m_orders_all, p.track_orders))
+        msegs = segment_power(pieces, spr, r_map, overlap=p.overlap, window_name=p.window, max_bins=n_bins_map,
+                              keep_bins=keep)
         m_orders, m_speed, m_amp = rpm_order_map(msegs, n_bins=p.map_bins, amplitude=p.amplitude)
         if p.map:
             res_map = OrderMap(
@@ -361,9 +409,17 @@ def analyse_orders(
             )
         if p.track_orders:
             tr = order_tracks(m_orders, m_amp, p.track_orders)
+            tr_phase = order_track_phases(msegs, p.track_orders, n_bins=p.map_bins)
+            t_s, v_t, amp_t, phase_t = order_tracks_vs_time(msegs, p.track_orders, amplitude=p.amplitude)
             res_tracks = OrderTracks(
                 orders=[float(o) for o in p.track_orders], rev_per_s=_round_list(m_speed, 6),
                 amplitude=[_round_list(row, None) for row in tr],
+                phase_deg=[_phase_list(row) for row in tr_phase],
+                vs_time=OrderTracksVsTime(
+                    t_s=_round_list(t_s, 9), rev_per_s=_round_list(v_t, 6),
+                    amplitude=[_round_list(row, None) for row in amp_t],
+                    phase_deg=[_phase_list(row) for row in phase_t],
+                ),
             )
     res_tsa = None
     if p.tsa:
@@ -402,6 +458,8 @@ def analyse_orders(
         "overlap": p.overlap,
         "enbw_bins": segs.enbw_bins,
         "effective_resolution_orders": segs.enbw_bins / r_seg,
+        "main_lobe_half_width_bins": main_lobe_half_width_bins(p.window),
+        "phase_reference": _PHASE_REFERENCE.get(speed.source, "shaft angle 0 rev of the speed source"),
         "resample": [s.info for s in angle_signals],  # one entry per analysed run
         "speed": {"source": speed.source, **speed.info},
         "elapsed_s": round(time.perf_counter() - t_start, 6),
@@ -416,6 +474,9 @@ def analyse_orders(
         revolutions=revolutions,
         speed_source=speed.source,
         meta=meta,
+        phase_deg=_phase_list(phase),
+        max_order_used=max_order,
+        warnings=warnings,
         map=res_map,
         tracks=res_tracks,
         tsa=res_tsa,

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_serializer, model_validator
 
 
 class _Model(BaseModel):
@@ -87,7 +87,10 @@ class OrderParams(_Model):
         None, gt=0, description="requested order resolution (1 / revolutions per segment); default 0.01 or what the length allows"
     )
     samples_per_rev: int | None = Field(None, ge=8, le=100000, description="angle-domain rate; default 2.56 x max_order")
-    window: Literal["flattop", "hann", "rect"] = "flattop"
+    window: str = Field(
+        "flattop", description="segment window: flattop, hann, rect or any scipy.signal.get_window name, its "
+        "parameters after colons (kaiser:8.6, chebwin:100, tukey:0.25)"
+    )
     amplitude: Literal["rms", "peak", "power"] = "rms"
     overlap: float = Field(0.5, ge=0.0, lt=1.0, description="segment overlap fraction (hop rounded to whole revolutions)")
     interpolation: Literal["cubic", "linear", "sinc"] = "cubic"
@@ -97,8 +100,20 @@ class OrderParams(_Model):
     map: bool = Field(False, description="also compute the rpm-order map")
     map_resolution: float = Field(0.125, gt=0, le=1, description="order resolution of the map's short segments")
     map_bins: int = Field(40, ge=1, le=2000, description="number of speed bins of the map")
-    track_orders: list[float] | None = Field(None, description="orders to track versus speed (implies the map)")
+    track_orders: list[float] | None = Field(
+        None, description="orders to track (amplitude and phase) versus speed and versus time, on the map's segments"
+    )
     tsa: bool = Field(False, description="also return the time-synchronous average over revolutions")
+
+    @field_validator("window")
+    @classmethod
+    def _window(cls, v: str) -> str:
+        from engine.orders.spectrum import window_name  # local: scipy.signal only when a window is checked
+
+        try:
+            return window_name(v)
+        except ValueError as exc:  # BadParameter; pydantic names the field itself
+            raise ValueError(str(exc).removeprefix("window: ")) from None
 
 
 class OrderMap(_Model):
@@ -110,12 +125,33 @@ class OrderMap(_Model):
     amplitude: list[list[float]]
 
 
+class OrderTracksVsTime(_Model):
+    """Order tracks segment by segment: ``amplitude[i][j]`` and ``phase_deg[i][j]`` are order
+    ``orders[i]`` (of :class:`OrderTracks`) in the map segment centred at ``t_s[j]``, where the
+    speed is ``rev_per_s[j]`` (as MATLAB's ``ordertrack``, with phase)."""
+
+    t_s: list[float] = Field(description="time of each segment's middle (in angle), s (signal clock)")
+    rev_per_s: list[float] = Field(description="speed at t_s, rev/s")
+    amplitude: list[list[float]]
+    phase_deg: list[list[float | None]] = Field(
+        description="cosine phase relative to shaft angle 0, degrees in (-180, 180]; null where the order is "
+        "under the segment's floor"
+    )
+
+
 class OrderTracks(_Model):
-    """``amplitude[i][j]``: order ``orders[i]`` at speed ``rev_per_s[j]``."""
+    """``amplitude[i][j]`` and ``phase_deg[i][j]``: order ``orders[i]`` at speed ``rev_per_s[j]``
+    (the map's speed bins); ``vs_time``: the same orders segment by segment."""
 
     orders: list[float]
     rev_per_s: list[float]
     amplitude: list[list[float]]
+    phase_deg: list[list[float | None]] = Field(
+        default_factory=list,
+        description="cosine phase relative to shaft angle 0 of the coherent average within each speed bin, degrees "
+        "in (-180, 180]; null where it means nothing (under the floor, or the segments disagree)",
+    )
+    vs_time: OrderTracksVsTime | None = None
 
 
 class Tsa(_Model):
@@ -128,17 +164,34 @@ class Tsa(_Model):
 
 class OrderSpectrumResult(_Model):
     """Result of an order analysis. ``map``, ``tracks`` and ``tsa`` appear
-    only when asked for."""
+    only when asked for.
+
+    ``amplitude`` is the power (Welch) average of the segments: everything
+    in the bin, locked to the shaft or not. ``phase_deg`` comes from their
+    complex average, the phase of ``A cos(2 pi o theta + phi)`` being phi
+    (theta the shaft angle in rev): exact for orders on a bin (choose
+    ``resolution`` so that the orders of interest are), read at an order's
+    peak."""
 
     orders: list[float]
     amplitude: list[float]
     amplitude_kind: Literal["rms", "peak", "power"]
-    window: Literal["flattop", "hann", "rect"]
+    window: str = Field(description="the segment window (a scipy.signal.get_window name; parameters after colons)")
     resolution_orders: float = Field(description="achieved bin spacing, orders (1 / revolutions per segment)")
     samples_per_rev: int
     revolutions: float = Field(description="revolutions analysed")
     speed_source: str = Field(description="profile, ias or tacho")
     meta: dict[str, Any] = Field(default_factory=dict)
+    phase_deg: list[float | None] = Field(
+        default_factory=list,
+        description="per order bin: cosine phase relative to shaft angle 0 (the speed source's zero) of the "
+        "coherent (complex) average of the segments, degrees in (-180, 180]; null where it means nothing (the bin "
+        "is under the spectrum's floor, or the segments disagree on it)",
+    )
+    max_order_used: float | None = Field(
+        None, description="highest order analysed: max_order, or less when fs does not allow it (see warnings)"
+    )
+    warnings: list[str] = Field(default_factory=list, description="what was changed or is doubtful, one line each")
     map: OrderMap | None = None
     tracks: OrderTracks | None = None
     tsa: Tsa | None = None

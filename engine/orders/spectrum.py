@@ -2,9 +2,24 @@
 order tracks and the time-synchronous average.
 
 Segments are a whole number of revolutions long, so every integer multiple
-of 1 / revolutions_per_segment is an FFT bin; windows are scaled so a pure
-order of amplitude A reads A / sqrt(2) (rms), A (peak) or A^2 / 2 (power) at
-its peak, and averaging is over power (Welch).
+of 1 / revolutions_per_segment is an FFT bin; windows are scaled by their
+coherent gain (``2 / sum(w)``), so a pure order of amplitude A reads
+A / sqrt(2) (rms), A (peak) or A^2 / 2 (power) at its bin, for any window
+(flattop, hann, rect or any :func:`scipy.signal.get_window` name, e.g.
+``kaiser:8.6``); amplitudes are averaged over power (Welch).
+
+Phase: each segment's complex spectrum is referred to shaft angle 0 (the
+speed source's zero: see :class:`engine.orders.speed.ShaftAngle`) by removing
+the angle at which the segment starts, ``exp(-2j pi o theta_start)``. The
+segments are then averaged as complex values (a coherent, synchronous
+average): an order locked to the shaft keeps its phase from segment to
+segment and survives the average, content that is not locked to the shaft
+(noise, a fixed-frequency line sweeping through the orders) averages away.
+For ``x = A cos(2 pi o theta + phi)`` (theta in revolutions, o on a bin) the
+coherent average is ``A exp(1j phi)``: ``phase_deg`` is phi in degrees
+(cosine phase), wrapped to (-180, 180]. The phase is only stated where the
+bin stands clear of the spectrum's floor and the segments agree on it
+(:func:`phase_defined`); elsewhere it is NaN (None in the JSON).
 """
 
 from __future__ import annotations
@@ -12,35 +27,125 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import windows as sig_windows
+from scipy import signal as sig
 
-from engine.errors import InputError
+from engine.errors import BadParameter, InputError
 
 __all__ = [
     "WINDOWS",
+    "parse_window",
+    "window_name",
     "window",
     "enbw_bins",
+    "main_lobe_half_width_bins",
     "segment_power",
     "scale_power",
     "averaged_order_spectrum",
+    "coherent_order_spectrum",
+    "phase_deg",
+    "phase_defined",
+    "order_peaks",
     "rpm_order_map",
+    "track_bins",
     "order_tracks",
+    "order_track_phases",
+    "order_tracks_vs_time",
     "time_synchronous_average",
     "SpectrumSegments",
+    "PHASE_MIN_SNR_DB",
+    "PHASE_MIN_COHERENCE",
 ]
 
+#: Windows named in the help; any :func:`scipy.signal.get_window` name works too.
 WINDOWS = ("flattop", "hann", "rect")
+#: A bin's phase is stated when its power is this far above the spectrum's floor, dB: the lower
+#: quartile of its bins (DC left out), so the floor is the noise even when a quarter ... three
+#: quarters of the bins are orders and their main lobes ...
+PHASE_MIN_SNR_DB = 20.0
+#: ... and the averaged segments agree: |mean z| / rms |z| at least this (1 for a locked order,
+#: about 1 / sqrt(segments) for noise).
+PHASE_MIN_COHERENCE = 0.5
+#: Segments transformed at once (bounds the transient arrays of :func:`segment_power`), in samples.
+_CHUNK_SAMPLES = 1 << 22
+
+_EXAMPLES = "e.g. flattop, hann, rect, blackmanharris, kaiser:8.6, chebwin:100, tukey:0.25"
+
+
+def parse_window(spec: str) -> str | tuple:
+    """A window name as :func:`scipy.signal.get_window` takes it.
+
+    Parameters
+    ----------
+    spec : str
+        A get_window name, its parameters after colons: ``"hann"``,
+        ``"kaiser:8.6"`` (beta), ``"chebwin:100"`` (sidelobe attenuation, dB),
+        ``"tukey:0.25"``. Case and blanks are ignored.
+
+    Returns
+    -------
+    str or tuple
+        ``"hann"`` or ``("kaiser", 8.6)``.
+
+    Raises
+    ------
+    BadParameter
+        ``param="window"``: not a window get_window knows, a parameter
+        missing or not a number.
+    """
+    text = "".join(str(spec).split()).lower()
+    name, *args = text.split(":")
+    try:
+        values = tuple(float(a) for a in args)
+    except ValueError:
+        raise BadParameter(f"window: {spec!r}: the parameters after the name must be numbers ({_EXAMPLES})",
+                           param="window") from None
+    parsed = (name, *values) if values else name
+    _window_or_error(parsed, 16, spec)
+    return parsed
+
+
+def window_name(spec: str) -> str:
+    """The canonical spelling of a window (``"Kaiser: 8.60"`` -> ``"kaiser:8.6"``); checks it."""
+    parsed = parse_window(spec)
+    if isinstance(parsed, str):
+        return parsed
+    return ":".join([parsed[0], *(format(v, "g") for v in parsed[1:])])
+
+
+def _window_or_error(parsed, n: int, spec) -> np.ndarray:
+    try:
+        w = np.asarray(sig.get_window(parsed, n, fftbins=True), dtype=float)
+    except (ValueError, TypeError) as exc:
+        reason = str(exc)
+        if "must have parameters" in reason:
+            reason = f"{parsed} needs a parameter: write {parsed}:VALUE"
+        elif "Invalid window name" in reason or "Unknown window" in reason:
+            reason = "not a scipy.signal.get_window window"
+        elif isinstance(exc, TypeError):
+            reason = "wrong number of parameters"
+        raise BadParameter(f"window: {spec!r}: {reason} ({_EXAMPLES})", param="window") from None
+    if w.shape != (n,) or not np.all(np.isfinite(w)) or not np.sum(w) > 0:
+        raise BadParameter(f"window: {spec!r}: its samples do not sum to a positive number, no amplitude "
+                           f"scale ({_EXAMPLES})", param="window")
+    return w
 
 
 def window(name: str, n: int) -> np.ndarray:
-    """Periodic (DFT-even) window of length ``n``: flattop, hann or rect."""
-    if name == "flattop":
-        return sig_windows.flattop(n, sym=False)
-    if name == "hann":
-        return sig_windows.hann(n, sym=False)
-    if name == "rect":
-        return np.ones(n)
-    raise InputError(f"window: unknown {name!r} ({', '.join(WINDOWS)})")
+    """Periodic (DFT-even) window of length ``n``.
+
+    Parameters
+    ----------
+    name : str
+        Any :func:`parse_window` spelling: flattop, hann, rect (boxcar),
+        ``kaiser:8.6``, ``chebwin:100``, ...
+    n : int
+        Length, samples.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+    """
+    return _window_or_error(parse_window(name), int(n), name)
 
 
 def enbw_bins(w: np.ndarray) -> float:
@@ -48,80 +153,179 @@ def enbw_bins(w: np.ndarray) -> float:
     return float(w.size * np.sum(w**2) / np.sum(w) ** 2)
 
 
+def main_lobe_half_width_bins(name: str, *, n: int = 512, pad: int = 32) -> float:
+    """Half-width of a window's main lobe (peak to first null), bins.
+
+    Found on the window's transform (``n`` samples, zero-padded ``pad``
+    times): the first local minimum of its magnitude; a window without nulls
+    (gaussian, say) ends its main lobe where it falls 60 dB. Flattop gives 5,
+    hann 2, rect 1, kaiser:8.6 about 2.9.
+    """
+    w = window(name, n)
+    mag = np.abs(np.fft.rfft(w, n * pad))
+    mag /= mag[0]
+    dips = np.flatnonzero((mag[1:-1] <= mag[:-2]) & (mag[1:-1] < mag[2:])) + 1
+    if dips.size:
+        return float(dips[0] / pad)
+    low = np.flatnonzero(mag < 1e-3)
+    return float(low[0] / pad) if low.size else float(n / 2)
+
+
 @dataclass
 class SpectrumSegments:
-    """Per-segment one-sided power spectra (amplitude^2 of a peak-scaled
-    sinusoid / 2, i.e. rms^2), with each segment's mean speed."""
+    """Per-segment one-sided spectra of whole-revolution segments.
 
-    power: np.ndarray  # (n_seg, n_bins)
-    rev_per_s: np.ndarray  # (n_seg,)
+    Attributes
+    ----------
+    power : ndarray, shape (n_seg, n_bins)
+        rms^2 of order k / revs_per_segment in segment s (a sinusoid of
+        amplitude A gives A^2 / 2 at its bin).
+    rev_per_s : ndarray, shape (n_seg,)
+        Mean speed of each segment (revolutions / duration), rev/s.
+    revs_per_segment : int
+    enbw_bins : float
+        Equivalent noise bandwidth of the window, bins.
+    t_s : ndarray, shape (n_seg,)
+        Time of each segment's middle sample (its middle in angle, where the
+        window weighs most), s (signal clock).
+    rev_per_s_mid : ndarray, shape (n_seg,)
+        Speed at ``t_s`` (over the half revolution around it), rev/s.
+    coherent : ndarray, shape (n_bins,), complex
+        Mean over segments of the complex peak amplitude referred to shaft
+        angle 0: ``A exp(1j phi)`` for ``A cos(2 pi o theta + phi)`` on bin o
+        (DC: the mean value). ``power`` is ``|z|^2 / 2`` of the same z.
+    floor_power : ndarray, shape (n_seg,)
+        Each segment's floor for :func:`phase_defined` (rms^2); only when
+        ``keep_bins`` were asked for (None otherwise).
+    keep_bins : ndarray of int, shape (n_keep,)
+        Bins whose per-segment complex amplitudes are kept in ``spectra``.
+    spectra : ndarray, shape (n_seg, n_keep), complex
+        Per-segment complex peak amplitudes (as ``coherent``) at ``keep_bins``.
+    """
+
+    power: np.ndarray
+    rev_per_s: np.ndarray
     revs_per_segment: int
     enbw_bins: float
+    t_s: np.ndarray | None = None
+    rev_per_s_mid: np.ndarray | None = None
+    coherent: np.ndarray | None = None
+    floor_power: np.ndarray | None = None
+    keep_bins: np.ndarray | None = None
+    spectra: np.ndarray | None = None
+
+    @property
+    def orders(self) -> np.ndarray:
+        """Order of each bin, shape (n_bins,)."""
+        return np.arange(self.power.shape[1]) / self.revs_per_segment
+
+
+def _floor_power(power: np.ndarray) -> np.ndarray:
+    """The floor of each row of ``power`` (rms^2) below which a bin's phase is not stated:
+    PHASE_MIN_SNR_DB above the lower quartile of its bins (DC left out: an offset is no floor).
+    White noise rarely reaches it (a bin's power is exponentially distributed: 100 x its lower
+    quartile is 29 x its mean, exceeded with probability 3e-13)."""
+    body = power[..., 1:] if power.shape[-1] > 1 else power
+    return 10.0 ** (PHASE_MIN_SNR_DB / 10.0) * np.quantile(body, 0.25, axis=-1)
 
 
 def segment_power(
-    pieces: list[tuple[np.ndarray, np.ndarray]],
+    pieces: list[tuple],
     samples_per_rev: int,
     revs_per_segment: int,
     *,
     overlap: float = 0.5,
     window_name: str = "flattop",
     max_bins: int | None = None,
+    keep_bins=None,
 ) -> SpectrumSegments:
-    """Windowed power spectra of whole-revolution segments.
+    """Windowed spectra of whole-revolution segments, power and phase.
 
     Parameters
     ----------
-    pieces : list of (x, t_s)
-        Angle-domain signals (samples_per_rev per rev) and the time of each
-        sample; segments never straddle two pieces.
+    pieces : list of (x, t_s) or (x, t_s, angle0_rev)
+        Angle-domain signals (samples_per_rev per rev), the time of each
+        sample (s) and the shaft angle of sample 0 (rev, a multiple of
+        1 / samples_per_rev as :class:`~engine.orders.resample.AngleSignal`
+        has it; 0 when left out). Segments never straddle two pieces.
     samples_per_rev, revs_per_segment : int
         Segment length is their product.
     overlap : float
         Fraction of a segment shared with the next, in [0, 1); the hop is
         rounded to whole revolutions (>= 1).
     window_name : str
-        flattop, hann or rect.
+        Any :func:`window` name (flattop, hann, rect, kaiser:8.6, ...).
     max_bins : int, optional
         Keep only the first bins (orders up to the maximum order).
+    keep_bins : array_like of int, optional
+        Bins whose per-segment complex amplitudes to keep (order tracks).
 
     Returns
     -------
     SpectrumSegments
-        ``power[s, k]`` is the rms^2 of order k / revs_per_segment in
-        segment s (a sinusoid of amplitude A gives A^2 / 2 at its bin).
     """
-    seg = int(samples_per_rev * revs_per_segment)
+    spr = int(samples_per_rev)
+    seg = int(spr * revs_per_segment)
     hop_rev = max(1, int(round(revs_per_segment * (1.0 - overlap))))
-    hop = hop_rev * samples_per_rev
+    hop = hop_rev * spr
     w = window(window_name, seg)
-    # |X_k| * 2 / sum(w) is the peak amplitude of a sinusoid at bin k
-    scale = 2.0 / np.sum(w)
-    powers, speeds = [], []
-    for x, t in pieces:
+    n_bins = seg // 2 + 1 if max_bins is None else min(int(max_bins), seg // 2 + 1)
+    k = np.arange(n_bins)
+    # |X_k| * 2 / sum(w) is the peak amplitude of a sinusoid at bin k, for any window (coherent
+    # gain); DC and Nyquist have no negative-frequency twin, so half that
+    scale = np.full(n_bins, 2.0 / np.sum(w))
+    scale[0] /= 2.0
+    if seg % 2 == 0 and n_bins == seg // 2 + 1:
+        scale[-1] /= 2.0
+    keep = np.unique(np.asarray([] if keep_bins is None else keep_bins, dtype=int))  # sorted: searched later
+    if keep.size and (keep[0] < 0 or keep[-1] >= n_bins):
+        raise ValueError(f"keep_bins: outside the {n_bins} bins")
+    rows = max(1, _CHUNK_SAMPLES // seg)
+    # exp(-2j pi m / seg) for every turn m: a table look-up is cheaper than a complex exp per value
+    turns = np.exp(-2j * np.pi * np.arange(seg) / seg)
+    powers, speeds, times, speeds_mid, floors, kept = [], [], [], [], [], []
+    h = max(1, spr // 4)  # the speed at a segment's middle: over +-1/4 revolution
+    z_sum = np.zeros(n_bins, dtype=complex)
+    for piece in pieces:
+        x, t = piece[0], piece[1]
+        j0 = int(round(float(piece[2]) * spr)) if len(piece) > 2 else 0
         if x.size < seg:
             continue
         n_seg = 1 + (x.size - seg) // hop
         starts = np.arange(n_seg) * hop
-        frames = np.lib.stride_tricks.sliding_window_view(x, seg)[starts]
-        spec = np.fft.rfft(frames * w, axis=1)
-        if max_bins is not None:
-            spec = spec[:, :max_bins]
-        p = (np.abs(spec) * scale) ** 2 / 2.0
-        p[:, 0] /= 4.0  # DC: rms = value, no one-sided doubling
-        if seg % 2 == 0 and p.shape[1] == seg // 2 + 1:
-            p[:, -1] /= 4.0
-        powers.append(p)
+        frames = np.lib.stride_tricks.sliding_window_view(x, seg)
+        for c in range(0, n_seg, rows):
+            st = starts[c : c + rows]
+            z = np.fft.rfft(frames[st] * w, axis=1)[:, :n_bins]
+            # refer each segment to shaft angle 0: order k / R at the segment's first angle
+            # (j0 + start) / spr rev turned 2 pi k (j0 + start) / seg; in integers mod seg, exact
+            # however long the record
+            z *= turns[(k[None, :] * ((j0 + st[:, None]) % seg)) % seg]
+            z *= scale
+            p = 0.5 * (z.real**2 + z.imag**2)
+            z_sum += z.sum(axis=0)
+            powers.append(p)
+            if keep.size:  # what the tracks need segment by segment
+                floors.append(_floor_power(p))
+                kept.append(z[:, keep])
         # mean speed over a segment = revolutions / duration
-        t_end = t[np.minimum(starts + seg, t.size - 1)]
-        dur = t_end - t[starts]
-        revs = (np.minimum(starts + seg, t.size - 1) - starts) / samples_per_rev
-        speeds.append(revs / dur)
+        end = np.minimum(starts + seg, t.size - 1)
+        speeds.append((end - starts) / spr / (t[end] - t[starts]))
+        mid = starts + seg // 2  # < x.size: a segment fits
+        times.append(t[mid])
+        lo, hi = np.maximum(mid - h, 0), np.minimum(mid + h, t.size - 1)
+        speeds_mid.append((hi - lo) / spr / (t[hi] - t[lo]))
     if not powers:
         raise InputError(
             f"signal: shorter than one analysis segment ({revs_per_segment} revolutions); lower the resolution"
         )
-    return SpectrumSegments(np.concatenate(powers), np.concatenate(speeds), int(revs_per_segment), enbw_bins(w))
+    power = np.concatenate(powers)
+    return SpectrumSegments(
+        power, np.concatenate(speeds), int(revs_per_segment), enbw_bins(w),
+        t_s=np.concatenate(times), rev_per_s_mid=np.concatenate(speeds_mid), coherent=z_sum / power.shape[0],
+        floor_power=np.concatenate(floors) if keep.size else None,
+        keep_bins=keep, spectra=np.concatenate(kept) if keep.size else np.empty((power.shape[0], 0), complex),
+    )
 
 
 def scale_power(power: np.ndarray, amplitude: str) -> np.ndarray:
@@ -144,8 +348,112 @@ def averaged_order_spectrum(segs: SpectrumSegments, amplitude: str = "rms") -> t
     amplitude : ndarray, shape (k,)
     """
     p = segs.power.mean(axis=0)
-    orders = np.arange(p.size) / segs.revs_per_segment
-    return orders, scale_power(p, amplitude)
+    return segs.orders, scale_power(p, amplitude)
+
+
+def phase_deg(z) -> np.ndarray:
+    """Cosine phase of complex amplitudes ``z``, degrees, wrapped to (-180, 180]."""
+    deg = np.degrees(np.angle(np.asarray(z)))
+    return -((180.0 - deg) % 360.0 - 180.0)  # np.angle gives -180 for a negative real with -0j
+
+
+def phase_defined(power, floor_power, coherence=None) -> np.ndarray:
+    """Where a phase means something: the bin's power (rms^2) is at or above its floor and, when
+    segments were averaged, their coherence (|mean z| / rms |z|, 0..1) is at least
+    PHASE_MIN_COHERENCE. Shapes broadcast; returns a bool array."""
+    ok = np.asarray(power) >= np.asarray(floor_power)
+    if coherence is not None:
+        ok &= np.asarray(coherence) >= PHASE_MIN_COHERENCE
+    return ok & (np.asarray(power) > 0)
+
+
+def _coherence(z: np.ndarray, power: np.ndarray) -> np.ndarray:
+    """|mean z| / rms |z| from the mean complex amplitude and the mean power (|z|^2 / 2)."""
+    rms_abs = np.sqrt(2.0 * power)
+    return np.divide(np.abs(z), rms_abs, out=np.zeros(np.shape(power)), where=rms_abs > 0)
+
+
+def coherent_order_spectrum(segs: SpectrumSegments) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Phase of the coherent (complex) average of the segment spectra.
+
+    Returns
+    -------
+    orders : ndarray, shape (k,)
+    phase_deg : ndarray, shape (k,)
+        Cosine phase relative to shaft angle 0, degrees in (-180, 180];
+        NaN where :func:`phase_defined` says it means nothing.
+    coherence : ndarray, shape (k,)
+        |mean z| / rms |z| over the segments, 0..1 (1: the same phase in
+        every segment).
+    """
+    p = segs.power.mean(axis=0)
+    coh = _coherence(segs.coherent, p)
+    ok = phase_defined(p, _floor_power(p), coh if segs.power.shape[0] > 1 else None)
+    return segs.orders, np.where(ok, phase_deg(segs.coherent), np.nan), coh
+
+
+def order_peaks(orders, amplitude, n: int = 3, *, lobe_half_width_bins: float = 1.0) -> np.ndarray:
+    """Indices of the ``n`` largest peaks of a spectrum, for a list of "top orders".
+
+    A peak is a local maximum (not DC, order 0) that is not within one
+    main-lobe width (``2 x lobe_half_width_bins``) of a larger peak, so a
+    window's shoulder lobes beside an order, and the first side lobes of
+    rect or hann, are not listed as orders of their own. DC counts as a
+    larger peak (never listed) with the largest value of its own main lobe:
+    an offset's lobe, whose one-sided bins read more than the DC bin
+    itself, is not an order either.
+
+    Parameters
+    ----------
+    orders, amplitude : array_like, shape (k,)
+        Equally spaced orders (bins) and their amplitudes.
+    lobe_half_width_bins : float
+        The window's :func:`main_lobe_half_width_bins`.
+
+    Returns
+    -------
+    ndarray of int, shape (<= n,)
+        Largest first.
+    """
+    o = np.asarray(orders, dtype=float)
+    a = np.asarray(amplitude, dtype=float)
+    if a.size < 2:
+        return np.empty(0, dtype=int)
+    left = np.r_[-np.inf, a[:-1]]
+    right = np.r_[a[1:], -np.inf]
+    cand = np.flatnonzero((a > left) & (a >= right) & (o > 0) & (a > 0))
+    d_order = o[1] - o[0]
+    half = float(lobe_half_width_bins) * d_order
+    sep = 2.0 * half * (1 - 1e-9)
+    # (order, amplitude) of the larger peaks seen so far; DC's main lobe first
+    blockers = [(0.0, float(a[o <= half + 1e-12].max()))] if o[0] == 0 else []
+    picked: list[int] = []
+    for k in cand[np.argsort(a[cand], kind="stable")[::-1]]:
+        if all(abs(o[k] - ob) > sep or ab < a[k] for ob, ab in blockers):
+            picked.append(int(k))
+            blockers.append((float(o[k]), float(a[k])))
+            if len(picked) == n:
+                break
+    return np.asarray(picked, dtype=int)
+
+
+def _speed_bins(rev_per_s: np.ndarray, n_bins: int) -> tuple[np.ndarray, int]:
+    """Speed-bin index (0..n_bins-1) of each segment: equal-width bins between the lowest and the
+    highest segment speed (one bin when the speed is constant); and the number of bins."""
+    v = rev_per_s
+    lo, hi = float(v.min()), float(v.max())
+    if hi - lo <= 1e-9 * max(hi, 1.0):
+        return np.zeros(v.size, dtype=int), 1
+    return np.minimum(((v - lo) / (hi - lo) * n_bins).astype(int), n_bins - 1), int(n_bins)
+
+
+def _bin_means(values: np.ndarray, idx: np.ndarray, n_bins: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean of the rows of ``values`` (n_seg, ...) in each non-empty speed bin -> (means (b, ...), kept bins)."""
+    count = np.bincount(idx, minlength=n_bins)
+    keep = np.flatnonzero(count)
+    total = np.zeros((n_bins,) + values.shape[1:], dtype=values.dtype)
+    np.add.at(total, idx, values)
+    return total[keep] / count[keep].reshape((-1,) + (1,) * (values.ndim - 1)), keep
 
 
 def rpm_order_map(
@@ -173,21 +481,31 @@ def rpm_order_map(
     amplitude : ndarray, shape (k, b)
         Rows are orders, columns speeds (MATLAB's orientation).
     """
-    v = segs.rev_per_s
-    lo, hi = float(v.min()), float(v.max())
-    if hi - lo <= 1e-9 * max(hi, 1.0):
-        idx = np.zeros(v.size, dtype=int)
-        n_bins = 1
-    else:
-        idx = np.minimum(((v - lo) / (hi - lo) * n_bins).astype(int), n_bins - 1)
-    count = np.bincount(idx, minlength=n_bins)
-    keep = np.flatnonzero(count)
-    p_sum = np.zeros((n_bins, segs.power.shape[1]))
-    np.add.at(p_sum, idx, segs.power)
-    v_sum = np.bincount(idx, weights=v, minlength=n_bins)
-    p = p_sum[keep] / count[keep, None]
-    orders = np.arange(segs.power.shape[1]) / segs.revs_per_segment
-    return orders, v_sum[keep] / count[keep], scale_power(p, amplitude).T
+    idx, nb = _speed_bins(segs.rev_per_s, n_bins)
+    p, _ = _bin_means(segs.power, idx, nb)
+    v, _ = _bin_means(segs.rev_per_s, idx, nb)
+    return segs.orders, v, scale_power(p, amplitude).T
+
+
+def track_bins(orders: np.ndarray, track_orders, *, half_width_orders: float | None = None) -> list[np.ndarray]:
+    """The bins each track looks at: those within ``half_width_orders`` of its order (default one
+    bin), so a slightly off-bin order is not lost.
+
+    Returns
+    -------
+    list of ndarray of int
+        One index array per tracked order.
+    """
+    orders = np.asarray(orders, dtype=float)
+    d_order = orders[1] - orders[0] if orders.size > 1 else 1.0
+    hw = d_order if half_width_orders is None else float(half_width_orders)
+    out = []
+    for o in track_orders:
+        sel = np.flatnonzero(np.abs(orders - float(o)) <= hw + 1e-12)
+        if not sel.size:
+            raise InputError(f"track order {o:g}: outside the analysed orders 0..{orders[-1]:g}")
+        out.append(sel)
+    return out
 
 
 def order_tracks(
@@ -199,22 +517,85 @@ def order_tracks(
 ) -> np.ndarray:
     """Amplitude of chosen orders versus speed, from an rpm-order map.
 
-    Each track takes the largest map value within ``half_width_orders`` of
-    the order (default one bin), so a slightly off-bin order is not lost.
+    Each track takes the largest map value among its :func:`track_bins`.
 
     Returns
     -------
     ndarray, shape (len(track_orders), b)
     """
-    d_order = orders[1] - orders[0] if orders.size > 1 else 1.0
-    hw = d_order if half_width_orders is None else float(half_width_orders)
+    rows = track_bins(orders, track_orders, half_width_orders=half_width_orders)
+    return np.asarray([amplitude_map[r].max(axis=0) for r in rows])
+
+
+def _picked(segs: SpectrumSegments, rows: np.ndarray, power: np.ndarray, z: np.ndarray):
+    """Of one track's bins ``rows``: per column, the largest ``power`` (n_rows, cols) and the
+    complex amplitude ``z`` (n_kept, cols, indexed like ``segs.keep_bins``) of that bin."""
+    col = np.searchsorted(segs.keep_bins, rows)
+    if np.any(col >= segs.keep_bins.size) or np.any(segs.keep_bins[np.minimum(col, segs.keep_bins.size - 1)] != rows):
+        raise ValueError("segment_power was not asked to keep the tracked bins (keep_bins)")
+    j = np.argmax(power, axis=0)
+    cols = np.arange(power.shape[1])
+    return power[j, cols], z[col[j], cols]
+
+
+def order_track_phases(
+    segs: SpectrumSegments, track_orders, *, n_bins: int = 40, half_width_orders: float | None = None
+) -> np.ndarray:
+    """Phase of chosen orders versus speed, on the speed bins of :func:`rpm_order_map`.
+
+    Within each speed bin the segments' complex amplitudes (kept by
+    :func:`segment_power` for ``track_bins``) are averaged coherently; the
+    phase is read at the bin :func:`order_tracks` takes (the largest
+    amplitude).
+
+    Returns
+    -------
+    ndarray, shape (len(track_orders), b)
+        Cosine phase relative to shaft angle 0, degrees in (-180, 180]; NaN
+        where :func:`phase_defined` says it means nothing.
+    """
+    idx, nb = _speed_bins(segs.rev_per_s, n_bins)
+    z_bin, _ = _bin_means(segs.spectra, idx, nb)  # (b, n_keep)
+    floor, _ = _bin_means(segs.floor_power, idx, nb)
+    p_bin, _ = _bin_means(segs.power, idx, nb)  # (b, k)
+    count = np.bincount(idx, minlength=nb)
+    single = count[count > 0] == 1  # one segment in the bin: nothing to agree with
     out = []
-    for o in track_orders:
-        sel = np.abs(orders - float(o)) <= hw + 1e-12
-        if not sel.any():
-            raise InputError(f"track order {o:g}: outside the analysed orders 0..{orders[-1]:g}")
-        out.append(amplitude_map[sel].max(axis=0))
+    for rows in track_bins(segs.orders, track_orders, half_width_orders=half_width_orders):
+        p, z = _picked(segs, rows, p_bin[:, rows].T, z_bin.T)
+        coh = np.where(single, 1.0, _coherence(z, p))
+        out.append(np.where(phase_defined(p, floor, coh), phase_deg(z), np.nan))
     return np.asarray(out)
+
+
+def order_tracks_vs_time(
+    segs: SpectrumSegments, track_orders, *, amplitude: str = "rms", half_width_orders: float | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Amplitude and phase of chosen orders in every segment (versus time), like MATLAB ``ordertrack``.
+
+    Each segment's value is that of the largest of the order's
+    :func:`track_bins` in that segment (its complex amplitude kept by
+    :func:`segment_power`).
+
+    Returns
+    -------
+    t_s : ndarray, shape (n_seg,)
+        Time of each segment's middle sample, s.
+    rev_per_s : ndarray, shape (n_seg,)
+        Speed at ``t_s``, rev/s.
+    amplitude : ndarray, shape (len(track_orders), n_seg)
+        In the ``amplitude`` kind (rms, peak, power).
+    phase_deg : ndarray, shape (len(track_orders), n_seg)
+        Cosine phase relative to shaft angle 0, degrees in (-180, 180]; NaN
+        where the order is under the segment's floor (:func:`phase_defined`).
+    """
+    amps, phases = [], []
+    for rows in track_bins(segs.orders, track_orders, half_width_orders=half_width_orders):
+        p, z = _picked(segs, rows, segs.power[:, rows].T, segs.spectra.T)
+        amps.append(scale_power(p, amplitude))
+        phases.append(np.where(phase_defined(p, segs.floor_power), phase_deg(z), np.nan))
+    order = np.argsort(segs.t_s, kind="stable")  # runs are in time order already; keep it certain
+    return segs.t_s[order], segs.rev_per_s_mid[order], np.asarray(amps)[:, order], np.asarray(phases)[:, order]
 
 
 def time_synchronous_average(x: np.ndarray, samples_per_rev: int, angle0_rev: float = 0.0) -> tuple[np.ndarray, int]:

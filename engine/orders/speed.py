@@ -121,6 +121,7 @@ def shaft_from_speed(
     method: str = "cubic",
     source: str = "profile",
     info: dict | None = None,
+    angle0_rev: float = 0.0,
 ) -> ShaftAngle:
     """Shaft angle from a sampled speed profile, by analytic integration.
 
@@ -142,6 +143,10 @@ def shaft_from_speed(
         Multiplies the speed (gear ratio to the analysed shaft), > 0.
     method : {"cubic", "pchip", "linear"}
         Speed interpolant. ``"linear"`` makes the angle piecewise quadratic.
+    angle0_rev : float
+        The angle at the first time sample, rev (already times ``ratio``):
+        where the angle's zero is, the zero of every order phase. Default 0:
+        the profile's first sample is angle 0.
     """
     t = _as_1d("speed t_s", t_s) + float(time_offset_s)
     v = _as_1d("speed rev_per_s", rev_per_s) * _check_ratio(ratio)
@@ -165,6 +170,8 @@ def shaft_from_speed(
     angle = spline.antiderivative()
     if not isinstance(angle, interpolate.PPoly):
         angle = interpolate.PPoly(angle.c, angle.x)
+    if angle0_rev:
+        angle.c[-1] += float(angle0_rev)  # every piece's constant term: the curve moves as a whole
     angle.extrapolate = False
     return ShaftAngle(
         angle_pp=angle,
@@ -191,6 +198,12 @@ def shaft_from_track_result(
     reported in ``info``). The video shows the shaft turning either way; the
     order spectrum does not depend on direction, so a negative (clockwise)
     speed is flipped and reported.
+
+    Angle zero: the video's own (the frames' ``angle_rad``, 0 at the first
+    frame). The integrated speed starts at the angle the frames measured at
+    the first valid speed sample, so order phases refer to the video's angle
+    zero; a result whose frames carry no angle there starts at 0 at that
+    sample (``info["angle_zero"]`` says which).
 
     Parameters
     ----------
@@ -233,9 +246,32 @@ def shaft_from_track_result(
         dt = np.diff(t_ok)
         info["max_gap_s"] = float(dt.max())
         info["median_dt_s"] = float(np.median(dt))
+    angle0_rev = _video_angle_rev(tr, float(t_ok[0]))
+    if angle0_rev is None:
+        info["angle_zero"] = "the first valid speed sample (the frames carry no angle there)"
+        angle0_rev = 0.0
+    else:
+        info["angle_zero"] = "the video's angle zero (frames' angle_rad)"
+        angle0_rev *= -1.0 if "direction" in info else 1.0  # clockwise: the angle flips with the speed
     return shaft_from_speed(
-        t_ok, v_ok, time_offset_s=time_offset_s, ratio=ratio, method=method, source="ias", info=info
+        t_ok, v_ok, time_offset_s=time_offset_s, ratio=ratio, method=method, source="ias", info=info,
+        angle0_rev=angle0_rev * _check_ratio(ratio),
     )
+
+
+def _video_angle_rev(tr, t_s: float) -> float | None:
+    """The frames' shaft angle (rev) at time ``t_s`` on the speed series' clock (``t_angle_s``,
+    else the frame time), interpolated between the frames that have one; None outside them."""
+    pts = [((f.t_angle_s if f.t_angle_s is not None else f.t_s), f.angle_rad) for f in tr.frames
+           if f.angle_rad is not None]
+    if len(pts) < 2:
+        return None
+    tf, af = np.asarray(pts, dtype=float).T
+    order = np.argsort(tf, kind="stable")
+    tf, af = tf[order], af[order]
+    if not (np.all(np.isfinite(tf)) and np.all(np.isfinite(af))) or not tf[0] <= t_s <= tf[-1]:
+        return None
+    return float(np.interp(t_s, tf, af)) / (2.0 * np.pi)
 
 
 def tacho_pulse_times(

@@ -69,10 +69,12 @@ FLAGS = {
     "column": "--column",
     "trigger": "--trigger",
     "time_offset_s": "--time-offset-s",
+    "window": "--window",
+    "track_orders": "--tracks",
 }
 #: An output of a job (``CannotWrite.output``) as the command line names it.
 OUTPUT_FLAGS = {"result": "--out", "plot": "--plot", "overlay": "--overlay", "angle": "--angle-out",
-                "csv": "--csv", "video": "OUT"}
+                "csv": "--csv", "video": "OUT", "tracks_csv": "--tracks-csv"}
 
 
 def error_message(exc: InputError) -> str:

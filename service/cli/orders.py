@@ -4,8 +4,9 @@
         (--speed RESULT.json [--time-offset-s S] | --rpm PROFILE.csv
          | --tacho-column N [--pulses-per-rev K] [--trigger V])
         [--ratio R] [--max-order O] [--resolution R]
-        [--window flattop|hann|rect] [--amplitude rms|peak|power]
-        [--map] [--out SPECTRUM.json] [--plot SPECTRUM.png]
+        [--window flattop|hann|rect|NAME[:PARAM]] [--amplitude rms|peak|power]
+        [--map] [--tracks O1,O2 [--tracks-csv TRACKS.csv]]
+        [--out SPECTRUM.json] [--plot SPECTRUM.png]
 
 Columns are 0-based. Without ``--out`` the result JSON goes to stdout.
 """
@@ -33,8 +34,14 @@ column of the signal file (--tacho-column); exactly one is required.
 
 The signal's time axis is sample index / --fs; a warning line says when it
 spans a clearly different time than the speed record (a wrong --fs, or the
-wrong pair of files). Without --out the result JSON goes to stdout, with it a
-one-line summary to stderr. Columns are 0-based."""
+wrong pair of files), another when --max-order is above what --fs allows at the
+top speed (it is lowered). Without --out the result JSON goes to stdout, with
+it a one-line summary to stderr. Columns are 0-based.
+
+Phases (phase_deg in the result, the tracks and the tracks table) are cosine
+phases in degrees relative to shaft angle 0 of the speed source: the rpm
+profile's first time, the first tacho pulse, or the video's angle zero (the
+angle its frames measured)."""
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -43,7 +50,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="order spectrum (computed order tracking) of a signal",
         description=DESCRIPTION,
         epilog=examples("ordertrack orders acc.csv --fs 2000 --speed result.json --max-order 10 --out spectrum.json",
-                        "ordertrack orders run.wav --tacho-column 1 --pulses-per-rev 2 --map --plot spectrum.png"),
+                        "ordertrack orders run.wav --tacho-column 1 --pulses-per-rev 2 --map --plot spectrum.png",
+                        "ordertrack orders acc.csv --fs 2000 --rpm rpm.csv --window kaiser:8.6 --tracks 1,4 "
+                        "--tracks-csv tracks.csv --out spectrum.json"),
     )
     p.add_argument("signal", metavar="SIGNAL", help="WAV, CSV/TXT (one column per channel) or NPY file")
     p.add_argument("--fs", type=float, metavar="HZ", help="sample rate of SIGNAL, Hz (required unless WAV, "
@@ -80,8 +89,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="order resolution, orders (default: 0.01, or what the length allows)")
     g.add_argument("--samples-per-rev", type=int, metavar="N",
                    help="angle-domain samples per revolution (default: 2.56 x --max-order)")
-    g.add_argument("--window", choices=("flattop", "hann", "rect"), default="flattop",
-                   help="segment window: flattop (accurate amplitudes), hann (finer peaks), rect")
+    g.add_argument("--window", default="flattop", metavar="NAME[:PARAM]",
+                   help="segment window: flattop (accurate amplitudes), hann (finer peaks), rect, or any "
+                        "scipy.signal.get_window name with its parameters after colons: kaiser:8.6 (beta), "
+                        "chebwin:100 (side lobes, dB), tukey:0.25, blackmanharris (default: flattop)")
     g.add_argument("--amplitude", choices=("rms", "peak", "power"), default="rms",
                    help="amplitude scale, in the signal's units (power: units squared)")
     g.add_argument("--overlap", type=float, default=0.5, metavar="F", help="segment overlap, fraction 0..<1")
@@ -90,8 +101,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     g.add_argument("--map", action="store_true", help="also compute the rpm-order map")
     g.add_argument("--map-resolution", type=float, default=0.125, metavar="R", help="order resolution of the map")
     g.add_argument("--map-bins", type=int, default=40, metavar="N", help="speed bins of the map")
-    g.add_argument("--track-orders", metavar="O1,O2,...",
-                   help="orders whose amplitude to track against speed (default: none)")
+    g.add_argument("--tracks", "--track-orders", dest="track_orders", metavar="O1,O2,...",
+                   help="orders to track: amplitude and phase against speed and against time, on the map's "
+                        "segments (default: none)")
     g.add_argument("--tsa", action="store_true", help="also return the time-synchronous average (one revolution)")
     g.add_argument("--max-analysis-mb", type=float, default=None, metavar="MIB",
                    help="memory the analysis may take, estimated from the parameters before it starts "
@@ -100,6 +112,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     g.add_argument("--out", metavar="SPECTRUM.json",
                    help="the result JSON; '-' = stdout (default: stdout)")
     g.add_argument("--plot", metavar="SPECTRUM.png", help="picture of the spectrum, and the map (default: none)")
+    g.add_argument("--tracks-csv", metavar="TRACKS.csv",
+                   help="the order tracks against time as a table: t_s, rpm, order_<O>_amplitude, "
+                        "order_<O>_phase_deg per order, one row per segment; needs --tracks (default: none)")
     g.add_argument("--angle-out", metavar="ANGLE.npy|csv",
                    help="the angle-domain signal, rows of (angle rev, t s, x); .npy, else CSV (default: none)")
     g.add_argument("--quiet", action="store_true", help="no progress bar (shown on a terminal only, after 2 s)")
@@ -127,7 +142,9 @@ def _params(args, data_cols: int | None = None):
         try:
             track = [float(v) for v in args.track_orders.split(",") if v.strip()]
         except ValueError:
-            raise InputError(f"--track-orders: not a comma-separated list of numbers: {args.track_orders!r}") from None
+            raise InputError(f"--tracks: not a comma-separated list of numbers: {args.track_orders!r}") from None
+    if args.tracks_csv and not track:
+        raise InputError("--tracks-csv: give the orders to track with --tracks O1,O2,...")
     return OrderParams(
         fs=args.fs, column=args.column, speed=speed, ratio=args.ratio, max_order=args.max_order,
         resolution=args.resolution, samples_per_rev=args.samples_per_rev, window=args.window,
@@ -191,8 +208,8 @@ def run(args) -> int:
         raise InputError(_validation_message(exc)) from None
     to_stdout = args.out in (None, "-")
     out = None if to_stdout else args.out
-    check_outputs({"result": out, "plot": args.plot, "angle": args.angle_out})
-    outputs = orders.OrderOutputs(result=out, plot=args.plot, angle=args.angle_out)
+    check_outputs({"result": out, "plot": args.plot, "angle": args.angle_out, "tracks_csv": args.tracks_csv})
+    outputs = orders.OrderOutputs(result=out, plot=args.plot, angle=args.angle_out, tracks_csv=args.tracks_csv)
     # a few coarse steps: worth a bar on a terminal when they take a while, never lines in a log
     bar = ProgressBar("orders", unit="steps", enabled=not args.quiet and sys.stderr.isatty(), delay_s=2.0)
     try:
@@ -205,26 +222,27 @@ def run(args) -> int:
     warning = span_warning(result.meta)
     if warning:
         sys.stderr.write(warning + "\n")
+    for w in result.warnings:  # the engine's (max_order clamped to what fs allows)
+        sys.stderr.write(f"ordertrack: warning: {w} (check --max-order)\n")
     if to_stdout:
         sys.stdout.write(result.model_dump_json() + "\n")
     else:
         peaks = _top_orders(result)
         sys.stderr.write(
             f"orders: {result.revolutions:.1f} rev analysed, resolution {result.resolution_orders:.4g} orders, "
-            f"top orders {peaks}; wrote {', '.join(p for p in (out, args.plot, args.angle_out) if p)}\n"
+            f"top orders {peaks}; wrote "
+            f"{', '.join(p for p in (out, args.plot, args.angle_out, args.tracks_csv) if p)}\n"
         )
     return 0
 
 
 def _top_orders(result, n: int = 3) -> str:
+    """The ``n`` largest order peaks: DC left out, a window's shoulder lobes beside a peak too
+    (:func:`engine.orders.spectrum.order_peaks`, main lobe from the result's window)."""
+    from engine.orders.spectrum import main_lobe_half_width_bins, order_peaks
+
     o = np.asarray(result.orders)
     a = np.asarray(result.amplitude)
-    keep = o >= 0.5
-    o, a = o[keep], a[keep]
-    idx = []
-    for k in np.argsort(a)[::-1]:
-        if all(abs(o[k] - o[j]) > 0.2 for j in idx):
-            idx.append(k)
-        if len(idx) == n:
-            break
-    return ", ".join(f"{o[k]:.3g} ({a[k]:.3g} {result.amplitude_kind})" for k in idx)
+    lobe = result.meta.get("main_lobe_half_width_bins") or main_lobe_half_width_bins(result.window)
+    idx = order_peaks(o, a, n, lobe_half_width_bins=lobe)
+    return ", ".join(f"{o[k]:.3g} ({a[k]:.3g} {result.amplitude_kind})" for k in idx) or "none"

@@ -31,6 +31,7 @@ class OrderOutputs:
     result: str | None = None  # the spectrum JSON
     plot: str | None = None  # the spectrum (and rpm-order map), PNG
     angle: str | None = None  # the angle-domain signal (angle rev, t s, x): .npy, else CSV
+    tracks_csv: str | None = None  # the order tracks versus time (t_s, rpm, amplitude and phase per order), CSV
 
 
 def speed_result_path(jobs_dir: str, job_id: str) -> str:
@@ -65,6 +66,8 @@ def run(signal: str, params: OrderParams, outputs: OrderOutputs = OrderOutputs()
     from engine.orders.analysis import analyse_orders, shaft_from_params
 
     progress = progress or no_progress
+    if outputs.tracks_csv and not params.track_orders:  # before the work, not after it
+        raise BadParameter("track_orders: the tracks table needs orders to track", param="track_orders")
     progress(0, STEPS)
     data, fs = read_input(signal, params.fs)
     if params.column >= data.shape[1]:
@@ -80,6 +83,8 @@ def run(signal: str, params: OrderParams, outputs: OrderOutputs = OrderOutputs()
         publish("result", outputs.result, lambda tmp: write_text(tmp, result.model_dump_json()))
     if outputs.angle:
         publish("angle", outputs.angle, lambda tmp: write_angle(tmp, analysis.angle_signals))
+    if outputs.tracks_csv:
+        publish("tracks_csv", outputs.tracks_csv, lambda tmp: write_tracks_csv(tmp, result.tracks))
     if outputs.plot:
         from engine.plots.orders import plot_order_spectrum
 
@@ -95,6 +100,34 @@ def write_angle(path: str, signals) -> None:
         np.save(path, rows)
     else:
         np.savetxt(path, rows, delimiter=",", header="angle_rev,t_s,x", comments="", fmt="%.10g")
+
+
+def tracks_csv_header(tracks) -> list[str]:
+    """The tracks table's columns: t_s, rpm, then ``order_<o>_amplitude`` and ``order_<o>_phase_deg`` per order."""
+    cols = ["t_s", "rpm"]
+    for o in tracks.orders:
+        cols += [f"order_{o:g}_amplitude", f"order_{o:g}_phase_deg"]
+    return cols
+
+
+def write_tracks_csv(path: str, tracks) -> None:
+    """The order tracks versus time (:class:`~engine.orders.models.OrderTracks` ``vs_time``) as CSV:
+    one row per analysis segment (t_s its middle, rpm the speed there), amplitude in the result's
+    amplitude kind, phase in degrees (empty where the phase means nothing)."""
+    import csv
+
+    vt = tracks.vs_time
+    fmt = lambda v: "" if v is None else f"{v:.10g}"  # noqa: E731
+    with open(path, "w", encoding="utf-8", newline="") as fh:
+        out = csv.writer(fh, lineterminator="\n")
+        out.writerow(tracks_csv_header(tracks))
+        for j, (t, v) in enumerate(zip(vt.t_s, vt.rev_per_s)):
+            row = [fmt(t), fmt(60.0 * v)]
+            for amp, ph in zip(vt.amplitude, vt.phase_deg):
+                row += [fmt(amp[j]), fmt(ph[j])]
+            out.writerow(row)
+        fh.flush()
+        os.fsync(fh.fileno())
 
 
 def run_job(job: JobRun) -> dict[str, str]:

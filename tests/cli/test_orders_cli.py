@@ -88,7 +88,10 @@ def test_cli_tacho_column_stdout(files):
         (["--fs", "8000", "--rpm", "{rpm}", "--column", "5"], "column"),
         (["--fs", "8000", "--speed", "{d}/missing.json"], "cannot read"),
         (["--fs", "8000", "--rpm", "{rpm}", "--max-order", "-1"], "--max-order"),
-        (["--fs", "8000", "--rpm", "{rpm}", "--window", "kaiser"], "invalid choice"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--window", "kaiser"], "--window: 'kaiser': kaiser needs a parameter"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--window", "nope:3"], "--window: 'nope:3': not a scipy.signal"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--tracks-csv", "{d}/t.csv"], "--tracks-csv: give the orders"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--tracks", "1,x"], "--tracks: not a comma-separated"),
         (["--fs", "8000"], "one of the arguments"),
         (["--fs", "8000", "--rpm", "{sig}"], "not strictly increasing"),
     ],
@@ -135,3 +138,99 @@ def test_span_warning_rules():
     assert "the signal spans 10 s" in span_warning({**meta, "speed_span_s": [0.0, 9.0]})
     assert span_warning({**meta, "speed_span_s": [0.0, 2.0], "speed": {"source": "tacho"}}) is None
     assert span_warning({}) is None
+
+
+# --- issue 15: phase, tracks table, any window, top orders, the max_order clamp ------------------
+
+#: order -> (peak amplitude, cosine phase deg) of the signal with known phases
+PHASED = {1.0: (1.0, 40.0), 2.5: (0.5, -160.0)}
+
+
+@pytest.fixture(scope="module")
+def phased(files):
+    """Orders with known phases on the run-up of ``files`` (its rpm profile starts at t = 0, the
+    shaft's angle zero)."""
+    d, _, rpm = files
+    prof = profile("runup", 5.0)
+    th = prof.angle_rev(np.arange(int(FS * 5.0)) / FS)
+    x = sum(a * np.cos(2 * np.pi * o * th + np.radians(ph)) for o, (a, ph) in PHASED.items())
+    x = x + 0.3 * np.cos(2 * np.pi * 4.0 * th) + 0.005 * np.random.default_rng(2).standard_normal(th.size)
+    sig = d / "phased.csv"
+    np.savetxt(sig, x[:, None], fmt="%.10g")
+    return sig, rpm, prof
+
+
+def _dphase(a, b):
+    return (np.asarray(a, dtype=float) - b + 180.0) % 360.0 - 180.0
+
+
+def test_cli_tracks_csv_and_phase(phased):
+    sig, rpm, prof = phased
+    out, table = sig.parent / "ph.json", sig.parent / "tracks.csv"
+    r = run_cli(str(sig), "--fs", str(FS), "--rpm", str(rpm), "--max-order", "10", "--amplitude", "peak",
+                "--tracks", "1,2.5", "--tracks-csv", str(table), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert str(table) in r.stderr.splitlines()[-1]
+    res = json.loads(out.read_text())
+    o = np.asarray(res["orders"])
+    assert len(res["phase_deg"]) == o.size
+    for order, (a, ph) in PHASED.items():
+        k = int(np.argmin(np.abs(o - order)))
+        assert res["amplitude"][k] == pytest.approx(a, rel=0.003)
+        assert abs(_dphase(res["phase_deg"][k], ph)) <= 0.5
+    header = table.read_text().splitlines()[0]
+    assert header == "t_s,rpm,order_1_amplitude,order_1_phase_deg,order_2.5_amplitude,order_2.5_phase_deg"
+    import csv
+
+    with open(table, newline="") as fh:
+        got = list(csv.DictReader(fh))
+    rows = {k: np.array([float(r[k]) for r in got]) for k in got[0]}  # every phase is defined here
+    assert len(got) == len(res["tracks"]["vs_time"]["t_s"]) > 20
+    np.testing.assert_allclose(rows["rpm"], 60 * prof.rev_per_s(rows["t_s"]), rtol=0.003)
+    for order, (a, ph) in PHASED.items():
+        name = f"order_{order:g}"
+        np.testing.assert_allclose(rows[name + "_amplitude"], a, rtol=0.01)
+        assert np.abs(_dphase(rows[name + "_phase_deg"], ph)).max() <= 0.5
+
+
+def test_cli_window_kaiser_and_chebwin(phased):
+    sig, rpm, _ = phased
+    for name in ("kaiser:8.6", "chebwin:100"):
+        r = run_cli(str(sig), "--fs", str(FS), "--rpm", str(rpm), "--max-order", "10", "--amplitude", "peak",
+                    "--window", name)
+        assert r.returncode == 0, r.stderr
+        res = json.loads(r.stdout)
+        assert res["window"] == name
+        o = np.asarray(res["orders"])
+        for order, (a, ph) in PHASED.items():
+            k = int(np.argmin(np.abs(o - order)))
+            assert res["amplitude"][k] == pytest.approx(a, rel=0.003), (name, order)
+            assert abs(_dphase(res["phase_deg"][k], ph)) <= 0.5
+
+
+def test_cli_max_order_clamped_with_one_warning_line(phased):
+    """Top speed 50 rev/s at 8 kHz: 0.8 x 4000 / 50 = 64 orders at most."""
+    sig, rpm, _ = phased
+    r = run_cli(str(sig), "--fs", str(FS), "--rpm", str(rpm), "--max-order", "100", "--out", str(sig.parent / "c.json"))
+    assert r.returncode == 0, r.stderr
+    warnings = [ln for ln in r.stderr.splitlines() if "warning:" in ln]
+    assert len(warnings) == 1, r.stderr
+    assert warnings[0].startswith("ordertrack: warning: max_order 100 ") and "max_order_used 64" in warnings[0]
+    res = json.loads((sig.parent / "c.json").read_text())
+    assert res["max_order_used"] == 64 and res["warnings"] and res["orders"][-1] <= 64
+
+
+def test_cli_top_orders_skip_dc_and_shoulders(files):
+    """A DC offset and flattop at resolution 0.125 (main lobe +-0.625 orders): the top orders are
+    the three orders, not DC's lobe or order 2's shoulders."""
+    d, _, rpm = files
+    prof = profile("runup", 5.0)
+    th = prof.angle_rev(np.arange(int(FS * 5.0)) / FS)
+    x = 3.0 + np.cos(2 * np.pi * 2 * th) + 0.5 * np.cos(2 * np.pi * 5 * th) + 0.3 * np.cos(2 * np.pi * 8 * th)
+    sig = d / "dc.csv"
+    np.savetxt(sig, x[:, None], fmt="%.10g")
+    r = run_cli(str(sig), "--fs", str(FS), "--rpm", str(rpm), "--max-order", "10", "--resolution", "0.125",
+                "--out", str(d / "dc.json"))
+    assert r.returncode == 0, r.stderr
+    top = r.stderr.split("top orders ")[1].split(";")[0]
+    assert [float(p.split(" (")[0]) for p in top.split(", ")] == [2.0, 5.0, 8.0], r.stderr

@@ -207,7 +207,9 @@ def test_result_json_contract():
     assert list(d) == [
         "orders", "amplitude", "amplitude_kind", "window", "resolution_orders",
         "samples_per_rev", "revolutions", "speed_source", "meta",
+        "phase_deg", "max_order_used", "warnings",  # issue 15: added after the issue-4 fields
     ]
+    assert len(d["phase_deg"]) == len(d["amplitude"]) and d["warnings"] == []
     assert d["speed_source"] == "profile" and d["meta"]["trimmed"] is False
     again = OrderSpectrumResult.model_validate_json(res.model_dump_json())
     assert again.orders == res.orders
