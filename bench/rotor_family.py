@@ -1,0 +1,153 @@
+"""Polar tracking on a seeded FAMILY of rotors without a screw: accuracy, lies and stated aliases.
+
+``python bench/rotor_family.py [--draws 20] [--seed-base 1000] [--method polar|auto]``
+
+Each draw renders a rotor (``scene="round_hub"``: a round hub cap, no screw
+head) whose look and motion come from its seed: 3-12 blades, a plain hub, a
+paint mark on the hub or a strip of tape on one blade, speeds below and above
+the blade-pass aliasing limit (half a blade pitch per frame), exposure blur,
+30 or 60 fps, 720p or 1080p, crf 18-32. The tracker (``--method``, default
+``polar``) runs on the file; per draw the table gives the verdict, the valid
+fraction, the IAS RMS of the valid samples (% of the top speed, first and
+last second left out) and **lies** (valid samples more than 2 % off the true
+speed, with a floor of 5 % of the top speed). An ambiguous draw (a blade alias
+left open) must have no valid sample and the true speed among its
+candidates: the measured track moved by one of the candidates' alias steps is
+the true speed curve (median error within 2 % of the top speed: "truth
+listed").
+
+Tune on seeds 0-99, report on seeds 1000+.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from engine.synth import video as synth
+from engine.synth.appearance import Appearance
+from engine.tacho.models import TrackParams
+from engine.tacho.pipeline import track_video
+
+PROFILES = ("steady", "runup", "rundown", "constant", "stopstart")
+SECONDS = 5.0
+LIE_REL = 0.02
+
+
+def draw_config(seed: int) -> tuple[synth.SynthConfig, str]:
+    """The seeded rotor of one draw, and the name of its marker."""
+    rng = np.random.default_rng([seed, 4242])
+    n_blades = int(rng.integers(3, 13))
+    fps = float(rng.choice([30.0, 30.0, 60.0]))
+    height = int(rng.choice([720, 720, 1080]))
+    marker = str(rng.choice(["none", "hub_mark", "tape"], p=[0.4, 0.3, 0.3]))
+    # below or above the blade-pass limit (half a blade pitch per frame) in equal measure
+    limit = fps / (2.0 * n_blades)
+    top = float(np.clip(limit * rng.uniform(0.3, 0.9) if rng.random() < 0.5 else limit * rng.uniform(1.2, 4.0),
+                        0.5, 14.0))
+    look = Appearance(
+        n_blades=n_blades,
+        blade_lum=float(rng.uniform(0.15, 0.7)), background_lum=float(rng.uniform(0.2, 0.8)),
+        hub_lum=float(rng.uniform(0.1, 0.8)),
+        blade_texture=float(rng.uniform(0.0, 0.3)), blade_shade=float(rng.uniform(-0.4, 0.4)),
+        hub_mark_lum=float(rng.uniform(0.0, 1.0)) if marker == "hub_mark" else None,
+        tape_lum=float(rng.uniform(0.8, 1.0)) if marker == "tape" else None,
+    )
+    cfg = synth.preset(
+        "phone", width=height * 16 // 9, height=height, fps=fps, seconds=SECONDS,
+        profile=PROFILES[seed % len(PROFILES)], max_rev_per_s=round(top, 2), direction=int(rng.choice([1, -1])),
+        seed=seed, scene="round_hub", appearance=look, quality=int(rng.integers(18, 33)),
+        exposure_s=float(rng.uniform(0.0005, 0.012)),
+        # the renderer's hub wobble is a once-per-revolution feature of its own: off or on at random
+        wobble_px=0.0 if rng.random() < 0.5 else None,
+    )
+    return cfg, marker
+
+
+def _arr(v) -> np.ndarray:
+    return np.array([np.nan if x is None else x for x in v], dtype=float)
+
+
+def run_draw(seed: int, out_dir: str, method: str) -> dict:
+    cfg, marker = draw_config(seed)
+    path = os.path.join(out_dir, f"rotor{seed}.mp4")
+    synth.render_video(path, cfg)
+    sp = synth.scene_params(cfg)
+    res = track_video(path, TrackParams(readout_s=sp.readout_s, method=method), workers=1)
+    t = np.asarray(res.ias.t_s, float)
+    truth = sp.profile.rev_per_s(t)
+    top = float(np.max(np.abs(truth)))
+    valid = np.asarray(res.ias.valid, bool)
+    v = _arr(res.ias.rev_per_s)
+    ok = valid & np.isfinite(v)
+    inner = (t > t[0] + 1.0) & (t < t[-1] - 1.0)
+    err = v - truth
+    rms = float(100 * np.sqrt(np.mean(err[ok & inner] ** 2)) / top) if (ok & inner).any() else np.nan
+    with np.errstate(invalid="ignore"):
+        lies = int((ok & (np.abs(err) > LIE_REL * np.maximum(np.abs(truth), 0.05 * top))).sum())
+    amb = res.meta.ambiguity
+    listed = None
+    if amb and amb["candidates_rpm"]:
+        # each candidate is the measured track moved by whole aliases (its median speed is the
+        # candidate): the truth is listed when one of those tracks is the true speed curve
+        # (median error within 2 % of the top speed; a median speed alone would not say so for a
+        # stop-start, whose candidates are medians over the moving stretches)
+        measured = _arr(res.ias.methods.differencing.rev_per_s)
+        c0 = amb["candidates_rpm"][0]
+        fin = np.isfinite(measured) & inner
+        listed = bool(fin.any()) and min(
+            float(np.median(np.abs(measured[fin] + (c - c0) / 60.0 - truth[fin]))) for c in amb["candidates_rpm"]
+        ) <= 0.02 * top
+    os.remove(path)
+    for extra in (path + ".truth.csv", path[:-4] + ".appearance.json", path + ".appearance.json"):
+        if os.path.exists(extra):
+            os.remove(extra)
+    limit = cfg.fps / (2.0 * cfg.appearance.n_blades)
+    return dict(seed=seed, blades=cfg.appearance.n_blades, marker=marker, profile=cfg.profile, fps=cfg.fps,
+                height=cfg.height, top=top, above=top > limit, verdict=res.meta.quality.verdict,
+                valid=float(valid.mean()), rms=rms, lies=lies, ambiguous=bool(amb), listed=listed,
+                method=res.meta.method, resolved_by=(res.meta.polar or {}).get("resolved_by"),
+                reasons=res.meta.quality.reasons)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--draws", type=int, default=20)
+    ap.add_argument("--seed-base", type=int, default=1000, help="first seed (tune on 0-99, report on 1000+)")
+    ap.add_argument("--method", default="polar", choices=("polar", "auto"))
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    rows = []
+    with tempfile.TemporaryDirectory() as d:
+        for seed in range(args.seed_base, args.seed_base + args.draws):
+            r = run_draw(seed, d, args.method)
+            rows.append(r)
+            amb = f"ambiguous, truth {'listed' if r['listed'] else 'NOT listed'}" if r["ambiguous"] else \
+                f"resolved by {r['resolved_by']}"
+            print(f"seed {r['seed']:5d} {r['blades']:2d} blades {r['marker']:8s} {r['profile']:9s} "
+                  f"{r['height']:4d}p {r['fps']:.0f} top {r['top']:5.2f} rev/s {'above' if r['above'] else 'below'} "
+                  f"{r['verdict']:9s} valid {r['valid']:.2f} rms {r['rms']:7.3f} % lies {r['lies']} {amb}",
+                  flush=True)
+    clear = [r for r in rows if not r["ambiguous"] and np.isfinite(r["rms"])]
+    rms = np.array([r["rms"] for r in clear])
+    amb = [r for r in rows if r["ambiguous"]]
+    print(f"\nrotors={len(rows)} seeds {args.seed_base}..{args.seed_base + args.draws - 1} method={args.method}")
+    print("verdicts: " + ", ".join(f"{v} {sum(r['verdict'] == v for r in rows)}"
+                                   for v in ("good", "degraded", "unusable")))
+    if rms.size:
+        print(f"unambiguous with valid samples: {rms.size}; IAS RMS median {np.median(rms):.3f} %, "
+              f"p90 {np.percentile(rms, 90):.3f} %, worst {rms.max():.3f} %")
+    print(f"ambiguous: {len(amb)}, true speed among the candidates in {sum(bool(r['listed']) for r in amb)}, "
+          f"valid samples in them {sum(r['valid'] > 0 for r in amb)}")
+    print(f"lies (valid samples > 2 % off): {sum(r['lies'] for r in rows)} in {sum(r['lies'] > 0 for r in rows)} draws")
+    print(f"wall time {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
