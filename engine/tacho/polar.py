@@ -131,6 +131,10 @@ STILL_RUN_S = 0.2
 STILL_RUN_MIN = 5
 #: pairs within this of standstill do not count for the once-per-revolution test (what is fixed on screen stays put)
 MARK_MIN_DEG_PER_FRAME = 2.0
+#: and, per alias track, its pairs that turn what is fixed on screen (orders 1..FIXED_ORDERS) by less than
+#: this per frame: along them a static residue (a highlight, a gradient, the shear) adds up as if it turned
+#: with the rotor (seen: a run-down whose wrong alias stood nearly still for 1.5 s won 6.5 to 1.9)
+MARK_FIXED_DEG_PER_FRAME = 8.0
 #: continuity survives weak stretches up to this long
 GAP_S = 0.3
 #: a strong pair whose increment jumps off the predicted one by more than this is not trusted
@@ -516,7 +520,7 @@ class _MarkEvidence:
 
     def __init__(self):
         self.sums: dict[int, np.ndarray] = {}  # segment -> (N, R, M) complex
-        self.incoherent: dict[int, float] = {}
+        self.incoherent: dict[int, np.ndarray] = {}  # segment -> (N,) energy of the pairs each alias counts
         self.pairs: dict[int, int] = {}
 
     def add(self, spec: np.ndarray, harmonics: np.ndarray, first: int, cont: _Continuity, n_sym: int) -> None:
@@ -536,22 +540,33 @@ class _MarkEvidence:
         seg = np.asarray(cont.seg)[idx]
         angle = np.asarray(cont.angle)[idx]
         count = np.asarray(cont.count)[idx]
+        energy = (spec.real ** 2 + spec.imag ** 2).sum(axis=tuple(range(1, spec.ndim)))  # per frame
+        orders = np.arange(1, FIXED_ORDERS + 1)[:, None]
         for s in np.unique(seg[use]):
             sel = use & (seg == s)
-            z = spec[sel]
-            acc = self.sums.setdefault(int(s), np.zeros((n_sym,) + z.shape[1:], np.complex128))
+            acc = self.sums.setdefault(int(s), np.zeros((n_sym,) + spec.shape[1:], np.complex128))
+            inco = self.incoherent.setdefault(int(s), np.zeros(n_sym))
             for k in range(n_sym):
-                acc[k] += rotor_pattern(z, angle[sel] + k * period * count[sel], harmonics)
-            zz = z
-            self.incoherent[int(s)] = self.incoherent.get(int(s), 0.0) + float((zz.real ** 2 + zz.imag ** 2).sum())
+                # this alias' turn per frame period; its pairs that hold what is fixed on screen
+                # nearly still are left out of its own sum (and of its own normaliser)
+                turn = inc[sel] / per[sel] + k * period
+                drift = np.abs((orders * turn[None, :] + np.pi) % TWO_PI - np.pi)
+                free = ~(drift < np.radians(MARK_FIXED_DEG_PER_FRAME)).any(axis=0)
+                if not free.any():
+                    continue
+                pick = np.flatnonzero(sel)[free]
+                acc[k] += rotor_pattern(spec[pick], angle[pick] + k * period * count[pick], harmonics)
+                inco[k] += float(energy[pick].sum())
             self.pairs[int(s)] = self.pairs.get(int(s), 0) + int(sel.sum())
 
     def coherence(self, s: int) -> np.ndarray | None:
-        """Per alias class k (mod N): energy of the turned-back sum over the incoherent one (1: no coherence)."""
-        if s not in self.sums or not self.incoherent.get(s, 0.0) > 0:
+        """Per alias class k (mod N): energy of the turned-back sum over the incoherent one (1: no coherence;
+        0 for an alias with no pair of its own left)."""
+        if s not in self.sums or not np.any(self.incoherent.get(s, 0.0) > 0):
             return None
         e = (np.abs(self.sums[s]) ** 2).sum(axis=(1, 2))
-        return e / self.incoherent[s]
+        inco = self.incoherent[s]
+        return np.where(inco > 0, e / np.where(inco > 0, inco, 1.0), 0.0)
 
 
 # --- alias resolution ------------------------------------------------------------
