@@ -2,7 +2,7 @@
 
 Modules: ``speed`` (IAS result, tacho, rpm profile -> shaft angle), ``resample``,
 ``spectrum`` (segments, map, tracks, TSA), ``analysis`` (the pipeline),
-``io`` (signal files), ``models`` (the contract).
+``io`` (signal files: text tables, WAV, NPY, .mat, HDF5, TDMS, UFF), ``models`` (the contract).
 """
 
 from .._lazy import lazy_names
@@ -19,11 +19,16 @@ _PUBLIC = {
     "shaft_from_track_result": "speed",
     "shaft_from_tacho": "speed",
     "shaft_from_pulses": "speed",
+    "speed_samples": "speed",
     "resample_to_angle": "resample",
     "AngleSignal": "resample",
     "read_signal": "io",
     "read_table": "io",
     "read_rpm_profile": "io",
+    "read_speed_profile": "io",
+    "read_pulse_times": "io",
+    "read_signal_file": "io",
+    "signal_channel": "io",
     "OrderParams": "models",
     "OrderSpectrumResult": "models",
 }

@@ -44,6 +44,7 @@ from engine.orders.models import (
     OrderTracks,
     OrderTracksVsTime,
     ProfileSpeed,
+    PulseTimesSpeed,
     TachoSpeed,
     Tsa,
 )
@@ -459,9 +460,10 @@ def analyse_orders(
         "enbw_bins": segs.enbw_bins,
         "effective_resolution_orders": segs.enbw_bins / r_seg,
         "main_lobe_half_width_bins": main_lobe_half_width_bins(p.window),
-        "phase_reference": _PHASE_REFERENCE.get(speed.source, "shaft angle 0 rev of the speed source"),
+        "phase_reference": speed.info.get("phase_reference")
+        or _PHASE_REFERENCE.get(speed.source, "shaft angle 0 rev of the speed source"),
         "resample": [s.info for s in angle_signals],  # one entry per analysed run
-        "speed": {"source": speed.source, **speed.info},
+        "speed": {"source": speed.source, **{k: v for k, v in speed.info.items() if k != "phase_reference"}},
         "elapsed_s": round(time.perf_counter() - t_start, 6),
     }
     result = OrderSpectrumResult(
@@ -502,6 +504,8 @@ def shaft_from_params(
     data: np.ndarray | None = None,
     fs_hz: float | None = None,
     track_result=None,
+    tacho=None,
+    t0_s: float = 0.0,
 ) -> ShaftAngle:
     """Build the ShaftAngle described by ``params.speed`` (and ``params.ratio``).
 
@@ -509,13 +513,20 @@ def shaft_from_params(
     ----------
     params : OrderParams
     data : ndarray, shape (n,) or (n, channels), optional
-        The signal file's samples; needed for a tacho column.
+        The signal file's samples; for a tacho column given by index when
+        ``tacho`` is not given.
     fs_hz : float, optional
-        Their sample rate.
+        Their sample rate, Hz.
     track_result : TrackResult | str | dict, optional
         For an IAS source: the loaded result (the service resolves
         ``job_id``; the CLI reads ``path``). When omitted and ``path`` is
         set, the file is read here.
+    tacho : engine.orders.io.SignalChannel, optional
+        The tacho channel already read from the file, with its own rate and
+        clock (:func:`engine.orders.io.signal_channel`); needed for a tacho
+        column given by name.
+    t0_s : float
+        Time of sample 0 of ``data``, s (the file's time column).
     """
     spec = params.speed
     if spec is None:
@@ -534,15 +545,31 @@ def shaft_from_params(
             except OSError as exc:
                 raise InputError(f"speed result {spec.path}: cannot read ({exc.strerror})") from None
         return shaft_from_track_result(track_result, time_offset_s=spec.time_offset_s, ratio=params.ratio)
+    if isinstance(spec, PulseTimesSpeed):
+        shaft = shaft_from_pulses(
+            np.asarray(spec.pulse_times_s, dtype=float) + spec.time_offset_s, spec.pulses_per_rev,
+            smooth_pulses=spec.smooth_pulses, ratio=params.ratio, missing_teeth=spec.missing_teeth,
+        )
+        shaft.info.update(input="pulse times", time_offset_s=float(spec.time_offset_s))
+        shaft.info.setdefault("phase_reference", "shaft angle 0 rev = the first pulse time (after time_offset_s); "
+                                                 "cosine phase")
+        return shaft
     if isinstance(spec, TachoSpeed):
-        if data is None or fs_hz is None:
-            raise InputError("speed: a tacho column needs the signal data and its sample rate")
-        arr = np.asarray(data, dtype=float)
-        arr = arr[:, None] if arr.ndim == 1 else arr
-        if spec.tacho_column >= arr.shape[1]:
-            raise InputError(f"tacho column {spec.tacho_column}: the file has {arr.shape[1]} column(s)")
+        if tacho is not None:
+            x, fs_t, t0_t = tacho.x, tacho.fs_hz, tacho.t0_s
+        else:
+            if data is None or fs_hz is None:
+                raise InputError("speed: a tacho column needs the signal data and its sample rate")
+            if not isinstance(spec.tacho_column, int):
+                raise InputError(f"tacho column {spec.tacho_column!r}: a name needs the file's columns "
+                                 "(engine.orders.io.signal_channel)")
+            arr = np.asarray(data, dtype=float)
+            arr = arr[:, None] if arr.ndim == 1 else arr
+            if spec.tacho_column >= arr.shape[1]:
+                raise InputError(f"tacho column {spec.tacho_column}: the file has {arr.shape[1]} column(s)")
+            x, fs_t, t0_t = arr[:, spec.tacho_column], fs_hz, t0_s
         return shaft_from_tacho(
-            arr[:, spec.tacho_column], fs_hz, spec.pulses_per_rev, trigger=spec.trigger,
-            hysteresis=spec.hysteresis, smooth_pulses=spec.smooth_pulses, ratio=params.ratio,
+            x, fs_t, spec.pulses_per_rev, trigger=spec.trigger, hysteresis=spec.hysteresis,
+            smooth_pulses=spec.smooth_pulses, ratio=params.ratio, t0_s=t0_t, missing_teeth=spec.missing_teeth,
         )
     raise InputError(f"speed: unknown source {type(spec).__name__}")  # pragma: no cover

@@ -11,13 +11,49 @@ clock.
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_serializer, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    WithJsonSchema,
+    field_validator,
+    model_serializer,
+    model_validator,
+)
 
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid")
+
+
+def _check_column(v: int | str) -> int | str:
+    # one validator for both forms, so that an error is reported at the field, not at a union member
+    if isinstance(v, int) and v < 0:
+        raise ValueError(f"{v}: a column is a 0-based index (>= 0) or a name")
+    if isinstance(v, str) and not (0 < len(v.strip()) <= 256):
+        raise ValueError("a column name has 1 to 256 characters")
+    return v
+
+
+#: A column of the signal file: a 0-based index, or a name (the header's, a .mat variable's, an
+#: HDF5 dataset's path, a TDMS ``group/channel``, a UFF ID line); a string of digits is an index.
+def _not_bool(v):
+    if isinstance(v, bool):  # JSON true would otherwise be column 1
+        raise ValueError("a column is a 0-based index or a name, not a boolean")
+    return v
+
+
+Column = Annotated[
+    int | str,
+    BeforeValidator(_not_bool),
+    AfterValidator(_check_column),
+    WithJsonSchema({"anyOf": [{"type": "integer", "minimum": 0},
+                              {"type": "string", "minLength": 1, "maxLength": 256}]}),
+]
 
 
 class IasSpeed(_Model):
@@ -63,8 +99,11 @@ class ProfileSpeed(_Model):
 class TachoSpeed(_Model):
     """A tacho pulse signal in a column of the signal file (or array)."""
 
-    tacho_column: int = Field(ge=0, description="0-based column of the tacho signal")
-    pulses_per_rev: int = Field(1, ge=1, le=100000)
+    tacho_column: Column = Field(description="the tacho signal's column: 0-based index or name")
+    pulses_per_rev: int = Field(1, ge=1, le=100000, description="pulses per revolution; a wheel with missing "
+                                "teeth counts them too (60 for a 60-2 wheel)")
+    missing_teeth: int = Field(0, ge=0, le=1000, description="teeth missing in a row at the wheel's reference "
+                               "mark (2 for 60-2); 0: none. The gap is found once per revolution and is angle 0")
     trigger: float | None = Field(None, description="trigger level; default mid-range")
     hysteresis: float | None = Field(None, ge=0, description="full hysteresis width; default 20 % of the range")
     smooth_pulses: int | None = Field(
@@ -72,14 +111,38 @@ class TachoSpeed(_Model):
     )
 
 
-SpeedSpec = IasSpeed | ProfileSpeed | TachoSpeed
+class PulseTimesSpeed(_Model):
+    """Tacho pulse (event) times, s, as wind-turbine and test-rig records store them."""
+
+    pulse_times_s: list[float] = Field(min_length=4, description="pulse times, s, strictly increasing")
+    pulses_per_rev: int = Field(1, ge=1, le=100000, description="pulses per revolution (missing teeth included)")
+    missing_teeth: int = Field(0, ge=0, le=1000, description="teeth missing at the reference mark (2 for 60-2)")
+    smooth_pulses: int | None = Field(
+        None, ge=0, description="LSQ spline knot every m pulses; default max(4, pulses_per_rev); 0: interpolate exactly"
+    )
+    time_offset_s: float = Field(0.0, description="added to the pulse times to reach the signal clock")
+
+
+SpeedSpec = IasSpeed | ProfileSpeed | TachoSpeed | PulseTimesSpeed
 
 
 class OrderParams(_Model):
     """Parameters of one order analysis (CLI flags, API request body)."""
 
     fs: float | None = Field(None, gt=0, description="sample rate, Hz; from the file when it has one (WAV)")
-    column: int = Field(0, ge=0, description="0-based signal column of a multi-column file")
+    column: Column = Field(
+        0, description="the signal's column: 0-based index or name. Left out: the first column that is neither "
+        "the time column nor the tacho column (column 0 of a file without either)"
+    )
+    columns: list[Column] | None = Field(
+        None, min_length=1, max_length=64, description="several signal columns analysed in one run (same sample "
+        "rate and length): the result's top-level spectrum is the first's, ``channels`` has one per column, keyed "
+        "by its name (its index for a file without names); instead of column"
+    )
+    time_column: Column | None = Field(
+        None, description="the column of sample times, s (it gives fs and the time of sample 0; never analysed); "
+        "default: a column named t, time, time_s, t_s, Time [ms] ..."
+    )
     speed: SpeedSpec | None = Field(None, description="speed source; the core function takes a ShaftAngle instead")
     ratio: float = Field(1.0, gt=0, description="source shaft to analysed shaft speed ratio")
     max_order: float = Field(20.0, gt=0, le=5000, description="highest order analysed (clamped to what fs allows)")
@@ -104,6 +167,21 @@ class OrderParams(_Model):
         None, description="orders to track (amplitude and phase) versus speed and versus time, on the map's segments"
     )
     tsa: bool = Field(False, description="also return the time-synchronous average over revolutions")
+
+    @model_validator(mode="after")
+    def _column_or_columns(self) -> "OrderParams":
+        if self.columns is not None and "column" in self.model_fields_set:
+            raise ValueError("give column or columns, not both")
+        return self
+
+    @model_serializer(mode="wrap")
+    def _unset_column(self, handler):
+        # "column" left out means "the first signal column", not 0: keep it out of the dump so that
+        # the job the service stores and re-reads means the same as the request
+        data = handler(self)
+        if "column" not in self.model_fields_set and isinstance(data, dict):
+            data.pop("column", None)
+        return data
 
     @field_validator("window")
     @classmethod
@@ -162,8 +240,32 @@ class Tsa(_Model):
     x: list[float]
 
 
+class ChannelSpectrum(_Model):
+    """The spectrum of one channel of a several-channel run, on the result's ``orders`` (the same
+    shaft, segments and window as the top-level spectrum, which is the first channel's)."""
+
+    column: int = Field(description="its 0-based column in the file")
+    amplitude: list[float]
+    phase_deg: list[float | None] = Field(default_factory=list, description="as the result's phase_deg")
+    map: OrderMap | None = None
+    tracks: OrderTracks | None = None
+    tsa: Tsa | None = None
+    channels: dict[str, ChannelSpectrum] | None = Field(
+        None, description="several columns analysed (params columns): each one's spectrum, keyed by its name "
+        "(its index for a file without names), in the order given; the top-level spectrum is the first's"
+    )
+
+    @model_serializer(mode="wrap")
+    def _drop_absent(self, handler):
+        data = handler(self)
+        for k in ("map", "tracks", "tsa", "channels"):
+            if data.get(k, 0) is None:
+                del data[k]
+        return data
+
+
 class OrderSpectrumResult(_Model):
-    """Result of an order analysis. ``map``, ``tracks`` and ``tsa`` appear
+    """Result of an order analysis. ``map``, ``tracks``, ``tsa`` and ``channels`` appear
     only when asked for.
 
     ``amplitude`` is the power (Welch) average of the segments: everything
@@ -180,7 +282,7 @@ class OrderSpectrumResult(_Model):
     resolution_orders: float = Field(description="achieved bin spacing, orders (1 / revolutions per segment)")
     samples_per_rev: int
     revolutions: float = Field(description="revolutions analysed")
-    speed_source: str = Field(description="profile, ias or tacho")
+    speed_source: str = Field(description="profile, ias or tacho (a tacho column or tacho pulse times)")
     meta: dict[str, Any] = Field(default_factory=dict)
     phase_deg: list[float | None] = Field(
         default_factory=list,
@@ -195,11 +297,15 @@ class OrderSpectrumResult(_Model):
     map: OrderMap | None = None
     tracks: OrderTracks | None = None
     tsa: Tsa | None = None
+    channels: dict[str, ChannelSpectrum] | None = Field(
+        None, description="several columns analysed (params columns): each one's spectrum, keyed by its name "
+        "(its index for a file without names), in the order given; the top-level spectrum is the first's"
+    )
 
     @model_serializer(mode="wrap")
     def _drop_absent(self, handler):
         data = handler(self)
-        for k in ("map", "tracks", "tsa"):
+        for k in ("map", "tracks", "tsa", "channels"):
             if data.get(k, 0) is None:
                 del data[k]
         return data

@@ -28,6 +28,7 @@ __all__ = [
     "tacho_pulse_times",
     "shaft_from_pulses",
     "shaft_from_tacho",
+    "speed_samples",
 ]
 
 
@@ -370,12 +371,62 @@ def _fix_pulses(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
     return tk, idx, n_extra, int((step - 1).sum())
 
 
+def _index_from_gap(tk: np.ndarray, idx: np.ndarray, ppr: int, missing: int) -> tuple[np.ndarray, dict]:
+    """Pulse indices of a wheel with ``missing`` teeth missing in a row (a 60-2 wheel: ppr 60,
+    missing 2), re-based so that the first tooth after the first gap is index 0.
+
+    :func:`_fix_pulses` has already counted the gap as ``missing`` missed pulses (an interval of
+    ``missing + 1`` pitches); here the gaps are found, checked to come a whole number of
+    revolutions apart (a wrong ``pulses_per_rev`` or ``missing_teeth`` fails), and made the
+    angle reference, as an engine controller uses the gap.
+    """
+    steps = np.diff(idx)
+    g = np.flatnonzero(steps == missing + 1)  # interval g (pulse g to g + 1) spans the gap
+    if g.size == 0:
+        raise BadParameter(
+            f"missing_teeth {missing}: no gap of {missing + 1} tooth pitches among the {tk.size} pulses (is the "
+            f"wheel {ppr}-{missing}? check pulses_per_rev and missing_teeth)", param="missing_teeth")
+    after = idx[g + 1]  # index of the first tooth after each gap
+    d = np.diff(after)
+    off = np.flatnonzero(d % ppr)
+    if off.size:
+        j = int(off[0])
+        raise BadParameter(
+            f"missing_teeth {missing}: two gaps are {int(d[j])} tooth pitches apart, not a multiple of "
+            f"pulses_per_rev {ppr} (at {tk[g[j + 1]]:.6g} s); check pulses_per_rev and missing_teeth",
+            param="missing_teeth")
+    info = {
+        "missing_teeth": missing,
+        "gaps": int(g.size),
+        # a revolution whose gap was not seen (a pulse missed next to it): the count still holds
+        "revolutions_without_gap": int((d // ppr - 1).sum()),
+        "first_gap_s": float(tk[g[0] + 1]),
+    }
+    return idx - after[0], info
+
+
+def _gap_hint(idx: np.ndarray) -> str | None:
+    """A note when the missed pulses recur at one spacing with one gap size: a wheel with missing
+    teeth that was not stated (the angle is still right: the gaps count as missed pulses)."""
+    steps = np.diff(idx)
+    g = np.flatnonzero(steps > 1)
+    if g.size < 3 or np.unique(steps[g]).size != 1:
+        return None
+    spacing = np.diff(idx[g + 1])
+    if np.unique(spacing).size != 1:
+        return None
+    return (f"the {g.size} missed-pulse gaps recur every {int(spacing[0])} pulses, each {int(steps[g[0]]) - 1} "
+            f"missing: a wheel with missing teeth? (give missing_teeth {int(steps[g[0]]) - 1} and pulses_per_rev "
+            f"{int(spacing[0])} to take its gap as angle 0)")
+
+
 def shaft_from_pulses(
     t_pulse_s,
     pulses_per_rev: int = 1,
     *,
     smooth_pulses: int | None = None,
     ratio: float = 1.0,
+    missing_teeth: int = 0,
 ) -> ShaftAngle:
     """Shaft angle from tacho pulse times.
 
@@ -389,30 +440,54 @@ def shaft_from_pulses(
     pulses/s: 0.27 % peak speed error instead of 0.03 %). ``smooth_pulses=0``
     interpolates exactly (the angle passes through every pulse).
 
+    A wheel with missing teeth (``missing_teeth`` = 2 and ``pulses_per_rev``
+    = 60 for a 60-2 wheel): its gap, an interval of ``missing_teeth + 1``
+    pitches, is found in every revolution, checked to come once per
+    revolution, and the first tooth after it is angle 0 (without
+    ``missing_teeth`` the gaps count as missed pulses: the angle is right,
+    angle 0 is the first pulse, and ``info["note"]`` suggests the wheel).
+
     Parameters
     ----------
     t_pulse_s : array_like, shape (p,)
         Pulse times (s), increasing, p >= 4.
     pulses_per_rev : int
-        Pulses per revolution of the tacho shaft.
+        Pulses per revolution of the tacho shaft, missing teeth included.
     smooth_pulses : int, optional
         None: max(4, pulses_per_rev); 0: interpolate; m >= 4: least-squares
         spline, knots every m pulses (1..3 mean 4).
     ratio : float
         Tacho shaft to analysed shaft (angle x ratio), > 0.
+    missing_teeth : int
+        Teeth missing in a row at the wheel's reference mark; 0: none.
+        At least 2 regular teeth per gap (``pulses_per_rev - missing_teeth >= 3``).
     """
     t = _as_1d("tacho pulses", t_pulse_s)
     ppr = int(pulses_per_rev)
     if ppr < 1:
         raise InputError(f"pulses_per_rev: must be >= 1, got {pulses_per_rev}")
+    missing = int(missing_teeth)
+    if missing < 0 or (missing and ppr - missing < 3):
+        raise BadParameter(f"missing_teeth {missing_teeth}: needs 0, or at most pulses_per_rev - 3 "
+                           f"(= {ppr - 3}) so that the gap stands out", param="missing_teeth")
     ratio = _check_ratio(ratio)
     if t.size < 4:
         raise BadParameter(f"tacho: found {t.size} pulses, need at least 4", param="trigger")
+    if not np.all(np.isfinite(t)):
+        raise InputError("tacho: pulse times contain NaN or infinity")
     if np.any(np.diff(t) <= 0):
         raise InputError("tacho: pulse times are not strictly increasing")
     tk, idx, n_extra, n_missed = _fix_pulses(t)
     if tk.size < 4:
         raise InputError(f"tacho: only {tk.size} usable pulses after merging extras")
+    gap_info: dict = {}
+    if missing:
+        idx, gap_info = _index_from_gap(tk, idx, ppr, missing)
+        n_missed -= gap_info["gaps"] * missing  # the wheel's gaps, not missed pulses
+    else:
+        note = _gap_hint(idx)
+        if note:
+            gap_info["note"] = note
     theta = idx * (ratio / ppr)
     m = max(4, ppr) if smooth_pulses is None else int(smooth_pulses)
     if 0 < m < 4:
@@ -437,7 +512,11 @@ def shaft_from_pulses(
         "n_extra": n_extra,
         "smooth_pulses": m,
         "ratio": ratio,
+        **gap_info,
     }
+    if missing:
+        info["phase_reference"] = ("shaft angle 0 rev = the first tooth after the wheel's missing-teeth gap "
+                                   "(its pulse time); cosine phase")
     return ShaftAngle(
         angle_pp=angle,
         t_start_s=float(tk[0]),
@@ -459,10 +538,31 @@ def shaft_from_tacho(
     smooth_pulses: int | None = None,
     ratio: float = 1.0,
     t0_s: float = 0.0,
+    missing_teeth: int = 0,
 ) -> ShaftAngle:
     """Shaft angle from a sampled tacho signal (see :func:`tacho_pulse_times`
     and :func:`shaft_from_pulses`)."""
     tp = tacho_pulse_times(x, fs_hz, trigger=trigger, hysteresis=hysteresis, t0_s=t0_s)
-    shaft = shaft_from_pulses(tp, pulses_per_rev, smooth_pulses=smooth_pulses, ratio=ratio)
+    shaft = shaft_from_pulses(tp, pulses_per_rev, smooth_pulses=smooth_pulses, ratio=ratio,
+                              missing_teeth=missing_teeth)
     shaft.info["trigger"] = None if trigger is None else float(trigger)
     return shaft
+
+
+def speed_samples(shaft: ShaftAngle) -> tuple[np.ndarray, np.ndarray]:
+    """The derived speed at the times the curve was built from, as MATLAB's ``tachorpm``.
+
+    Times are the curve's knots inside its span (the profile's or the IAS
+    samples, the midpoints between tacho pulses); the speed is the curve the
+    analysis uses (the smoothed one for a tacho), not the raw intervals.
+
+    Returns
+    -------
+    t_s : ndarray, shape (k,)
+        Times, s, on the signal clock.
+    rev_per_s : ndarray, shape (k,)
+        Speed of the analysed shaft (after the ratio), rev/s.
+    """
+    t = np.asarray(shaft.t_knots_s, dtype=float)
+    t = t[(t >= shaft.t_start_s) & (t <= shaft.t_end_s)]
+    return t, shaft.rev_per_s(t)

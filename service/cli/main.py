@@ -67,6 +67,12 @@ FLAGS = {
     "center": "--center X,Y",
     "fs": "--fs",
     "column": "--column",
+    "columns": "--column",
+    "tacho_column": "--tacho-column",
+    "time_column": "--time-column",
+    "rpm_column": "--rpm FILE:COLUMN",
+    "pulse_times": "--pulse-times FILE:COLUMN",
+    "missing_teeth": "--missing-teeth",
     "trigger": "--trigger",
     "time_offset_s": "--time-offset-s",
     "window": "--window",
@@ -74,7 +80,8 @@ FLAGS = {
 }
 #: An output of a job (``CannotWrite.output``) as the command line names it.
 OUTPUT_FLAGS = {"result": "--out", "plot": "--plot", "overlay": "--overlay", "angle": "--angle-out",
-                "csv": "--csv", "video": "OUT", "tracks_csv": "--tracks-csv"}
+                "csv": "--csv", "video": "OUT", "tracks_csv": "--tracks-csv",
+                "speed_csv": "--speed-csv"}
 
 
 def error_message(exc: InputError) -> str:

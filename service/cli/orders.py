@@ -1,14 +1,15 @@
 """``ordertrack orders``: order spectrum of a vibration signal.
 
-    ordertrack orders SIGNAL [--fs HZ] [--column N] [--quiet]
-        (--speed RESULT.json [--time-offset-s S] | --rpm PROFILE.csv
-         | --tacho-column N [--pulses-per-rev K] [--trigger V])
+    ordertrack orders SIGNAL [--fs HZ] [--column N|NAME] [--time-column N|NAME] [--quiet]
+        (--speed RESULT.json [--time-offset-s S] | --rpm PROFILE.csv[:COLUMN]
+         | --tacho-column N|NAME [--pulses-per-rev K] [--missing-teeth M] [--trigger V]
+         | --pulse-times FILE[:COLUMN] [--pulses-per-rev K] [--missing-teeth M])
         [--ratio R] [--max-order O] [--resolution R]
         [--window flattop|hann|rect|NAME[:PARAM]] [--amplitude rms|peak|power]
         [--map] [--tracks O1,O2 [--tracks-csv TRACKS.csv]]
-        [--out SPECTRUM.json] [--plot SPECTRUM.png]
+        [--out SPECTRUM.json] [--plot SPECTRUM.png] [--speed-csv SPEED.csv]
 
-Columns are 0-based. Without ``--out`` the result JSON goes to stdout.
+Columns are 0-based indices or names. Without ``--out`` the result JSON goes to stdout.
 """
 
 from __future__ import annotations
@@ -29,14 +30,23 @@ DESCRIPTION = """\
 Computed order tracking: resample a vibration signal at uniform shaft angle,
 using a speed record, and return its order spectrum (amplitude against
 multiples of the shaft speed). The speed comes from a video's tracking result
-(--speed, from ordertrack track --out), an rpm profile (--rpm) or a tacho
-column of the signal file (--tacho-column); exactly one is required.
+(--speed, from ordertrack track --out), an rpm profile (--rpm), a tacho
+column of the signal file (--tacho-column) or tacho pulse times
+(--pulse-times); exactly one is required.
 
-The signal's time axis is sample index / --fs; a warning line says when it
+SIGNAL: CSV/TSV/TXT (a header row names the columns; ; , tab or space
+separated; decimal commas with ; or tab), WAV (one column per channel), NPY,
+MATLAB .mat (variables by name; v7.3 needs h5py), HDF5 .h5 (datasets by path),
+TDMS (group/channel; fs from wf_increment) or UFF/UNV type 58 (fs from the
+abscissa); HDF5, TDMS and UFF need: pip install 'ordertrack[formats]'.
+A column named t, time, time_s, t_s or Time [ms] (or --time-column) gives the
+sample rate and the time of sample 0 and is never analysed.
+
+The signal's time axis is its time column, else sample index / --fs; a warning line says when it
 spans a clearly different time than the speed record (a wrong --fs, or the
 wrong pair of files), another when --max-order is above what --fs allows at the
 top speed (it is lowered). Without --out the result JSON goes to stdout, with
-it a one-line summary to stderr. Columns are 0-based.
+it a one-line summary to stderr. Columns are 0-based indices or names.
 
 Phases (phase_deg in the result, the tracks and the tracks table) are cosine
 phases in degrees relative to shaft angle 0 of the speed source: the rpm
@@ -52,26 +62,43 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         epilog=examples("ordertrack orders acc.csv --fs 2000 --speed result.json --max-order 10 --out spectrum.json",
                         "ordertrack orders run.wav --tacho-column 1 --pulses-per-rev 2 --map --plot spectrum.png",
                         "ordertrack orders acc.csv --fs 2000 --rpm rpm.csv --window kaiser:8.6 --tracks 1,4 "
-                        "--tracks-csv tracks.csv --out spectrum.json"),
+                        "--tracks-csv tracks.csv --out spectrum.json",
+                        "ordertrack orders rec.mat --column acc_x --tacho-column crank --pulses-per-rev 60 "
+                        "--missing-teeth 2 --speed-csv speed.csv",
+                        "ordertrack orders turbine.csv --column gearbox --pulse-times turbine.csv:tacho_times_s"),
     )
-    p.add_argument("signal", metavar="SIGNAL", help="WAV, CSV/TXT (one column per channel) or NPY file")
-    p.add_argument("--fs", type=float, metavar="HZ", help="sample rate of SIGNAL, Hz (required unless WAV, "
-                   "which carries its own; default: the WAV's)")
-    p.add_argument("--column", type=int, default=0, metavar="N", help="0-based column of SIGNAL to analyse")
+    p.add_argument("signal", metavar="SIGNAL",
+                   help="CSV/TSV/TXT (one column per channel), WAV, NPY, .mat, HDF5, TDMS or UFF/UNV file")
+    p.add_argument("--fs", type=float, metavar="HZ", help="sample rate of SIGNAL, Hz (required unless the file "
+                   "carries one: WAV, TDMS, UFF, an fs variable, a time column; given, it must agree)")
+    p.add_argument("--column", metavar="N|NAME[,...]",
+                   help="column of SIGNAL to analyse: 0-based index or name (header, variable, dataset, "
+                        "group/channel); several, comma-separated (1,2 or ax,ay): one spectrum each, in the "
+                        "result's channels (default: the first that is neither time nor tacho)")
+    p.add_argument("--time-column", metavar="N|NAME",
+                   help="column of sample times, s: gives fs and the time of sample 0, never analysed "
+                        "(default: one named t, time, time_s, t_s, Time [ms] ...)")
     src = p.add_argument_group("speed source (exactly one is required)").add_mutually_exclusive_group(required=True)
     src.add_argument("--speed", metavar="RESULT.json",
                      help="the result JSON of ordertrack track (its speed series); required: this or --rpm "
                           "or --tacho-column")
-    src.add_argument("--rpm", metavar="PROFILE.csv",
-                     help="speed profile: two columns, time in s and speed in rpm (an optional header line); "
-                          "required: this or --speed or --tacho-column")
-    src.add_argument("--tacho-column", type=int, metavar="N",
-                     help="0-based column of SIGNAL holding a tacho (pulse) signal; required: this or --speed "
-                          "or --rpm")
+    src.add_argument("--rpm", metavar="PROFILE.csv[:COLUMN]",
+                     help="speed profile: a time column (s) and a speed column, in rpm or rev/s by its name "
+                          "(rpm, speed [rpm]; rev_per_s, rps, hz; no name: rpm); required: one speed source")
+    src.add_argument("--tacho-column", metavar="N|NAME",
+                     help="column of SIGNAL holding a tacho (pulse) signal, index or name; required: one speed "
+                          "source")
+    src.add_argument("--pulse-times", metavar="FILE[:COLUMN]",
+                     help="tacho pulse (event) times in s, a list or a column of FILE (SIGNAL too), as "
+                          "wind-turbine records store them; required: one speed source")
     g = p.add_argument_group("speed options")
     g.add_argument("--time-offset-s", type=float, default=0.0, metavar="S",
-                   help="clock offset of --speed and --rpm, seconds: t_signal = t_speed + offset")
-    g.add_argument("--pulses-per-rev", type=int, default=1, metavar="K", help="tacho pulses per revolution")
+                   help="clock offset of --speed, --rpm and --pulse-times, seconds: t_signal = t_speed + offset")
+    g.add_argument("--pulses-per-rev", type=int, default=1, metavar="K",
+                   help="tacho pulses per revolution, missing teeth included (60 for a 60-2 wheel)")
+    g.add_argument("--missing-teeth", type=int, default=0, metavar="M",
+                   help="teeth missing at the wheel's reference mark (2 for 60-2): the gap is found in every "
+                        "revolution and is angle 0 (default: 0)")
     g.add_argument("--trigger", type=float, metavar="V",
                    help="tacho trigger level, in the signal's units (default: mid-range)")
     g.add_argument("--hysteresis", type=float, metavar="V",
@@ -115,6 +142,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     g.add_argument("--tracks-csv", metavar="TRACKS.csv",
                    help="the order tracks against time as a table: t_s, rpm, order_<O>_amplitude, "
                         "order_<O>_phase_deg per order, one row per segment; needs --tracks (default: none)")
+    g.add_argument("--speed-csv", metavar="SPEED.csv",
+                   help="the derived speed against time as a table, as MATLAB's tachorpm: t_s, rev_per_s, rpm "
+                        "(the analysed shaft's, after --ratio) (default: none)")
     g.add_argument("--angle-out", metavar="ANGLE.npy|csv",
                    help="the angle-domain signal, rows of (angle rev, t s, x); .npy, else CSV (default: none)")
     g.add_argument("--quiet", action="store_true", help="no progress bar (shown on a terminal only, after 2 s)")
@@ -122,21 +152,41 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
-def _params(args, data_cols: int | None = None):
-    from engine.orders.models import IasSpeed, OrderParams, ProfileSpeed, TachoSpeed
+def _column(value: str | None) -> int | str | None:
+    """A column flag's value: an int for digits (an index), else the name as given."""
+    if value is None:
+        return None
+    v = value.strip()
+    return int(v) if v.isdigit() else v
+
+
+def _params(args):
+    from engine.orders.models import IasSpeed, OrderParams, ProfileSpeed, PulseTimesSpeed, TachoSpeed
 
     if args.speed is not None:
         speed = IasSpeed(path=args.speed, time_offset_s=args.time_offset_s)
     elif args.rpm is not None:
-        from engine.orders.io import read_rpm_profile
+        from engine.orders.io import read_speed_profile, split_file_column
 
-        t, v = read_rpm_profile(args.rpm)
-        speed = ProfileSpeed(t_s=t.tolist(), rev_per_s=v.tolist(), time_offset_s=args.time_offset_s)
+        prof = read_speed_profile(*split_file_column(args.rpm))
+        speed = ProfileSpeed(t_s=prof.t_s.tolist(), rev_per_s=prof.rev_per_s.tolist(),
+                             time_offset_s=args.time_offset_s)
+    elif args.pulse_times is not None:
+        from engine.orders.io import read_pulse_times, split_file_column
+
+        path, col = split_file_column(args.pulse_times)
+        t, _ = read_pulse_times(path, _column(col))
+        speed = PulseTimesSpeed(pulse_times_s=t.tolist(), pulses_per_rev=args.pulses_per_rev,
+                                missing_teeth=args.missing_teeth, smooth_pulses=args.smooth_pulses,
+                                time_offset_s=args.time_offset_s)
     else:
         speed = TachoSpeed(
-            tacho_column=args.tacho_column, pulses_per_rev=args.pulses_per_rev, trigger=args.trigger,
-            hysteresis=args.hysteresis, smooth_pulses=args.smooth_pulses,
+            tacho_column=_column(args.tacho_column), pulses_per_rev=args.pulses_per_rev,
+            missing_teeth=args.missing_teeth, trigger=args.trigger, hysteresis=args.hysteresis,
+            smooth_pulses=args.smooth_pulses,
         )
+    if args.missing_teeth and not isinstance(speed, (TachoSpeed, PulseTimesSpeed)):
+        raise InputError("--missing-teeth: applies to a tacho (--tacho-column or --pulse-times)")
     track = None
     if args.track_orders:
         try:
@@ -145,10 +195,17 @@ def _params(args, data_cols: int | None = None):
             raise InputError(f"--tracks: not a comma-separated list of numbers: {args.track_orders!r}") from None
     if args.tracks_csv and not track:
         raise InputError("--tracks-csv: give the orders to track with --tracks O1,O2,...")
+    # --column left out stays out of the model's fields_set: the job then picks the first signal column
+    column = {}
+    if args.column is not None:
+        parts = [_column(v) for v in args.column.split(",")]
+        if len(parts) > 1 and "" in parts:
+            raise InputError(f"--column: an empty name in {args.column!r}")
+        column = {"columns": parts} if len(parts) > 1 else {"column": parts[0]}
     return OrderParams(
-        fs=args.fs, column=args.column, speed=speed, ratio=args.ratio, max_order=args.max_order,
-        resolution=args.resolution, samples_per_rev=args.samples_per_rev, window=args.window,
-        amplitude=args.amplitude, overlap=args.overlap, interpolation=args.interpolation,
+        fs=args.fs, **column, time_column=_column(args.time_column), speed=speed, ratio=args.ratio,
+        max_order=args.max_order, resolution=args.resolution, samples_per_rev=args.samples_per_rev,
+        window=args.window, amplitude=args.amplitude, overlap=args.overlap, interpolation=args.interpolation,
         min_rev_per_s=args.min_rev_per_s, map=args.map, map_resolution=args.map_resolution,
         map_bins=args.map_bins, track_orders=track, tsa=args.tsa,
     )
@@ -172,7 +229,8 @@ def span_warning(meta: dict) -> str | None:
         spd = [float(v) for v in meta["speed_span_s"]]
     except (KeyError, TypeError, ValueError):
         return None
-    if (meta.get("speed") or {}).get("source") == "tacho":
+    speed = meta.get("speed") or {}
+    if speed.get("source") == "tacho" and speed.get("input") != "pulse times":
         return None  # the speed is measured in the signal itself
     d_sig, d_spd = sig[1] - sig[0], spd[1] - spd[0]
     if abs(d_sig - d_spd) <= SPAN_TOLERANCE * max(d_sig, d_spd, 1e-12):
@@ -208,8 +266,10 @@ def run(args) -> int:
         raise InputError(_validation_message(exc)) from None
     to_stdout = args.out in (None, "-")
     out = None if to_stdout else args.out
-    check_outputs({"result": out, "plot": args.plot, "angle": args.angle_out, "tracks_csv": args.tracks_csv})
-    outputs = orders.OrderOutputs(result=out, plot=args.plot, angle=args.angle_out, tracks_csv=args.tracks_csv)
+    check_outputs({"result": out, "plot": args.plot, "angle": args.angle_out, "tracks_csv": args.tracks_csv,
+                   "speed_csv": args.speed_csv})
+    outputs = orders.OrderOutputs(result=out, plot=args.plot, angle=args.angle_out, tracks_csv=args.tracks_csv,
+                                  speed_csv=args.speed_csv)
     # a few coarse steps: worth a bar on a terminal when they take a while, never lines in a log
     bar = ProgressBar("orders", unit="steps", enabled=not args.quiet and sys.stderr.isatty(), delay_s=2.0)
     try:
@@ -228,21 +288,24 @@ def run(args) -> int:
         sys.stdout.write(result.model_dump_json() + "\n")
     else:
         peaks = _top_orders(result)
+        if result.channels:  # several columns: each one's top orders
+            peaks = "; ".join(f"{key}: {_top_orders(result, spectrum=ch)}" for key, ch in result.channels.items())
         sys.stderr.write(
             f"orders: {result.revolutions:.1f} rev analysed, resolution {result.resolution_orders:.4g} orders, "
             f"top orders {peaks}; wrote "
-            f"{', '.join(p for p in (out, args.plot, args.angle_out, args.tracks_csv) if p)}\n"
+            f"{', '.join(p for p in (out, args.plot, args.angle_out, args.tracks_csv, args.speed_csv) if p)}\n"
         )
     return 0
 
 
-def _top_orders(result, n: int = 3) -> str:
-    """The ``n`` largest order peaks: DC left out, a window's shoulder lobes beside a peak too
+def _top_orders(result, n: int = 3, spectrum=None) -> str:
+    """The ``n`` largest order peaks (of ``spectrum``, one of the result's ``channels``; default the
+    result's own): DC left out, a window's shoulder lobes beside a peak too
     (:func:`engine.orders.spectrum.order_peaks`, main lobe from the result's window)."""
     from engine.orders.spectrum import main_lobe_half_width_bins, order_peaks
 
     o = np.asarray(result.orders)
-    a = np.asarray(result.amplitude)
+    a = np.asarray((spectrum or result).amplitude)
     lobe = result.meta.get("main_lobe_half_width_bins") or main_lobe_half_width_bins(result.window)
     idx = order_peaks(o, a, n, lobe_half_width_bins=lobe)
     return ", ".join(f"{o[k]:.3g} ({a[k]:.3g} {result.amplitude_kind})" for k in idx) or "none"

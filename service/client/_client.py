@@ -633,9 +633,13 @@ _ORDER_SPECTRUM_DOC = """Upload a signal and start an order-spectrum job -> :cla
         array (sent as NPY). ``speed`` is a finished video :class:`Job` or its
         id (the IAS of that job; ``time_offset_s`` shifts it onto the signal
         clock), a ``(t_s, rev_per_s)`` pair, or a speed spec dict such as
-        ``{"tacho_column": 1, "pulses_per_rev": 1}`` (or an
-        ``engine.orders.models`` speed model). Other keyword arguments are order
-        parameters (``max_order``, ``window``, ``amplitude``, ``map``, ...).
+        ``{"tacho_column": 1, "pulses_per_rev": 1}`` (a column index or, for
+        a CSV with a header row, its name) or ``{"pulse_times_s": [...],
+        "pulses_per_rev": 60, "missing_teeth": 2}`` (or an
+        ``engine.orders.models`` speed model). ``column``: the signal's column,
+        an index or a header name. Other keyword arguments are order
+        parameters (``max_order``, ``window``, ``amplitude``, ``map``,
+        ``columns``, ...).
         """
 
 
@@ -754,7 +758,7 @@ class Client(_Base):
         return self._run(self._op_submit_video(path_or_file, center, size, stages, profile, seed, readout_s,
                                                filename, content_type, on_upload, params))
 
-    def order_spectrum(self, signal: Source | "np.ndarray", fs: float | None = None, column: int | None = None,
+    def order_spectrum(self, signal: Source | "np.ndarray", fs: float | None = None, column: int | str | None = None,
                        speed: Any = None, *, time_offset_s: float | None = None, filename: str | None = None,
                        on_upload: ProgressCallback | None = None, **params: Any) -> "Job":
         return self._run(self._op_order_spectrum(signal, fs, column, speed, time_offset_s, filename, on_upload,
@@ -869,7 +873,7 @@ class AsyncClient(_Base):
                                                      readout_s, filename, content_type, on_upload, params))
 
     async def order_spectrum(self, signal: Source | "np.ndarray", fs: float | None = None,
-                             column: int | None = None, speed: Any = None, *, time_offset_s: float | None = None,
+                             column: int | str | None = None, speed: Any = None, *, time_offset_s: float | None = None,
                              filename: str | None = None, on_upload: ProgressCallback | None = None,
                              **params: Any) -> "Job":
         return await self._run(self._op_order_spectrum(signal, fs, column, speed, time_offset_s, filename,

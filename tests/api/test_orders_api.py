@@ -171,6 +171,27 @@ def test_profile_speed_csv_signal(osrv):
     assert done["id"] in [j["id"] for j in listed]
 
 
+def test_signal_column_by_its_header_name(osrv):
+    """A column is an index or the header's name; an unknown name fails the job naming it (no 500)."""
+    t_p, v_p = _steady_profile()
+    t = np.arange(int(4.0 * FS)) / FS
+    x = np.sin(2 * np.pi * 3.0 * 10.0 * t)  # order 3 at 10 rev/s, in the column named "acc"
+    csv = "t,zero,acc\n" + "\n".join(f"{a:.6f},0,{b:.8f}" for a, b in zip(t, x))
+    speed = {"t_s": t_p.tolist(), "rev_per_s": v_p.tolist()}
+    r = _post_orders(osrv, csv.encode(), {"fs": FS, "column": "acc", "max_order": 8, "resolution": 0.25, "speed": speed},
+                     name="named.csv")
+    assert r.status_code == 202, r.text
+    done = wait_job(osrv, r.json()["id"])
+    assert done["status"] == "succeeded", done
+    spec = osrv.client.get(f"/v1/jobs/{done['id']}/result").json()
+    orders, amp = np.asarray(spec["orders"]), np.asarray(spec["amplitude"])
+    assert abs(orders[np.argmax(amp)] - 3.0) <= spec["resolution_orders"] and amp.max() > 0.5
+    r = _post_orders(osrv, csv.encode(), {"fs": FS, "column": "nope", "max_order": 8, "speed": speed}, name="named.csv")
+    assert r.status_code == 202, r.text
+    bad = wait_job(osrv, r.json()["id"])
+    assert bad["status"] == "failed" and "nope" in json.dumps(bad["error"]), bad
+
+
 def test_tacho_column_wav_signal(osrv):
     from scipy.io import wavfile
 

@@ -234,3 +234,284 @@ def test_cli_top_orders_skip_dc_and_shoulders(files):
     assert r.returncode == 0, r.stderr
     top = r.stderr.split("top orders ")[1].split(";")[0]
     assert [float(p.split(" (")[0]) for p in top.split(", ")] == [2.0, 5.0, 8.0], r.stderr
+
+
+# --- issue 15 items 5-6: columns by name, time columns, file formats, speed inputs ----------------
+
+from tests.orders.test_formats import (  # noqa: E402  (the writers of every format, one synthetic record)
+    FORMATS,
+    record,
+    wheel_60_2,
+    write_text,
+)
+
+
+@pytest.fixture(scope="module")
+def named(tmp_path_factory):
+    """A CSV with a header row (t, acc, tacho) of the 5 s run-up: no --fs needed."""
+    d = tmp_path_factory.mktemp("orders_named")
+    t, acc, tacho, prof = record()
+    write_text(d / "rec.csv", t, acc, tacho)
+    return d, d / "rec.csv", prof
+
+
+def _check_default_orders(res: dict, tol_rel: float = 0.005) -> None:
+    from engine.synth.signals import DEFAULT_ORDERS
+
+    for order, amp in DEFAULT_ORDERS:
+        o, a = _peak(res, order)
+        assert abs(o - order) <= 0.5 * res["resolution_orders"] + 1e-9
+        assert a == pytest.approx(amp / np.sqrt(2), rel=tol_rel), order
+
+
+def _one_error_line(r: subprocess.CompletedProcess) -> str:
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ordertrack: error:"), r.stderr
+    return lines[0]
+
+
+def test_cli_columns_by_name_fs_from_the_time_column(named):
+    d, sig, _ = named
+    r = run_cli(str(sig), "--column", "acc", "--tacho-column", "tacho", "--max-order", "10")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["meta"]["fs_hz"] == pytest.approx(FS) and res["meta"]["fs_source"] == "time column 't'"
+    assert res["meta"]["signal_column"] == "acc" and res["meta"]["tacho_column"] == "tacho"
+    _check_default_orders(res)
+    # left out, --column is the first column that is neither time nor tacho
+    r2 = run_cli(str(sig), "--tacho-column", "2", "--max-order", "10")
+    assert r2.returncode == 0, r2.stderr
+    assert json.loads(r2.stdout)["meta"]["signal_column"] == "acc"
+
+
+@pytest.mark.parametrize("fmt", ["csv_decimal_comma", "tsv_time_ms", "mat_v5", "mat_v73", "hdf5", "wav_2ch",
+                                 "tdms", "uff58"])
+def test_cli_reads_every_format(tmp_path, fmt):
+    name, write, col, tcol, fs_source = FORMATS[fmt]
+    t, acc, tacho, _ = record()
+    write(tmp_path / name, t, acc, tacho)
+    r = run_cli(str(tmp_path / name), "--column", str(col), "--tacho-column", str(tcol), "--max-order", "10")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["meta"]["fs_source"] == fs_source and res["meta"]["fs_hz"] == pytest.approx(FS, rel=1e-9)
+    _check_default_orders(res)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--column", "t"], "column 't': column 0 't' of {sig} is its time column (it gives the sample times, not a "
+                        "signal); choose a signal column: 1 'acc', 2 'tacho' (check --column)"),
+    (["--column", "0"], "is its time column"),
+    (["--column", "ay"], "column 'ay': {sig} has no column of that name (its columns: 0 't', 1 'acc', 2 'tacho') "
+                         "(check --column)"),
+    (["--tacho-column", "tach"], "tacho column 'tach': {sig} has no column of that name"),
+    (["--tacho-column", "9"], "tacho column 9: {sig} has 3 column(s)"),
+    (["--time-column", "acc", "--column", "tacho"], "time column 1 'acc' does not increase"),
+    (["--fs", "4000"], "{sig}: fs 4000 contradicts time column 't' (8000 Hz) (check --fs)"),
+    (["--missing-teeth", "2", "--pulses-per-rev", "60"], "missing_teeth 2: no gap of 3 tooth pitches among the "
+                                                         "150 pulses"),
+    (["--missing-teeth", "-1"], "--missing-teeth: Input should be greater than or equal to 0"),
+])
+def test_cli_bad_columns_exit_2(named, args, needle):
+    _, sig, _ = named
+    if "--tacho-column" not in args:
+        args = [*args, "--tacho-column", "tacho"]
+    line = _one_error_line(run_cli(str(sig), *args, "--max-order", "10"))
+    assert needle.format(sig=sig) in line, line
+
+
+@pytest.mark.parametrize("edit, needle", [
+    # 40000 rows after the header line: the last is line 40001
+    ("short_last", "line 40001: 2 field(s), the table has 3: a short row (the last row: is the file cut off?)"),
+    ("text_cell", "line 101, column 1 ('acc'): 'n/a' is not a number"),
+    ("gap", "time column 0 't' is not uniform: it steps 0.0005 s from line 2001 to the next row"),
+    ("empty_cell", "column 1 'acc' is empty or NaN at line 51"),
+])
+def test_cli_bad_tables_name_the_line(named, tmp_path, edit, needle):
+    _, sig, _ = named
+    lines = sig.read_text().splitlines()
+    if edit == "short_last":
+        lines[-1] = lines[-1].rsplit(",", 1)[0]
+    elif edit == "text_cell":
+        f = lines[100].split(",")
+        lines[100] = ",".join([f[0], "n/a", f[2]])
+    elif edit == "gap":
+        del lines[2001:2004]  # three rows (samples) missing after line 2001
+    else:
+        f = lines[50].split(",")
+        lines[50] = ",".join([f[0], "", f[2]])
+    bad = tmp_path / "bad.csv"
+    bad.write_text("\n".join(lines) + "\n")
+    line = _one_error_line(run_cli(str(bad), "--tacho-column", "tacho", "--max-order", "10"))
+    assert needle in line, line
+
+
+def test_cli_missing_extra_is_one_line(named, tmp_path):
+    """h5py not installed (a stub that fails to import, first on the path): one line naming the extra."""
+    from tests.orders.test_formats import write_hdf5
+
+    t, acc, tacho, _ = record()
+    write_hdf5(tmp_path / "rec.h5", t, acc, tacho)
+    stub = tmp_path / "stub" / "h5py"
+    stub.mkdir(parents=True)
+    (stub / "__init__.py").write_text("raise ImportError('no h5py here')\n")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(stub.parent), ROOT]), MPLBACKEND="Agg")
+    r = subprocess.run([sys.executable, "-m", "service.cli", "orders", str(tmp_path / "rec.h5"), "--column", "acc",
+                        "--tacho-column", "tacho"], capture_output=True, text=True, env=env, cwd=ROOT, timeout=120)
+    line = _one_error_line(r)
+    assert "reading HDF5 needs the Python package h5py, which is not installed: pip install 'ordertrack[formats]'" \
+        in line, line
+
+
+def test_cli_pulse_times_column_and_speed_csv(named, tmp_path):
+    """Tacho event times in a column of the signal file, shorter than the others (empty cells), as
+    wind-turbine records store them; --speed-csv writes the derived speed against time."""
+    from engine.synth.signals import render_tacho
+
+    _, sig, prof = named
+    _, t_rise = render_tacho(prof, FS, pulses_per_rev=1, seed=5)
+    lines = sig.read_text().splitlines()
+    rows = [lines[0] + ",tacho_times_s"] + [ln + "," + (f"{t_rise[i]:.12g}" if i < t_rise.size else "")
+                                            for i, ln in enumerate(lines[1:])]
+    wt = tmp_path / "wt.csv"
+    wt.write_text("\n".join(rows) + "\n")
+    speed_csv = tmp_path / "speed.csv"
+    r = run_cli(str(wt), "--column", "acc", "--pulse-times", f"{wt}:tacho_times_s", "--max-order", "10",
+                "--speed-csv", str(speed_csv), "--out", str(tmp_path / "o.json"))
+    assert r.returncode == 0, r.stderr
+    assert str(speed_csv) in r.stderr
+    res = json.loads((tmp_path / "o.json").read_text())
+    assert res["speed_source"] == "tacho" and res["meta"]["speed"]["input"] == "pulse times"
+    _check_default_orders(res)
+    table = np.loadtxt(speed_csv, delimiter=",", skiprows=1)
+    assert speed_csv.read_text().splitlines()[0] == "t_s,rev_per_s,rpm"
+    assert table.shape[0] == t_rise.size - 1  # one row per interval between pulses
+    np.testing.assert_allclose(table[:, 1], prof.rev_per_s(table[:, 0]), rtol=3e-3)
+    np.testing.assert_allclose(table[:, 2], 60 * table[:, 1], rtol=1e-9)
+
+
+def test_cli_pulse_times_60_2_wheel(named, tmp_path):
+    """A separate list of 60-2 wheel pulse times: --missing-teeth 2 states it; the gap is angle 0
+    and no pulse counts as missed."""
+    from engine.synth.signals import Profile
+
+    prof = Profile("linear", 4.0, 5.0, 15.0)
+    tp = wheel_60_2(prof)
+    fs = 4000.0
+    t = np.arange(int(fs * prof.duration_s)) / fs
+    x = np.cos(2 * np.pi * 3 * prof.angle_rev(t)) + 0.005 * np.random.default_rng(3).standard_normal(t.size)
+    np.savetxt(tmp_path / "acc.csv", x, header="acc", comments="", fmt="%.10g")
+    np.savetxt(tmp_path / "pulses.txt", tp, fmt="%.12g")
+    base = [str(tmp_path / "acc.csv"), "--fs", str(fs), "--pulse-times", str(tmp_path / "pulses.txt"),
+            "--pulses-per-rev", "60", "--max-order", "10", "--amplitude", "peak"]
+    r = run_cli(*base, "--missing-teeth", "2")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    sp = res["meta"]["speed"]
+    assert sp["missing_teeth"] == 2 and sp["n_missed"] == 0 and sp["gaps"] >= 39
+    assert "missing-teeth gap" in res["meta"]["phase_reference"]
+    o, a = _peak(res, 3.0)
+    assert o == 3.0 and a == pytest.approx(1.0, rel=0.003)
+    k = res["orders"].index(3.0)
+    # angle 0 is tooth 60 (the first after the first gap), at true angle 1 + 0.25 / 60 rev
+    assert abs(_dphase(res["phase_deg"][k], 360.0 * 3 * (1 + 0.25 / 60))) <= 0.5
+    line = _one_error_line(run_cli(*base[:-4], "--pulses-per-rev", "50", "--missing-teeth", "2"))
+    assert "not a multiple of pulses_per_rev 50" in line and line.endswith("(check --missing-teeth)")
+
+
+@pytest.mark.parametrize("header, scale", [("t_s,rev_per_s", 1.0), ("time,rps", 1.0), ("t;speed [rpm]", 60.0),
+                                           ("t,hz", 1.0)])
+def test_cli_rpm_profile_unit_by_name(named, tmp_path, header, scale):
+    _, sig, prof = named
+    tk = np.linspace(0, 5, 51)
+    delim = ";" if ";" in header else ","
+    np.savetxt(tmp_path / "p.csv", np.c_[tk, scale * prof.rev_per_s(tk)], delimiter=delim, header=header,
+               comments="", fmt="%.10g")
+    r = run_cli(str(sig), "--column", "acc", "--rpm", str(tmp_path / "p.csv"), "--max-order", "10")
+    assert r.returncode == 0, r.stderr
+    _check_default_orders(json.loads(r.stdout))
+
+
+def test_cli_several_channels_in_one_run(tmp_path):
+    """--column ax,ay: one spectrum per channel, keyed by name, each with its own truth (ay: the
+    orders at other amplitudes and phases); the tracks table has a column set per channel."""
+    from engine.synth.signals import profile
+
+    prof = profile("runup", 5.0)
+    t = np.arange(int(FS * 5.0)) / FS
+    th = prof.angle_rev(t)
+    truth = {"ax": {1.0: (1.0, 40.0), 2.5: (0.5, -160.0)}, "ay": {1.0: (0.3, -20.0), 2.5: (0.8, 75.0)}}
+    rng = np.random.default_rng(11)
+    cols = {k: sum(a * np.cos(2 * np.pi * o * th + np.radians(ph)) for o, (a, ph) in v.items())
+            + 0.005 * rng.standard_normal(t.size) for k, v in truth.items()}
+    tk = np.linspace(0, 5, 51)
+    np.savetxt(tmp_path / "rpm.csv", np.c_[tk, prof.rev_per_s(tk)], delimiter=",", header="t_s,rev_per_s",
+               comments="")
+    np.savetxt(tmp_path / "xy.csv", np.c_[t, cols["ax"], cols["ay"]], delimiter=";", header="t;ax;ay", comments="",
+               fmt="%.10g")
+    table = tmp_path / "tracks.csv"
+    r = run_cli(str(tmp_path / "xy.csv"), "--column", "ax,ay", "--rpm", str(tmp_path / "rpm.csv"), "--max-order",
+                "10", "--amplitude", "peak", "--tracks", "1,2.5", "--tracks-csv", str(table),
+                "--angle-out", str(tmp_path / "angle.csv"), "--out", str(tmp_path / "o.json"))
+    assert r.returncode == 0, r.stderr
+    assert "top orders ax: 1 " in r.stderr and "; ay: 2.5 " in r.stderr, r.stderr
+    res = json.loads((tmp_path / "o.json").read_text())
+    assert list(res["channels"]) == ["ax", "ay"] and res["meta"]["columns"] == ["ax", "ay"]
+    assert res["channels"]["ax"]["amplitude"] == res["amplitude"]  # the top level is the first channel
+    o = np.asarray(res["orders"])
+    for key, spec in truth.items():
+        ch = res["channels"][key]
+        assert ch["column"] == {"ax": 1, "ay": 2}[key]
+        for order, (a, ph) in spec.items():
+            k = int(np.argmin(np.abs(o - order)))
+            assert ch["amplitude"][k] == pytest.approx(a, rel=0.003), (key, order)
+            assert abs(_dphase(ch["phase_deg"][k], ph)) <= 0.5, (key, order)
+            assert ch["tracks"]["orders"] == [1.0, 2.5]
+    import csv
+
+    with open(table, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0])[:4] == ["t_s", "rpm", "ax:order_1_amplitude", "ax:order_1_phase_deg"]
+    for key, spec in truth.items():
+        for order, (a, _) in spec.items():
+            amp = np.array([float(row[f"{key}:order_{order:g}_amplitude"]) for row in rows])
+            np.testing.assert_allclose(amp, a, rtol=0.01)
+    angle = np.loadtxt(tmp_path / "angle.csv", delimiter=",", skiprows=1)
+    assert (tmp_path / "angle.csv").read_text().splitlines()[0] == "angle_rev,t_s,ax,ay" and angle.shape[1] == 4
+    for j, key in ((2, "ax"), (3, "ay")):  # each channel's samples at the shared angles: its own orders
+        want = sum(a * np.cos(2 * np.pi * o * angle[:, 0] + np.radians(ph)) for o, (a, ph) in truth[key].items())
+        assert np.sqrt(np.mean((angle[:, j] - want) ** 2)) < 0.02, key
+    # by index in a file without names (a 3-channel WAV): keyed by index
+    from scipy.io import wavfile
+
+    wavfile.write(tmp_path / "xy.wav", int(FS), np.c_[cols["ax"], cols["ay"], cols["ax"]].astype(np.float32))
+    r = run_cli(str(tmp_path / "xy.wav"), "--column", "1,2", "--rpm", str(tmp_path / "rpm.csv"), "--max-order", "10",
+                "--amplitude", "peak")
+    assert r.returncode == 0, r.stderr
+    chans = json.loads(r.stdout)["channels"]
+    assert list(chans) == ["1", "2"]
+    k = int(np.argmin(np.abs(o - 2.5)))
+    assert chans["1"]["amplitude"][k] == pytest.approx(0.8, rel=0.003)
+    assert chans["2"]["amplitude"][k] == pytest.approx(0.5, rel=0.003)
+
+
+@pytest.mark.parametrize("columns, needle", [
+    ("ax,ax", "columns: 1 'ax' is given twice (check --column)"),
+    ("ax,t", "columns 't': column 0 't' of"),
+    ("ax,az", "columns 'az': "),
+])
+def test_cli_several_channels_bad(tmp_path, columns, needle):
+    n = 4000
+    t = np.arange(n) / FS
+    np.savetxt(tmp_path / "xy.csv", np.c_[t, np.sin(t * 300), np.cos(t * 300)], delimiter=",", header="t,ax,ay",
+               comments="")
+    np.savetxt(tmp_path / "rpm.csv", [[0, 600], [0.5, 600]], delimiter=",", header="t,rpm", comments="")
+    line = _one_error_line(run_cli(str(tmp_path / "xy.csv"), "--column", columns, "--rpm", str(tmp_path / "rpm.csv")))
+    assert needle in line, line
+
+
+def test_cli_speed_csv_checked_before_the_analysis(named, tmp_path):
+    _, sig, _ = named
+    bad = tmp_path / "no" / "such" / "dir" / "speed.csv"
+    line = _one_error_line(run_cli(str(sig), "--tacho-column", "tacho", "--speed-csv", str(bad)))
+    assert line.startswith(f"ordertrack: error: --speed-csv {bad}: cannot write"), line

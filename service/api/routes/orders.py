@@ -319,14 +319,21 @@ async def post_order_spectrum(request: Request, settings: SettingsDep, store: St
         if params.fs is None and file_fs is None:
             errors.append(({"loc": ["body", "params", "fs"], "msg": "required: the file has no sample rate",
                             "type": "missing"}))
-        if params.column >= channels:
+        # an index is checked here, before the job is queued; a name (str) is resolved by the job
+        # against the file's own names, which fails the job with a message naming the column
+        if isinstance(params.column, int) and params.column >= channels:
             errors.append({"loc": ["body", "params", "column"], "type": "value_error",
                            "msg": f"the signal has {channels} column(s)"})
-        if isinstance(params.speed, TachoSpeed) and params.speed.tacho_column >= channels:
+        for i, col in enumerate(params.columns or []):
+            if isinstance(col, int) and col >= channels:
+                errors.append({"loc": ["body", "params", "columns", i], "type": "value_error",
+                               "msg": f"the signal has {channels} column(s)"})
+        if isinstance(params.speed, TachoSpeed) and isinstance(params.speed.tacho_column, int) \
+                and params.speed.tacho_column >= channels:
             errors.append({"loc": ["body", "params", "speed", "tacho_column"], "type": "value_error",
                            "msg": f"the signal has {channels} column(s)"})
         if errors:
-            raise param_problem("; ".join(f"{'.'.join(e['loc'][2:])}: {e['msg']}" for e in errors), errors)
+            raise param_problem("; ".join(f"{'.'.join(map(str, e['loc'][2:]))}: {e['msg']}" for e in errors), errors)
         fs_hz = params.fs if params.fs is not None else file_fs
         speed_curve = None
         if isinstance(params.speed, IasSpeed):
