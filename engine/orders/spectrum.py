@@ -399,9 +399,10 @@ def order_peaks(orders, amplitude, n: int = 3, *, lobe_half_width_bins: float = 
     main-lobe width (``2 x lobe_half_width_bins``) of a larger peak, so a
     window's shoulder lobes beside an order, and the first side lobes of
     rect or hann, are not listed as orders of their own. DC counts as a
-    larger peak (never listed) with the largest value of its own main lobe:
-    an offset's lobe, whose one-sided bins read more than the DC bin
-    itself, is not an order either.
+    larger peak (never listed) with the larger of its bin and the next:
+    an offset's lobe, whose one-sided first bin reads more than the DC bin
+    itself, is not an order either, while an order of the shaft close to
+    DC (order 1 at a coarse resolution) still is.
 
     Parameters
     ----------
@@ -426,7 +427,9 @@ def order_peaks(orders, amplitude, n: int = 3, *, lobe_half_width_bins: float = 
     half = float(lobe_half_width_bins) * d_order
     sep = 2.0 * half * (1 - 1e-9)
     # (order, amplitude) of the larger peaks seen so far; DC's main lobe first
-    blockers = [(0.0, float(a[o <= half + 1e-12].max()))] if o[0] == 0 else []
+    # (an offset's one-sided lobe can peak at the first bin, never further: its flank beyond is no
+    # local maximum; a real order inside DC's main lobe rises above it and is listed)
+    blockers = [(0.0, float(a[o <= d_order * (1 + 1e-9)].max()))] if o[0] == 0 else []
     picked: list[int] = []
     for k in cand[np.argsort(a[cand], kind="stable")[::-1]]:
         if all(abs(o[k] - ob) > sep or ab < a[k] for ob, ab in blockers):

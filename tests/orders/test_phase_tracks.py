@@ -272,6 +272,23 @@ def test_order_peaks_skip_dc_and_shoulder_lobes():
     assert a[np.abs(o - 2.25) < 1e-9][0] > a[np.abs(o - 5.0) < 1e-9][0]
 
 
+def test_order_peaks_list_an_order_inside_dcs_main_lobe():
+    """At a coarse resolution (1/3 order, flattop: DC's main lobe reaches 1.67 orders) order 1 lies
+    inside DC's lobe; it is still the top order (a short record, as the README's 4 s walk-through
+    gives). (With an offset as well, the two lobes add up to a maximum between them: at that
+    resolution they cannot be told apart.)"""
+    fs, prof = 4000.0, profile("const", 4.0)
+    t = np.arange(int(fs * prof.duration_s)) / fs
+    truth = {1.0: (1.0, 0.0), 6.0: (0.5, 0.0)}
+    for offset in (0.0,):
+        x = offset + synth(prof.angle_rev(t), truth=truth, noise_rms=0.001, seed=8)
+        res = order_spectrum(x, fs, true_shaft(prof), OrderParams(max_order=10, resolution=1 / 3))
+        lobe = res.meta["main_lobe_half_width_bins"]
+        assert lobe * res.resolution_orders > 1.0  # order 1 is inside DC's main lobe
+        idx = order_peaks(res.orders, res.amplitude, 2, lobe_half_width_bins=lobe)
+        assert [round(res.orders[k], 6) for k in idx] == [1.0, 6.0], (offset, [res.orders[k] for k in idx])
+
+
 def test_max_order_clamped_with_warning():
     fs, prof = 1000.0, profile("const", 4.0)  # 30 rev/s: fs allows 0.8 * 500 / 30 = 13.3 orders
     t = np.arange(int(fs * prof.duration_s)) / fs
