@@ -240,20 +240,8 @@ class Tsa(_Model):
     x: list[float]
 
 
-class ChannelSpectrum(_Model):
-    """The spectrum of one channel of a several-channel run, on the result's ``orders`` (the same
-    shaft, segments and window as the top-level spectrum, which is the first channel's)."""
-
-    column: int = Field(description="its 0-based column in the file")
-    amplitude: list[float]
-    phase_deg: list[float | None] = Field(default_factory=list, description="as the result's phase_deg")
-    map: OrderMap | None = None
-    tracks: OrderTracks | None = None
-    tsa: Tsa | None = None
-    channels: dict[str, ChannelSpectrum] | None = Field(
-        None, description="several columns analysed (params columns): each one's spectrum, keyed by its name "
-        "(its index for a file without names), in the order given; the top-level spectrum is the first's"
-    )
+class _WithoutAbsent(_Model):
+    """A result whose optional parts (map, tracks, tsa, channels) are left out of its JSON when absent."""
 
     @model_serializer(mode="wrap")
     def _drop_absent(self, handler):
@@ -264,7 +252,19 @@ class ChannelSpectrum(_Model):
         return data
 
 
-class OrderSpectrumResult(_Model):
+class ChannelSpectrum(_WithoutAbsent):
+    """The spectrum of one channel of a several-channel run, on the result's ``orders`` (the same
+    shaft, segments and window as the top-level spectrum, which is the first channel's)."""
+
+    column: int = Field(description="its 0-based column in the file")
+    amplitude: list[float]
+    phase_deg: list[float | None] = Field(default_factory=list, description="as the result's phase_deg")
+    map: OrderMap | None = None
+    tracks: OrderTracks | None = None
+    tsa: Tsa | None = None
+
+
+class OrderSpectrumResult(_WithoutAbsent):
     """Result of an order analysis. ``map``, ``tracks``, ``tsa`` and ``channels`` appear
     only when asked for.
 
@@ -301,11 +301,3 @@ class OrderSpectrumResult(_Model):
         None, description="several columns analysed (params columns): each one's spectrum, keyed by its name "
         "(its index for a file without names), in the order given; the top-level spectrum is the first's"
     )
-
-    @model_serializer(mode="wrap")
-    def _drop_absent(self, handler):
-        data = handler(self)
-        for k in ("map", "tracks", "tsa", "channels"):
-            if data.get(k, 0) is None:
-                del data[k]
-        return data
