@@ -409,9 +409,12 @@ def test_order_map_from_a_tacho_column(web, tab, tmp_path):
     page.check("#ord-map")
     before = page.get_attribute("#orders-result", "data-job-id")
     page.click("#orders-start")
-    page.wait_for_function("(b) => document.querySelector('#orders-result').dataset.jobId !== b", arg=before,
+    # a job id that is there and new (run alone, there is none before: undefined !== null would pass at once)
+    page.wait_for_function("(b) => { const id = document.querySelector('#orders-result').dataset.jobId; "
+                           "return !!id && id !== b; }", arg=before,
                            timeout=60_000)
     job_id = page.get_attribute("#orders-result", "data-job-id")
+    assert wait_job(web, job_id, timeout=60)["status"] == "succeeded"
     spec = web.client.get(f"/v1/jobs/{job_id}/result").json()
     assert spec["speed_source"] == "tacho" and "map" in spec
     page.wait_for_selector("#map-block:not([hidden])")
