@@ -48,6 +48,8 @@ class FrameRecord:
     rot_alias: tuple = ()
     # the six-fold angular harmonics of the ROI about the axis (SixfoldSampler; None: not sampled)
     six: np.ndarray | None = None
+    # the moving pattern's non-six-fold harmonics (evidence.MARK_HARMONICS per radius; None: not sampled)
+    marks: np.ndarray | None = None
 
 
 def _record(index: int, t_s: float, fit, crop: Crop, gray=None) -> FrameRecord:
@@ -93,9 +95,10 @@ def track_range(
     peaks = rotation.finish()
     nan = (float("nan"),) * N_PEAKS
     for rec in out:
-        lag, height, alias = peaks.get(rec.index, (nan, nan, (float("nan"),) * 6))
+        lag, height, alias, marks = peaks.get(rec.index, (nan, nan, (float("nan"),) * 6, None))
         rec.rot_lag, rec.rot_height = tuple(map(float, lag)), tuple(map(float, height))
         rec.rot_alias = tuple(map(float, alias))
+        rec.marks = marks
     return out
 
 

@@ -29,6 +29,10 @@ TWO_PI = 2.0 * np.pi
 N_PEAKS = 4  # correlation peaks kept per frame pair
 UPSAMPLE = 4  # correlation evaluated at a quarter of an angular bin
 BLOCK_FRAMES = 240  # frames whose mean polar image is the static scene (aligned to multiples)
+#: angular harmonics of the moving pattern kept per frame for the once-per-turn test of the hexagon's
+#: aliases (:func:`engine.tacho.quality.mark_alias`): every one a hexagon does not put there (multiples
+#: of 6), up to what a thin logo stroke at the head's radius still carries
+MARK_HARMONICS = np.array([q for q in range(1, 18) if q % 6])
 
 
 class PolarSampler:
@@ -85,7 +89,7 @@ def _peaks(c: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     return lags, heights
 
 
-def rotation_peaks(polar: np.ndarray, k: int = N_PEAKS, with_aliases: bool = False):
+def rotation_peaks(polar: np.ndarray, k: int = N_PEAKS, with_aliases: bool = False, with_static: bool = False):
     """Rotation between consecutive frames supported by the image.
 
     Parameters
@@ -109,12 +113,17 @@ def rotation_peaks(polar: np.ndarray, k: int = N_PEAKS, with_aliases: bool = Fal
         the pattern (every harmonic but multiples of 6: a logo, marks, an odd
         number of blades) at the best peak's lag plus ``j * 60 deg``; a
         hexagon looks the same at all six, these tell them apart.
+    static : ndarray, shape (n_radii, n_bins)
+        Only with ``with_static`` (and ``with_aliases``): the static scene removed.
     """
     n = polar.shape[0]
     lags = np.full((n, k), np.nan)
     heights = np.full((n, k), np.nan)
     if n < 2:
-        return (lags, heights, np.full((n, 6), np.nan)) if with_aliases else (lags, heights)
+        if with_aliases:
+            nan6 = np.full((n, 6), np.nan)
+            return (lags, heights, nan6, polar.mean(axis=0, dtype=np.float64)) if with_static else (lags, heights, nan6)
+        return lags, heights
     static = polar.mean(axis=0, dtype=np.float64)
     lags, heights = _correlate(polar, static, k)
     # The plain mean holds some of the turning pattern where the block turned
@@ -129,7 +138,8 @@ def rotation_peaks(polar: np.ndarray, k: int = N_PEAKS, with_aliases: bool = Fal
         static = np.tensordot(w, polar.astype(np.float64), axes=(0, 0))
         lags, heights = _correlate(polar, static, k)
     if with_aliases:
-        return lags, heights, _alias_scores(polar, static, lags[:, 0])
+        aliases = _alias_scores(polar, static, lags[:, 0])
+        return (lags, heights, aliases, static) if with_static else (lags, heights, aliases)
     return lags, heights
 
 
@@ -207,16 +217,24 @@ class RotationEvidence:
         lead = self.before is not None and self.before[0] == self.frames[0] - 1
         if lead:
             stack = np.concatenate([self.before[1][None], stack])
-        lags, heights, aliases = rotation_peaks(stack, with_aliases=True)
+        lags, heights, aliases, static = rotation_peaks(stack, with_aliases=True, with_static=True)
         if lead:
             lags, heights, aliases = lags[1:], heights[1:], aliases[1:]
+        # each frame's moving pattern (its own block's static scene removed) at the mark harmonics
+        own = np.stack(self.polar).astype(np.float32) - static.astype(np.float32)
+        marks = np.fft.rfft(own, axis=2)[:, :, MARK_HARMONICS].astype(np.complex64) / np.float32(own.shape[2])
         for j, idx in enumerate(self.frames):
-            self.out[idx] = (lags[j], heights[j], aliases[j])
+            self.out[idx] = (lags[j], heights[j], aliases[j], marks[j])
         self.before = (self.frames[-1], self.polar[-1])
         self.frames, self.polar = [], []
 
-    def finish(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        """Flush the last block; ``{frame index: (lag_rad (k,), height (k,), aliases (6,))}``."""
+    def finish(self) -> dict[int, tuple]:
+        """Flush the last block; ``{frame index: (lag_rad (k,), height (k,), aliases (6,), marks)}``.
+
+        ``marks``: complex64, shape ``(n_radii, len(MARK_HARMONICS))``, the
+        frame's moving pattern at :data:`MARK_HARMONICS` (harmonic ``m`` of a
+        pattern turned counter-clockwise by ``theta`` carries ``exp(-1j m theta)``).
+        """
         self._flush()
         return self.out
 

@@ -170,6 +170,10 @@ class TrackMeta(_Model):
     angle_source: str | None = Field(None, description="hex: what measured the head's rotation mod 60 deg: "
                                                         "'hexagon fit', 'six-fold pattern' (the grey image's "
                                                         "six-fold harmonics) or both; the steadiest speed is kept")
+    alias_moves: int | None = Field(None, description="hex (fast profile): stretches of the track moved to another "
+                                                       "alias (60 deg per frame apart) because the rotor's "
+                                                       "once-per-turn pattern (logo, marks, blades) adds up along "
+                                                       "that one")
     ambiguity: dict | None = Field(None, description="polar: {symmetry, candidates_rpm} where the blade alias "
                                                       "could not be resolved (give rpm_min/rpm_max)")
     quality: Quality | None = Field(None, description="verdict on the track; absent in results of older versions")

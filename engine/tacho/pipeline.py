@@ -27,10 +27,10 @@ from .models import (
     FrameResult, Fitness, Hexagon, Ias, IasMethods, Logo, MethodSeries, Quality, Roi, TrackMeta, TrackParams,
     TrackResult,
 )
-from .evidence import N_PEAKS, SIX_RADII
+from .evidence import MARK_HARMONICS, N_PEAKS, SIX_RADII
 from .sixfold import fused, sixfold_angles
 from .quality import (
-    GOOD_VALID, alias_doubt,
+    GOOD_VALID, alias_doubt, mark_realias,
     ImageSpeed, above_floor, agreement, assess, image_rate, image_speed, precise, settled_mask, smoothing_bias,
     speed_noise, timing_ok, unbiased, unsupported_near,
 )
@@ -350,6 +350,8 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
     hil_f = lowpass(hil.rev_per_s, order, cutoff)
     hil_valid = hil.valid & np.isfinite(hil_f)
     angle_source = "hexagon fit"
+    marks = mark_arrays(records)
+    alias_moves = None
     if params.stages >= 2:
         # which 60 deg sector: the logo votes; between votes, the image's own
         # rotation (as reliable as a logo vote), else the centre wobble (weakly)
@@ -371,6 +373,10 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
                         _median_noise(t_angle, resolved.angle_rad, order, cutoff):
                     resolved, angle_source = other, name
         angle, flags = resolved.angle_rad, resolved.flags
+        if params.profile == "fast" and marks is not None:
+            # continuity follows whichever 60 deg alias looks smoothest (near 60 deg per frame, the
+            # still-looking one); the rotor's once-per-turn pattern, summed over whole stretches, says which
+            angle, alias_moves = mark_realias(angle, marks, MARK_HARMONICS)
     diff = ias_lowpassed(t_angle, angle, order, cutoff) if params.stages >= 2 else np.full(n, nan)
     # a running-mean window of about two revolutions: it sets the low-speed
     # validity, and (stage 1) the first demodulation whose speed gives the phase
@@ -433,7 +439,7 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         lag_all, _h = rotation_peak_arrays(records)
         alias_cols = np.array([r.rot_alias if len(r.rot_alias) == 6 else (nan,) * 6 for r in records], float)
         sector_doubt = alias_doubt(angle, diff, hil_f, hil_own, raw, check.logo_seen, lag_all[:, 0], alias_cols,
-                                   order) & judgeable
+                                   order, marks=marks, harmonics=MARK_HARMONICS) & judgeable
         diff_valid &= ~sector_doubt
     if params.stages >= 2:
         # (the Hilbert speed stays in the methods; a few times noisier, it is no
@@ -501,6 +507,7 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         hilbert_noise_px=hil.noise_px if np.isfinite(hil.noise_px) else None,
         n_evals=int(sum(r.n_evals for r in records)),
         method="hex", quality=Quality(**quality.as_dict()), angle_source=angle_source if params.stages >= 2 else None,
+        alias_moves=alias_moves,
     )
     return TrackResult(meta=meta, frames=frames, ias=ias)
 
@@ -517,6 +524,15 @@ def _sixfold_candidates(records: list[FrameRecord], inner_theta: np.ndarray, siz
         return []
     return [("six-fold pattern", np.where(np.isfinite(theta6), theta6, inner_theta)),
             ("hexagon fit and six-fold pattern", fused(inner_theta, theta6))]
+
+
+def mark_arrays(records: list[FrameRecord]) -> np.ndarray | None:
+    """The records' moving patterns at ``MARK_HARMONICS``, ``(n, n_radii, M)`` (NaN: not sampled); None if none."""
+    shape = next((r.marks.shape for r in records if r.marks is not None), None)
+    if shape is None:
+        return None
+    blank = np.full(shape, np.nan, np.complex64)
+    return np.stack([blank if r.marks is None or r.marks.shape != shape else r.marks for r in records])
 
 
 def _median_noise(t_s: np.ndarray, angle_rad: np.ndarray, order: int, cutoff: float) -> float:

@@ -487,6 +487,147 @@ def _window(order: int, n: int) -> np.ndarray:
     return np.ones(min(order + 1, max(1, n - 1 + n % 2)))  # odd, no longer than the track
 
 
+#: the once-per-turn test (:func:`mark_alias`): frame pairs a stretch needs, the coherence the best alias
+#: needs (1: none; the rotor's full pattern summed over N frames gives up to N), and by how much it must
+#: beat every other (difference and ratio; a track off by 120 or 180 deg per frame keeps the harmonics
+#: that are multiples of 3 or 2 coherent, so the runner-up is seldom near 1)
+MARK_MIN_PAIRS = 30
+MARK_COHERENCE = 3.0
+MARK_MARGIN = 2.0
+MARK_RATIO = 1.5
+#: what is fixed on screen (a highlight, a gradient, the rolling shutter's shear) stands nearly still in
+#: harmonic q along an alias that turns by a multiple of 360/q deg per frame: such pairs are left out
+#: of that alias' own sum (orders 1-3; within this many deg per frame of still)
+MARK_FIXED_ORDERS = 3
+MARK_FIXED_RAD = np.radians(8.0)
+
+
+def _stretches(angle: np.ndarray) -> np.ndarray:
+    """Stretch id per sample: a new stretch starts where the turn per frame jumps by ``ALIAS_JUMP_RAD``."""
+    n = angle.size
+    inc = np.full(n, np.nan)
+    inc[1:] = np.diff(angle)
+    breaks = np.zeros(n, bool)
+    if n:
+        breaks[0] = True  # (frame 0 has no increment: it goes with frame 1's stretch)
+    if n >= 3:
+        step = np.abs((np.diff(inc) + np.pi) % TWO_PI - np.pi)  # step[k - 1]: frame k - 1 -> k
+        with np.errstate(invalid="ignore"):
+            breaks[2:] = ~(step[1:] < ALIAS_JUMP_RAD)  # NaN (a missing frame) breaks too
+    return np.cumsum(breaks)
+
+
+def mark_alias(angle_rad: np.ndarray, marks: np.ndarray, harmonics: np.ndarray,
+               ) -> tuple[np.ndarray, np.ndarray, list[dict]]:
+    """Does the rotor's once-per-turn pattern confirm the track's alias, or one 60 deg per frame off?
+
+    Along a stretch without alias jumps the track's alias is one throughout.
+    Turned back by the right angle track, the frames' moving pattern (a logo
+    however faint, maker marks, blades) adds up coherently over the whole
+    stretch; turned back by a track off by ``j * 60 deg`` per frame, whatever
+    is not six-fold spins and cancels. Coherence (the summed pattern's energy
+    over the frames' own, :func:`engine.tacho.evidence.rotor_pattern`) is
+    computed for the six classes ``j = 0..5``; the best must reach
+    ``MARK_COHERENCE`` and beat the others by ``MARK_MARGIN`` and
+    ``MARK_RATIO``. Unlike a reading per frame pair this grows with the
+    stretch's length, so a mark too faint to be seen in any one frame still
+    counts. Per alias, pairs along which what is fixed on screen stands
+    nearly still in harmonics 1-3 are left out of its sum (a static residue
+    would otherwise add up along it: seen on the polar method).
+
+    Parameters
+    ----------
+    angle_rad : ndarray, shape (n,)
+        The resolved track, rad, counter-clockwise positive.
+    marks : ndarray, complex, shape (n, n_radii, M)
+        Each frame's moving pattern at ``harmonics`` (NaN rows: not sampled).
+    harmonics : ndarray of int, shape (M,)
+        None a multiple of 6.
+
+    Returns
+    -------
+    confirmed, contradicted : ndarray of bool, shape (n,)
+        Per sample: its stretch's best class is the track's own (0) / another.
+    stretches : list of dict
+        Per stretch judged: ``start``, ``stop`` (sample indices), ``coherence``
+        (6 values, class j), ``best``.
+    """
+    a = np.asarray(angle_rad, dtype=np.float64)
+    n = a.size
+    confirmed = np.zeros(n, bool)
+    contradicted = np.zeros(n, bool)
+    out: list[dict] = []
+    mk = np.asarray(marks)
+    if mk.ndim != 3 or mk.shape[0] != n or n < MARK_MIN_PAIRS:
+        return confirmed, contradicted, out
+    from .evidence import rotor_pattern  # (numpy and OpenCV only)
+
+    harm = np.asarray(harmonics)
+    sampled = np.isfinite(mk.real).all(axis=(1, 2)) & np.isfinite(a)
+    inc = np.full(n, np.nan)
+    inc[1:] = np.diff(a)
+    seg = _stretches(a)
+    sixty = np.pi / 3.0
+    orders = np.arange(1, MARK_FIXED_ORDERS + 1)[:, None]
+    energy = (np.abs(np.where(sampled[:, None, None], mk, 0)) ** 2).sum(axis=(1, 2))
+    for s_id in np.unique(seg):
+        idx = np.flatnonzero((seg == s_id) & sampled)
+        idx = idx[np.isfinite(inc[idx])]
+        if idx.size < MARK_MIN_PAIRS:
+            continue
+        count = idx - idx[0]  # frame pairs since the stretch began: an alias adds 60 deg each
+        coh = np.zeros(6)
+        for j in range(6):
+            turn = inc[idx] + j * sixty
+            drift = np.abs((orders * turn[None, :] + np.pi) % TWO_PI - np.pi)
+            free = ~(drift < MARK_FIXED_RAD).any(axis=0)
+            if free.sum() < MARK_MIN_PAIRS:
+                continue
+            pick = idx[free]
+            summed = rotor_pattern(mk[pick], a[pick] + j * sixty * count[free], harm)
+            inco = float(energy[pick].sum())
+            coh[j] = float((np.abs(summed) ** 2).sum()) / inco if inco > 0 else 0.0
+        best = int(np.argmax(coh))
+        second = float(np.max(np.delete(coh, best)))
+        decided = coh[best] >= MARK_COHERENCE and coh[best] - second >= MARK_MARGIN and \
+            coh[best] >= MARK_RATIO * second
+        span = slice(int(idx[0]), int(idx[-1]) + 1)
+        if decided:
+            (confirmed if best == 0 else contradicted)[span] = True
+        out.append(dict(id=int(s_id), start=span.start, stop=span.stop, coherence=[round(float(c), 2) for c in coh],
+                        best=best if decided else None))
+    return confirmed, contradicted, out
+
+
+def mark_realias(angle_rad: np.ndarray, marks: np.ndarray, harmonics: np.ndarray) -> tuple[np.ndarray, int]:
+    """The track moved to the alias the once-per-turn pattern picks, stretch by stretch (:func:`mark_alias`).
+
+    A stretch whose best class is ``j != 0`` turns ``j * 60 deg`` more per
+    frame than tracked, modulo a whole turn per frame, which no image tells
+    apart: of those the turn per frame nearest zero is taken (a fan at 5 rev/s
+    filmed at 30 fps turns 60 deg per frame and looks still to a hexagon;
+    seen on tuning draws, where continuity had followed the still-looking
+    alias). Later samples keep the angle reached. Returns the new track and
+    the number of stretches moved.
+    """
+    a = np.asarray(angle_rad, dtype=np.float64)
+    _c, _x, stretches = mark_alias(a, marks, harmonics)
+    moves = [st for st in stretches if st["best"]]
+    if not moves:
+        return a, 0
+    seg = _stretches(a)
+    inc = np.zeros(a.size)
+    inc[1:] = np.diff(a)
+    extra = np.zeros(a.size)
+    sixty = np.pi / 3.0
+    for st in moves:
+        sel = seg == st["id"]
+        sel[0] = False  # frame 0 has no increment
+        turn = float(np.nanmedian(inc[sel])) + st["best"] * sixty
+        extra[sel] = st["best"] * sixty - TWO_PI * np.round(turn / TWO_PI)
+    return a + np.cumsum(np.nan_to_num(extra)), len(moves)
+
+
 def _vouched_by_continuity(angle: np.ndarray, vouched: np.ndarray, contradicted: np.ndarray) -> np.ndarray:
     """Spread a voucher along a stretch whose turn per frame never jumps by ``ALIAS_JUMP_RAD`` or more.
 
@@ -516,7 +657,8 @@ def _vouched_by_continuity(angle: np.ndarray, vouched: np.ndarray, contradicted:
 
 def alias_doubt(angle_rad: np.ndarray, v_track: np.ndarray, v_wobble: np.ndarray, wobble_ok: np.ndarray,
                 logo_angle_rad: np.ndarray, logo_seen: np.ndarray | None, lag0_rad: np.ndarray,
-                aliases: np.ndarray, order: int = 50) -> np.ndarray:
+                aliases: np.ndarray, order: int = 50, marks: np.ndarray | None = None,
+                harmonics: np.ndarray | None = None) -> np.ndarray:
     """Samples whose speed could be one of its aliases (60 deg per frame apart) for all the video tells.
 
     A hexagon, and the image of it, looks the same after a turn of +-60 deg,
@@ -551,6 +693,9 @@ def alias_doubt(angle_rad: np.ndarray, v_track: np.ndarray, v_wobble: np.ndarray
         correlation at its six aliases (:func:`engine.tacho.evidence.rotation_peaks`).
     order : int
         The IAS low-pass order.
+    marks, harmonics : ndarray, optional
+        The frames' moving pattern at non-six-fold harmonics: the once-per-turn
+        test over whole stretches (:func:`mark_alias`) vouches or contradicts.
     """
     a = np.asarray(angle_rad, dtype=np.float64)
     v = np.asarray(v_track, dtype=np.float64)
@@ -561,7 +706,14 @@ def alias_doubt(angle_rad: np.ndarray, v_track: np.ndarray, v_wobble: np.ndarray
         contradicted = wobble_ok & (err > WOBBLE_CONTRADICTS * np.abs(v))
     inc = np.full(n, np.nan)
     inc[1:] = np.diff(a)
-    contradicted |= alias_evidence(inc, lag0_rad, aliases, order)[1]
+    by_mark = against_mark = np.zeros(n, bool)
+    if marks is not None and harmonics is not None:
+        by_mark, against_mark, _stretch = mark_alias(a, marks, harmonics)
+    # the per-pair reading is the weaker (a static residue biases it): where a whole stretch's
+    # once-per-turn pattern has decided, it has the last word
+    contradicted |= alias_evidence(inc, lag0_rad, aliases, order)[1] & ~(by_mark | against_mark)
+    vouched |= by_mark
+    contradicted |= against_mark
     win = _window(order, n)
     if logo_seen is not None:
         raw = np.asarray(logo_angle_rad, dtype=np.float64)
