@@ -30,7 +30,7 @@ from .models import (
 from .evidence import MARK_HARMONICS, N_PEAKS, SIX_RADII
 from .sixfold import fused, sixfold_angles
 from .quality import (
-    GOOD_VALID, alias_doubt, mark_realias,
+    GOOD_VALID, MIN_VALID_RUN, alias_doubt, mark_realias, without_short_runs,
     ImageSpeed, above_floor, agreement, assess, image_rate, image_speed, precise, settled_mask, smoothing_bias,
     speed_noise, timing_ok, unbiased, unsupported_near,
 )
@@ -441,6 +441,9 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         sector_doubt = alias_doubt(angle, diff, hil_f, hil_own, raw, check.logo_seen, lag_all[:, 0], alias_cols,
                                    order, marks=marks, harmonics=MARK_HARMONICS) & judgeable
         diff_valid &= ~sector_doubt
+        # a sample that passes every check only for an instant, between failing ones, passed at the
+        # margin of its checks' noise: it is no confirmed speed (seen: 2 samples 3 % off near a stop)
+        diff_valid = without_short_runs(diff_valid, MIN_VALID_RUN)
     if params.stages >= 2:
         # (the Hilbert speed stays in the methods; a few times noisier, it is no
         # stand-in for a confirmed angle track)

@@ -291,6 +291,21 @@ def timing_ok(t_s: np.ndarray, v: np.ndarray, delay_uncertainty_s: float, top: f
         return ~(np.abs(acc) * delay_uncertainty_s > tol)
 
 
+#: the shortest run of valid samples kept (shorter ones are marginal passes)
+MIN_VALID_RUN = 5
+
+
+def without_short_runs(valid: np.ndarray, min_run: int = MIN_VALID_RUN) -> np.ndarray:
+    """``valid`` with every run of True shorter than ``min_run`` samples set False."""
+    v = np.asarray(valid, bool)
+    out = v.copy()
+    edges = np.flatnonzero(np.diff(np.concatenate([[False], v, [False]]).astype(np.int8)))
+    for a, b in zip(edges[::2], edges[1::2]):
+        if b - a < min_run:
+            out[a:b] = False
+    return out
+
+
 def settled_mask(n: int, order: int = 50) -> np.ndarray:
     """False for the first and last ``order // 4`` samples, where the zero-phase low-pass has no data on one side."""
     ok = np.ones(n, bool)

@@ -86,3 +86,16 @@ def test_each_stretch_is_judged_on_its_own():
     moved, n_moves = mark_realias(track, marks, MARK_HARMONICS)
     assert n_moves == 1
     np.testing.assert_allclose(np.diff(moved), STEP, atol=1e-9)
+
+
+def test_an_instant_of_validity_between_failures_is_not_kept():
+    from engine.tacho.quality import MIN_VALID_RUN, without_short_runs
+
+    v = np.zeros(40, bool)
+    v[2:4] = True  # 2 samples: a marginal pass
+    v[10:10 + MIN_VALID_RUN] = True  # just long enough
+    v[30:] = True  # up to the end
+    out = without_short_runs(v)
+    assert not out[:10].any()
+    assert out[10:10 + MIN_VALID_RUN].all() and out[30:].all()
+    assert out.sum() == MIN_VALID_RUN + 10
