@@ -36,7 +36,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from engine.errors import BadParameter, InputError, SignalTooShort
+from engine.orders.conditioning import amplitude_unit, condition_signal, to_db
 from engine.orders.models import (
+    FixedLine,
+    FrequencyMap,
     IasSpeed,
     OrderMap,
     OrderParams,
@@ -61,14 +64,20 @@ from engine.orders.speed import (
 from engine.orders.spectrum import (
     averaged_order_spectrum,
     coherent_order_spectrum,
+    fixed_frequency_lines,
+    speed_binned_power,
+    time_segment_power,
     main_lobe_half_width_bins,
     order_track_phases,
     order_tracks,
     order_tracks_vs_time,
     rpm_order_map,
+    scale_power,
     segment_power,
     time_synchronous_average,
     track_bins,
+    enbw_bins,
+    window,
 )
 
 __all__ = [
@@ -329,6 +338,10 @@ def analyse_orders(
     fs_hz = float(fs_hz)
     if not (np.isfinite(fs_hz) and fs_hz > 0):
         raise InputError(f"fs: must be a positive sample rate, got {fs_hz}")
+    # calibration, detrend, high-pass: on the whole record, before the speed trims it (the
+    # zero-phase filter's ends are then outside what is analysed, where the record allows)
+    x, conditioning = condition_signal(x, fs_hz, sensitivity=p.sensitivity, detrend=p.detrend,
+                                       highpass_hz=p.highpass_hz)
 
     sig_span = (float(t0_s), float(t0_s + (x.size - 1) / fs_hz))
     spd_span = (speed.t_start_s, speed.t_end_s)
@@ -391,8 +404,17 @@ def analyse_orders(
     orders, amp = averaged_order_spectrum(segs, p.amplitude)
     _, phase, _ = coherent_order_spectrum(segs)
 
+    # the map's speed bins: an rpm window, or map_bins equal bins
+    step = None if p.map_rpm_step is None else p.map_rpm_step / 60.0
+    db = p.db_ref is not None
+
+    def amp_out(a):
+        """Amplitudes as the result states them: linear, or dB re db_ref (after every average)."""
+        return to_db(a, p.db_ref, p.amplitude) if db else a
+
     res_map = None
     res_tracks = None
+    freq_info: dict = {}
     if p.map or p.track_orders:
         r_map = int(max(1, min(np.ceil(1.0 / p.map_resolution - 1e-9), np.floor(longest + 1e-9))))
         n_bins_map = int(np.floor(max_order * r_map + 1e-9)) + 1
@@ -402,26 +424,34 @@ def analyse_orders(
             keep = np.concatenate(track_bins(m_orders_all, p.track_orders))
         msegs = segment_power(pieces, spr, r_map, overlap=p.overlap, window_name=p.window, max_bins=n_bins_map,
                               keep_bins=keep)
-        m_orders, m_speed, m_amp = rpm_order_map(msegs, n_bins=p.map_bins, amplitude=p.amplitude)
+        m_orders, m_speed, m_amp = rpm_order_map(msegs, n_bins=p.map_bins, amplitude=p.amplitude,
+                                                 average=p.average, step_rev_per_s=step)
         if p.map:
             res_map = OrderMap(
                 orders=_round_list(m_orders), rev_per_s=_round_list(m_speed, 6),
-                amplitude=[_round_list(row, None) for row in m_amp],
+                amplitude=[_round_list(amp_out(row), None) for row in m_amp],
             )
         if p.track_orders:
             tr = order_tracks(m_orders, m_amp, p.track_orders)
-            tr_phase = order_track_phases(msegs, p.track_orders, n_bins=p.map_bins)
-            t_s, v_t, amp_t, phase_t = order_tracks_vs_time(msegs, p.track_orders, amplitude=p.amplitude)
+            tr_phase = order_track_phases(msegs, p.track_orders, n_bins=p.map_bins, average=p.average,
+                                          step_rev_per_s=step)
+            t_s, v_t, amp_t, phase_t = order_tracks_vs_time(msegs, p.track_orders, amplitude=p.amplitude,
+                                                            average=p.average, time_step_s=p.track_time_step_s)
             res_tracks = OrderTracks(
                 orders=[float(o) for o in p.track_orders], rev_per_s=_round_list(m_speed, 6),
-                amplitude=[_round_list(row, None) for row in tr],
+                amplitude=[_round_list(amp_out(row), None) for row in tr],
                 phase_deg=[_phase_list(row) for row in tr_phase],
                 vs_time=OrderTracksVsTime(
                     t_s=_round_list(t_s, 9), rev_per_s=_round_list(v_t, 6),
-                    amplitude=[_round_list(row, None) for row in amp_t],
+                    amplitude=[_round_list(amp_out(row), None) for row in amp_t],
                     phase_deg=[_phase_list(row) for row in phase_t],
                 ),
             )
+    res_freq = None
+    if p.freq_map or p.fixed_hz:
+        res_freq, freq_info, freq_warnings = _frequency_map(x, fs_hz, t0_s, speed, angle_signals, p, max_order,
+                                                            v_max, step, amp_out)
+        warnings += freq_warnings
     res_tsa = None
     if p.tsa:
         best = max(angle_signals, key=lambda s: s.x.size)
@@ -462,14 +492,23 @@ def analyse_orders(
         "main_lobe_half_width_bins": main_lobe_half_width_bins(p.window),
         "phase_reference": speed.info.get("phase_reference")
         or _PHASE_REFERENCE.get(speed.source, "shaft angle 0 rev of the speed source"),
+        "conditioning": conditioning,
+        "average": p.average,
+        **({"map_rpm_step": p.map_rpm_step} if p.map_rpm_step is not None else {}),
+        **({"track_time_step_s": p.track_time_step_s} if p.track_time_step_s is not None else {}),
+        **({"freq_map": freq_info} if freq_info else {}),
         "resample": [s.info for s in angle_signals],  # one entry per analysed run
         "speed": {"source": speed.source, **{k: v for k, v in speed.info.items() if k != "phase_reference"}},
         "elapsed_s": round(time.perf_counter() - t_start, 6),
     }
     result = OrderSpectrumResult(
         orders=_round_list(orders),
-        amplitude=_round_list(amp, None),
+        amplitude=_round_list(amp_out(amp), None),
         amplitude_kind=p.amplitude,
+        units=conditioning.get("units"),
+        amplitude_scale="db" if db else "linear",
+        db_ref=p.db_ref,
+        amplitude_unit=amplitude_unit(p.amplitude, conditioning.get("units"), p.db_ref),
         window=p.window,
         resolution_orders=1.0 / r_seg,
         samples_per_rev=spr,
@@ -480,10 +519,77 @@ def analyse_orders(
         max_order_used=max_order,
         warnings=warnings,
         map=res_map,
+        freq_map=res_freq,
         tracks=res_tracks,
         tsa=res_tsa,
     )
     return OrderAnalysis(result, angle_signals)
+
+
+#: Default rpm-frequency map resolution: this many / the longest analysed span's duration, Hz.
+FREQ_MAP_SEGMENTS = 16
+
+
+def _frequency_map(x, fs_hz, t0_s, shaft, angle_signals, p: OrderParams, max_order, v_max, step, amp_out):
+    """The rpm-frequency (Campbell) map of the analysed spans: windowed spectra of time segments,
+    each at its mean speed (revolutions / duration), combined in the order map's speed bins;
+    and the fixed-frequency lines on it. Returns (FrequencyMap, meta, warnings)."""
+    spans = [(float(s.t_s[0]), float(s.t_s[-1])) for s in angle_signals]
+    longest_s = max(b - a for a, b in spans)
+    res_req = p.freq_resolution_hz or FREQ_MAP_SEGMENTS / longest_s
+    n_fft = int(round(fs_hz / res_req))
+    longest_n = int(np.floor(longest_s * fs_hz)) + 1
+    if n_fft > longest_n:
+        raise BadParameter(f"freq_resolution_hz: {res_req:g} Hz needs segments of {n_fft / fs_hz:.4g} s, longer "
+                           f"than the longest analysed span ({longest_s:.4g} s): raise it", param="freq_resolution_hz")
+    if n_fft < 8:
+        raise BadParameter(f"freq_resolution_hz: {res_req:g} Hz leaves segments of {n_fft} samples at fs "
+                           f"{fs_hz:g} Hz: lower it", param="freq_resolution_hz")
+    df = fs_hz / n_fft
+    f_top = max_order * v_max
+    if p.fixed_hz:
+        f_top = max(f_top, 1.25 * max(p.fixed_hz))
+    f_max = min(0.5 * fs_hz, p.freq_max_hz or f_top)
+    n_bins = int(np.floor(f_max / df + 1e-9)) + 1
+    hop = max(1, int(round(n_fft * (1.0 - p.overlap))))
+    starts, speeds = [], []
+    for a, b in spans:
+        i_a = int(np.ceil((a - t0_s) * fs_hz - 1e-9))
+        i_b = min(x.size - 1, int(np.floor((b - t0_s) * fs_hz + 1e-9)))
+        st = np.arange(i_a, i_b - n_fft + 2, hop)
+        if not st.size:
+            continue
+        ta, tb = t0_s + st / fs_hz, t0_s + (st + n_fft - 1) / fs_hz
+        starts.append(st)
+        speeds.append((shaft.angle_rev(tb) - shaft.angle_rev(ta)) / (tb - ta))
+    starts, speeds = np.concatenate(starts), np.concatenate(speeds)
+    power = time_segment_power(x, fs_hz, n_fft, starts, window_name=p.window, max_bins=n_bins)
+    v, pm = speed_binned_power(power, speeds, n_bins=p.map_bins, average=p.average, step_rev_per_s=step)
+    freq = np.arange(n_bins) * df
+    lobe = main_lobe_half_width_bins(p.window)
+    lines = fixed_frequency_lines(freq, pm, p.fixed_hz or (), lobe_half_width_bins=lobe)
+    amp = scale_power(pm, p.amplitude)  # (b, k)
+    fixed = [FixedLine(stated_hz=ln["stated_hz"], freq_hz=ln["freq_hz"],
+                       prominence_db=None if ln["prominence_db"] is None else round(ln["prominence_db"], 3),
+                       amplitude=[] if ln["bin"] is None else _round_list(amp_out(amp[:, ln["bin"]]), None))
+             for ln in lines]
+    warnings = []
+    v_lo, v_hi = float(np.min(v)), float(np.max(v))
+    for ln in lines:
+        f = ln["freq_hz"] or ln["stated_hz"]
+        # an order at f moves by f (v_hi - v_lo) / v over the speeds: less than a main lobe, and the
+        # map cannot tell it from a fixed line
+        if f and f * (v_hi - v_lo) / max(v_hi, 1e-12) < 2 * lobe * df:
+            warnings.append(f"freq_map: the speed varies too little ({60 * v_lo:.4g}..{60 * v_hi:.4g} rpm) for a "
+                            f"line at {f:g} Hz to be told from an order on the rpm-frequency map")
+            break
+    fmap = FrequencyMap(freq_hz=_round_list(freq), rev_per_s=_round_list(v, 6),
+                        amplitude=[_round_list(amp_out(row), None) for row in amp.T],
+                        resolution_hz=float(df), segments=int(starts.size), fixed_lines=fixed)
+    info = {"segment_samples": n_fft, "segment_s": n_fft / fs_hz, "resolution_hz": float(df),
+            "resolution_requested_hz": p.freq_resolution_hz, "freq_max_hz": float(freq[-1]), "segments": int(starts.size),
+            "enbw_hz": float(enbw_bins(window(p.window, n_fft)) * df)}
+    return fmap, info, warnings
 
 
 def order_spectrum(

@@ -167,12 +167,75 @@ class OrderParams(_Model):
         None, description="orders to track (amplitude and phase) versus speed and versus time, on the map's segments"
     )
     tsa: bool = Field(False, description="also return the time-synchronous average over revolutions")
+    average: Literal["rms", "peak-hold"] = Field(
+        "rms", description="how the segments within one speed bin (maps, tracks vs speed) or one time window "
+        "(tracks vs time with track_time_step_s) combine: rms (mean power; phase of the coherent mean) or "
+        "peak-hold (the largest; the phase of the segment holding it). The order spectrum itself is always the "
+        "rms (Welch) average"
+    )
+    map_rpm_step: float | None = Field(
+        None, gt=0, le=1e6, description="speed bins of the maps and the tracks vs speed this many rpm wide, on "
+        "multiples of it (an rpm window); instead of map_bins"
+    )
+    track_time_step_s: float | None = Field(
+        None, gt=0, le=1e6, description="tracks vs time: combine the segments within windows of this many seconds "
+        "(as average says); default: one point per segment"
+    )
+    freq_map: bool = Field(False, description="also compute the rpm-frequency (Campbell) map, as MATLAB's rpmfreqmap")
+    freq_resolution_hz: float | None = Field(
+        None, gt=0, description="frequency resolution of the rpm-frequency map, Hz (segments of fs / resolution "
+        "samples); default 16 / the longest analysed span's duration (about 30 segments at 50 % overlap)"
+    )
+    freq_max_hz: float | None = Field(
+        None, gt=0, description="highest frequency of the rpm-frequency map, Hz; default max_order_used x the top "
+        "speed (the analysed orders' band), or 1.25 x the highest fixed_hz when higher; at most fs / 2"
+    )
+    fixed_hz: list[Annotated[float, Field(gt=0)]] | None = Field(
+        None, max_length=32, description="fixed-frequency lines (resonances such as a 46 Hz plate mode), Hz: their "
+        "ridges are looked for on the rpm-frequency map (within 3 bins or 5 %) and listed in its fixed_lines; "
+        "implies freq_map"
+    )
+    db_ref: float | None = Field(
+        None, gt=0, description="amplitudes (spectrum, maps, tracks) in dB re this reference, in the signal's "
+        "(calibrated) units: 20 log10(a / db_ref) (power: 10 log10(p / db_ref^2)); default: linear"
+    )
+    sensitivity: str | None = Field(
+        None, max_length=64, description="transducer sensitivity, e.g. 100mV/g or 10.2 mV/(m/s^2): the signal "
+        "(in volts) is divided by it and the result is in the unit after the slash (the result's units)"
+    )
+    detrend: Literal["none", "constant", "linear"] = Field(
+        "none", description="remove the signal's mean (constant) or least-squares line (linear) before the analysis"
+    )
+    highpass_hz: float | None = Field(
+        None, gt=0, description="zero-phase high-pass before the analysis, Hz: Butterworth order 4 forward and "
+        "backward (phases unchanged), -6 dB at highpass_hz, within 0.4 % above twice it"
+    )
+    waveform_orders: list[float] | None = Field(
+        None, max_length=32, description="orders to reconstruct as time-domain waveforms (as MATLAB's "
+        "orderwaveform): t_s and one column per order in the waveform table"
+    )
+    waveform_bandwidth: float = Field(
+        0.5, gt=0, le=10, description="full width of the band kept around each waveform order, orders: "
+        "modulations up to a quarter of it pass, content three quarters of it away is attenuated 80 dB"
+    )
 
     @model_validator(mode="after")
     def _column_or_columns(self) -> "OrderParams":
         if self.columns is not None and "column" in self.model_fields_set:
             raise ValueError("give column or columns, not both")
         return self
+
+    @field_validator("sensitivity")
+    @classmethod
+    def _sensitivity(cls, v: str | None) -> str | None:
+        if v is None:
+            return v
+        from engine.orders.conditioning import sensitivity_text
+
+        try:
+            return sensitivity_text(v)
+        except ValueError as exc:
+            raise ValueError(str(exc).removeprefix("sensitivity: ")) from None
 
     @model_serializer(mode="wrap")
     def _unset_column(self, handler):
@@ -232,6 +295,37 @@ class OrderTracks(_Model):
     vs_time: OrderTracksVsTime | None = None
 
 
+class FixedLine(_Model):
+    """A fixed-frequency ridge of the rpm-frequency map (a resonance, an electrical line): there at
+    every speed, unlike an order."""
+
+    stated_hz: float | None = Field(description="the frequency stated in fixed_hz, Hz; null: found without "
+                                    "being stated")
+    freq_hz: float | None = Field(description="the ridge's frequency (a bin of the map), Hz; null: no ridge "
+                                  "stands clear near the stated frequency. The centroid of the ridge's bins within 3 dB of its peak")
+    prominence_db: float | None = Field(
+        description="how far the ridge (the lower quartile over the speed bins of each frequency's power) rises "
+        "above the higher of the lowest points on either side within 8 main-lobe widths, dB; a line is stated as "
+        "found from 10 dB, listed unasked from 20 dB; null: no peak near the stated frequency")
+    amplitude: list[float] = Field(default_factory=list, description="along the ridge, per speed bin of the map "
+                                   "(its rev_per_s), in the result's amplitude unit; empty when not found")
+
+
+class FrequencyMap(_Model):
+    """rpm-frequency (Campbell) map: ``amplitude[i][j]`` is frequency ``freq_hz[i]`` at speed
+    ``rev_per_s[j]`` (rows frequencies, columns speeds, as MATLAB's rpmfreqmap). Orders are the
+    lines through the origin (f = order x rev_per_s), fixed-frequency lines the horizontal ones."""
+
+    freq_hz: list[float]
+    rev_per_s: list[float]
+    amplitude: list[list[float]]
+    resolution_hz: float = Field(description="bin spacing, Hz (fs / segment samples)")
+    segments: int = Field(description="time segments combined into the map")
+    fixed_lines: list[FixedLine] = Field(default_factory=list, description="the stated fixed_hz lines (in that "
+                                         "order), then up to 5 found without being stated (prominence from 20 "
+                                         "dB), largest first")
+
+
 class Tsa(_Model):
     """Time-synchronous average: one revolution, ``x[k]`` at angle k / samples_per_rev rev."""
 
@@ -246,7 +340,7 @@ class _WithoutAbsent(_Model):
     @model_serializer(mode="wrap")
     def _drop_absent(self, handler):
         data = handler(self)
-        for k in ("map", "tracks", "tsa", "channels"):
+        for k in ("map", "freq_map", "tracks", "tsa", "channels"):
             if data.get(k, 0) is None:
                 del data[k]
         return data
@@ -260,13 +354,15 @@ class ChannelSpectrum(_WithoutAbsent):
     amplitude: list[float]
     phase_deg: list[float | None] = Field(default_factory=list, description="as the result's phase_deg")
     map: OrderMap | None = None
+    freq_map: FrequencyMap | None = None
     tracks: OrderTracks | None = None
     tsa: Tsa | None = None
 
 
 class OrderSpectrumResult(_WithoutAbsent):
-    """Result of an order analysis. ``map``, ``tracks``, ``tsa`` and ``channels`` appear
-    only when asked for.
+    """Result of an order analysis. ``map``, ``freq_map``, ``tracks``, ``tsa`` and ``channels``
+    appear only when asked for. Amplitudes are in ``amplitude_unit`` (``units``, linear or dB re
+    ``db_ref``); phases are unaffected by either.
 
     ``amplitude`` is the power (Welch) average of the segments: everything
     in the bin, locked to the shaft or not. ``phase_deg`` comes from their
@@ -294,7 +390,14 @@ class OrderSpectrumResult(_WithoutAbsent):
         None, description="highest order analysed: max_order, or less when fs does not allow it (see warnings)"
     )
     warnings: list[str] = Field(default_factory=list, description="what was changed or is doubtful, one line each")
+    units: str | None = Field(None, description="the engineering unit of the amplitudes (from sensitivity); "
+                              "null: the signal's own units")
+    amplitude_scale: Literal["linear", "db"] = Field("linear", description="linear, or dB re db_ref")
+    db_ref: float | None = Field(None, description="the dB reference, in units (amplitude_scale db)")
+    amplitude_unit: str = Field("signal units rms", description="the amplitudes' unit in words, e.g. 'g rms', "
+                                "'dB re 1e-06 g rms'")
     map: OrderMap | None = None
+    freq_map: FrequencyMap | None = None
     tracks: OrderTracks | None = None
     tsa: Tsa | None = None
     channels: dict[str, ChannelSpectrum] | None = Field(

@@ -46,6 +46,10 @@ __all__ = [
     "phase_defined",
     "order_peaks",
     "rpm_order_map",
+    "speed_binned_power",
+    "time_segment_power",
+    "fixed_frequency_lines",
+    "AVERAGES",
     "track_bins",
     "order_tracks",
     "order_track_phases",
@@ -229,6 +233,18 @@ def _floor_power(power: np.ndarray) -> np.ndarray:
     return 10.0 ** (PHASE_MIN_SNR_DB / 10.0) * np.quantile(body, 0.25, axis=-1)
 
 
+def _amplitude_scale(w: np.ndarray, n_bins: int) -> np.ndarray:
+    """Factor from ``|rfft(x * w)|`` to the peak amplitude of a sinusoid at each of the first
+    ``n_bins`` bins: ``2 / sum(w)`` for any window (its coherent gain); DC and Nyquist have no
+    negative-frequency twin, so half that."""
+    seg = w.size
+    scale = np.full(n_bins, 2.0 / np.sum(w))
+    scale[0] /= 2.0
+    if seg % 2 == 0 and n_bins == seg // 2 + 1:
+        scale[-1] /= 2.0
+    return scale
+
+
 def segment_power(
     pieces: list[tuple],
     samples_per_rev: int,
@@ -271,12 +287,7 @@ def segment_power(
     w = window(window_name, seg)
     n_bins = seg // 2 + 1 if max_bins is None else min(int(max_bins), seg // 2 + 1)
     k = np.arange(n_bins)
-    # |X_k| * 2 / sum(w) is the peak amplitude of a sinusoid at bin k, for any window (coherent
-    # gain); DC and Nyquist have no negative-frequency twin, so half that
-    scale = np.full(n_bins, 2.0 / np.sum(w))
-    scale[0] /= 2.0
-    if seg % 2 == 0 and n_bins == seg // 2 + 1:
-        scale[-1] /= 2.0
+    scale = _amplitude_scale(w, n_bins)
     keep = np.unique(np.asarray([] if keep_bins is None else keep_bins, dtype=int))  # sorted: searched later
     if keep.size and (keep[0] < 0 or keep[-1] >= n_bins):
         raise ValueError(f"keep_bins: outside the {n_bins} bins")
@@ -440,18 +451,41 @@ def order_peaks(orders, amplitude, n: int = 3, *, lobe_half_width_bins: float = 
     return np.asarray(picked, dtype=int)
 
 
-def _speed_bins(rev_per_s: np.ndarray, n_bins: int) -> tuple[np.ndarray, int]:
-    """Speed-bin index (0..n_bins-1) of each segment: equal-width bins between the lowest and the
-    highest segment speed (one bin when the speed is constant); and the number of bins."""
-    v = rev_per_s
+#: How the segments within one speed bin or time window combine: the mean of their power (rms
+#: averaging, Welch) or the largest (peak hold).
+AVERAGES = ("rms", "peak-hold")
+
+
+def _speed_bins(rev_per_s: np.ndarray, n_bins: int, step_rev_per_s: float | None = None) -> tuple[np.ndarray, int]:
+    """Speed-bin index of each segment and the number of bins.
+
+    Without ``step_rev_per_s``: ``n_bins`` equal-width bins between the lowest and the highest
+    segment speed (one bin when the speed is constant). With it: bins ``step_rev_per_s`` wide
+    on multiples of the step (an rpm window, so that two records' bins line up), counted from
+    the lowest segment's bin.
+    """
+    v = np.asarray(rev_per_s, dtype=float)
+    if step_rev_per_s is not None:
+        k = np.floor(v / float(step_rev_per_s) + 1e-9).astype(np.int64)
+        return (k - k.min()).astype(int), int(k.max() - k.min() + 1)
     lo, hi = float(v.min()), float(v.max())
     if hi - lo <= 1e-9 * max(hi, 1.0):
         return np.zeros(v.size, dtype=int), 1
     return np.minimum(((v - lo) / (hi - lo) * n_bins).astype(int), n_bins - 1), int(n_bins)
 
 
+def _time_windows(t_s: np.ndarray, step_s: float | None) -> tuple[np.ndarray, int]:
+    """Window index of each segment (by its middle time): windows ``step_s`` long from the first
+    segment's time; without a step every segment is its own window."""
+    t = np.asarray(t_s, dtype=float)
+    if step_s is None:
+        return np.arange(t.size), int(t.size)
+    k = np.floor((t - t.min()) / float(step_s) + 1e-9).astype(int)
+    return k, int(k.max() + 1)
+
+
 def _bin_means(values: np.ndarray, idx: np.ndarray, n_bins: int) -> tuple[np.ndarray, np.ndarray]:
-    """Mean of the rows of ``values`` (n_seg, ...) in each non-empty speed bin -> (means (b, ...), kept bins)."""
+    """Mean of the rows of ``values`` (n_seg, ...) in each non-empty bin -> (means (b, ...), kept bins)."""
     count = np.bincount(idx, minlength=n_bins)
     keep = np.flatnonzero(count)
     total = np.zeros((n_bins,) + values.shape[1:], dtype=values.dtype)
@@ -459,22 +493,65 @@ def _bin_means(values: np.ndarray, idx: np.ndarray, n_bins: int) -> tuple[np.nda
     return total[keep] / count[keep].reshape((-1,) + (1,) * (values.ndim - 1)), keep
 
 
+def _bin_max(values: np.ndarray, idx: np.ndarray, n_bins: int) -> tuple[np.ndarray, np.ndarray]:
+    """Largest of the rows of ``values`` (n_seg, ...) in each non-empty bin (peak hold) -> (max (b, ...), kept)."""
+    keep = np.flatnonzero(np.bincount(idx, minlength=n_bins))
+    top = np.full((n_bins,) + values.shape[1:], -np.inf)
+    np.maximum.at(top, idx, values)
+    return top[keep], keep
+
+
+def _check_average(average: str) -> None:
+    if average not in AVERAGES:
+        raise InputError(f"average: unknown {average!r} (rms, peak-hold)")
+
+
+def speed_binned_power(
+    power: np.ndarray, rev_per_s: np.ndarray, *, n_bins: int = 40, average: str = "rms",
+    step_rev_per_s: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Segment power spectra combined within speed bins (the rpm-order and rpm-frequency maps).
+
+    Parameters
+    ----------
+    power : ndarray, shape (n_seg, k)
+        rms^2 per segment and bin.
+    rev_per_s : ndarray, shape (n_seg,)
+        Speed of each segment, rev/s.
+    n_bins, step_rev_per_s
+        :func:`_speed_bins`: equal-width bins, or bins ``step_rev_per_s`` wide.
+    average : {"rms", "peak-hold"}
+        Mean power of the segments in a bin, or their largest (per spectral bin).
+
+    Returns
+    -------
+    rev_per_s : ndarray, shape (b,)
+        Mean speed of the segments in each non-empty bin.
+    power : ndarray, shape (b, k)
+    """
+    _check_average(average)
+    idx, nb = _speed_bins(rev_per_s, n_bins, step_rev_per_s)
+    p, _ = (_bin_means if average == "rms" else _bin_max)(power, idx, nb)
+    v, _ = _bin_means(np.asarray(rev_per_s, dtype=float), idx, nb)
+    return v, p
+
+
 def rpm_order_map(
     segs: SpectrumSegments,
     *,
     n_bins: int = 40,
     amplitude: str = "rms",
+    average: str = "rms",
+    step_rev_per_s: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """rpm-order map: segment spectra averaged within speed bins (like
-    MATLAB ``rpmordermap``).
+    """rpm-order map: segment spectra combined within speed bins (like MATLAB ``rpmordermap``).
 
     Parameters
     ----------
     segs : SpectrumSegments
         Short-segment spectra (a few revolutions each).
-    n_bins : int
-        Number of equal-width speed bins between the lowest and the highest
-        segment speed; empty bins are left out.
+    n_bins, average, step_rev_per_s
+        As :func:`speed_binned_power`; empty bins are left out.
 
     Returns
     -------
@@ -484,10 +561,162 @@ def rpm_order_map(
     amplitude : ndarray, shape (k, b)
         Rows are orders, columns speeds (MATLAB's orientation).
     """
-    idx, nb = _speed_bins(segs.rev_per_s, n_bins)
-    p, _ = _bin_means(segs.power, idx, nb)
-    v, _ = _bin_means(segs.rev_per_s, idx, nb)
+    v, p = speed_binned_power(segs.power, segs.rev_per_s, n_bins=n_bins, average=average,
+                              step_rev_per_s=step_rev_per_s)
     return segs.orders, v, scale_power(p, amplitude).T
+
+
+def time_segment_power(
+    x: np.ndarray, fs_hz: float, n_fft: int, starts, *, window_name: str = "flattop", max_bins: int | None = None
+) -> np.ndarray:
+    """Windowed power spectra of time segments (for the rpm-frequency map).
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+    fs_hz : float
+        Sample rate, Hz; bin k is ``k fs_hz / n_fft`` Hz.
+    n_fft : int
+        Segment length, samples.
+    starts : array_like of int
+        First sample of each segment (each segment inside ``x``).
+    window_name : str
+        Any :func:`window` name; scaled by its coherent gain, as :func:`segment_power`.
+    max_bins : int, optional
+        Keep only the first bins.
+
+    Returns
+    -------
+    ndarray, shape (len(starts), k)
+        rms^2 per segment and bin (a sinusoid of amplitude A on a bin reads A^2 / 2).
+    """
+    seg = int(n_fft)
+    w = window(window_name, seg)
+    n_bins = seg // 2 + 1 if max_bins is None else min(int(max_bins), seg // 2 + 1)
+    scale = _amplitude_scale(w, n_bins)
+    starts = np.asarray(starts, dtype=int)
+    frames = np.lib.stride_tricks.sliding_window_view(np.asarray(x, dtype=float), seg)
+    rows = max(1, _CHUNK_SAMPLES // seg)
+    out = np.empty((starts.size, n_bins))
+    for c in range(0, starts.size, rows):
+        z = np.fft.rfft(frames[starts[c : c + rows]] * w, axis=1)[:, :n_bins] * scale
+        out[c : c + rows] = 0.5 * (z.real**2 + z.imag**2)
+    return out
+
+
+#: A fixed-frequency ridge is stated as found when its profile over the speed bins (the lower
+#: quartile) stands this far above its surroundings, dB (:func:`fixed_frequency_lines`).
+FIXED_LINE_MIN_DB = 10.0
+#: The quantile over speed bins that makes the ridge profile (module docstring of fixed_frequency_lines).
+RIDGE_QUANTILE = 0.25
+#: A ridge's prominence is measured within this many main-lobe widths either side.
+RIDGE_WINDOW_LOBES = 8
+#: ... and listed without being stated from this prominence, dB.
+FIXED_LINE_AUTO_MIN_DB = 20.0
+#: Fixed lines found without being stated: at most this many.
+FIXED_LINES_AUTO = 5
+
+
+def fixed_frequency_lines(
+    freq_hz: np.ndarray, power_map: np.ndarray, stated_hz=(), *, lobe_half_width_bins: float = 1.0,
+    min_db: float = FIXED_LINE_MIN_DB, auto_min_db: float = FIXED_LINE_AUTO_MIN_DB,
+    max_auto: int = FIXED_LINES_AUTO,
+) -> list[dict]:
+    """Fixed-frequency ridges (resonances, electrical lines) of an rpm-frequency map.
+
+    An order moves through the frequencies as the speed changes, so at one frequency it fills
+    only the few speed bins where it passes; a fixed line fills them all. The lower quartile
+    over the speed bins at each frequency keeps the fixed lines and leaves the orders out; its
+    peaks that stand ``min_db`` above their surroundings (the higher of the lowest points on
+    either side within RIDGE_WINDOW_LOBES main-lobe widths) are the ridges. A ridge's frequency is the power-weighted centroid of its peak's
+    contiguous bins within 3 dB of the peak: the centre of the window's main lobe around a
+    line, or of a resonance's peak, to a fraction of a bin.
+
+    Parameters
+    ----------
+    freq_hz : ndarray, shape (k,)
+        Equally spaced bin frequencies, Hz (bin 0 at 0 Hz).
+    power_map : ndarray, shape (b, k)
+        rms^2 per speed bin and frequency bin.
+    stated_hz : sequence of float
+        Lines the user states (a plate mode at 46 Hz): each one's ridge is looked for within
+        ``max(3 bins, 5 %)`` of it.
+    lobe_half_width_bins : float
+        The window's main lobe (:func:`main_lobe_half_width_bins`): peaks closer than its width
+        to a larger one are its shoulders, not lines.
+    min_db, auto_min_db : float
+        Prominence from which a stated line is found, and from which one is listed unasked
+        (higher: where low orders crowd behind a wide window, the quartile can make a plateau
+        with bumps of 10 to 15 dB).
+
+    Returns
+    -------
+    list of dict
+        The stated lines first (in the given order), then up to ``max_auto`` others, largest
+        first: ``stated_hz`` (None for one found unasked), ``freq_hz`` (the ridge's bin, None
+        when no ridge stands ``min_db`` clear near a stated frequency), ``prominence_db`` (at
+        ``freq_hz``, or the best near the stated one), ``bin`` (index into ``freq_hz``, None as
+        ``freq_hz``).
+    """
+    f = np.asarray(freq_hz, dtype=float)
+    p = np.asarray(power_map, dtype=float)
+    df = f[1] - f[0] if f.size > 1 else 1.0
+    # the lower quartile over the speed bins: an order passing through a frequency may fill up to
+    # three quarters of them and still leave it out, while a fixed line fills every one
+    ridge = np.quantile(p, RIDGE_QUANTILE, axis=0)
+    left = np.r_[-np.inf, ridge[:-1]]
+    right = np.r_[ridge[1:], -np.inf]
+    is_peak = (ridge > left) & (ridge >= right)
+    # prominence: how far a peak of the profile (dB) rises above the higher of the lowest points on
+    # either side within RIDGE_WINDOW_LOBES main lobes, so the slow slope of a broadband level (a
+    # resonance's skirt, the orders' leakage) is no line
+    log_r = 10.0 * np.log10(np.maximum(ridge, 1e-300))
+    prom = np.zeros(f.size)
+    peaks = np.flatnonzero(is_peak & (f > 0))
+    if peaks.size:
+        import warnings
+
+        from scipy.signal import peak_prominences
+
+        wlen = max(11, int(np.ceil(2 * RIDGE_WINDOW_LOBES * lobe_half_width_bins)) | 1)
+        with warnings.catch_warnings():  # a flat top's second bin has prominence 0: so be it
+            warnings.simplefilter("ignore")
+            prom[peaks] = peak_prominences(log_r, peaks, wlen=wlen)[0]
+    lines: list[dict] = []
+    for fs in stated_hz:
+        fs = float(fs)
+        near = np.flatnonzero((np.abs(f - fs) <= max(3 * df, 0.05 * fs)) & (f > 0))
+        if not near.size:
+            lines.append({"stated_hz": fs, "freq_hz": None, "prominence_db": None, "bin": None})
+            continue
+        cand = near[is_peak[near]]
+        k = int(cand[np.argmax(ridge[cand])]) if cand.size else None
+        found = k is not None and prom[k] >= min_db
+        lines.append({"stated_hz": fs, "freq_hz": _centroid(f, ridge, k) if found else None,
+                      "prominence_db": None if k is None else float(prom[k]), "bin": k if found else None})
+    taken = [ln["bin"] for ln in lines if ln["bin"] is not None]
+    sep = 2.0 * lobe_half_width_bins
+    for k in order_peaks(f, ridge, max_auto + len(taken), lobe_half_width_bins=lobe_half_width_bins):
+        if len([ln for ln in lines if ln["stated_hz"] is None]) >= max_auto:
+            break
+        if prom[k] < auto_min_db or any(abs(int(k) - j) <= sep for j in taken):
+            continue
+        lines.append({"stated_hz": None, "freq_hz": _centroid(f, ridge, int(k)), "prominence_db": float(prom[k]),
+                      "bin": int(k)})
+        taken.append(int(k))
+    return lines
+
+
+def _centroid(f: np.ndarray, ridge: np.ndarray, k: int) -> float:
+    """Power-weighted mean frequency of the contiguous bins around peak ``k`` within 3 dB of it."""
+    lo = hi = k
+    half = 0.5 * ridge[k]
+    while lo > 0 and ridge[lo - 1] >= half:
+        lo -= 1
+    while hi < ridge.size - 1 and ridge[hi + 1] >= half:
+        hi += 1
+    w = ridge[lo : hi + 1]
+    return float(np.sum(f[lo : hi + 1] * w) / np.sum(w))
 
 
 def track_bins(orders: np.ndarray, track_orders, *, half_width_orders: float | None = None) -> list[np.ndarray]:
@@ -533,23 +762,77 @@ def order_tracks(
 def _picked(segs: SpectrumSegments, rows: np.ndarray, power: np.ndarray, z: np.ndarray):
     """Of one track's bins ``rows``: per column, the largest ``power`` (n_rows, cols) and the
     complex amplitude ``z`` (n_kept, cols, indexed like ``segs.keep_bins``) of that bin."""
-    col = np.searchsorted(segs.keep_bins, rows)
-    if np.any(col >= segs.keep_bins.size) or np.any(segs.keep_bins[np.minimum(col, segs.keep_bins.size - 1)] != rows):
-        raise ValueError("segment_power was not asked to keep the tracked bins (keep_bins)")
+    col = _kept_columns(segs, rows)
     j = np.argmax(power, axis=0)
     cols = np.arange(power.shape[1])
     return power[j, cols], z[col[j], cols]
 
 
+def _kept_columns(segs: SpectrumSegments, rows: np.ndarray) -> np.ndarray:
+    """Where the bins ``rows`` are in ``segs.spectra``'s columns."""
+    col = np.searchsorted(segs.keep_bins, rows)
+    if np.any(col >= segs.keep_bins.size) or np.any(segs.keep_bins[np.minimum(col, segs.keep_bins.size - 1)] != rows):
+        raise ValueError("segment_power was not asked to keep the tracked bins (keep_bins)")
+    return col
+
+
+def _grouped_tracks(segs: SpectrumSegments, track_orders, idx: np.ndarray, n_groups: int, *, average: str,
+                    half_width_orders: float | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Power and phase of chosen orders in groups of segments (speed bins or time windows).
+
+    rms: the group's mean power per bin, the largest of the track's bins, and the phase of the
+    coherent (complex) mean there, stated where :func:`phase_defined` allows (the segments of
+    the group agreeing). peak-hold: the largest power of any segment of the group in any of the
+    track's bins, and that segment's phase there.
+
+    Returns
+    -------
+    power : ndarray, shape (len(track_orders), g)
+        rms^2.
+    phase_deg : ndarray, shape (len(track_orders), g)
+        NaN where it means nothing.
+    keep : ndarray of int, shape (g,)
+        The non-empty groups.
+    """
+    _check_average(average)
+    count = np.bincount(idx, minlength=n_groups)
+    keep = np.flatnonzero(count)
+    powers, phases = [], []
+    rows_all = track_bins(segs.orders, track_orders, half_width_orders=half_width_orders)
+    if average == "rms":
+        z_g, _ = _bin_means(segs.spectra, idx, n_groups)  # (g, n_keep)
+        floor, _ = _bin_means(segs.floor_power, idx, n_groups)
+        p_g, _ = _bin_means(segs.power, idx, n_groups)  # (g, k)
+        single = count[keep] == 1  # one segment in the group: nothing to agree with
+        for rows in rows_all:
+            p, z = _picked(segs, rows, p_g[:, rows].T, z_g.T)
+            coh = np.where(single, 1.0, _coherence(z, p))
+            powers.append(p)
+            phases.append(np.where(phase_defined(p, floor, coh), phase_deg(z), np.nan))
+        return np.asarray(powers), np.asarray(phases), keep
+    members = [np.flatnonzero(idx == g) for g in keep]
+    for rows in rows_all:
+        col = _kept_columns(segs, rows)
+        p_out, z_out, f_out = np.empty(keep.size), np.empty(keep.size, complex), np.empty(keep.size)
+        for i, m in enumerate(members):
+            sub = segs.power[np.ix_(m, rows)]  # (segments of the group, the track's bins)
+            s, j = np.unravel_index(int(np.argmax(sub)), sub.shape)
+            p_out[i], z_out[i], f_out[i] = sub[s, j], segs.spectra[m[s], col[j]], segs.floor_power[m[s]]
+        powers.append(p_out)
+        phases.append(np.where(phase_defined(p_out, f_out), phase_deg(z_out), np.nan))
+    return np.asarray(powers), np.asarray(phases), keep
+
+
 def order_track_phases(
-    segs: SpectrumSegments, track_orders, *, n_bins: int = 40, half_width_orders: float | None = None
+    segs: SpectrumSegments, track_orders, *, n_bins: int = 40, half_width_orders: float | None = None,
+    average: str = "rms", step_rev_per_s: float | None = None,
 ) -> np.ndarray:
     """Phase of chosen orders versus speed, on the speed bins of :func:`rpm_order_map`.
 
-    Within each speed bin the segments' complex amplitudes (kept by
-    :func:`segment_power` for ``track_bins``) are averaged coherently; the
-    phase is read at the bin :func:`order_tracks` takes (the largest
-    amplitude).
+    Within each speed bin the segments' complex amplitudes (kept by :func:`segment_power` for
+    ``track_bins``) are averaged coherently (``average="rms"``) and the phase is read at the bin
+    :func:`order_tracks` takes (the largest amplitude); with ``"peak-hold"`` it is the phase of
+    the segment holding the peak.
 
     Returns
     -------
@@ -557,48 +840,42 @@ def order_track_phases(
         Cosine phase relative to shaft angle 0, degrees in (-180, 180]; NaN
         where :func:`phase_defined` says it means nothing.
     """
-    idx, nb = _speed_bins(segs.rev_per_s, n_bins)
-    z_bin, _ = _bin_means(segs.spectra, idx, nb)  # (b, n_keep)
-    floor, _ = _bin_means(segs.floor_power, idx, nb)
-    p_bin, _ = _bin_means(segs.power, idx, nb)  # (b, k)
-    count = np.bincount(idx, minlength=nb)
-    single = count[count > 0] == 1  # one segment in the bin: nothing to agree with
-    out = []
-    for rows in track_bins(segs.orders, track_orders, half_width_orders=half_width_orders):
-        p, z = _picked(segs, rows, p_bin[:, rows].T, z_bin.T)
-        coh = np.where(single, 1.0, _coherence(z, p))
-        out.append(np.where(phase_defined(p, floor, coh), phase_deg(z), np.nan))
-    return np.asarray(out)
+    idx, nb = _speed_bins(segs.rev_per_s, n_bins, step_rev_per_s)
+    return _grouped_tracks(segs, track_orders, idx, nb, average=average, half_width_orders=half_width_orders)[1]
 
 
 def order_tracks_vs_time(
-    segs: SpectrumSegments, track_orders, *, amplitude: str = "rms", half_width_orders: float | None = None
+    segs: SpectrumSegments, track_orders, *, amplitude: str = "rms", half_width_orders: float | None = None,
+    average: str = "rms", time_step_s: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Amplitude and phase of chosen orders in every segment (versus time), like MATLAB ``ordertrack``.
+    """Amplitude and phase of chosen orders versus time, like MATLAB ``ordertrack``.
 
-    Each segment's value is that of the largest of the order's
-    :func:`track_bins` in that segment (its complex amplitude kept by
-    :func:`segment_power`).
+    Without ``time_step_s`` every segment is one point: the largest of the order's
+    :func:`track_bins` in that segment (its complex amplitude kept by :func:`segment_power`).
+    With it, the segments whose middles fall in one window of ``time_step_s`` seconds are
+    combined as ``average`` says (:func:`_grouped_tracks`): rms (mean power, coherent phase) or
+    peak hold.
 
     Returns
     -------
-    t_s : ndarray, shape (n_seg,)
-        Time of each segment's middle sample, s.
-    rev_per_s : ndarray, shape (n_seg,)
-        Speed at ``t_s``, rev/s.
-    amplitude : ndarray, shape (len(track_orders), n_seg)
+    t_s : ndarray, shape (m,)
+        Time of each segment's middle sample (mean over a window's segments), s.
+    rev_per_s : ndarray, shape (m,)
+        Speed at ``t_s`` (mean over a window's segments), rev/s.
+    amplitude : ndarray, shape (len(track_orders), m)
         In the ``amplitude`` kind (rms, peak, power).
-    phase_deg : ndarray, shape (len(track_orders), n_seg)
+    phase_deg : ndarray, shape (len(track_orders), m)
         Cosine phase relative to shaft angle 0, degrees in (-180, 180]; NaN
         where the order is under the segment's floor (:func:`phase_defined`).
     """
-    amps, phases = [], []
-    for rows in track_bins(segs.orders, track_orders, half_width_orders=half_width_orders):
-        p, z = _picked(segs, rows, segs.power[:, rows].T, segs.spectra.T)
-        amps.append(scale_power(p, amplitude))
-        phases.append(np.where(phase_defined(p, segs.floor_power), phase_deg(z), np.nan))
     order = np.argsort(segs.t_s, kind="stable")  # runs are in time order already; keep it certain
-    return segs.t_s[order], segs.rev_per_s_mid[order], np.asarray(amps)[:, order], np.asarray(phases)[:, order]
+    idx, ng = _time_windows(segs.t_s, time_step_s)
+    p, ph, keep = _grouped_tracks(segs, track_orders, idx, ng, average=average, half_width_orders=half_width_orders)
+    t, _ = _bin_means(segs.t_s, idx, ng)
+    v, _ = _bin_means(segs.rev_per_s_mid, idx, ng)
+    if time_step_s is None:  # the groups are the segments, in their own order: sort by time
+        return segs.t_s[order], segs.rev_per_s_mid[order], scale_power(p, amplitude)[:, order], ph[:, order]
+    return t, v, scale_power(p, amplitude), ph
 
 
 def time_synchronous_average(x: np.ndarray, samples_per_rev: int, angle0_rev: float = 0.0) -> tuple[np.ndarray, int]:

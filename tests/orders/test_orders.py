@@ -208,7 +208,10 @@ def test_result_json_contract():
         "orders", "amplitude", "amplitude_kind", "window", "resolution_orders",
         "samples_per_rev", "revolutions", "speed_source", "meta",
         "phase_deg", "max_order_used", "warnings",  # issue 15: added after the issue-4 fields
+        "units", "amplitude_scale", "db_ref", "amplitude_unit",  # issue 15: calibration and dB
     ]
+    assert (d["units"], d["amplitude_scale"], d["db_ref"], d["amplitude_unit"]) == (
+        None, "linear", None, "signal units rms")
     assert len(d["phase_deg"]) == len(d["amplitude"]) and d["warnings"] == []
     assert d["speed_source"] == "profile" and d["meta"]["trimmed"] is False
     again = OrderSpectrumResult.model_validate_json(res.model_dump_json())

@@ -1,0 +1,358 @@
+"""The rpm-frequency (Campbell) map and its fixed lines, dB, calibration, detrend / high-pass,
+rms and peak-hold averaging over speed and time windows, and order waveforms (issue 15), against
+analytic truth.
+
+The signals are closed-form: orders ``A cos(2 pi o theta(t) + phi)`` of a speed profile with a
+known angle, a resonance at exactly 46 Hz (white noise through scipy's ``iirpeak``, whose gain
+peaks at its w0), fixed sinusoids of known amplitude, trends and drifts of known shape.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+from scipy import signal
+
+from engine.errors import BadParameter
+from engine.orders.analysis import analyse_orders, order_spectrum, shaft_from_speed
+from engine.orders.conditioning import highpass_zero_phase, parse_sensitivity, to_db
+from engine.orders.models import OrderParams, OrderSpectrumResult
+from engine.orders.waveform import order_waveform, waveform_filter
+from engine.synth.signals import Profile, profile
+
+from .test_phase_tracks import TRUTH, check_truth, dphase, synth, true_shaft
+
+RESONANCE_HZ = 46.0
+
+
+def runup_with_resonance(fs=4000.0, duration_s=8.0, seed=0, line=None):
+    """Orders 1, 2.5, 4 (TRUTH) of the 10 -> 50 rev/s run-up, a 46 Hz resonance (Q 30) excited by
+    unit white noise, 0.01 white noise; ``line``: (Hz, amplitude) of a fixed sinusoid."""
+    prof = profile("runup", duration_s)
+    t = np.arange(int(fs * duration_s)) / fs
+    rng = np.random.default_rng(seed)
+    b, a = signal.iirpeak(RESONANCE_HZ, 30.0, fs)
+    x = synth(prof.angle_rev(t)) + signal.lfilter(b, a, rng.standard_normal(t.size))
+    x += 0.01 * rng.standard_normal(t.size)
+    if line:
+        x += line[1] * np.cos(2 * np.pi * line[0] * t)
+    return t, x, prof
+
+
+# --- the rpm-frequency map ----------------------------------------------------------------------
+
+@pytest.mark.parametrize("window", ["flattop", "hann"])
+def test_campbell_map_finds_the_resonance_stated_and_unstated(window):
+    """Stated 2 Hz off (a bump test's estimate), the ridge is found within 1 bin of 46 Hz; left
+    unstated, the only line found is the same ridge. The orders (lines through the origin) are
+    not fixed lines."""
+    t, x, prof = runup_with_resonance(seed=1)
+    shaft = true_shaft(prof)
+    res = order_spectrum(x, 4000.0, shaft, OrderParams(max_order=10, fixed_hz=[44.0], window=window))
+    fm = res.freq_map
+    assert res.map is None and fm is not None  # fixed_hz implies the frequency map, not the order map
+    df = fm.resolution_hz
+    longest_s = max(b - a for a, b in res.meta["analysed_spans_s"])  # default: 16 / the longest span
+    assert df == pytest.approx(4000.0 / round(4000.0 / (16 / longest_s)), rel=1e-9) and 1.9 < df < 2.1
+    stated = fm.fixed_lines[0]
+    assert stated.stated_hz == 44.0
+    assert abs(stated.freq_hz - RESONANCE_HZ) <= df, (stated.freq_hz, df)
+    assert stated.prominence_db >= 10 and len(stated.amplitude) == len(fm.rev_per_s)
+    assert [ln.stated_hz for ln in fm.fixed_lines[1:]] == [None] * (len(fm.fixed_lines) - 1)
+    assert not fm.fixed_lines[1:], [(ln.freq_hz, ln.prominence_db) for ln in fm.fixed_lines[1:]]
+
+    auto = order_spectrum(x, 4000.0, shaft, OrderParams(max_order=10, freq_map=True, window=window)).freq_map
+    assert len(auto.fixed_lines) == 1 and auto.fixed_lines[0].stated_hz is None
+    assert abs(auto.fixed_lines[0].freq_hz - RESONANCE_HZ) <= df
+    # the shape: rows frequencies, columns speeds; speeds span the run-up; frequencies up to
+    # max_order x the top speed
+    assert len(fm.amplitude) == len(fm.freq_hz) and all(len(r) == len(fm.rev_per_s) for r in fm.amplitude)
+    assert 10 < fm.rev_per_s[0] < 14 and 46 < fm.rev_per_s[-1] < 50
+    assert fm.freq_hz[-1] == pytest.approx(10 * res.meta["rev_per_s_max"], abs=df)
+    # order 4 at each speed: the map's largest bin above 120 Hz (the resonance and orders 1, 2.5
+    # stay below it) follows 4 x speed (a segment sweeps 4 x 2.5 rev/s: within half of that)
+    a = np.asarray(fm.amplitude)
+    f = np.asarray(fm.freq_hz)
+    checked = 0
+    for j, v in enumerate(fm.rev_per_s):
+        if v > 20:  # 3.25 v clears order 2.5's and the resonance's main lobes
+            band = (f > 3.25 * v) & (f < 5 * v)
+            assert abs(f[band][np.argmax(a[band, j])] - 4 * v) <= 6.0, (v, f[band][np.argmax(a[band, j])])
+            checked += 1
+    assert checked > 15
+
+
+def test_campbell_map_reads_a_fixed_sinusoid_and_reports_a_stated_line_that_is_not_there():
+    """Beside the TRUTH orders, a fixed 150 Hz sinusoid of amplitude 0.7 (off-bin) reads 0.7 / sqrt(2) rms at its ridge in
+    every speed bin (flattop: scalloping < 0.1 %); a line stated at 300 Hz, where there is none,
+    is listed as not found."""
+    fs, prof = 4000.0, profile("runup", 8.0)
+    t = np.arange(int(fs * prof.duration_s)) / fs
+    x = synth(prof.angle_rev(t), noise_rms=0.01, seed=2) + 0.7 * np.cos(2 * np.pi * 150.0 * t + 1.0)
+    res = order_spectrum(x, fs, true_shaft(prof), OrderParams(max_order=10, fixed_hz=[150.0, 300.0],
+                                                              freq_max_hz=400.0))
+    fm = res.freq_map
+    assert fm.freq_hz[-1] <= 400.0 < fm.freq_hz[-1] + fm.resolution_hz
+    line, none = fm.fixed_lines[:2]
+    assert abs(line.freq_hz - 150.0) <= 0.25 * fm.resolution_hz
+    k = int(np.argmin(np.abs(np.asarray(fm.freq_hz) - 150.0)))
+    amp = np.asarray(fm.amplitude)[k]
+    # order 4 crosses 150 Hz at 37.5 rev/s: leave those speed bins out
+    away = np.abs(np.asarray(fm.rev_per_s) * 4 - 150.0) > 15
+    np.testing.assert_allclose(amp[away], 0.7 / np.sqrt(2), rtol=0.003)
+    np.testing.assert_allclose(np.asarray(line.amplitude)[away], 0.7 / np.sqrt(2), rtol=0.003)
+    assert none.stated_hz == 300.0 and none.freq_hz is None and none.amplitude == []
+    assert len(fm.fixed_lines) == 2  # nothing else is fixed: the orders are not
+    again = OrderSpectrumResult.model_validate_json(res.model_dump_json())
+    assert again.freq_map.fixed_lines == fm.fixed_lines
+
+
+def test_campbell_map_warns_when_the_speed_hardly_varies():
+    """At a constant speed an order is a fixed line too: the map says it cannot tell them apart."""
+    fs, prof = 4000.0, profile("const", 4.0)
+    t = np.arange(int(fs * prof.duration_s)) / fs
+    res = order_spectrum(synth(prof.angle_rev(t)), fs, true_shaft(prof), OrderParams(max_order=10, fixed_hz=[30.0]))
+    assert any(w.startswith("freq_map: the speed varies too little") for w in res.warnings), res.warnings
+
+
+def test_freq_resolution_longer_than_the_record_names_the_parameter():
+    fs, prof = 4000.0, profile("runup", 2.0)
+    t = np.arange(int(fs * prof.duration_s)) / fs
+    with pytest.raises(BadParameter) as exc:
+        order_spectrum(synth(prof.angle_rev(t)), fs, true_shaft(prof),
+                       OrderParams(max_order=10, freq_map=True, freq_resolution_hz=0.1))
+    assert exc.value.param == "freq_resolution_hz" and str(exc.value).startswith("freq_resolution_hz:")
+
+
+# --- dB -----------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("kind", ["rms", "peak", "power"])
+def test_db_with_a_stated_reference_is_20_log10_of_the_linear_amplitude(kind):
+    t, x, prof = runup_with_resonance(seed=3)
+    shaft = true_shaft(prof)
+    common = dict(max_order=10, amplitude=kind, map=True, freq_map=True, track_orders=[1, 4], map_bins=8)
+    lin = order_spectrum(x, 4000.0, shaft, OrderParams(**common))
+    db = order_spectrum(x, 4000.0, shaft, OrderParams(**common, db_ref=1e-3))
+    assert (db.amplitude_scale, db.db_ref, lin.amplitude_scale, lin.db_ref) == ("db", 1e-3, "linear", None)
+    to = (lambda a: 10 * np.log10(np.asarray(a) / 1e-6)) if kind == "power" else \
+        (lambda a: 20 * np.log10(np.asarray(a) / 1e-3))
+    np.testing.assert_allclose(db.amplitude, to(lin.amplitude), rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(db.map.amplitude, to(lin.map.amplitude), atol=1e-9)
+    np.testing.assert_allclose(db.freq_map.amplitude, to(lin.freq_map.amplitude), atol=1e-9)
+    np.testing.assert_allclose(db.tracks.amplitude, to(lin.tracks.amplitude), atol=1e-9)
+    np.testing.assert_allclose(db.tracks.vs_time.amplitude, to(lin.tracks.vs_time.amplitude), atol=1e-9)
+    assert db.phase_deg == lin.phase_deg and db.tracks.phase_deg == lin.tracks.phase_deg
+    # order 1 (peak 1): rms 0.7071 is 56.99 dB re 1e-3, whichever amplitude kind (power: re (1e-3)^2)
+    k = int(np.argmin(np.abs(np.asarray(db.orders) - 1.0)))
+    want = 20 * np.log10((1.0 if kind == "peak" else 1 / np.sqrt(2)) / 1e-3)
+    assert db.amplitude[k] == pytest.approx(want, abs=0.03)
+    unit = {"rms": "dB re 0.001 signal units rms", "peak": "dB re 0.001 signal units peak",
+            "power": "dB re (0.001 signal units)^2 (power)"}[kind]
+    assert db.amplitude_unit == unit
+    assert to_db([0.0], 1e-3, kind)[0] == pytest.approx(-300.0)  # JSON has no -inf
+
+
+# --- calibration, detrend, high-pass ---------------------------------------------------------------
+
+@pytest.mark.parametrize("text, v_per_unit, units, canonical", [
+    ("100mV/g", 0.1, "g", "100 mV/g"), ("10.2 mV/(m/s^2)", 0.0102, "m/s^2", "10.2 mV/(m/s^2)"),
+    ("1V/g", 1.0, "g", "1 V/g"), ("50 uV/Pa", 50e-6, "Pa", "50 uV/Pa"), ("2.5e2 µV/mm/s", 250e-6, "mm/s",
+                                                                          "250 µV/(mm/s)"),
+])
+def test_sensitivity_is_parsed_with_its_unit(text, v_per_unit, units, canonical):
+    s = parse_sensitivity(text)
+    assert s.volts_per_unit == pytest.approx(v_per_unit, rel=1e-12) and s.units == units and s.text == canonical
+    assert OrderParams(sensitivity=text).sensitivity == canonical
+
+
+@pytest.mark.parametrize("bad, needle", [("100", "expected VALUE UNIT/ENG_UNIT"), ("100mA/g", "'mA' is not V"),
+                                         ("0 mV/g", "must be positive"), ("mV/g", "expected VALUE")])
+def test_bad_sensitivity_names_the_parameter(bad, needle):
+    with pytest.raises(BadParameter) as exc:
+        parse_sensitivity(bad)
+    assert exc.value.param == "sensitivity" and needle in str(exc.value)
+    with pytest.raises(ValidationError) as vexc:
+        OrderParams(sensitivity=bad)
+    assert vexc.value.errors()[0]["loc"] == ("sensitivity",) and needle in str(vexc.value)
+
+
+def test_sensitivity_turns_volts_into_engineering_units():
+    """An accelerometer of 100 mV/g records the TRUTH orders (in g) as 0.1 x that many volts:
+    calibrated, the spectrum reads the g amplitudes and says so."""
+    fs, prof = 4000.0, profile("runup", 4.0)
+    t = np.arange(int(fs * prof.duration_s)) / fs
+    g = synth(prof.angle_rev(t), noise_rms=0.001, seed=4)
+    volts = 0.1 * g
+    res = order_spectrum(volts, fs, true_shaft(prof), OrderParams(max_order=10, amplitude="peak",
+                                                                  sensitivity="100mV/g", db_ref=1e-6))
+    assert res.units == "g" and res.amplitude_unit == "dB re 1e-06 g peak"
+    assert res.meta["conditioning"]["volts_per_unit"] == pytest.approx(0.1)
+    lin = order_spectrum(volts, fs, true_shaft(prof), OrderParams(max_order=10, amplitude="peak",
+                                                                  sensitivity="100 mV/g"))
+    check_truth(lin)
+    assert lin.amplitude_unit == "g peak"
+    k = int(np.argmin(np.abs(np.asarray(res.orders) - 2.5)))
+    assert res.amplitude[k] == pytest.approx(20 * np.log10(0.5 / 1e-6), abs=0.03)  # 0.5 g peak
+
+
+def test_highpass_gain_is_the_forward_backward_butterworth_and_has_no_phase():
+    fs, fc = 2000.0, 20.0
+    t = np.arange(int(fs * 20)) / fs
+    for f in (40.0, 60.0, 200.0):
+        x = np.cos(2 * np.pi * f * t + 0.7)
+        y = highpass_zero_phase(x, fs, fc)
+        mid = slice(t.size // 4, 3 * t.size // 4)
+        z = 2 * np.mean(y[mid] * np.exp(-1j * (2 * np.pi * f * t[mid] + 0.7)))
+        assert abs(z) == pytest.approx(1 / (1 + (fc / f) ** 8), rel=2e-4), f
+        assert abs(np.angle(z)) < 1e-3, f
+    with pytest.raises(BadParameter) as exc:
+        highpass_zero_phase(np.zeros(100), fs, 1500.0)
+    assert exc.value.param == "highpass_hz"
+
+
+def test_detrend_and_highpass_remove_a_drift_and_keep_amplitude_and_phase():
+    """A 5 V offset, a ramp of 2 V/s and a 0.5 Hz drift of 3 V under the TRUTH orders (10 -> 50
+    rev/s: order 1 starts at 10 Hz). Detrended and high-passed at 3 Hz (within 0.4 % from 6 Hz)
+    the orders read their amplitude and phase; a causal filter would turn order 1 by tens of
+    degrees at 10 Hz."""
+    fs, prof = 4000.0, profile("runup", 6.0)
+    t = np.arange(int(fs * prof.duration_s)) / fs
+    clean = synth(prof.angle_rev(t), noise_rms=0.005, seed=5)
+    x = clean + 5.0 + 2.0 * t + 3.0 * np.sin(2 * np.pi * 0.5 * t)
+    shaft = true_shaft(prof)
+    params = OrderParams(max_order=10, amplitude="peak", detrend="linear", highpass_hz=3.0)
+    res = order_spectrum(x, fs, shaft, params)
+    check_truth(res, amp_tol=0.005)
+    assert res.meta["conditioning"]["detrend"] == "linear" and res.meta["conditioning"]["highpass_hz"] == 3.0
+    raw = order_spectrum(x, fs, shaft, OrderParams(max_order=10, amplitude="peak"))
+    o = np.asarray(raw.orders)
+    low = (o > 0) & (o < 0.5)
+    assert np.max(np.asarray(raw.amplitude)[low]) > 50 * np.max(np.asarray(res.amplitude)[low])
+    # the causal filter of the same design: order 1's phase is off by far more than the 0.5 deg tolerance
+    sos = signal.butter(4, 3.0, btype="highpass", fs=fs, output="sos")
+    causal = order_spectrum(signal.sosfilt(sos, signal.detrend(x)), fs, shaft, OrderParams(max_order=10,
+                                                                                           amplitude="peak"))
+    k = int(np.argmin(np.abs(o - 1.0)))
+    assert abs(dphase(causal.phase_deg[k], TRUTH[1.0][1])) > 5.0
+    assert abs(dphase(res.phase_deg[k], TRUTH[1.0][1])) <= 0.5
+
+
+# --- averaging: rms and peak hold, rpm and time windows -------------------------------------------
+
+def _modulated(duration_s=8.0, fs=4000.0, kind="const"):
+    """Order 2 of amplitude a(t) = 1 + 0.5 sin(2 pi t / 4 s) (peak), phase 30 deg."""
+    prof = profile(kind, duration_s)
+    t = np.arange(int(fs * duration_s)) / fs
+    a = lambda tt: 1.0 + 0.5 * np.sin(2 * np.pi * tt / 4.0)  # noqa: E731
+    x = a(t) * np.cos(2 * np.pi * 2 * prof.angle_rev(t) + np.radians(30.0))
+    return x + 0.002 * np.random.default_rng(6).standard_normal(t.size), fs, prof, a
+
+
+def test_peak_hold_and_rms_over_one_rpm_window():
+    """One speed bin (a 6000 rpm window at 30 rev/s): rms averaging gives sqrt(mean a^2) over
+    the two modulation periods, peak hold the largest segment, a's peak 1.5 (an 8-rev segment,
+    0.27 s, smooths the sine's crest by < 1 %)."""
+    x, fs, prof, a = _modulated()
+    shaft = true_shaft(prof)
+    common = dict(max_order=10, amplitude="peak", map=True, track_orders=[2], map_rpm_step=6000.0)
+    rms = order_spectrum(x, fs, shaft, OrderParams(**common))
+    peak = order_spectrum(x, fs, shaft, OrderParams(**common, average="peak-hold"))
+    assert len(rms.tracks.rev_per_s) == 1 == len(peak.map.rev_per_s)
+    ts = np.asarray(rms.tracks.vs_time.t_s)
+    tt = np.linspace(ts[0], ts[-1], 20001)
+    assert rms.tracks.amplitude[0][0] == pytest.approx(np.sqrt(np.mean(a(tt) ** 2)), rel=0.005)
+    assert peak.tracks.amplitude[0][0] == pytest.approx(1.5, rel=0.01)
+    assert peak.tracks.amplitude[0][0] <= 1.5 * 1.001
+    k = int(np.argmin(np.abs(np.asarray(peak.map.orders) - 2.0)))
+    assert peak.map.amplitude[k][0] == pytest.approx(peak.tracks.amplitude[0][0], rel=1e-12)
+    for r in (rms, peak):
+        assert abs(dphase(r.tracks.phase_deg[0][0], 30.0)) <= 0.5
+    assert peak.meta["average"] == "peak-hold" and rms.meta["map_rpm_step"] == 6000.0
+
+
+def test_tracks_vs_time_in_time_windows():
+    """1 s windows: each rms point is sqrt(mean a^2) over its segments' middles, each peak-hold
+    point the largest a among them (to the segment's smoothing), and the phase stays 30 deg."""
+    x, fs, prof, a = _modulated()
+    shaft = true_shaft(prof)
+    every = order_spectrum(x, fs, shaft, OrderParams(max_order=10, amplitude="peak", track_orders=[2]))
+    ts_seg = np.asarray(every.tracks.vs_time.t_s)
+    for average in ("rms", "peak-hold"):
+        res = order_spectrum(x, fs, shaft, OrderParams(max_order=10, amplitude="peak", track_orders=[2],
+                                                       track_time_step_s=1.0, average=average))
+        vt = res.tracks.vs_time
+        assert len(vt.t_s) == int(np.floor((ts_seg[-1] - ts_seg[0]) / 1.0)) + 1
+        w = np.floor((ts_seg - ts_seg[0]) / 1.0 + 1e-9).astype(int)
+        for j, t_mid in enumerate(vt.t_s):
+            members = ts_seg[w == j]
+            assert t_mid == pytest.approx(members.mean(), abs=1e-9)
+            want = np.sqrt(np.mean(a(members) ** 2)) if average == "rms" else np.max(a(members))
+            assert vt.amplitude[0][j] == pytest.approx(want, rel=0.01), (average, j)
+            assert abs(dphase(vt.phase_deg[0][j], 30.0)) <= 0.5
+
+
+def test_rpm_step_bins_lie_on_multiples_of_the_step():
+    fs, prof = 4000.0, profile("runup", 6.0)
+    t = np.arange(int(fs * prof.duration_s)) / fs
+    res = order_spectrum(synth(prof.angle_rev(t)), fs, true_shaft(prof),
+                         OrderParams(max_order=10, map=True, map_rpm_step=300.0))
+    v = np.asarray(res.map.rev_per_s)
+    k = np.floor(v / 5.0)
+    assert np.all(np.diff(k) >= 1) and k[0] >= 2 and k[-1] <= 9  # 300 rpm = 5 rev/s bins over 10..50 rev/s
+    assert len(v) >= 7
+
+
+# --- order waveforms ---------------------------------------------------------------------------------
+
+def test_order_waveform_matches_the_analytic_component():
+    """Order 1 grows 1 -> 1.5 over the run-up, order 4 is steady (TRUTH phase), beside order 2.5,
+    a fixed 300 Hz line and noise: each reconstructed order is its analytic component, sample by
+    sample on the signal clock, within 0.5 % of its amplitude; there is none within half the
+    filter's length of the run's ends."""
+    fs, prof = 4000.0, profile("runup", 6.0)
+    t = np.arange(int(fs * prof.duration_s)) / fs
+    th = prof.angle_rev(t)
+    a1 = 1.0 + 0.5 * t / prof.duration_s
+    comp1 = a1 * np.cos(2 * np.pi * th + np.radians(37.0))
+    comp4 = 0.3 * np.cos(2 * np.pi * 4 * th + np.radians(179.6))
+    x = comp1 + 0.5 * np.cos(2 * np.pi * 2.5 * th) + comp4 + 0.4 * np.cos(2 * np.pi * 300.0 * t)
+    x += 0.002 * np.random.default_rng(7).standard_normal(t.size)
+    wf = order_waveform(x, fs, true_shaft(prof), [1, 4], OrderParams(max_order=10))
+    assert wf.x.shape == (2, wf.t_s.size) and wf.orders == [1.0, 4.0]
+    i = np.round(wf.t_s * fs).astype(int)
+    half_revs = (waveform_filter(26, 0.5).size // 2) / 26
+    an = analyse_orders(x, fs, true_shaft(prof), OrderParams(max_order=10)).angle_signals[0]
+    # the first and last sample: half the filter inside the run (to the signal's sample step)
+    th0, th1 = an.angle_rev[0] + half_revs, an.angle_rev[-1] - half_revs
+    step = prof.rev_per_s(wf.t_s[[0, -1]]) / fs
+    assert th[i[0]] == pytest.approx(th0, abs=step[0]) and th[i[-1]] == pytest.approx(th1, abs=step[1])
+    for row, truth, amp in ((0, comp1[i], a1[i]), (1, comp4[i], 0.3)):
+        err = np.abs(wf.x[row] - truth) / amp
+        assert err.max() <= 0.005, (row, err.max())
+    with pytest.raises(BadParameter) as exc:
+        order_waveform(x, fs, true_shaft(prof), [0.2], OrderParams(max_order=10))
+    assert exc.value.param == "waveform_orders"
+    with pytest.raises(BadParameter) as exc:
+        order_waveform(x, fs, true_shaft(prof), [12], OrderParams(max_order=10))
+    assert exc.value.param == "waveform_orders"
+
+
+def test_order_waveform_skips_a_stop_and_is_calibrated():
+    """Two runs with a stop between: no samples where the shaft stands; volts at 100 mV/g come
+    back in g."""
+    fs = 4000.0
+    tk = np.array([0.0, 3.0, 3.5, 4.5, 5.0, 8.0])
+    shaft = shaft_from_speed(tk, [25.0, 25.0, 0.0, 0.0, 25.0, 25.0], method="linear")
+    t = np.arange(int(fs * 8.0)) / fs
+    th = shaft.angle_rev(t)
+    g = 0.8 * np.cos(2 * np.pi * 3 * th + 1.0)
+    an = analyse_orders(0.1 * g, fs, shaft, OrderParams(max_order=10, sensitivity="100mV/g"))
+    from engine.orders.waveform import waveform_from_analysis
+
+    wf = waveform_from_analysis(an, shaft, [3], fs_hz=fs, t0_s=0.0, n_samples=t.size, bandwidth_orders=0.5)
+    assert not np.any((wf.t_s > 3.6) & (wf.t_s < 4.4))
+    i = np.round(wf.t_s * fs).astype(int)
+    inside = np.abs(wf.t_s - 4.0) > 1.6
+    inside &= (wf.t_s > 0.9) & (wf.t_s < 7.1)
+    assert np.abs(wf.x[0] - g[i])[inside].max() <= 0.005 * 0.8
