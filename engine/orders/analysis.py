@@ -62,6 +62,7 @@ from engine.orders.speed import (
     tacho_pulse_times,
 )
 from engine.orders.spectrum import (
+    _CHUNK_SAMPLES,
     averaged_order_spectrum,
     coherent_order_spectrum,
     fixed_frequency_lines,
@@ -101,6 +102,8 @@ __all__ = [
 
 #: Default largest revolutions per segment (resolution 0.01 order).
 DEFAULT_MAX_SEGMENT_REVS = 100
+#: Default rpm-frequency map resolution: this many / the longest analysed span's duration, Hz.
+FREQ_MAP_SEGMENTS = 16
 #: Highest usable order: this fraction of the time-domain Nyquist at top speed.
 NYQUIST_FRACTION = 0.8
 MIN_SAMPLES = 64
@@ -167,7 +170,8 @@ def analysis_memory(
     rate: the angle-domain signal, its segments and the map's, the TSA),
     ``"overlap"`` (the segments beyond a 50 % overlap), ``"resolution"`` (the
     spectrum's bins), ``"map_resolution"`` and ``"map_bins"`` (the map and
-    order tracks). :func:`estimate_analysis_bytes` is their sum. The map's share
+    order tracks), ``"freq_resolution_hz"`` (the rpm-frequency map) and
+    ``"waveform_orders"`` (the order waveforms). :func:`estimate_analysis_bytes` is their sum. The map's share
     is an upper bound (as if the speed filled every one of its speed bins).
     """
     p = params
@@ -222,6 +226,21 @@ def analysis_memory(
             terms["map_resolution"] += int(n_seg_map * (per_seg + 2 * _LIST_VALUE_BYTES))
     if p.tsa:
         terms[rate_param] += int(n_ang * 8 + spr * _LIST_VALUE_BYTES)
+    if (p.freq_map or p.fixed_hz) and fs_hz > 0 and n:
+        # the rpm-frequency map: every segment's power up to f_max (8 bytes a bin), the map's cells
+        duration_s = n / fs_hz
+        df = p.freq_resolution_hz or FREQ_MAP_SEGMENTS / duration_s
+        f_top = max_order * max_rev_per_s if max_rev_per_s else NYQUIST_FRACTION * 0.5 * fs_hz
+        if p.fixed_hz:
+            f_top = max(f_top, 1.25 * max(p.fixed_hz))
+        n_freq = min(0.5 * fs_hz, p.freq_max_hz or f_top) / df + 1
+        n_seg = n / max(1.0, (fs_hz / df) * (1.0 - p.overlap)) + 1
+        terms["freq_resolution_hz"] = int(n_seg * n_freq * 8 + n_freq * p.map_bins * (_LIST_VALUE_BYTES + 8)
+                                          + min(n, _CHUNK_SAMPLES) * _SEGMENT_SAMPLE_BYTES)
+    if p.waveform_orders:
+        # per order: the demodulated angle signal and its filtered copy (complex), the waveform (8
+        # bytes a sample) and its table row
+        terms["waveform_orders"] = int(len(p.waveform_orders) * (n_ang * 48 + n * (8 + 16)))
     return {k: int(v) for k, v in terms.items() if v}
 
 
@@ -250,6 +269,10 @@ def check_analysis_memory(params: OrderParams, max_bytes: int | None, **sizes) -
         "resolution": f"resolution {params.resolution} makes very many order bins: raise resolution",
         "map_resolution": f"map_resolution {params.map_resolution:g} makes very many map bins: raise map_resolution",
         "map_bins": f"map_bins {params.map_bins} x the map's orders: lower map_bins or max_order",
+        "freq_resolution_hz": f"freq_resolution_hz {params.freq_resolution_hz} makes very many bins on the "
+                              "rpm-frequency map: raise freq_resolution_hz or lower freq_max_hz",
+        "waveform_orders": f"{len(params.waveform_orders or ())} waveform orders over the whole signal: fewer "
+                           "waveform_orders",
     }[param]
     raise BadParameter(
         f"{param}: the analysis would need about {mib(total)} of memory, over the budget of {mib(max_bytes)} "
@@ -526,10 +549,6 @@ def analyse_orders(
     return OrderAnalysis(result, angle_signals)
 
 
-#: Default rpm-frequency map resolution: this many / the longest analysed span's duration, Hz.
-FREQ_MAP_SEGMENTS = 16
-
-
 def _frequency_map(x, fs_hz, t0_s, shaft, angle_signals, p: OrderParams, max_order, v_max, step, amp_out):
     """The rpm-frequency (Campbell) map of the analysed spans: windowed spectra of time segments,
     each at its mean speed (revolutions / duration), combined in the order map's speed bins;
@@ -573,7 +592,8 @@ def _frequency_map(x, fs_hz, t0_s, shaft, angle_signals, p: OrderParams, max_ord
                        prominence_db=None if ln["prominence_db"] is None else round(ln["prominence_db"], 3),
                        amplitude=[] if ln["bin"] is None else _round_list(amp_out(amp[:, ln["bin"]]), None))
              for ln in lines]
-    warnings = []
+    warnings = [f"freq_map: fixed_hz {f:g} Hz is above the map's highest frequency {freq[-1]:g} Hz (check freq_max_hz "
+                f"and fs)" for f in (p.fixed_hz or ()) if f > freq[-1]]
     v_lo, v_hi = float(np.min(v)), float(np.max(v))
     for ln in lines:
         f = ln["freq_hz"] or ln["stated_hz"]

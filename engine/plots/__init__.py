@@ -10,6 +10,9 @@ _PUBLIC = {
     "ias_figure": "tacho",
     "write_overlay": "tacho",
     "plot_order_spectrum": "orders",
+    "plot_waterfall": "orders",
+    "plot_bode": "orders",
+    "plot_polar": "orders",
 }
 
 __all__ = sorted(_PUBLIC)

@@ -77,11 +77,23 @@ FLAGS = {
     "time_offset_s": "--time-offset-s",
     "window": "--window",
     "track_orders": "--tracks",
+    "sensitivity": "--sensitivity",
+    "detrend": "--detrend",
+    "highpass_hz": "--highpass-hz",
+    "freq_resolution_hz": "--freq-resolution",
+    "freq_max_hz": "--freq-max",
+    "fixed_hz": "--fixed-hz",
+    "map": "--map",
+    "waveform_orders": "--waveform",
+    "waveform_bandwidth": "--waveform-bandwidth",
+    "map_rpm_step": "--rpm-step",
+    "track_time_step_s": "--time-step",
 }
 #: An output of a job (``CannotWrite.output``) as the command line names it.
 OUTPUT_FLAGS = {"result": "--out", "plot": "--plot", "overlay": "--overlay", "angle": "--angle-out",
                 "csv": "--csv", "video": "OUT", "tracks_csv": "--tracks-csv",
-                "speed_csv": "--speed-csv"}
+                "speed_csv": "--speed-csv", "waveform_csv": "--waveform-csv", "waterfall": "--waterfall",
+                "bode": "--bode", "polar": "--polar"}
 
 
 def error_message(exc: InputError) -> str:

@@ -6,8 +6,12 @@
          | --pulse-times FILE[:COLUMN] [--pulses-per-rev K] [--missing-teeth M])
         [--ratio R] [--max-order O] [--resolution R]
         [--window flattop|hann|rect|NAME[:PARAM]] [--amplitude rms|peak|power]
-        [--map] [--tracks O1,O2 [--tracks-csv TRACKS.csv]]
-        [--out SPECTRUM.json] [--plot SPECTRUM.png] [--speed-csv SPEED.csv]
+        [--sensitivity 100mV/g] [--detrend linear|constant] [--highpass-hz F]
+        [--map] [--freq-map] [--fixed-hz F1,F2] [--db-ref REF] [--average rms|peak-hold]
+        [--rpm-step RPM] [--time-step S] [--tracks O1,O2 [--tracks-csv TRACKS.csv]]
+        [--waveform O1,O2 --waveform-csv WAVE.csv]
+        [--out SPECTRUM.json] [--plot SPECTRUM.png] [--waterfall W.png] [--bode B.png] [--polar P.png]
+        [--speed-csv SPEED.csv]
 
 Columns are 0-based indices or names. Without ``--out`` the result JSON goes to stdout.
 """
@@ -51,7 +55,14 @@ it a one-line summary to stderr. Columns are 0-based indices or names.
 Phases (phase_deg in the result, the tracks and the tracks table) are cosine
 phases in degrees relative to shaft angle 0 of the speed source: the rpm
 profile's first time, the first tacho pulse, or the video's angle zero (the
-angle its frames measured)."""
+angle its frames measured).
+
+Before the analysis the signal can be calibrated (--sensitivity: volts to the
+unit after the slash, the result's units), detrended and high-passed (zero
+phase: the phases stay). Amplitudes are linear, or dB re --db-ref (in those
+units). --freq-map adds the rpm-frequency (Campbell) map beside the order map;
+--fixed-hz states fixed-frequency lines (a 46 Hz plate mode) whose ridges it
+looks for (the result's freq_map.fixed_lines)."""
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -65,7 +76,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "--tracks-csv tracks.csv --out spectrum.json",
                         "ordertrack orders rec.mat --column acc_x --tacho-column crank --pulses-per-rev 60 "
                         "--missing-teeth 2 --speed-csv speed.csv",
-                        "ordertrack orders turbine.csv --column gearbox --pulse-times turbine.csv:tacho_times_s"),
+                        "ordertrack orders turbine.csv --column gearbox --pulse-times turbine.csv:tacho_times_s",
+                        "ordertrack orders run.csv --tacho-column tacho --sensitivity 100mV/g --highpass-hz 2 --map "
+                        "--fixed-hz 46 --db-ref 1e-6 --plot maps.png --waterfall waterfall.png --out spectrum.json",
+                        "ordertrack orders run.csv --rpm rpm.csv --tracks 1,2 --average peak-hold --time-step 0.5 "
+                        "--bode bode.png --polar polar.png --waveform 1,2 --waveform-csv waves.csv"),
     )
     p.add_argument("signal", metavar="SIGNAL",
                    help="CSV/TSV/TXT (one column per channel), WAV, NPY, .mat, HDF5, TDMS or UFF/UNV file")
@@ -125,12 +140,48 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     g.add_argument("--overlap", type=float, default=0.5, metavar="F", help="segment overlap, fraction 0..<1")
     g.add_argument("--interpolation", choices=("cubic", "linear", "sinc"), default="cubic",
                    help="resampling of the signal at the uniform angles")
+    g2 = p.add_argument_group("signal conditioning (in this order, before the analysis)")
+    g2.add_argument("--sensitivity", metavar="VALUE UNIT/EU",
+                    help="transducer sensitivity, e.g. 100mV/g or '10.2 mV/(m/s^2)': the signal (volts) is "
+                         "divided by it; the result's units are the unit after the slash (default: none)")
+    g2.add_argument("--detrend", choices=("none", "constant", "linear"), default="none",
+                    help="remove the signal's mean (constant) or least-squares line (linear)")
+    g2.add_argument("--highpass-hz", type=float, metavar="F",
+                    help="zero-phase high-pass at F Hz: Butterworth order 4 forward and backward, -6 dB at F, "
+                         "within 0.4%% above 2 F; phases unchanged (default: none)")
     g.add_argument("--map", action="store_true", help="also compute the rpm-order map")
     g.add_argument("--map-resolution", type=float, default=0.125, metavar="R", help="order resolution of the map")
     g.add_argument("--map-bins", type=int, default=40, metavar="N", help="speed bins of the map")
     g.add_argument("--tracks", "--track-orders", dest="track_orders", metavar="O1,O2,...",
                    help="orders to track: amplitude and phase against speed and against time, on the map's "
                         "segments (default: none)")
+    g.add_argument("--freq-map", action="store_true",
+                   help="also compute the rpm-frequency (Campbell) map, as MATLAB's rpmfreqmap")
+    g.add_argument("--freq-resolution", dest="freq_resolution_hz", type=float, metavar="HZ",
+                   help="frequency resolution of the rpm-frequency map, Hz (default: 16 / the longest analysed "
+                        "span's duration)")
+    g.add_argument("--freq-max", dest="freq_max_hz", type=float, metavar="HZ",
+                   help="highest frequency of the rpm-frequency map, Hz (default: --max-order x the top speed)")
+    g.add_argument("--fixed-hz", metavar="F1,F2,...",
+                   help="fixed-frequency lines (resonances: a 46 Hz plate mode), Hz: their ridges are looked for "
+                        "on the rpm-frequency map (within 3 bins or 5 %%), marked on both maps, listed in the "
+                        "result's freq_map.fixed_lines; implies --freq-map")
+    g.add_argument("--db-ref", type=float, metavar="REF",
+                   help="amplitudes in dB re REF, in the signal's units (after --sensitivity): 20 log10(a / REF), "
+                        "e.g. 1e-6 for dB re 1 micro-g (default: linear)")
+    g.add_argument("--average", choices=("rms", "peak-hold"), default="rms",
+                   help="how segments combine within a speed bin (maps, tracks vs speed) or --time-step window: "
+                        "mean power or the largest")
+    g.add_argument("--rpm-step", dest="map_rpm_step", type=float, metavar="RPM",
+                   help="speed bins of the maps and tracks RPM wide, on multiples of RPM (instead of --map-bins)")
+    g.add_argument("--time-step", dest="track_time_step_s", type=float, metavar="S",
+                   help="tracks vs time: combine the segments of each S-second window (as --average says) "
+                        "(default: one point per segment)")
+    g.add_argument("--waveform", dest="waveform_orders", metavar="O1,O2,...",
+                   help="orders to reconstruct as time-domain waveforms, as MATLAB's orderwaveform; needs "
+                        "--waveform-csv")
+    g.add_argument("--waveform-bandwidth", type=float, default=0.5, metavar="ORDERS",
+                   help="full width of the band kept around each --waveform order, orders")
     g.add_argument("--tsa", action="store_true", help="also return the time-synchronous average (one revolution)")
     g.add_argument("--max-analysis-mb", type=float, default=None, metavar="MIB",
                    help="memory the analysis may take, estimated from the parameters before it starts "
@@ -142,6 +193,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     g.add_argument("--tracks-csv", metavar="TRACKS.csv",
                    help="the order tracks against time as a table: t_s, rpm, order_<O>_amplitude, "
                         "order_<O>_phase_deg per order, one row per segment; needs --tracks (default: none)")
+    g.add_argument("--waveform-csv", metavar="WAVE.csv",
+                   help="the --waveform orders against time as a table: t_s, order_<O> per order, one row per "
+                        "signal sample where every order is defined (default: none)")
+    g.add_argument("--waterfall", metavar="WATERFALL.png",
+                   help="the rpm-order map (and rpm-frequency map) as a waterfall; implies --map (default: none)")
+    g.add_argument("--bode", metavar="BODE.png",
+                   help="Bode plot of the --tracks orders: amplitude and phase against rpm (default: none)")
+    g.add_argument("--polar", metavar="POLAR.png",
+                   help="polar (Nyquist) plot of the --tracks orders: amplitude at its phase (default: none)")
     g.add_argument("--speed-csv", metavar="SPEED.csv",
                    help="the derived speed against time as a table, as MATLAB's tachorpm: t_s, rev_per_s, rpm "
                         "(the analysed shaft's, after --ratio) (default: none)")
@@ -187,14 +247,17 @@ def _params(args):
         )
     if args.missing_teeth and not isinstance(speed, (TachoSpeed, PulseTimesSpeed)):
         raise InputError("--missing-teeth: applies to a tacho (--tacho-column or --pulse-times)")
-    track = None
-    if args.track_orders:
-        try:
-            track = [float(v) for v in args.track_orders.split(",") if v.strip()]
-        except ValueError:
-            raise InputError(f"--tracks: not a comma-separated list of numbers: {args.track_orders!r}") from None
+    track = _numbers(args.track_orders, "--tracks")
     if args.tracks_csv and not track:
         raise InputError("--tracks-csv: give the orders to track with --tracks O1,O2,...")
+    for flag, value in (("--bode", args.bode), ("--polar", args.polar)):
+        if value and not track:
+            raise InputError(f"{flag}: give the orders to track with --tracks O1,O2,...")
+    waveform = _numbers(args.waveform_orders, "--waveform")
+    if bool(waveform) != bool(args.waveform_csv):
+        raise InputError("--waveform-csv: give the orders with --waveform O1,O2,..." if args.waveform_csv else
+                         "--waveform: give the table to write with --waveform-csv FILE")
+    fixed = _numbers(args.fixed_hz, "--fixed-hz")
     # --column left out stays out of the model's fields_set: the job then picks the first signal column
     column = {}
     if args.column is not None:
@@ -206,15 +269,33 @@ def _params(args):
         fs=args.fs, **column, time_column=_column(args.time_column), speed=speed, ratio=args.ratio,
         max_order=args.max_order, resolution=args.resolution, samples_per_rev=args.samples_per_rev,
         window=args.window, amplitude=args.amplitude, overlap=args.overlap, interpolation=args.interpolation,
-        min_rev_per_s=args.min_rev_per_s, map=args.map, map_resolution=args.map_resolution,
-        map_bins=args.map_bins, track_orders=track, tsa=args.tsa,
+        min_rev_per_s=args.min_rev_per_s, map=args.map or bool(args.waterfall), map_resolution=args.map_resolution,
+        map_bins=args.map_bins, track_orders=track, tsa=args.tsa, average=args.average,
+        map_rpm_step=args.map_rpm_step, track_time_step_s=args.track_time_step_s,
+        freq_map=args.freq_map or bool(fixed), freq_resolution_hz=args.freq_resolution_hz,
+        freq_max_hz=args.freq_max_hz, fixed_hz=fixed, db_ref=args.db_ref, sensitivity=args.sensitivity,
+        detrend=args.detrend, highpass_hz=args.highpass_hz, waveform_orders=waveform,
+        waveform_bandwidth=args.waveform_bandwidth,
     )
+
+
+def _numbers(text: str | None, flag: str) -> list[float] | None:
+    """A comma-separated list of numbers of ``flag`` (None when not given)."""
+    if not text:
+        return None
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise InputError(f"{flag}: not a comma-separated list of numbers: {text!r}") from None
 
 
 def _validation_message(exc: ValidationError) -> str:
     e = exc.errors()[0]
+    from .main import FLAGS
+
     names = [str(p) for p in e.get("loc", ()) if isinstance(p, str)]
-    flag = "--" + names[-1].replace("_", "-") if names else "parameters"
+    # the flag as this command spells it (--rpm-step for map_rpm_step), else the field's own name
+    flag = FLAGS.get(names[-1], "--" + names[-1].replace("_", "-")).split()[0] if names else "parameters"
     return f"{flag}: {e.get('msg', 'invalid')}".replace("Value error, ", "")
 
 
@@ -266,10 +347,11 @@ def run(args) -> int:
         raise InputError(_validation_message(exc)) from None
     to_stdout = args.out in (None, "-")
     out = None if to_stdout else args.out
-    check_outputs({"result": out, "plot": args.plot, "angle": args.angle_out, "tracks_csv": args.tracks_csv,
-                   "speed_csv": args.speed_csv})
-    outputs = orders.OrderOutputs(result=out, plot=args.plot, angle=args.angle_out, tracks_csv=args.tracks_csv,
-                                  speed_csv=args.speed_csv)
+    files = {"result": out, "plot": args.plot, "angle": args.angle_out, "tracks_csv": args.tracks_csv,
+             "speed_csv": args.speed_csv, "waveform_csv": args.waveform_csv, "waterfall": args.waterfall,
+             "bode": args.bode, "polar": args.polar}
+    check_outputs(files)
+    outputs = orders.OrderOutputs(**{("angle" if k == "angle" else k): v for k, v in files.items()})
     # a few coarse steps: worth a bar on a terminal when they take a while, never lines in a log
     bar = ProgressBar("orders", unit="steps", enabled=not args.quiet and sys.stderr.isatty(), delay_s=2.0)
     try:
@@ -282,18 +364,25 @@ def run(args) -> int:
     warning = span_warning(result.meta)
     if warning:
         sys.stderr.write(warning + "\n")
-    for w in result.warnings:  # the engine's (max_order clamped to what fs allows)
-        sys.stderr.write(f"ordertrack: warning: {w} (check --max-order)\n")
+    for w in result.warnings:  # the engine's (max_order clamped to what fs allows; the rpm-frequency map's)
+        hint = " (check --max-order)" if w.startswith("max_order") else ""
+        sys.stderr.write(f"ordertrack: warning: {w}{hint}\n")
     if to_stdout:
         sys.stdout.write(result.model_dump_json() + "\n")
     else:
         peaks = _top_orders(result)
         if result.channels:  # several columns: each one's top orders
             peaks = "; ".join(f"{key}: {_top_orders(result, spectrum=ch)}" for key, ch in result.channels.items())
+        lines = ""
+        if result.freq_map is not None and result.freq_map.fixed_lines:
+            lines = ", fixed lines " + ", ".join(
+                (f"{ln.freq_hz:.4g} Hz" if ln.freq_hz is not None else "none") +
+                (f" (stated {ln.stated_hz:g})" if ln.stated_hz is not None else "")
+                for ln in result.freq_map.fixed_lines)
         sys.stderr.write(
             f"orders: {result.revolutions:.1f} rev analysed, resolution {result.resolution_orders:.4g} orders, "
-            f"top orders {peaks}; wrote "
-            f"{', '.join(p for p in (out, args.plot, args.angle_out, args.tracks_csv, args.speed_csv) if p)}\n"
+            f"top orders {peaks}{lines}; wrote "
+            f"{', '.join(p for p in files.values() if p)}\n"
         )
     return 0
 
@@ -304,8 +393,12 @@ def _top_orders(result, n: int = 3, spectrum=None) -> str:
     (:func:`engine.orders.spectrum.order_peaks`, main lobe from the result's window)."""
     from engine.orders.spectrum import main_lobe_half_width_bins, order_peaks
 
+    from engine.orders.conditioning import from_db
+
     o = np.asarray(result.orders)
     a = np.asarray((spectrum or result).amplitude)
+    # peaks are found on linear amplitudes (dB can be negative); shown as the result states them
+    lin = from_db(a, result.db_ref, result.amplitude_kind) if result.amplitude_scale == "db" else a
     lobe = result.meta.get("main_lobe_half_width_bins") or main_lobe_half_width_bins(result.window)
-    idx = order_peaks(o, a, n, lobe_half_width_bins=lobe)
-    return ", ".join(f"{o[k]:.3g} ({a[k]:.3g} {result.amplitude_kind})" for k in idx) or "none"
+    idx = order_peaks(o, lin, n, lobe_half_width_bins=lobe)
+    return ", ".join(f"{o[k]:.3g} ({a[k]:.4g} {result.amplitude_unit})" for k in idx) or "none"

@@ -639,7 +639,10 @@ _ORDER_SPECTRUM_DOC = """Upload a signal and start an order-spectrum job -> :cla
         ``engine.orders.models`` speed model). ``column``: the signal's column,
         an index or a header name. Other keyword arguments are order
         parameters (``max_order``, ``window``, ``amplitude``, ``map``,
-        ``columns``, ...).
+        ``columns``, ``freq_map``, ``fixed_hz=[46]``, ``db_ref=1e-6``,
+        ``sensitivity="100mV/g"``, ``detrend``, ``highpass_hz``,
+        ``average="peak-hold"``, ``map_rpm_step``, ``track_time_step_s``,
+        ``waveform_orders=[1, 2]`` (then :meth:`Job.waveform_csv`), ...).
         """
 
 
@@ -981,6 +984,12 @@ class Job:
         method's rev_per_s and valid: what ``ordertrack track --csv`` writes); returns the path."""
         return self.client._run(self.client._op_download(self.url + "/result.csv", path))
 
+    def waveform_csv(self, path: str | os.PathLike) -> str:
+        """Save an order job's reconstructed orders (submitted with ``waveform_orders``) as CSV to
+        ``path`` (t_s, then order_<o> per order: what ``ordertrack orders --waveform-csv``
+        writes); returns the path."""
+        return self.client._run(self.client._op_download(self.url + "/waveform.csv", path))
+
     def cancel(self) -> JobStatus:
         """Cancel the job if it is queued or running (a finished job is left alone)."""
         return self.client._run(self._op_cancel())
@@ -1162,22 +1171,31 @@ def track_arrays(result: "TrackResult") -> TrackArrays:
 
 @dataclass(frozen=True)
 class SpectrumArrays:
-    """An :class:`~engine.orders.models.OrderSpectrumResult` as numpy arrays."""
+    """An :class:`~engine.orders.models.OrderSpectrumResult` as numpy arrays (amplitudes in its
+    ``amplitude_unit``)."""
 
     orders: "np.ndarray"
     amplitude: "np.ndarray"
     map_orders: "np.ndarray | None" = None
     map_rev_per_s: "np.ndarray | None" = None
     map_amplitude: "np.ndarray | None" = None  # (orders, speeds)
+    freq_hz: "np.ndarray | None" = None  # the rpm-frequency (Campbell) map's
+    freq_map_rev_per_s: "np.ndarray | None" = None
+    freq_map_amplitude: "np.ndarray | None" = None  # (frequencies, speeds)
+    fixed_hz: "np.ndarray | None" = None  # the fixed lines found on it (NaN: a stated one not found)
 
 
 def spectrum_arrays(result: "OrderSpectrumResult") -> SpectrumArrays:
     import numpy as np
 
-    m = result.map
+    m, fm = result.map, result.freq_map
     return SpectrumArrays(
         orders=np.asarray(result.orders, dtype=float), amplitude=np.asarray(result.amplitude, dtype=float),
         map_orders=None if m is None else np.asarray(m.orders, dtype=float),
         map_rev_per_s=None if m is None else np.asarray(m.rev_per_s, dtype=float),
         map_amplitude=None if m is None else np.asarray(m.amplitude, dtype=float),
+        freq_hz=None if fm is None else np.asarray(fm.freq_hz, dtype=float),
+        freq_map_rev_per_s=None if fm is None else np.asarray(fm.rev_per_s, dtype=float),
+        freq_map_amplitude=None if fm is None else np.asarray(fm.amplitude, dtype=float),
+        fixed_hz=None if fm is None else _floats([ln.freq_hz for ln in fm.fixed_lines]),
     )

@@ -22,6 +22,8 @@ from .base import PLOT_LOCK, JobRun, Progress, no_progress, publish, write_text
 STEPS = 3
 #: one analysis in the worker's process (no chunks for an executor)
 CHUNKED = False
+#: A stored order job's waveform table, next to its result.json.
+WAVEFORM_CSV = "waveform.csv"
 
 
 @dataclass(frozen=True)
@@ -33,6 +35,10 @@ class OrderOutputs:
     angle: str | None = None  # the angle-domain signal (angle rev, t s, x): .npy, else CSV
     tracks_csv: str | None = None  # the order tracks versus time (t_s, rpm, amplitude and phase per order), CSV
     speed_csv: str | None = None  # the derived speed versus time (t_s, rev_per_s, rpm), CSV
+    waveform_csv: str | None = None  # the reconstructed orders versus time (t_s, one column per order), CSV
+    waterfall: str | None = None  # the maps as waterfalls, PNG
+    bode: str | None = None  # the order tracks' amplitude and phase against rpm, PNG
+    polar: str | None = None  # the order tracks as polar (Nyquist) plots, PNG
 
 
 def speed_result_path(jobs_dir: str, job_id: str) -> str:
@@ -124,8 +130,7 @@ def run(signal: str, params: OrderParams, outputs: OrderOutputs = OrderOutputs()
     from engine.orders.models import ChannelSpectrum
 
     progress = progress or no_progress
-    if outputs.tracks_csv and not params.track_orders:  # before the work, not after it
-        raise BadParameter("track_orders: the tracks table needs orders to track", param="track_orders")
+    check_outputs_need(params, outputs)  # before the work, not after it
     progress(0, STEPS)
     sf = read_input(signal)
     sigs, tacho = select_channels(sf, params, column_given="column" in params.model_fields_set)
@@ -142,15 +147,13 @@ def run(signal: str, params: OrderParams, outputs: OrderOutputs = OrderOutputs()
         result.channels = {
             channel_key(s): ChannelSpectrum(column=s.index, amplitude=a.result.amplitude,
                                             phase_deg=a.result.phase_deg, map=a.result.map,
-                                            tracks=a.result.tracks, tsa=a.result.tsa)
+                                            freq_map=a.result.freq_map, tracks=a.result.tracks, tsa=a.result.tsa)
             for s, a in zip(sigs, analyses)
         }
         result.meta["columns"] = [channel_key(s) for s in sigs]
     result.meta.update(meta or {})
     progress(2, STEPS)
     keys = [channel_key(s) for s in sigs] if params.columns else None
-    if outputs.result:
-        publish("result", outputs.result, lambda tmp: write_text(tmp, result.model_dump_json()))
     if outputs.angle:
         angles = [a.angle_signals for a in analyses] if keys else analysis.angle_signals
         publish("angle", outputs.angle, lambda tmp: write_angle(tmp, angles, keys))
@@ -159,12 +162,41 @@ def run(signal: str, params: OrderParams, outputs: OrderOutputs = OrderOutputs()
         publish("tracks_csv", outputs.tracks_csv, lambda tmp: write_tracks_csv(tmp, tracks, keys))
     if outputs.speed_csv:
         publish("speed_csv", outputs.speed_csv, lambda tmp: write_speed_csv(tmp, shaft))
-    if outputs.plot:
-        from engine.plots.orders import plot_order_spectrum
+    if outputs.waveform_csv:
+        from engine.orders.waveform import waveform_from_analysis
+
+        waves = [waveform_from_analysis(a, shaft, params.waveform_orders, fs_hz=s.fs_hz, t0_s=s.t0_s,
+                                        n_samples=s.x.size, bandwidth_orders=params.waveform_bandwidth)
+                 for s, a in zip(sigs, analyses)]
+        result.meta["waveform"] = {"orders": waves[0].orders, "bandwidth_orders": params.waveform_bandwidth,
+                                   "samples": int(waves[0].t_s.size)}
+        publish("waveform_csv", outputs.waveform_csv, lambda tmp: write_waveform_csv(tmp, waves, keys))
+    if outputs.result:  # after the waveform, whose facts it carries
+        publish("result", outputs.result, lambda tmp: write_text(tmp, result.model_dump_json()))
+    if outputs.plot or outputs.waterfall or outputs.bode or outputs.polar:
+        from engine.plots import orders as plots
 
         with PLOT_LOCK:
-            publish("plot", outputs.plot, lambda tmp: plot_order_spectrum(result, tmp))
+            for name, path, draw in (("plot", outputs.plot, plots.plot_order_spectrum),
+                                     ("waterfall", outputs.waterfall, plots.plot_waterfall),
+                                     ("bode", outputs.bode, plots.plot_bode), ("polar", outputs.polar, plots.plot_polar)):
+                if path:
+                    publish(name, path, lambda tmp, draw=draw: draw(result, tmp))
     return analysis
+
+
+def check_outputs_need(params: OrderParams, outputs: OrderOutputs) -> None:
+    """An output that needs a part of the analysis nobody asked for is refused before the work:
+    :class:`~engine.errors.BadParameter` naming the parameter to give."""
+    if outputs.tracks_csv and not params.track_orders:
+        raise BadParameter("track_orders: the tracks table needs orders to track", param="track_orders")
+    for out, what in ((outputs.bode, "the Bode plot"), (outputs.polar, "the polar plot")):
+        if out and not params.track_orders:
+            raise BadParameter(f"track_orders: {what} needs orders to track", param="track_orders")
+    if outputs.waveform_csv and not params.waveform_orders:
+        raise BadParameter("waveform_orders: the waveform table needs orders to reconstruct", param="waveform_orders")
+    if outputs.waterfall and not (params.map or params.freq_map or params.fixed_hz):
+        raise BadParameter("map: the waterfall needs the rpm-order map or the rpm-frequency map", param="map")
 
 
 def channel_meta(sig, tacho=None) -> dict:
@@ -237,6 +269,22 @@ def write_tracks_csv(path: str, tracks, keys: list[str] | None = None) -> None:
         os.fsync(fh.fileno())
 
 
+def write_waveform_csv(path: str, waves, keys: list[str] | None = None) -> None:
+    """Reconstructed orders (:class:`~engine.orders.waveform.OrderWaveform`, as MATLAB's
+    ``orderwaveform``) as CSV: t_s, then ``order_<o>`` per order (``<key>:order_<o>`` per channel
+    of a several-channel run, whose samples line up), in the signal's (calibrated) units; one row
+    per signal sample where every order is defined."""
+    per_channel = waves if keys else waves[:1]
+    header = ["t_s"] + [f"{key + ':' if keys else ''}order_{o:g}" for key, w in zip(keys or [""], per_channel)
+                        for o in w.orders]
+    with open(path, "w", encoding="utf-8", newline="") as fh:
+        fh.write(",".join(header) + "\n")
+        np.savetxt(fh, np.column_stack([per_channel[0].t_s, *(row for w in per_channel for row in w.x)]),
+                   delimiter=",", fmt="%.10g")
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
 def write_speed_csv(path: str, shaft) -> None:
     """The derived speed versus time (as MATLAB's ``tachorpm``) as CSV: t_s, rev_per_s, rpm, one row
     per sample of the speed curve (:func:`engine.orders.speed.speed_samples`)."""
@@ -251,7 +299,8 @@ def write_speed_csv(path: str, shaft) -> None:
 
 
 def run_job(job: JobRun) -> dict[str, str]:
-    """A stored order job: ``result.json`` and ``plot.png`` in ``job.out_dir``; returns their paths by store column."""
+    """A stored order job: ``result.json``, ``plot.png`` (and ``waveform.csv`` for waveform_orders) in
+    ``job.out_dir``; returns the paths of the store's columns (result, plot)."""
     params = OrderParams.model_validate(job.params)
     track_result, meta = None, {}
     if isinstance(params.speed, IasSpeed):
@@ -264,7 +313,10 @@ def run_job(job: JobRun) -> dict[str, str]:
     files = {"result_path": os.path.join(job.out_dir, "result.json"),
              "plot_path": os.path.join(job.out_dir, "plot.png")}
     budget_mb = job.options.get("max_analysis_mb")
-    run(job.input_path, params, OrderOutputs(result=files["result_path"], plot=files["plot_path"]),
+    # the waveform table beside the result (GET /v1/jobs/{id}/waveform.csv), when orders were asked for
+    waveform = os.path.join(job.out_dir, WAVEFORM_CSV) if params.waveform_orders else None
+    run(job.input_path, params, OrderOutputs(result=files["result_path"], plot=files["plot_path"],
+                                             waveform_csv=waveform),
         progress=job.progress, track_result=track_result, signal_name=job.input_filename, meta=meta,
         max_analysis_bytes=int(budget_mb * 2**20) if budget_mb else None)
     return files

@@ -140,6 +140,24 @@ def get_result_csv(store: StoreDep, job_id: str):
                     headers={"Content-Disposition": f'attachment; filename="ordertrack-{job_id[:8]}-speed.csv"'})
 
 
+@router.get("/jobs/{job_id}/waveform.csv", response_class=FileResponse,
+            responses={200: {"content": {"text/csv": {}}}, **problem_responses(404, 409)},
+            summary="An order job's reconstructed orders (params waveform_orders) as CSV: t_s, then order_<o> "
+                    "per order (the CLI's --waveform-csv)")
+def get_waveform_csv(store: StoreDep, job_id: str):
+    from ...jobs.orders import WAVEFORM_CSV
+
+    row = job_or_404(store, job_id)
+    if row["kind"] != JobKind.ORDERS or not (row.get("params") or {}).get("waveform_orders"):
+        raise Problem(404, f"job {job_id} has no waveform table (submit an order job with waveform_orders)",
+                      slug="no-waveform", title="No waveform table")
+    path = os.path.join(os.path.dirname(finished_file(store, job_id, "result_path")), WAVEFORM_CSV)
+    if not os.path.exists(path):
+        raise Problem(409, f"job {job_id} has no waveform table", slug="job-has-no-result", title="Job has no result")
+    return FileResponse(path, media_type="text/csv",
+                        headers={"Content-Disposition": f'attachment; filename="ordertrack-{job_id[:8]}-waveform.csv"'})
+
+
 @router.get("/jobs/{job_id}/plot.png", response_class=FileResponse,
             responses={200: {"content": {"image/png": {}}}, **problem_responses(404, 409)},
             summary="IAS plot (video job) or order spectrum plot (order job)")

@@ -154,6 +154,24 @@ def check_ranges(params: OrderParams) -> None:
         raise param_problem("; ".join(f"{'.'.join(e['loc'][2:])}: {e['msg']}" for e in errors), errors)
 
 
+def nyquist_problems(params: OrderParams, fs_hz: float | None) -> None:
+    """422 naming the field when a frequency of the params is at or above the Nyquist frequency
+    of a known sample rate (the high-pass cut-off; a stated fixed line would never be seen)."""
+    if not fs_hz:
+        return
+    nyq = 0.5 * float(fs_hz)
+    errors = []
+    if params.highpass_hz is not None and params.highpass_hz >= nyq:
+        errors.append({"loc": ["body", "params", "highpass_hz"], "type": "less_than",
+                       "msg": f"{params.highpass_hz:g} Hz is at or above the Nyquist frequency {nyq:g} Hz"})
+    for i, f in enumerate(params.fixed_hz or []):
+        if f >= nyq:
+            errors.append({"loc": ["body", "params", "fixed_hz", i], "type": "less_than",
+                           "msg": f"{f:g} Hz is at or above the Nyquist frequency {nyq:g} Hz"})
+    if errors:
+        raise param_problem("; ".join(f"{'.'.join(map(str, e['loc'][2:]))}: {e['msg']}" for e in errors), errors)
+
+
 def order_params_from_json(raw: bytes) -> OrderParams:
     """The ``params`` part: JSON validated by :class:`OrderParams`; ``speed`` is
     required and a client may not name a server-side ``path``."""
@@ -335,6 +353,7 @@ async def post_order_spectrum(request: Request, settings: SettingsDep, store: St
         if errors:
             raise param_problem("; ".join(f"{'.'.join(map(str, e['loc'][2:]))}: {e['msg']}" for e in errors), errors)
         fs_hz = params.fs if params.fs is not None else file_fs
+        nyquist_problems(params, fs_hz)
         speed_curve = None
         if isinstance(params.speed, IasSpeed):
             src = await run_in_threadpool(speed_job_result, store, params.speed.job_id)
