@@ -586,7 +586,11 @@ def _frequency_map(x, fs_hz, t0_s, shaft, angle_signals, p: OrderParams, max_ord
     v, pm = speed_binned_power(power, speeds, n_bins=p.map_bins, average=p.average, step_rev_per_s=step)
     freq = np.arange(n_bins) * df
     lobe = main_lobe_half_width_bins(p.window)
-    lines = fixed_frequency_lines(freq, pm, p.fixed_hz or (), lobe_half_width_bins=lobe)
+    # below f_apart an order moves less than two main lobes over the speeds: the map cannot tell
+    # it from a fixed line there
+    v_lo, v_hi = float(np.min(v)), float(np.max(v))
+    f_apart = 2 * lobe * df * v_hi / (v_hi - v_lo) if v_hi > v_lo else np.inf
+    lines = fixed_frequency_lines(freq, pm, p.fixed_hz or (), lobe_half_width_bins=lobe, min_auto_hz=f_apart)
     amp = scale_power(pm, p.amplitude)  # (b, k)
     fixed = [FixedLine(stated_hz=ln["stated_hz"], freq_hz=ln["freq_hz"],
                        prominence_db=None if ln["prominence_db"] is None else round(ln["prominence_db"], 3),
@@ -594,15 +598,12 @@ def _frequency_map(x, fs_hz, t0_s, shaft, angle_signals, p: OrderParams, max_ord
              for ln in lines]
     warnings = [f"freq_map: fixed_hz {f:g} Hz is above the map's highest frequency {freq[-1]:g} Hz (check freq_max_hz "
                 f"and fs)" for f in (p.fixed_hz or ()) if f > freq[-1]]
-    v_lo, v_hi = float(np.min(v)), float(np.max(v))
     for ln in lines:
         f = ln["freq_hz"] or ln["stated_hz"]
-        # an order at f moves by f (v_hi - v_lo) / v over the speeds: less than a main lobe, and the
-        # map cannot tell it from a fixed line
-        if f and f * (v_hi - v_lo) / max(v_hi, 1e-12) < 2 * lobe * df:
+        if ln["stated_hz"] is not None and f < f_apart:
             warnings.append(f"freq_map: the speed varies too little ({60 * v_lo:.4g}..{60 * v_hi:.4g} rpm) for a "
-                            f"line at {f:g} Hz to be told from an order on the rpm-frequency map")
-            break
+                            f"line at {f:.4g} Hz to be told from an order on the rpm-frequency map (from "
+                            f"{f_apart:.4g} Hz it can)")
     fmap = FrequencyMap(freq_hz=_round_list(freq), rev_per_s=_round_list(v, 6),
                         amplitude=[_round_list(amp_out(row), None) for row in amp.T],
                         resolution_hz=float(df), segments=int(starts.size), fixed_lines=fixed)

@@ -620,7 +620,7 @@ FIXED_LINES_AUTO = 5
 def fixed_frequency_lines(
     freq_hz: np.ndarray, power_map: np.ndarray, stated_hz=(), *, lobe_half_width_bins: float = 1.0,
     min_db: float = FIXED_LINE_MIN_DB, auto_min_db: float = FIXED_LINE_AUTO_MIN_DB,
-    max_auto: int = FIXED_LINES_AUTO,
+    max_auto: int = FIXED_LINES_AUTO, min_auto_hz: float = 0.0,
 ) -> list[dict]:
     """Fixed-frequency ridges (resonances, electrical lines) of an rpm-frequency map.
 
@@ -644,6 +644,9 @@ def fixed_frequency_lines(
     lobe_half_width_bins : float
         The window's main lobe (:func:`main_lobe_half_width_bins`): peaks closer than its width
         to a larger one are its shoulders, not lines.
+    min_auto_hz : float
+        No line is listed unasked below this frequency (where the orders move too little over the
+        speeds to be told from a fixed line).
     min_db, auto_min_db : float
         Prominence from which a stated line is found, and from which one is listed unasked
         (higher: where low orders crowd behind a wide window, the quartile can make a plateau
@@ -699,7 +702,7 @@ def fixed_frequency_lines(
     for k in order_peaks(f, ridge, max_auto + len(taken), lobe_half_width_bins=lobe_half_width_bins):
         if len([ln for ln in lines if ln["stated_hz"] is None]) >= max_auto:
             break
-        if prom[k] < auto_min_db or any(abs(int(k) - j) <= sep for j in taken):
+        if prom[k] < auto_min_db or f[k] < min_auto_hz or any(abs(int(k) - j) <= sep for j in taken):
             continue
         lines.append({"stated_hz": None, "freq_hz": _centroid(f, ridge, int(k)), "prominence_db": float(prom[k]),
                       "bin": int(k)})

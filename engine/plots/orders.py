@@ -14,7 +14,8 @@ import numpy as np
 
 from ..orders.models import OrderSpectrumResult
 
-__all__ = ["plot_order_spectrum", "plot_waterfall", "plot_bode", "plot_polar"]
+__all__ = ["plot_order_spectrum", "plot_waterfall", "plot_bode", "plot_polar", "bode_figure", "polar_figure",
+           "order_spectrum_figure"]
 
 
 def _db(m: np.ndarray, kind: str) -> np.ndarray:
@@ -84,6 +85,11 @@ def plot_order_spectrum(result: OrderSpectrumResult, path: str, *, label_peaks: 
     str
         ``path``.
     """
+    return _save(order_spectrum_figure(result, label_peaks=label_peaks), path)
+
+
+def order_spectrum_figure(result: OrderSpectrumResult, *, label_peaks: int = 3):
+    """The figure of :func:`plot_order_spectrum`: spectrum, rpm-order map, Campbell map."""
     plt = _pyplot()
     orders = np.asarray(result.orders, dtype=float)
     amp = np.asarray(result.amplitude, dtype=float)
@@ -154,7 +160,7 @@ def plot_order_spectrum(result: OrderSpectrumResult, path: str, *, label_peaks: 
         ax3.set_ylabel("frequency (Hz)")
         ax3.set_title(f"rpm-frequency (Campbell) map: resolution {fm.resolution_hz:.3g} Hz, {fm.segments} segments")
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
 
 
 def plot_waterfall(result: OrderSpectrumResult, path: str) -> str:
@@ -202,9 +208,19 @@ def _tracks(result: OrderSpectrumResult):
 
 
 def plot_bode(result: OrderSpectrumResult, path: str) -> str:
-    """Write a PNG of the order tracks against rpm as a Bode plot: amplitude above, phase below
-    (cosine phase relative to shaft angle 0, degrees; gaps where the phase means nothing), one
-    curve per tracked order, point by point in time (a run-up and a coast-down both show)."""
+    """Write a PNG of the order tracks against rpm as a Bode plot (:func:`bode_figure`)."""
+    return _save(bode_figure(result), path)
+
+
+def plot_polar(result: OrderSpectrumResult, path: str) -> str:
+    """Write a PNG of the order tracks as polar (Nyquist) plots (:func:`polar_figure`)."""
+    return _save(polar_figure(result), path)
+
+
+def bode_figure(result: OrderSpectrumResult):
+    """The order tracks against rpm as a Bode plot: amplitude above, phase below (cosine phase
+    relative to shaft angle 0, degrees; gaps where the phase means nothing), one curve per
+    tracked order, point by point in time (a run-up and a coast-down both show)."""
     orders, rpm, amp, ph = _tracks(result)
     plt = _pyplot()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
@@ -221,12 +237,12 @@ def plot_bode(result: OrderSpectrumResult, path: str) -> str:
     a2.set_xlabel("speed (rpm)")
     a2.grid(alpha=0.3)
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
 
 
-def plot_polar(result: OrderSpectrumResult, path: str) -> str:
-    """Write a PNG of the order tracks as polar (Nyquist) plots: each point the (linear) amplitude
-    at its phase, the curve running with time and a few points labelled with their rpm; one panel
+def polar_figure(result: OrderSpectrumResult):
+    """The order tracks as polar (Nyquist) plots: each point the linear amplitude (dB undone) at
+    its phase, the curve running with time and a few points labelled with their rpm; one panel
     per tracked order (at most 4)."""
     orders, rpm, amp, ph = _tracks(result)
     lin = _linear(amp, result)
@@ -245,4 +261,4 @@ def plot_polar(result: OrderSpectrumResult, path: str) -> str:
             ax.annotate(f"{rpm[k]:.0f}", (np.radians(ph[i][k]), lin[i][k]), fontsize=7)
         ax.set_title(f"order {orders[i]:g} ({unit}; labels rpm)", fontsize=9)
     fig.tight_layout()
-    return _save(fig, path)
+    return fig

@@ -171,6 +171,46 @@ def test_profile_speed_csv_signal(osrv):
     assert done["id"] in [j["id"] for j in listed]
 
 
+def test_issue15_options_and_the_waveform_table(osrv):
+    """The order job takes the CLI's options (one OrderParams): volts at 100 mV/g, a fixed 120 Hz
+    sinusoid stated as a line, dB re 1e-6, peak hold; its result says its units and finds the
+    line, and GET waveform.csv gives order 3 as the analytic component, in g."""
+    t_p = np.linspace(0.0, 4.0, 41)
+    v_p = 8.0 + 3.0 * t_p  # 8 -> 20 rev/s: the sinusoid stays a fixed line, order 3 moves 24 -> 60 Hz
+    t = np.arange(int(4.0 * FS)) / FS
+    theta = 8.0 * t + 1.5 * t**2
+    g = 0.6 * np.cos(2 * np.pi * 3 * theta + 0.5) + 0.4 * np.cos(2 * np.pi * 120.0 * t)
+    signal = _npy(0.1 * g)  # volts
+    params = {"fs": FS, "max_order": 8, "speed": {"t_s": t_p.tolist(), "rev_per_s": v_p.tolist()},
+              "sensitivity": "100mV/g",
+              "fixed_hz": [120.0], "db_ref": 1e-6, "average": "peak-hold", "highpass_hz": 2.0,
+              "waveform_orders": [3]}
+    r = _post_orders(osrv, signal, params, name="volts.npy")
+    assert r.status_code == 202, r.text
+    done = wait_job(osrv, r.json()["id"])
+    assert done["status"] == "succeeded", done
+    spec = osrv.client.get(f"/v1/jobs/{done['id']}/result").json()
+    assert spec["units"] == "g" and spec["amplitude_unit"] == "dB re 1e-06 g rms" and spec["db_ref"] == 1e-6
+    line = spec["freq_map"]["fixed_lines"][0]
+    assert line["stated_hz"] == 120.0 and abs(line["freq_hz"] - 120.0) <= 0.25 * spec["freq_map"]["resolution_hz"]
+    assert spec["meta"]["average"] == "peak-hold" and spec["meta"]["conditioning"]["highpass_hz"] == 2.0
+    w = osrv.client.get(f"/v1/jobs/{done['id']}/waveform.csv")
+    assert w.status_code == 200 and w.headers["content-type"].startswith("text/csv")
+    lines = w.text.splitlines()
+    assert lines[0] == "t_s,order_3"
+    table = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]])
+    th = 8.0 * table[:, 0] + 1.5 * table[:, 0] ** 2
+    assert np.abs(table[:, 1] - 0.6 * np.cos(2 * np.pi * 3 * th + 0.5)).max() <= 0.005 * 0.6
+    # a job without waveform_orders has no table
+    plain = {k: v for k, v in params.items() if k not in ("waveform_orders", "fixed_hz")}
+    r = _post_orders(osrv, signal, plain, name="volts.npy")
+    assert r.status_code == 202, r.text
+    plain_job = wait_job(osrv, r.json()["id"])
+    assert plain_job["status"] == "succeeded", plain_job
+    body = assert_problem(osrv.client.get(f"/v1/jobs/{plain_job['id']}/waveform.csv"), 404)
+    assert "waveform_orders" in body["detail"]
+
+
 def test_signal_column_by_its_header_name(osrv):
     """A column is an index or the header's name; an unknown name fails the job naming it (no 500)."""
     t_p, v_p = _steady_profile()
@@ -246,6 +286,15 @@ def test_unknown_speed_job(osrv):
     ({"fs": 1000, "speed": {"tacho_column": 2}}, ["body", "params", "speed", "tacho_column"]),
     ({"fs": 1000, "window": "kaiser", "speed": {"t_s": [0, 1], "rev_per_s": [5, 5]}},
      ["body", "params", "window"]),
+    ({"fs": 1000, "sensitivity": "100mA/g", "speed": {"t_s": [0, 1], "rev_per_s": [5, 5]}},
+     ["body", "params", "sensitivity"]),
+    ({"fs": 1000, "highpass_hz": 500, "speed": {"t_s": [0, 1], "rev_per_s": [5, 5]}},
+     ["body", "params", "highpass_hz"]),
+    ({"fs": 1000, "fixed_hz": [46, 600], "speed": {"t_s": [0, 1], "rev_per_s": [5, 5]}},
+     ["body", "params", "fixed_hz", 1]),
+    ({"fs": 1000, "average": "max", "speed": {"t_s": [0, 1], "rev_per_s": [5, 5]}},
+     ["body", "params", "average"]),
+    ({"fs": 1000, "db_ref": 0, "speed": {"t_s": [0, 1], "rev_per_s": [5, 5]}}, ["body", "params", "db_ref"]),
 ])
 def test_invalid_params(osrv, params, loc):
     body = _bad(osrv, 422, params=params)

@@ -93,6 +93,11 @@ def test_cli_tacho_column_stdout(files):
         (["--fs", "8000", "--rpm", "{rpm}", "--tracks-csv", "{d}/t.csv"], "--tracks-csv: give the orders"),
         (["--fs", "8000", "--rpm", "{rpm}", "--tracks", "1,x"], "--tracks: not a comma-separated"),
         (["--fs", "8000"], "one of the arguments"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--sensitivity", "100mA/g"], "--sensitivity: '100mA/g': 'mA' is not V"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--bode", "{d}/b.png"], "--bode: give the orders to track"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--rpm-step", "-1"], "--rpm-step: Input should be greater than 0"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--highpass-hz", "5000"], "(check --highpass-hz)"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--waveform", "1"], "--waveform: give the table to write"),
         (["--fs", "8000", "--rpm", "{sig}"], "not strictly increasing"),
     ],
 )
@@ -104,6 +109,25 @@ def test_cli_bad_input_exit_2_one_line(files, args, needle):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("ordertrack: error:"), r.stderr
     assert needle in lines[0]
+
+
+def test_cli_campbell_map_fixed_line_db_and_waveform(files):
+    """The run-up's fixed 400 Hz line (synth_signal), stated 2 % off: found at 400 Hz and named in
+    the summary line; amplitudes in dB re 1e-3 as the result says; the waveform table of order 1
+    against its analytic amplitude (1 peak)."""
+    d, sig, rpm = files
+    out, wave = d / "campbell.json", d / "wave.csv"
+    r = run_cli(str(sig), "--fs", str(FS), "--rpm", str(rpm), "--column", "acc", "--max-order", "10",
+                "--fixed-hz", "392", "--freq-max", "500", "--db-ref", "1e-3", "--waveform", "1",
+                "--waveform-csv", str(wave), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    res = json.loads(out.read_text())
+    line = res["freq_map"]["fixed_lines"][0]
+    assert abs(line["freq_hz"] - 400.0) <= res["freq_map"]["resolution_hz"] and line["stated_hz"] == 392.0
+    assert f"fixed lines {line['freq_hz']:.4g} Hz (stated 392)" in r.stderr
+    assert res["amplitude_unit"] == "dB re 0.001 signal units rms" and "top orders 1 (56.9" in r.stderr, r.stderr
+    table = np.loadtxt(wave, delimiter=",", skiprows=1)
+    assert table.shape[1] == 2 and np.abs(table[:, 1]).max() == pytest.approx(1.0, rel=0.01)
 
 
 # --- row 4 of "the first hour": the signal and the speed record span different times -------------

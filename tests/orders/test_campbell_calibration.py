@@ -356,3 +356,99 @@ def test_order_waveform_skips_a_stop_and_is_calibrated():
     inside = np.abs(wf.t_s - 4.0) > 1.6
     inside &= (wf.t_s > 0.9) & (wf.t_s < 7.1)
     assert np.abs(wf.x[0] - g[i])[inside].max() <= 0.005 * 0.8
+
+
+# --- the job's outputs: the waveform table, the plots -------------------------------------------------
+
+def test_job_writes_the_waveform_table_and_the_plots(tmp_path):
+    """Through the job the CLI and the worker share: a volts CSV at 100 mV/g, the waveform table
+    holds the analytic orders in g (t_s on the signal's clock), the result says its units and
+    fixed lines, and every plot is a PNG."""
+    from service.jobs.orders import OrderOutputs, run
+
+    fs, prof = 4000.0, profile("runup", 6.0)
+    t = np.arange(int(fs * prof.duration_s)) / fs
+    th = prof.angle_rev(t)
+    comp = {1.0: 0.8 * np.cos(2 * np.pi * th + 0.4), 3.0: 0.25 * np.cos(2 * np.pi * 3 * th - 2.0)}
+    rng = np.random.default_rng(9)
+    b, a = signal.iirpeak(RESONANCE_HZ, 30.0, fs)
+    g = comp[1.0] + comp[3.0] + 0.1 * signal.lfilter(b, a, rng.standard_normal(t.size))
+    g += 0.002 * rng.standard_normal(t.size)
+    sig = tmp_path / "run.csv"
+    np.savetxt(sig, np.c_[t, 0.1 * g], delimiter=",", header="t,acc", comments="", fmt="%.12g")
+    tk = np.linspace(0, prof.duration_s, 61)
+    speed = {"t_s": tk.tolist(), "rev_per_s": prof.rev_per_s(tk).tolist()}
+    params = OrderParams.model_validate({
+        "speed": speed, "max_order": 10, "sensitivity": "100mV/g", "map": True, "fixed_hz": [47.0],
+        "track_orders": [1, 3], "waveform_orders": [1, 3], "db_ref": 1e-6})
+    out = {k: str(tmp_path / n) for k, n in (("result", "r.json"), ("waveform_csv", "w.csv"), ("bode", "b.png"))}
+    res = run(str(sig), params, OrderOutputs(**out)).result
+    assert res.units == "g" and res.amplitude_unit == "dB re 1e-06 g rms"
+    assert res.freq_map.fixed_lines[0].stated_hz == 47.0
+    table = np.loadtxt(out["waveform_csv"], delimiter=",", skiprows=1)
+    with open(out["waveform_csv"]) as fh:
+        assert fh.readline().strip() == "t_s,order_1,order_3"
+    i = np.round(table[:, 0] * fs).astype(int)
+    np.testing.assert_allclose(table[:, 0], t[i], atol=1e-9)
+    # away from the resonance (its noise passes with an order crossing 46 Hz): 0.5 %
+    for col, o, amp in ((1, 1.0, 0.8), (2, 3.0, 0.25)):
+        away = np.abs(o * prof.rev_per_s(table[:, 0]) - RESONANCE_HZ) > 15
+        assert away.mean() > 0.4
+        assert np.abs(table[away, col] - comp[o][i][away]).max() <= 0.005 * amp, o
+    assert OrderSpectrumResult.model_validate_json(open(out["result"]).read()).meta["waveform"]["orders"] == [1, 3]
+    with open(out["bode"], "rb") as fh:
+        assert fh.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def test_bode_and_polar_draw_the_tracks_and_the_campbell_plot_marks_the_fixed_line():
+    """What the figures hold: the Bode plot's curves are the tracks' amplitude and phase against
+    rpm; the polar plot's radius is the linear amplitude (dB re db_ref undone) at the phase; the
+    Campbell panel has the found line across it at its frequency."""
+    import matplotlib.pyplot as plt
+
+    from engine.plots.orders import bode_figure, order_spectrum_figure, polar_figure
+
+    t, x, prof = runup_with_resonance(seed=4)
+    res = order_spectrum(x, 4000.0, true_shaft(prof), OrderParams(max_order=10, track_orders=[1, 4], db_ref=1e-3,
+                                                                  fixed_hz=[46.0], map_bins=10))
+    vt = res.tracks.vs_time
+    fig = bode_figure(res)
+    try:
+        amp_ax, ph_ax = fig.axes
+        np.testing.assert_allclose(amp_ax.get_lines()[1].get_xdata(), np.asarray(vt.rev_per_s) * 60)
+        np.testing.assert_allclose(amp_ax.get_lines()[1].get_ydata(), vt.amplitude[1])
+        ph = np.array([np.nan if v is None else v for v in vt.phase_deg[0]], dtype=float)
+        np.testing.assert_allclose(ph_ax.get_lines()[0].get_ydata(), ph)
+        assert "dB re 0.001" in amp_ax.get_ylabel()
+    finally:
+        plt.close(fig)
+    fig = polar_figure(res)
+    try:
+        line = fig.axes[0].get_lines()[0]
+        ok = np.isfinite(np.array([np.nan if v is None else v for v in vt.phase_deg[0]], dtype=float))
+        np.testing.assert_allclose(line.get_ydata(), 1e-3 * 10 ** (np.asarray(vt.amplitude[0])[ok] / 20), rtol=1e-9)
+    finally:
+        plt.close(fig)
+    fig = order_spectrum_figure(res)
+    try:
+        campbell = fig.axes[-2]  # the last panel (its colour bar after it)
+        assert campbell.get_ylabel() == "frequency (Hz)"
+        found = res.freq_map.fixed_lines[0].freq_hz
+        assert abs(found - RESONANCE_HZ) <= res.freq_map.resolution_hz
+        flat = [ln for ln in campbell.get_lines() if np.ptp(ln.get_ydata()) == 0 and ln.get_ydata()[0] == found]
+        assert len(flat) == 1
+    finally:
+        plt.close(fig)
+
+
+def test_job_refuses_outputs_without_what_they_need(tmp_path):
+    from service.jobs.orders import OrderOutputs, run
+
+    p = OrderParams.model_validate({"speed": {"t_s": [0, 1], "rev_per_s": [5, 5]}})
+    for outputs, param in ((OrderOutputs(bode=str(tmp_path / "b.png")), "track_orders"),
+                           (OrderOutputs(polar=str(tmp_path / "p.png")), "track_orders"),
+                           (OrderOutputs(waveform_csv=str(tmp_path / "w.csv")), "waveform_orders"),
+                           (OrderOutputs(waterfall=str(tmp_path / "wf.png")), "map")):
+        with pytest.raises(BadParameter) as exc:
+            run(str(tmp_path / "never-read.csv"), p, outputs)
+        assert exc.value.param == param
