@@ -11,7 +11,9 @@ and run time) beside the x15-upsample + linear reference, aliasing of a high
 order / high-frequency line, the tacho path (jitter + a missed pulse), and
 (issue 15) the phase: orders x = A cos(2 pi o theta + phi) with known phi, the
 phase_deg of the spectrum and of the order tracks against phi (relative to
-the speed source's angle zero; target <= 0.5 deg on clean synthetic orders).
+the speed source's angle zero; target <= 0.5 deg on clean synthetic orders), and the
+Campbell (rpm-frequency) map's fixed line: a 46 Hz resonance driven by noise, its ridge's
+position against 46 Hz (target <= 1 bin of the map), stated 2 Hz off and not stated.
 
     PYTHONPATH=. python bench/orders_accuracy.py [--duration 10]
 """
@@ -136,6 +138,49 @@ def phase_section(duration_s: float) -> bool:
     return ok
 
 
+RESONANCE_HZ, RESONANCE_Q = 46.0, 30.0
+
+
+def campbell_section(duration_s: float) -> bool:
+    """The rpm-frequency map's fixed line: a plate mode at exactly 46 Hz (white noise through
+    scipy's iirpeak, whose gain peaks at its w0), under the orders of the run-up, stated 2 Hz off
+    (--fixed-hz 44) and not stated: its position against 46 Hz, in bins of the map."""
+    from scipy import signal
+
+    print(f"\n6. Campbell map: a {RESONANCE_HZ:g} Hz resonance (Q {RESONANCE_Q:g}, driven by white noise) under orders"
+          " 1, 2.5, 7.3 of the linear run-up, 0.01 noise; fixed line stated at 44 Hz and unstated; position error"
+          " in map bins (target <= 1 bin), over 5 noise seeds per row")
+    ok, worst = True, 0.0
+    for fs in (51200.0, 4000.0):
+        prof = profile("runup", duration_s)
+        t = np.arange(int(round(prof.duration_s * fs))) / fs
+        b, a = signal.iirpeak(RESONANCE_HZ, RESONANCE_Q, fs)
+        for window in ("flattop", "hann"):
+            stated, unstated, df, extra = [], [], None, 0
+            for seed in range(5):
+                _, x = synth_signal(prof, fs, fixed_hz=None, noise_rms=0.01, seed=seed)
+                x = x + signal.lfilter(b, a, np.random.default_rng(100 + seed).standard_normal(t.size))
+                for fixed, out in (([44.0], stated), (None, unstated)):
+                    res = order_spectrum(x, fs, true_shaft(prof), OrderParams(max_order=10, window=window,
+                                                                              freq_map=True, fixed_hz=fixed))
+                    fm = res.freq_map
+                    df = fm.resolution_hz
+                    near = [ln.freq_hz for ln in fm.fixed_lines if ln.freq_hz is not None
+                            and abs(ln.freq_hz - RESONANCE_HZ) < 5 * df]
+                    out.append((near[0] - RESONANCE_HZ) / df if near else np.nan)
+                    extra += sum(1 for ln in fm.fixed_lines if ln.freq_hz is not None
+                                 and abs(ln.freq_hz - RESONANCE_HZ) >= 5 * df)
+            errs = np.abs(np.r_[stated, unstated])
+            row_ok = bool(np.all(np.isfinite(errs)) and errs.max() <= 1.0)
+            worst = max(worst, float(np.nanmax(errs)))
+            ok &= row_ok
+            print(f"   {fs:7.0f} {window:8s} bin {df:.3f} Hz | stated 44: " + " ".join(f"{e:+.2f}" for e in stated)
+                  + " | unstated: " + " ".join(f"{e:+.2f}" for e in unstated)
+                  + f" | other lines listed {extra}" + ("" if row_ok else "   <-- FAIL"))
+    print(f"   fixed line position error max {worst:.2f} bins (target <= 1 bin): " + ("met" if ok else "NOT met"))
+    return ok
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0)
@@ -214,6 +259,7 @@ def main(argv=None) -> int:
               + " ".join(f"{e:+.3f}" for _, _, e in errs))
 
     all_ok &= phase_section(args.duration)
+    all_ok &= campbell_section(args.duration)
 
     print(f"\nall targets {'met' if all_ok else 'NOT met'}")
     return 0 if all_ok else 1
