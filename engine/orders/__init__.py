@@ -1,7 +1,8 @@
 """Computed order tracking: speed sources, angle-domain resampling, order spectra.
 
 Modules: ``speed`` (IAS result, tacho, rpm profile -> shaft angle), ``resample``,
-``spectrum`` (segments, map, tracks, TSA), ``analysis`` (the pipeline),
+``spectrum`` (segments, maps, fixed lines, tracks, TSA), ``analysis`` (the pipeline),
+``conditioning`` (calibration, detrend, high-pass, dB), ``waveform`` (order waveforms),
 ``io`` (signal files: text tables, WAV, NPY, .mat, HDF5, TDMS, UFF), ``models`` (the contract).
 """
 
@@ -29,6 +30,10 @@ _PUBLIC = {
     "read_pulse_times": "io",
     "read_signal_file": "io",
     "signal_channel": "io",
+    "order_waveform": "waveform",
+    "OrderWaveform": "waveform",
+    "parse_sensitivity": "conditioning",
+    "condition_signal": "conditioning",
     "OrderParams": "models",
     "OrderSpectrumResult": "models",
 }
