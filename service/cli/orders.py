@@ -165,7 +165,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     g.add_argument("--fixed-hz", metavar="F1,F2,...",
                    help="fixed-frequency lines (resonances: a 46 Hz plate mode), Hz: their ridges are looked for "
                         "on the rpm-frequency map (within 3 bins or 5 %%), marked on both maps, listed in the "
-                        "result's freq_map.fixed_lines; implies --freq-map")
+                        "result's freq_map.fixed_lines; implies --freq-map (default: none)")
     g.add_argument("--db-ref", type=float, metavar="REF",
                    help="amplitudes in dB re REF, in the signal's units (after --sensitivity): 20 log10(a / REF), "
                         "e.g. 1e-6 for dB re 1 micro-g (default: linear)")
@@ -173,13 +173,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="how segments combine within a speed bin (maps, tracks vs speed) or --time-step window: "
                         "mean power or the largest")
     g.add_argument("--rpm-step", dest="map_rpm_step", type=float, metavar="RPM",
-                   help="speed bins of the maps and tracks RPM wide, on multiples of RPM (instead of --map-bins)")
+                   help="speed bins of the maps and tracks RPM wide, on multiples of RPM (default: --map-bins equal bins)")
     g.add_argument("--time-step", dest="track_time_step_s", type=float, metavar="S",
                    help="tracks vs time: combine the segments of each S-second window (as --average says) "
                         "(default: one point per segment)")
     g.add_argument("--waveform", dest="waveform_orders", metavar="O1,O2,...",
                    help="orders to reconstruct as time-domain waveforms, as MATLAB's orderwaveform; needs "
-                        "--waveform-csv")
+                        "--waveform-csv (default: none)")
     g.add_argument("--waveform-bandwidth", type=float, default=0.5, metavar="ORDERS",
                    help="full width of the band kept around each --waveform order, orders")
     g.add_argument("--tsa", action="store_true", help="also return the time-synchronous average (one revolution)")
