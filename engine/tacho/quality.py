@@ -584,14 +584,16 @@ def mark_alias(angle_rad: np.ndarray, marks: np.ndarray, harmonics: np.ndarray,
     seg = _stretches(a)
     sixty = np.pi / 3.0
     orders = np.arange(1, MARK_FIXED_ORDERS + 1)[:, None]
-    energy = (np.abs(np.where(sampled[:, None, None], mk, 0)) ** 2).sum(axis=(1, 2))
+    energy = (np.abs(np.where(sampled[:, None, None], mk, 0)) ** 2).sum(axis=1)  # (n, M)
     for s_id in np.unique(seg):
         idx = np.flatnonzero((seg == s_id) & sampled)
         idx = idx[np.isfinite(inc[idx])]
         if idx.size < MARK_MIN_PAIRS:
             continue
         count = idx - idx[0]  # frame pairs since the stretch began: an alias adds 60 deg each
-        coh = np.zeros(6)
+        summed = np.zeros((6, harm.size))  # per alias and harmonic: |sum|^2 over radii, and the frames' energy
+        inco = np.zeros((6, harm.size))
+        free_j = np.zeros(6, bool)
         for j in range(6):
             turn = inc[idx] + j * sixty
             drift = np.abs((orders * turn[None, :] + np.pi) % TWO_PI - np.pi)
@@ -599,19 +601,53 @@ def mark_alias(angle_rad: np.ndarray, marks: np.ndarray, harmonics: np.ndarray,
             if free.sum() < MARK_MIN_PAIRS:
                 continue
             pick = idx[free]
-            summed = rotor_pattern(mk[pick], a[pick] + j * sixty * count[free], harm)
-            inco = float(energy[pick].sum())
-            coh[j] = float((np.abs(summed) ** 2).sum()) / inco if inco > 0 else 0.0
-        best = int(np.argmax(coh))
-        second = float(np.max(np.delete(coh, best)))
-        decided = coh[best] >= MARK_COHERENCE and coh[best] - second >= MARK_MARGIN and \
-            coh[best] >= MARK_RATIO * second
+            free_j[j] = True
+            summed[j] = (np.abs(rotor_pattern(mk[pick], a[pick] + j * sixty * count[free], harm)) ** 2).sum(axis=0)
+            inco[j] = energy[pick].sum(axis=0)
+        best, coh = _mark_decision(summed, inco, free_j, harm)
+        decided = best is not None
         span = slice(int(idx[0]), int(idx[-1]) + 1)
         if decided:
             (confirmed if best == 0 else contradicted)[span] = True
         out.append(dict(id=int(s_id), start=span.start, stop=span.stop, coherence=[round(float(c), 2) for c in coh],
-                        best=best if decided else None))
+                        best=best))
     return confirmed, contradicted, out
+
+
+def _mark_decision(summed: np.ndarray, inco: np.ndarray, free: np.ndarray, harm: np.ndarray):
+    """The alias class the pattern picks, or None; and each class' coherence over all harmonics.
+
+    Two classes ``b`` and ``k`` are told apart only by the harmonics ``q`` with
+    ``q (b - k)`` not a multiple of 6 (180 deg per frame apart: the odd ones;
+    120: those not multiples of 3): along ``b``, the rest of the pattern of a
+    rotor that follows ``k`` adds up as well. So ``b`` wins only if, for every
+    other class, its coherence on the harmonics that tell the two apart reaches
+    ``MARK_COHERENCE`` and beats that class' own there by ``MARK_MARGIN`` and
+    ``MARK_RATIO``. A class left out (what is fixed on screen stands still along
+    it, e.g. the track of a rotor at rest) still has to be beaten this way: its
+    coherence is unknown, but a rotor following it would leave those harmonics
+    incoherent along ``b`` (seen: a stop-start's standstill "moved" by 180 deg per
+    frame, because its even harmonics add up along that alias too).
+    """
+
+    def coherence(j, sel):
+        e = inco[j, sel].sum()
+        return float(summed[j, sel].sum() / e) if e > 0 else 0.0
+
+    every = np.ones(harm.size, bool)
+    total = np.array([coherence(j, every) if free[j] else 0.0 for j in range(6)])
+    if not free.any():
+        return None, total
+    b = int(np.argmax(np.where(free, total, -np.inf)))
+    for k in range(6):
+        if k == b:
+            continue
+        tells = (harm * (b - k)) % 6 != 0
+        cb = coherence(b, tells)
+        ck = coherence(k, tells) if free[k] else 0.0
+        if not (cb >= MARK_COHERENCE and cb - ck >= MARK_MARGIN and cb >= MARK_RATIO * ck):
+            return None, total
+    return b, total
 
 
 def mark_realias(angle_rad: np.ndarray, marks: np.ndarray, harmonics: np.ndarray) -> tuple[np.ndarray, int]:

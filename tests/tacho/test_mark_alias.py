@@ -99,3 +99,15 @@ def test_an_instant_of_validity_between_failures_is_not_kept():
     assert not out[:10].any()
     assert out[10:10 + MIN_VALID_RUN].all() and out[30:].all()
     assert out.sum() == MIN_VALID_RUN + 10
+
+
+def test_a_creeping_rotor_is_not_moved_to_the_half_turn_alias():
+    # at 5 deg per frame the track's own class is left out (what is fixed on screen would stand
+    # nearly still along it), but along the alias 180 deg per frame off the rotor's even harmonics
+    # add up just as well: that alone must not move the track there (seen near a stop-start's rest)
+    creep = np.radians(5.0) * np.arange(N)
+    marks = _marks(creep, mark=0.3, highlight=False, seed=4)
+    ok, bad, st = mark_alias(creep, marks, MARK_HARMONICS)
+    assert not bad.any(), st
+    moved, n_moves = mark_realias(creep, marks, MARK_HARMONICS)
+    assert n_moves == 0 and np.array_equal(moved, creep)
