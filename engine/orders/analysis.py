@@ -66,6 +66,7 @@ from engine.orders.spectrum import (
     averaged_order_spectrum,
     coherent_order_spectrum,
     fixed_frequency_lines,
+    line_apart_hz,
     speed_binned_power,
     time_segment_power,
     main_lobe_half_width_bins,
@@ -586,11 +587,13 @@ def _frequency_map(x, fs_hz, t0_s, shaft, angle_signals, p: OrderParams, max_ord
     v, pm = speed_binned_power(power, speeds, n_bins=p.map_bins, average=p.average, step_rev_per_s=step)
     freq = np.arange(n_bins) * df
     lobe = main_lobe_half_width_bins(p.window)
-    # below f_apart an order moves less than two main lobes over the speeds: the map cannot tell
-    # it from a fixed line there
+    # below f_apart an order's peak moves less than four line tolerances (one main-lobe width for
+    # hann and flattop) over the speeds: the map cannot tell it from a fixed line there; above it a
+    # ridge is a line only if its peak stays put in the speed bins (fixed_frequency_lines)
     v_lo, v_hi = float(np.min(v)), float(np.max(v))
-    f_apart = 2 * lobe * df * v_hi / (v_hi - v_lo) if v_hi > v_lo else np.inf
-    lines = fixed_frequency_lines(freq, pm, p.fixed_hz or (), lobe_half_width_bins=lobe, min_auto_hz=f_apart)
+    f_apart = line_apart_hz(df, lobe, v_lo, v_hi)
+    lines = fixed_frequency_lines(freq, pm, p.fixed_hz or (), lobe_half_width_bins=lobe, min_auto_hz=f_apart,
+                                  rev_per_s=v)
     amp = scale_power(pm, p.amplitude)  # (b, k)
     fixed = [FixedLine(stated_hz=ln["stated_hz"], freq_hz=ln["freq_hz"],
                        prominence_db=None if ln["prominence_db"] is None else round(ln["prominence_db"], 3),
@@ -600,7 +603,10 @@ def _frequency_map(x, fs_hz, t0_s, shaft, angle_signals, p: OrderParams, max_ord
                 f"and fs)" for f in (p.fixed_hz or ()) if f > freq[-1]]
     for ln in lines:
         f = ln["freq_hz"] or ln["stated_hz"]
-        if ln["stated_hz"] is not None and f < f_apart:
+        if ln["moves_with_speed"]:
+            warnings.append(f"freq_map: the ridge near fixed_hz {ln['stated_hz']:g} Hz moves with the speed, as an "
+                            "order does: no fixed line there")
+        elif ln["stated_hz"] is not None and f < f_apart:
             warnings.append(f"freq_map: the speed varies too little ({60 * v_lo:.4g}..{60 * v_hi:.4g} rpm) for a "
                             f"line at {f:.4g} Hz to be told from an order on the rpm-frequency map (from "
                             f"{f_apart:.4g} Hz it can)")

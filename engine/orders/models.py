@@ -302,7 +302,8 @@ class FixedLine(_Model):
     stated_hz: float | None = Field(description="the frequency stated in fixed_hz, Hz; null: found without "
                                     "being stated")
     freq_hz: float | None = Field(description="the ridge's frequency (a bin of the map), Hz; null: no ridge "
-                                  "stands clear near the stated frequency. The centroid of the ridge's bins within 3 dB of its peak")
+                                  "stands clear near the stated frequency, or the one there moves with the speed (an order; see "
+                                  "warnings). The centroid of the ridge's bins within 3 dB of its peak")
     prominence_db: float | None = Field(
         description="how far the ridge (the lower quartile over the speed bins of each frequency's power) rises "
         "above the higher of the lowest points on either side within 8 main-lobe widths, dB; a line is stated as "
@@ -323,7 +324,8 @@ class FrequencyMap(_Model):
     segments: int = Field(description="time segments combined into the map")
     fixed_lines: list[FixedLine] = Field(default_factory=list, description="the stated fixed_hz lines (in that "
                                          "order), then up to 5 found without being stated (prominence from 20 "
-                                         "dB), largest first")
+                                         "dB), largest first. A ridge is a line only where its peak stays at one "
+                                         "frequency over the speed bins (an order's moves with the speed)")
 
 
 class Tsa(_Model):

@@ -49,6 +49,9 @@ __all__ = [
     "speed_binned_power",
     "time_segment_power",
     "fixed_frequency_lines",
+    "speed_bin_peaks",
+    "line_tolerance_bins",
+    "line_apart_hz",
     "AVERAGES",
     "track_bins",
     "order_tracks",
@@ -615,12 +618,35 @@ RIDGE_WINDOW_LOBES = 8
 FIXED_LINE_AUTO_MIN_DB = 20.0
 #: Fixed lines found without being stated: at most this many.
 FIXED_LINES_AUTO = 5
+#: A ridge is a fixed line only when, in at least this fraction of the speed bins, the spectrum's
+#: nearest peak lies within :func:`line_tolerance_bins` of the ridge's frequency (and in more of
+#: them than an order's path f = o x speed explains): an order's own spill also makes a ridge on
+#: the quartile when the speed varies little, but its peak moves with the speed.
+LINE_MIN_FRACTION = 0.5
+
+
+def line_tolerance_bins(lobe_half_width_bins: float) -> float:
+    """How far (bins) a speed bin's peak may lie from a fixed line's frequency and still be it:
+    half the window's main-lobe half-width, at least one bin (a peak's centroid is read to a
+    fraction of a bin; a noise-driven resonance's wanders by about one)."""
+    return max(1.0, 0.5 * float(lobe_half_width_bins))
+
+
+def line_apart_hz(df_hz: float, lobe_half_width_bins: float, v_lo: float, v_hi: float) -> float:
+    """Lowest frequency at which an order moves far enough over the speeds ``v_lo..v_hi`` to be
+    told from a fixed line by where its peak is in each speed bin: four line tolerances
+    (:func:`line_tolerance_bins`; at least one main-lobe width, ``2 x lobe_half_width_bins``
+    bins) between the lowest and the highest speed. Below it an order at that frequency stays
+    within a tolerance of it in half the speed bins, as a fixed line would (inf at one speed)."""
+    if not v_hi > v_lo:
+        return float("inf")
+    return float(4.0 * line_tolerance_bins(lobe_half_width_bins) * df_hz * v_hi / (v_hi - v_lo))
 
 
 def fixed_frequency_lines(
     freq_hz: np.ndarray, power_map: np.ndarray, stated_hz=(), *, lobe_half_width_bins: float = 1.0,
     min_db: float = FIXED_LINE_MIN_DB, auto_min_db: float = FIXED_LINE_AUTO_MIN_DB,
-    max_auto: int = FIXED_LINES_AUTO, min_auto_hz: float = 0.0,
+    max_auto: int = FIXED_LINES_AUTO, min_auto_hz: float = 0.0, rev_per_s=None,
 ) -> list[dict]:
     """Fixed-frequency ridges (resonances, electrical lines) of an rpm-frequency map.
 
@@ -631,6 +657,16 @@ def fixed_frequency_lines(
     either side within RIDGE_WINDOW_LOBES main-lobe widths) are the ridges. A ridge's frequency is the power-weighted centroid of its peak's
     contiguous bins within 3 dB of the peak: the centre of the window's main lobe around a
     line, or of a resonance's peak, to a fraction of a bin.
+
+    The quartile alone cannot tell a line from an order whose speed varies little: the order
+    then stays within a few bins of one frequency, and its main lobe and spill fill every speed
+    bin there. So a ridge is a line only where it stays put: in each speed bin the spectrum's
+    peak nearest the ridge (a local maximum over the main lobe, its centroid) is found, and in at
+    least LINE_MIN_FRACTION of the speed bins it must lie within :func:`line_tolerance_bins` of
+    the ridge's frequency, and (given ``rev_per_s``) in more of them than along the best order's
+    path ``f = o x rev_per_s`` (an order's peak moves in proportion to the speed). Where the
+    orders move too little for that (``min_auto_hz``, :func:`line_apart_hz`) nothing is listed
+    unasked.
 
     Parameters
     ----------
@@ -646,7 +682,11 @@ def fixed_frequency_lines(
         to a larger one are its shoulders, not lines.
     min_auto_hz : float
         No line is listed unasked below this frequency (where the orders move too little over the
-        speeds to be told from a fixed line).
+        speeds to be told from a fixed line, :func:`line_apart_hz`); a stated line there is
+        taken as found without the test of its peak's movement.
+    rev_per_s : array_like, shape (b,), optional
+        Speed of each speed bin, rev/s: a ridge whose peaks follow an order's path better than a
+        constant frequency is no line.
     min_db, auto_min_db : float
         Prominence from which a stated line is found, and from which one is listed unasked
         (higher: where low orders crowd behind a wide window, the quartile can make a plateau
@@ -659,7 +699,8 @@ def fixed_frequency_lines(
         first: ``stated_hz`` (None for one found unasked), ``freq_hz`` (the ridge's bin, None
         when no ridge stands ``min_db`` clear near a stated frequency), ``prominence_db`` (at
         ``freq_hz``, or the best near the stated one), ``bin`` (index into ``freq_hz``, None as
-        ``freq_hz``).
+        ``freq_hz``), ``moves_with_speed`` (True: the ridge near a stated line is an order's, its
+        peak moving with the speed; it is then not found).
     """
     f = np.asarray(freq_hz, dtype=float)
     p = np.asarray(power_map, dtype=float)
@@ -695,8 +736,13 @@ def fixed_frequency_lines(
         cand = near[is_peak[near]]
         k = int(cand[np.argmax(ridge[cand])]) if cand.size else None
         found = k is not None and prom[k] >= min_db
+        moves = False
+        if found and f[k] >= min_auto_hz:
+            moves = not _stays_put(f, p, _centroid(f, ridge, k), lobe_half_width_bins, rev_per_s)
+            found = not moves
         lines.append({"stated_hz": fs, "freq_hz": _centroid(f, ridge, k) if found else None,
-                      "prominence_db": None if k is None else float(prom[k]), "bin": k if found else None})
+                      "prominence_db": None if k is None else float(prom[k]), "bin": k if found else None,
+                      "moves_with_speed": moves})
     taken = [ln["bin"] for ln in lines if ln["bin"] is not None]
     sep = 2.0 * lobe_half_width_bins
     for k in order_peaks(f, ridge, max_auto + len(taken), lobe_half_width_bins=lobe_half_width_bins):
@@ -704,10 +750,67 @@ def fixed_frequency_lines(
             break
         if prom[k] < auto_min_db or f[k] < min_auto_hz or any(abs(int(k) - j) <= sep for j in taken):
             continue
-        lines.append({"stated_hz": None, "freq_hz": _centroid(f, ridge, int(k)), "prominence_db": float(prom[k]),
-                      "bin": int(k)})
+        fc = _centroid(f, ridge, int(k))
+        if not _stays_put(f, p, fc, lobe_half_width_bins, rev_per_s):
+            continue  # an order's ridge: its peak moves with the speed
+        lines.append({"stated_hz": None, "freq_hz": fc, "prominence_db": float(prom[k]), "bin": int(k),
+                      "moves_with_speed": False})
         taken.append(int(k))
     return lines
+
+
+def speed_bin_peaks(freq_hz: np.ndarray, power_map: np.ndarray, near_hz: float) -> np.ndarray:
+    """In each speed bin (row of ``power_map``), the frequency of the spectrum's peak nearest
+    ``near_hz``: a local maximum (not below either neighbour, above one of them), at the
+    power-weighted centroid of it and its two neighbours (Hz). A weak line beside a strong
+    order's main lobe still peaks where it rises above the lobe's flank; an order's flank, its
+    side lobes sampled at the bins, falls monotonically and has no peak. NaN for a row without one.
+
+    Returns
+    -------
+    ndarray, shape (b,)
+    """
+    f = np.asarray(freq_hz, dtype=float)
+    p = np.atleast_2d(np.asarray(power_map, dtype=float))
+    df = f[1] - f[0] if f.size > 1 else 1.0
+    left = np.concatenate([np.full((p.shape[0], 1), -np.inf), p[:, :-1]], axis=1)
+    right = np.concatenate([p[:, 1:], np.full((p.shape[0], 1), -np.inf)], axis=1)
+    is_max = (p >= left) & (p >= right) & ((p > left) | (p > right)) & (p > 0)
+    is_max[:, 0] = False  # DC is no peak
+    out = np.full(p.shape[0], np.nan)
+    k0 = (float(near_hz) - f[0]) / df
+    for j in range(p.shape[0]):
+        idx = np.flatnonzero(is_max[j])
+        if not idx.size:
+            continue
+        i = int(idx[np.argmin(np.abs(idx - k0))])
+        lo, hi = max(0, i - 1), min(p.shape[1], i + 2)
+        w = p[j, lo:hi]
+        out[j] = float(np.sum(f[lo:hi] * w) / np.sum(w))
+    return out
+
+
+def _stays_put(f: np.ndarray, p: np.ndarray, f_line: float, lobe_half_width_bins: float, rev_per_s) -> bool:
+    """Whether the ridge at ``f_line`` is a fixed line by its peaks' movement (see
+    :func:`fixed_frequency_lines`): in at least LINE_MIN_FRACTION of the speed bins the nearest
+    peak lies within the line tolerance of ``f_line``, and (with ``rev_per_s``) in more of them
+    than along the order ``o x rev_per_s`` that best fits those peaks."""
+    df = f[1] - f[0] if f.size > 1 else 1.0
+    tol = line_tolerance_bins(lobe_half_width_bins) * df
+    phi = speed_bin_peaks(f, p, f_line)
+    at_line = np.abs(phi - f_line) <= tol  # NaN: False
+    if at_line.sum() < LINE_MIN_FRACTION * p.shape[0]:
+        return False
+    if rev_per_s is None:
+        return True
+    v = np.asarray(rev_per_s, dtype=float)
+    ok = np.isfinite(phi) & (v > 0)
+    if not ok.any():
+        return True
+    # the order whose path best explains the peaks: each peak's own order is a candidate
+    cands = np.unique(phi[ok] / v[ok])
+    on_order = max(int(np.sum(np.abs(phi - o * v) <= tol)) for o in cands)
+    return int(at_line.sum()) > on_order
 
 
 def _centroid(f: np.ndarray, ridge: np.ndarray, k: int) -> float:

@@ -108,6 +108,32 @@ def test_campbell_map_reads_a_fixed_sinusoid_and_reports_a_stated_line_that_is_n
     assert again.freq_map.fixed_lines == fm.fixed_lines
 
 
+@pytest.mark.parametrize("v1, order, window", [(33.0, 3.0, "hann"), (33.0, 3.0, "flattop"), (33.0, 2.2, "hann"),
+                                               (33.0, 2.4, "hann"), (31.5, 3.0, "hann"), (31.5, 2.4, "hann")])
+def test_an_order_over_a_narrow_speed_range_is_no_fixed_line(v1, order, window):
+    """30 -> v1 rev/s over 20 s: one clean order moves by 5 to 10 % of its frequency, a few main
+    lobes, so its main lobe and spill fill every speed bin around its middle frequency and the
+    quartile makes a ridge there (it was listed as a line of 25 to 55 dB). Its peak in each speed
+    bin is at order x speed, not at one frequency: no line is listed unasked, one stated at the
+    order's middle frequency is not found (a warning says it moves with the speed); a fixed
+    231.7 Hz sinusoid added to the same record is found within a quarter bin, and is the only line."""
+    fs, dur = 2000.0, 20.0
+    prof = Profile("linear", dur, 30.0, v1)
+    t = np.arange(int(fs * dur)) / fs
+    x = np.cos(2 * np.pi * order * prof.angle_rev(t)) + 0.01 * np.random.default_rng(0).standard_normal(t.size)
+    shaft = true_shaft(prof)
+    res = order_spectrum(x, fs, shaft, OrderParams(max_order=10, freq_map=True, window=window))
+    assert res.freq_map.fixed_lines == [], [(ln.freq_hz, ln.prominence_db) for ln in res.freq_map.fixed_lines]
+    mid_hz = order * 0.5 * (30.0 + v1)
+    stated = order_spectrum(x, fs, shaft, OrderParams(max_order=10, fixed_hz=[mid_hz], window=window))
+    ln = stated.freq_map.fixed_lines[0]
+    assert ln.stated_hz == mid_hz and ln.freq_hz is None and ln.amplitude == []
+    assert any("moves with the speed" in w for w in stated.warnings), stated.warnings
+    line = x + 0.2 * np.cos(2 * np.pi * 231.7 * t + 0.3)
+    fm = order_spectrum(line, fs, shaft, OrderParams(max_order=10, freq_map=True, window=window)).freq_map
+    assert len(fm.fixed_lines) == 1 and abs(fm.fixed_lines[0].freq_hz - 231.7) <= 0.25 * fm.resolution_hz
+
+
 def test_campbell_map_warns_when_the_speed_hardly_varies():
     """At a constant speed an order is a fixed line too: the map says it cannot tell them apart."""
     fs, prof = 4000.0, profile("const", 4.0)
