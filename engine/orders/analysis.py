@@ -65,8 +65,11 @@ from engine.orders.spectrum import (
     _CHUNK_SAMPLES,
     averaged_order_spectrum,
     coherent_order_spectrum,
+    MAX_SPEED_BINS,
+    MAX_TIME_WINDOWS,
     fixed_frequency_lines,
     line_apart_hz,
+    step_bin_count,
     speed_binned_power,
     time_segment_power,
     main_lobe_half_width_bins,
@@ -86,6 +89,7 @@ __all__ = [
     "OrderAnalysis",
     "analysis_memory",
     "check_analysis_memory",
+    "check_steps",
     "estimate_analysis_bytes",
     "ShaftAngle",
     "SpeedCurve",
@@ -171,7 +175,8 @@ def analysis_memory(
     rate: the angle-domain signal, its segments and the map's, the TSA),
     ``"overlap"`` (the segments beyond a 50 % overlap), ``"resolution"`` (the
     spectrum's bins), ``"map_resolution"`` and ``"map_bins"`` (the map and
-    order tracks), ``"freq_resolution_hz"`` (the rpm-frequency map) and
+    order tracks; ``"map_rpm_step"`` instead of ``"map_bins"`` when that sets the speed bins),
+    ``"freq_resolution_hz"`` (the rpm-frequency map) and
     ``"waveform_orders"`` (the order waveforms). :func:`estimate_analysis_bytes` is their sum. The map's share
     is an upper bound (as if the speed filled every one of its speed bins).
     """
@@ -208,21 +213,33 @@ def analysis_memory(
     terms["overlap"] += int(n_ang * max(0.0, f_all - f_half) * _SEGMENT_SAMPLE_BYTES)
     n_bins = np.floor(max_order * r_seg + 1e-9) + 1
     terms["resolution"] += int(n_bins * 2 * _LIST_VALUE_BYTES)
+    # the maps' speed bins (columns): map_bins, or as many as map_rpm_step makes over 0..the top speed
+    # (at most MAX_SPEED_BINS: check_steps refuses more), never more than there are segments
+    cols_key = "map_bins" if p.map_rpm_step is None else "map_rpm_step"
+
+    def speed_cols(n_seg: float) -> float:
+        if p.map_rpm_step is None:
+            return float(p.map_bins)
+        top = step_bin_count(0.0, 60.0 * max_rev_per_s, p.map_rpm_step) if max_rev_per_s else MAX_SPEED_BINS
+        return float(max(1.0, min(top, n_seg, MAX_SPEED_BINS)))
+
     if p.map or p.track_orders:
         r_map = max(1.0, min(np.ceil(1.0 / p.map_resolution - 1e-9), np.floor(revs + 1e-9)))
         fm_half, fm_all = seg_factor_half(r_map), seg_factor(r_map)
         terms[rate_param] += int(n_ang * min(fm_half, fm_all) * _SEGMENT_SAMPLE_BYTES)
         terms["overlap"] += int(n_ang * max(0.0, fm_all - fm_half) * _SEGMENT_SAMPLE_BYTES)
         n_bins_map = np.floor(max_order * r_map + 1e-9) + 1
+        n_seg_map = revs / max(1, int(round(r_map * (1.0 - p.overlap)))) + 1
+        cols = speed_cols(n_seg_map)
         # the map (orders x speed bins) and the order tracks (tracked orders x speed bins, amplitude
-        # and phase)
-        cells = ((n_bins_map if p.map else 0) + 2 * len(p.track_orders or ())) * p.map_bins
-        key = "map_resolution" if n_bins_map > p.map_bins else "map_bins"
-        terms[key] += int(cells * (_LIST_VALUE_BYTES + 8) + n_bins_map * _LIST_VALUE_BYTES)
+        # and phase); the mean (or peak) per speed bin and map bin, 8 bytes a cell while combined
+        cells = ((n_bins_map if p.map else 0) + 2 * len(p.track_orders or ())) * cols
+        key = "map_resolution" if n_bins_map > cols else cols_key
+        terms[key] = terms.get(key, 0) + int(cells * (_LIST_VALUE_BYTES + 8) + cols * n_bins_map * 8
+                                             + n_bins_map * _LIST_VALUE_BYTES)
         if p.track_orders:
             # the tracks versus time: per map segment, amplitude and phase of each order (and the
             # complex amplitudes of its bins, 16 bytes each), plus t_s and rev_per_s
-            n_seg_map = revs / max(1, int(round(r_map * (1.0 - p.overlap)))) + 1
             per_seg = 2 * len(p.track_orders) * (_LIST_VALUE_BYTES + 8) + 3 * len(p.track_orders) * 16
             terms["map_resolution"] += int(n_seg_map * (per_seg + 2 * _LIST_VALUE_BYTES))
     if p.tsa:
@@ -236,7 +253,9 @@ def analysis_memory(
             f_top = max(f_top, 1.25 * max(p.fixed_hz))
         n_freq = min(0.5 * fs_hz, p.freq_max_hz or f_top) / df + 1
         n_seg = n / max(1.0, (fs_hz / df) * (1.0 - p.overlap)) + 1
-        terms["freq_resolution_hz"] = int(n_seg * n_freq * 8 + n_freq * p.map_bins * (_LIST_VALUE_BYTES + 8)
+        # the map's cells: its speed bins (map_bins or map_rpm_step's) x its frequencies, combined (8
+        # bytes) and listed
+        terms["freq_resolution_hz"] = int(n_seg * n_freq * 8 + n_freq * speed_cols(n_seg) * (_LIST_VALUE_BYTES + 16)
                                           + min(n, _CHUNK_SAMPLES) * _SEGMENT_SAMPLE_BYTES)
     if p.waveform_orders:
         # per order: the demodulated angle signal and its filtered copy (complex), the waveform (8
@@ -270,6 +289,8 @@ def check_analysis_memory(params: OrderParams, max_bytes: int | None, **sizes) -
         "resolution": f"resolution {params.resolution} makes very many order bins: raise resolution",
         "map_resolution": f"map_resolution {params.map_resolution:g} makes very many map bins: raise map_resolution",
         "map_bins": f"map_bins {params.map_bins} x the map's orders: lower map_bins or max_order",
+        "map_rpm_step": f"map_rpm_step {params.map_rpm_step} makes very many speed bins x the map's orders: raise "
+                        "map_rpm_step or lower max_order",
         "freq_resolution_hz": f"freq_resolution_hz {params.freq_resolution_hz} makes very many bins on the "
                               "rpm-frequency map: raise freq_resolution_hz or lower freq_max_hz",
         "waveform_orders": f"{len(params.waveform_orders or ())} waveform orders over the whole signal: fewer "
@@ -278,6 +299,40 @@ def check_analysis_memory(params: OrderParams, max_bytes: int | None, **sizes) -
     raise BadParameter(
         f"{param}: the analysis would need about {mib(total)} of memory, over the budget of {mib(max_bytes)} "
         f"({what}; {mib(part)} of it)", param=param)
+
+
+def check_steps(params: OrderParams, *, rev_per_s: tuple[float, float] | None = None,
+                span_s: float | None = None) -> None:
+    """:class:`~engine.errors.BadParameter` naming ``map_rpm_step`` or ``track_time_step_s`` when
+    it is too fine for what it divides: more than MAX_SPEED_BINS speed bins over the speeds
+    ``rev_per_s`` (lowest, highest; rev/s of the analysed shaft), or more than MAX_TIME_WINDOWS
+    windows over ``span_s`` seconds. Only a step that is used is checked (the rpm step by the
+    maps and tracks, the time step by the tracks); a range not given is not checked."""
+    p = params
+    if p.map_rpm_step is not None and rev_per_s is not None and (p.map or p.track_orders or p.freq_map
+                                                                  or p.fixed_hz):
+        lo, hi = (max(0.0, float(v)) for v in rev_per_s)
+        n = step_bin_count(60.0 * lo, 60.0 * hi, p.map_rpm_step)
+        if n > MAX_SPEED_BINS:
+            least = _ceil_sig(60.0 * (hi - lo) / (MAX_SPEED_BINS - 2))  # bins on multiples: range / step + 2 at most
+            raise BadParameter(
+                f"map_rpm_step: {p.map_rpm_step:g} rpm makes {n:,.0f} speed bins over {60 * lo:.6g}..{60 * hi:.6g} "
+                f"rpm, more than {MAX_SPEED_BINS}: raise it (to {least:g} rpm or more)", param="map_rpm_step")
+    if p.track_time_step_s is not None and span_s is not None and p.track_orders:
+        n = step_bin_count(0.0, max(0.0, float(span_s)), p.track_time_step_s, origin=0.0)
+        if n > MAX_TIME_WINDOWS:
+            raise BadParameter(
+                f"track_time_step_s: {p.track_time_step_s:g} s makes {n:,.0f} time windows over {float(span_s):.6g} s, "
+                f"more than {MAX_TIME_WINDOWS:,}: raise it (to {_ceil_sig(float(span_s) / (MAX_TIME_WINDOWS - 1)):g} s "
+                "or more)", param="track_time_step_s")
+
+
+def _ceil_sig(x: float, digits: int = 3) -> float:
+    """``x`` rounded up to ``digits`` significant digits (a least value that still works)."""
+    if not (x > 0 and np.isfinite(x)):
+        return float(x)
+    e = 10.0 ** (np.floor(np.log10(x)) - digits + 1)
+    return float(np.ceil(x / e * (1 - 1e-12)) * e)
 
 
 def positive_runs(
@@ -392,6 +447,9 @@ def analyse_orders(
             f"({NYQUIST_FRACTION:g} x Nyquist / speed = {o_lim:.4g}); max_order_used {max_order:g}"
         )
     spr = default_samples_per_rev(max_order) if p.samples_per_rev is None else int(p.samples_per_rev)
+    # a step too fine for the speeds / time it divides: named before anything is allocated
+    v_min = min(float(np.min(speed.rev_per_s(np.linspace(a, b, 2001)))) for a, b in runs)
+    check_steps(p, rev_per_s=(v_min, v_max), span_s=runs[-1][1] - runs[0][0])
     if max_bytes is not None:  # before the angle-domain signals are allocated
         revs = sum(float(speed.angle_rev(np.array([b]))[0] - speed.angle_rev(np.array([a]))[0]) for a, b in runs)
         check_analysis_memory(p, max_bytes, n_samples=x.size, fs_hz=fs_hz, revolutions=revs, max_rev_per_s=v_max)

@@ -175,11 +175,12 @@ class OrderParams(_Model):
     )
     map_rpm_step: float | None = Field(
         None, gt=0, le=1e6, description="speed bins of the maps and the tracks vs speed this many rpm wide, on "
-        "multiples of it (an rpm window); instead of map_bins"
+        "multiples of it (an rpm window; only the occupied ones are listed); instead of map_bins. At most 2000 "
+        "bins over the analysed speeds: a finer step is refused"
     )
     track_time_step_s: float | None = Field(
         None, gt=0, le=1e6, description="tracks vs time: combine the segments within windows of this many seconds "
-        "(as average says); default: one point per segment"
+        "(as average says); default: one point per segment. At most 1,000,000 windows over the analysed time"
     )
     freq_map: bool = Field(False, description="also compute the rpm-frequency (Campbell) map, as MATLAB's rpmfreqmap")
     freq_resolution_hz: float | None = Field(

@@ -49,6 +49,9 @@ __all__ = [
     "speed_binned_power",
     "time_segment_power",
     "fixed_frequency_lines",
+    "step_bin_count",
+    "MAX_SPEED_BINS",
+    "MAX_TIME_WINDOWS",
     "speed_bin_peaks",
     "line_tolerance_bins",
     "line_apart_hz",
@@ -459,18 +462,38 @@ def order_peaks(orders, amplitude, n: int = 3, *, lobe_half_width_bins: float = 
 AVERAGES = ("rms", "peak-hold")
 
 
+#: Most speed bins a map_rpm_step may make over the analysed speeds (as many as map_bins allows).
+MAX_SPEED_BINS = 2000
+#: Most time windows a track_time_step_s may make over the analysed time.
+MAX_TIME_WINDOWS = 1_000_000
+
+
+def step_bin_count(lo: float, hi: float, step: float, *, origin: float | None = None) -> float:
+    """How many windows ``step`` wide cover ``lo..hi``: on multiples of the step (``origin``
+    None, the speed bins), or from ``origin`` (the time windows). A float: inf for a step too
+    small to count with."""
+    lo, hi, step = float(lo), float(hi), float(step)
+    if not (step > 0 and np.isfinite(step)):
+        return float("inf")
+    o = 0.0 if origin is None else float(origin)
+    n = np.floor((hi - o) / step + 1e-9) - np.floor((lo - o) / step + 1e-9) + 1
+    return float(n) if np.isfinite(n) else float("inf")
+
+
 def _speed_bins(rev_per_s: np.ndarray, n_bins: int, step_rev_per_s: float | None = None) -> tuple[np.ndarray, int]:
     """Speed-bin index of each segment and the number of bins.
 
     Without ``step_rev_per_s``: ``n_bins`` equal-width bins between the lowest and the highest
     segment speed (one bin when the speed is constant). With it: bins ``step_rev_per_s`` wide
-    on multiples of the step (an rpm window, so that two records' bins line up), counted from
-    the lowest segment's bin.
+    on multiples of the step (an rpm window, so that two records' bins line up); only the
+    occupied ones are numbered (in speed order), so a fine step costs no more than one bin per
+    segment.
     """
     v = np.asarray(rev_per_s, dtype=float)
     if step_rev_per_s is not None:
-        k = np.floor(v / float(step_rev_per_s) + 1e-9).astype(np.int64)
-        return (k - k.min()).astype(int), int(k.max() - k.min() + 1)
+        _, idx = np.unique(np.floor(v / float(step_rev_per_s) + 1e-9), return_inverse=True)
+        idx = idx.reshape(-1)
+        return idx.astype(int), int(idx.max() + 1) if idx.size else 0
     lo, hi = float(v.min()), float(v.max())
     if hi - lo <= 1e-9 * max(hi, 1.0):
         return np.zeros(v.size, dtype=int), 1
@@ -479,12 +502,14 @@ def _speed_bins(rev_per_s: np.ndarray, n_bins: int, step_rev_per_s: float | None
 
 def _time_windows(t_s: np.ndarray, step_s: float | None) -> tuple[np.ndarray, int]:
     """Window index of each segment (by its middle time): windows ``step_s`` long from the first
-    segment's time; without a step every segment is its own window."""
+    segment's time, only the occupied ones numbered (in time order); without a step every
+    segment is its own window."""
     t = np.asarray(t_s, dtype=float)
     if step_s is None:
         return np.arange(t.size), int(t.size)
-    k = np.floor((t - t.min()) / float(step_s) + 1e-9).astype(int)
-    return k, int(k.max() + 1)
+    _, idx = np.unique(np.floor((t - t.min()) / float(step_s) + 1e-9), return_inverse=True)
+    idx = idx.reshape(-1)
+    return idx.astype(int), int(idx.max() + 1) if idx.size else 0
 
 
 def _bin_means(values: np.ndarray, idx: np.ndarray, n_bins: int) -> tuple[np.ndarray, np.ndarray]:

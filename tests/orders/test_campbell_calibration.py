@@ -329,6 +329,52 @@ def test_rpm_step_bins_lie_on_multiples_of_the_step():
     assert len(v) >= 7
 
 
+def test_a_step_too_fine_is_refused_naming_it_before_anything_is_allocated():
+    """--rpm-step 1e-6 over a 600..3000 rpm run-up would make 2.4e9 speed bins (their dense
+    arrays, bins x orders, were allocated: a MemoryError); --time-step 1e-9 over 6 s 6e9 windows.
+    Each is refused naming its parameter, with the least step that works; that least step
+    works."""
+    fs, prof = 4000.0, profile("runup", 6.0)
+    t = np.arange(int(fs * prof.duration_s)) / fs
+    x, shaft = synth(prof.angle_rev(t)), true_shaft(prof)
+    with pytest.raises(BadParameter) as exc:
+        order_spectrum(x, fs, shaft, OrderParams(max_order=10, map=True, map_rpm_step=1e-6))
+    assert exc.value.param == "map_rpm_step" and "more than 2000" in str(exc.value), str(exc.value)
+    least = float(str(exc.value).split("(to ")[1].split(" rpm")[0])
+    assert 2400 / 2000 < least < 1.01 * 2400 / 1998
+    res = order_spectrum(x, fs, shaft, OrderParams(max_order=10, map=True, freq_map=True, map_rpm_step=least))
+    assert len(res.map.rev_per_s) > 10 and np.all(np.diff(res.map.rev_per_s) > 0)
+    with pytest.raises(BadParameter) as exc:
+        order_spectrum(x, fs, shaft, OrderParams(max_order=10, track_orders=[1], track_time_step_s=1e-9))
+    assert exc.value.param == "track_time_step_s" and "more than 1,000,000" in str(exc.value)
+
+
+def test_a_fine_step_numbers_only_the_occupied_bins_and_counts_in_the_memory_estimate():
+    """Three segments at 10, 10.5 and 40 rev/s in bins of 1e-3 rev/s: three bins (not the 30,001
+    between the lowest and the highest, which the combining arrays were sized by), in speed
+    order; time windows likewise. The memory estimate counts the speed bins a step makes."""
+    from engine.orders.analysis import analysis_memory
+    from engine.orders.spectrum import _speed_bins, _time_windows, speed_binned_power
+
+    v = np.array([40.0, 10.0, 10.5, 10.0002])
+    idx, n = _speed_bins(v, 40, 1e-3)
+    assert n == 3 and idx.tolist() == [2, 0, 1, 0]
+    power = np.arange(8.0).reshape(4, 2)
+    vb, pb = speed_binned_power(power, v, step_rev_per_s=1e-3)
+    np.testing.assert_allclose(vb, [10.0001, 10.5, 40.0])
+    np.testing.assert_allclose(pb, [[4.0, 5.0], [4.0, 5.0], [0.0, 1.0]])
+    idx, n = _time_windows(np.array([0.0, 0.1, 500.0]), 1e-6)
+    assert n == 3 and idx.tolist() == [0, 1, 2]
+    # 3000 revolutions in map segments of 8 revolutions at a hop of 4: 751 segments; 161 map orders.
+    # 30 rpm makes 101 speed bins over 0..3000 rpm, 1.5 rpm 2001, of which at most 751 can be
+    # occupied: the map's cells (orders x speed bins) grow 751 / 101 times and are put down to the step
+    sizes = {"n_samples": 400_000, "fs_hz": 4000.0, "revolutions": 3000.0, "max_rev_per_s": 50.0}
+    mid = analysis_memory(OrderParams(map=True, map_rpm_step=30.0), **sizes)
+    fine = analysis_memory(OrderParams(map=True, map_rpm_step=1.5), **sizes)
+    assert "map_bins" not in fine and "map_rpm_step" not in mid  # 161 orders > 101 speed bins: the orders'
+    assert fine["map_rpm_step"] / mid["map_resolution"] == pytest.approx(751 / 101, rel=0.02)
+
+
 # --- order waveforms ---------------------------------------------------------------------------------
 
 def test_order_waveform_matches_the_analytic_component():

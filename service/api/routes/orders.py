@@ -243,9 +243,10 @@ def ias_curve(path: str) -> tuple[list[float], list[float | None]]:
         return [], []
 
 
-def speed_span_revolutions(t_s, rev_per_s, offset_s: float, ratio: float, duration_s: float) -> tuple[float, float]:
-    """(revolutions, top speed) of the analysed shaft over the part of a speed curve that
-    overlaps the signal (times shifted by ``offset_s``; unknown samples skipped)."""
+def speed_span_revolutions(t_s, rev_per_s, offset_s: float, ratio: float,
+                           duration_s: float) -> tuple[float, float, float]:
+    """(revolutions, lowest speed, top speed) of the analysed shaft over the part of a speed curve
+    that overlaps the signal (times shifted by ``offset_s``; unknown samples skipped)."""
     import numpy as np
 
     t = np.asarray(t_s, dtype=float)
@@ -253,14 +254,15 @@ def speed_span_revolutions(t_s, rev_per_s, offset_s: float, ratio: float, durati
     keep = np.isfinite(t) & np.isfinite(v) if t.size == v.size else np.zeros(0, bool)
     t, v = t[keep] + offset_s, np.clip(v[keep], 0, None) * ratio
     if t.size < 2:
-        return 0.0, 0.0
+        return 0.0, 0.0, 0.0
     inside = (t >= 0) & (t <= duration_s)
     lo, hi = max(0.0, float(t[0])), min(duration_s, float(t[-1]))
     if hi <= lo:
-        return 0.0, 0.0
+        return 0.0, 0.0, 0.0
     grid = np.union1d(t[inside], [lo, hi])
     vg = np.interp(grid, t, v)
-    return float(np.trapezoid(vg, grid) if hasattr(np, "trapezoid") else np.trapz(vg, grid)), float(vg.max())
+    revs = float(np.trapezoid(vg, grid) if hasattr(np, "trapezoid") else np.trapz(vg, grid))
+    return revs, float(vg.min()), float(vg.max())
 
 
 def check_memory(params: OrderParams, settings, n_samples: int, channels: int, fs_hz: float | None,
@@ -273,7 +275,7 @@ def check_memory(params: OrderParams, settings, n_samples: int, channels: int, f
     if not fs_hz:
         return
     offset = getattr(params.speed, "time_offset_s", 0.0) or 0.0
-    revs, v_max = speed_span_revolutions(curve[0], curve[1], offset, params.ratio, n_samples / fs_hz)
+    revs, v_min, v_max = speed_span_revolutions(curve[0], curve[1], offset, params.ratio, n_samples / fs_hz)
     try:
         check_analysis_memory(params, settings.max_analysis_bytes, n_samples=n_samples, fs_hz=fs_hz,
                               revolutions=revs, max_rev_per_s=v_max or None, channels=channels)
@@ -281,6 +283,27 @@ def check_memory(params: OrderParams, settings, n_samples: int, channels: int, f
         loc = ["body", "signal"] if exc.param == "signal" else ["body", "params", exc.param]
         raise Problem(422, str(exc), slug="analysis-too-large", title="Analysis too large",
                       errors=[{"loc": loc, "msg": str(exc).split(": ", 1)[-1], "type": "too_large"}]) from None
+
+
+def check_step_sizes(params: OrderParams, n_samples: int, fs_hz: float | None, curve) -> None:
+    """422 naming map_rpm_step or track_time_step_s when it is too fine for the speeds (of the
+    speed curve, when known at submission) or the time (the signal's duration) it divides
+    (:func:`engine.orders.analysis.check_steps`)."""
+    from engine.errors import BadParameter
+    from engine.orders.analysis import check_steps
+
+    if not fs_hz:
+        return
+    rng = None
+    if curve is not None:
+        offset = getattr(params.speed, "time_offset_s", 0.0) or 0.0
+        revs, v_min, v_max = speed_span_revolutions(curve[0], curve[1], offset, params.ratio, n_samples / fs_hz)
+        rng = (v_min, v_max) if v_max > 0 else None
+    try:
+        check_steps(params, rev_per_s=rng, span_s=n_samples / fs_hz)
+    except BadParameter as exc:
+        raise param_problem(str(exc), [{"loc": ["body", "params", exc.param], "type": "value_error",
+                                        "msg": str(exc).split(": ", 1)[-1]}]) from None
 
 
 def orders_openapi() -> dict:
@@ -372,7 +395,10 @@ async def post_order_spectrum(request: Request, settings: SettingsDep, store: St
             speed_curve = await run_in_threadpool(ias_curve, copy)
         elif isinstance(params.speed, ProfileSpeed):
             speed_curve = (params.speed.t_s, params.speed.speed_rev_per_s())
-        if speed_curve is not None:  # a tacho's speed is known only once the job reads it: checked there
+        # the steps against the signal's duration and (when known) the speeds; a tacho's speed is
+        # known only once the job reads it: its speed bins, and its memory, are checked there
+        await run_in_threadpool(check_step_sizes, params, n_samples, fs_hz, speed_curve)
+        if speed_curve is not None:
             await run_in_threadpool(check_memory, params, settings, n_samples, channels, fs_hz, speed_curve)
         row = await run_in_threadpool(
             store.create, JobKind.ORDERS, params.model_dump(mode="json"), job_id=job_id, input_filename=filename,
