@@ -211,13 +211,15 @@ class OrderParams(_Model):
         None, gt=0, description="zero-phase high-pass before the analysis, Hz: Butterworth order 4 forward and "
         "backward (phases unchanged), -6 dB at highpass_hz, within 0.4 % above twice it"
     )
-    waveform_orders: list[float] | None = Field(
-        None, max_length=32, description="orders to reconstruct as time-domain waveforms (as MATLAB's "
-        "orderwaveform): t_s and one column per order in the waveform table"
-    )
     waveform_bandwidth: float = Field(
         0.5, gt=0, le=10, description="full width of the band kept around each waveform order, orders: "
         "modulations up to a quarter of it pass, content three quarters of it away is attenuated 80 dB"
+    )
+    waveform_orders: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]] | None = Field(
+        None, max_length=32, description="orders to reconstruct as time-domain waveforms (as MATLAB's "
+        "orderwaveform): t_s and one column per order in the waveform table; each at least 3/4 of "
+        "waveform_bandwidth (the demodulation low-pass must keep DC and the order's image out) and at most "
+        "max_order (and max_order_used, which the job checks)"
     )
 
     @model_validator(mode="after")
@@ -225,6 +227,19 @@ class OrderParams(_Model):
         if self.columns is not None and "column" in self.model_fields_set:
             raise ValueError("give column or columns, not both")
         return self
+
+    @field_validator("waveform_orders")
+    @classmethod
+    def _waveform_orders(cls, v: list[float] | None, info) -> list[float] | None:
+        # waveform_bandwidth and max_order come first, so they are checked already (absent: invalid)
+        bw, top = info.data.get("waveform_bandwidth"), info.data.get("max_order")
+        for o in v or ():
+            if bw is not None and o < 0.75 * bw:
+                raise ValueError(f"order {o:g} is closer to 0 than 3/4 of the waveform bandwidth {bw:g}: lower "
+                                 "waveform_bandwidth or leave the order out")
+            if top is not None and o > top:
+                raise ValueError(f"order {o:g} is above max_order {top:g}")
+        return v
 
     @field_validator("sensitivity")
     @classmethod

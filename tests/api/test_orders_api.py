@@ -295,6 +295,12 @@ def test_unknown_speed_job(osrv):
     ({"fs": 1000, "average": "max", "speed": {"t_s": [0, 1], "rev_per_s": [5, 5]}},
      ["body", "params", "average"]),
     ({"fs": 1000, "db_ref": 0, "speed": {"t_s": [0, 1], "rev_per_s": [5, 5]}}, ["body", "params", "db_ref"]),
+    ({"fs": 1000, "waveform_orders": [0], "speed": {"t_s": [0, 1], "rev_per_s": [5, 5]}},
+     ["body", "params", "waveform_orders", "0"]),
+    ({"fs": 1000, "waveform_orders": [1, -2], "speed": {"t_s": [0, 1], "rev_per_s": [5, 5]}},
+     ["body", "params", "waveform_orders", "1"]),
+    ({"fs": 1000, "waveform_orders": [0.2], "speed": {"t_s": [0, 1], "rev_per_s": [5, 5]}},
+     ["body", "params", "waveform_orders"]),
     # steps too fine for the speeds (300..600 rpm) or the time (1 s) they divide
     ({"fs": 1000, "map": True, "map_rpm_step": 1e-6, "speed": {"t_s": [0, 1], "rev_per_s": [5, 10]}},
      ["body", "params", "map_rpm_step"]),

@@ -101,6 +101,12 @@ def test_cli_tacho_column_stdout(files):
         (["--fs", "8000", "--rpm", "{rpm}", "--tracks", "1", "--time-step", "1e-9"], "(check --time-step)"),
         (["--fs", "8000", "--rpm", "{rpm}", "--highpass-hz", "5000"], "(check --highpass-hz)"),
         (["--fs", "8000", "--rpm", "{rpm}", "--waveform", "1"], "--waveform: give the table to write"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--waveform", "1,nan", "--waveform-csv", "{d}/w.csv"],
+         "--waveform: Input should be a finite number"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--waveform", "0", "--waveform-csv", "{d}/w.csv"],
+         "--waveform: Input should be greater than 0"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--waveform", "0.2", "--waveform-csv", "{d}/w.csv"],
+         "--waveform: order 0.2 is closer to 0 than 3/4 of the waveform bandwidth 0.5"),
         (["--fs", "8000", "--rpm", "{sig}"], "not strictly increasing"),
     ],
 )

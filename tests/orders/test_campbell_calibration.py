@@ -410,6 +410,24 @@ def test_order_waveform_matches_the_analytic_component():
     assert exc.value.param == "waveform_orders"
 
 
+@pytest.mark.parametrize("orders, loc, needle", [
+    ([0.0], ("waveform_orders", 0), "greater than 0"), ([-2.0], ("waveform_orders", 0), "greater than 0"),
+    ([1.0, float("nan")], ("waveform_orders", 1), "finite"), ([float("inf")], ("waveform_orders", 0), "finite"),
+    ([0.2], ("waveform_orders",), "3/4 of the waveform bandwidth 0.5"), ([12.0], ("waveform_orders",), "max_order 10"),
+])
+def test_waveform_orders_are_checked_by_the_model(orders, loc, needle):
+    """What the waveform needs is checked where the parameters are (the CLI's flags, the API's
+    request), not after the whole analysis: a NaN order used to give an empty table, 0 or -2 to
+    fail the job at its end."""
+    with pytest.raises(ValidationError) as exc:
+        OrderParams(max_order=10, waveform_orders=orders)
+    e = exc.value.errors()[0]
+    assert e["loc"] == loc and needle in e["msg"], e
+    # 3/4 of the bandwidth is allowed; a narrower band lets a lower order through
+    assert OrderParams(max_order=10, waveform_orders=[0.375, 10]).waveform_orders == [0.375, 10]
+    assert OrderParams(waveform_bandwidth=0.2, waveform_orders=[0.2]).waveform_orders == [0.2]
+
+
 def test_order_waveform_skips_a_stop_and_is_calibrated():
     """Two runs with a stop between: no samples where the shaft stands; volts at 100 mV/g come
     back in g."""
