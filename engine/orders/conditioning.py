@@ -39,8 +39,9 @@ HIGHPASS_ORDER = 4
 #: Amplitudes below this fraction of the dB reference read as that (-300 dB): JSON has no -inf.
 DB_FLOOR_RATIO = 1e-15
 
-#: Volts per unit of the sensitivity's electrical side.
-_ELECTRICAL = {"v": 1.0, "mv": 1e-3, "uv": 1e-6, "µv": 1e-6, "μv": 1e-6}
+#: Volts per unit of the sensitivity's electrical side, as SI spells them (case matters: MV would
+#: be megavolts, mv nothing); micro as u, the micro sign or the Greek mu.
+_ELECTRICAL = {"V": 1.0, "mV": 1e-3, "uV": 1e-6, "µV": 1e-6, "μV": 1e-6}
 _SENS_RE = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([a-zA-Zµμ]+)\s*/\s*(.+?)\s*$")
 _EXAMPLES = "e.g. 100mV/g, 10.2 mV/(m/s^2), 1 V/g, 50 uV/Pa"
 
@@ -51,7 +52,7 @@ class Sensitivity:
 
     volts_per_unit: float
     units: str
-    text: str  # as given, canonical spacing ("100 mV/g")
+    text: str  # as given, canonical spacing ("100 mV/g"), the value exactly (shortest round-trip text)
 
 
 def parse_sensitivity(spec: str) -> Sensitivity:
@@ -60,8 +61,9 @@ def parse_sensitivity(spec: str) -> Sensitivity:
     Parameters
     ----------
     spec : str
-        A positive number, an electrical unit (V, mV, uV or µV), a slash and the engineering
-        unit (anything: g, m/s^2, mm/s, Pa, N; outer parentheses are dropped).
+        A positive number, an electrical unit (V, mV, uV or µV, case-sensitive), a slash and the
+        engineering unit (anything: g, m/s^2, mm/s, Pa, N; parentheses around all of it are
+        dropped, those of ``(m)/(s)`` kept; they must match).
 
     Returns
     -------
@@ -76,23 +78,56 @@ def parse_sensitivity(spec: str) -> Sensitivity:
     if not m:
         raise BadParameter(f"sensitivity: {spec!r}: expected VALUE UNIT/ENG_UNIT ({_EXAMPLES})", param="sensitivity")
     value, elec, eng = float(m.group(1)), m.group(2), m.group(3).strip()
-    if elec.lower() not in _ELECTRICAL:
-        raise BadParameter(f"sensitivity: {spec!r}: {elec!r} is not V, mV, uV or µV (the signal is in volts; "
+    if elec not in _ELECTRICAL:
+        hint = ""
+        near = [u for u in _ELECTRICAL if u.lower() == elec.lower()]
+        if near:
+            hint = f" (units are case-sensitive: did you mean {near[0]}?"
+            hint += " MV would be megavolts)" if elec.startswith("M") else ")"
+        raise BadParameter(f"sensitivity: {spec!r}: {elec!r} is not V, mV, uV or µV{hint} (the signal is in volts; "
                            f"{_EXAMPLES})", param="sensitivity")
     if not (np.isfinite(value) and value > 0):
         raise BadParameter(f"sensitivity: {spec!r}: the value must be positive", param="sensitivity")
-    while eng.startswith("(") and eng.endswith(")"):
+    if not _balanced(eng):
+        raise BadParameter(f"sensitivity: {spec!r}: the parentheses of the engineering unit {eng!r} do not match",
+                           param="sensitivity")
+    while eng.startswith("(") and _closing(eng, 0) == len(eng) - 1:  # outer brackets only: not (m)/(s)
         eng = eng[1:-1].strip()
     if not eng or len(eng) > 32:
         raise BadParameter(f"sensitivity: {spec!r}: the engineering unit after '/' must have 1 to 32 characters",
                            param="sensitivity")
-    elec_name = {"v": "V", "mv": "mV"}.get(elec.lower(), "uV" if elec.lower() == "uv" else elec)
     unit_text = f"({eng})" if "/" in eng else eng
-    return Sensitivity(value * _ELECTRICAL[elec.lower()], eng, f"{value:g} {elec_name}/{unit_text}")
+    return Sensitivity(value * _ELECTRICAL[elec], eng, f"{_exact(value)} {elec}/{unit_text}")
+
+
+def _exact(value: float) -> str:
+    """The shortest text that reads back as exactly ``value`` (``10.23456789``, ``250``, ``1e-05``)."""
+    text = repr(float(value))
+    return text[:-2] if text.endswith(".0") else text
+
+
+def _closing(text: str, i: int) -> int:
+    """Index of the parenthesis closing the one at ``text[i]`` (-1: none)."""
+    depth = 0
+    for j in range(i, len(text)):
+        depth += {"(": 1, ")": -1}.get(text[j], 0)
+        if depth == 0:
+            return j
+    return -1
+
+
+def _balanced(text: str) -> bool:
+    depth = 0
+    for c in text:
+        depth += {"(": 1, ")": -1}.get(c, 0)
+        if depth < 0:
+            return False
+    return depth == 0
 
 
 def sensitivity_text(spec: str) -> str:
-    """The canonical spelling of a sensitivity (``"100mv/G"`` -> ``"100 mV/G"``); checks it."""
+    """The canonical spelling of a sensitivity (``"100mV/(g)"`` -> ``"100 mV/g"``, the value as
+    exactly as given); checks it."""
     return parse_sensitivity(spec).text
 
 

@@ -202,7 +202,8 @@ class OrderParams(_Model):
     )
     sensitivity: str | None = Field(
         None, max_length=64, description="transducer sensitivity, e.g. 100mV/g or 10.2 mV/(m/s^2): the signal "
-        "(in volts) is divided by it and the result is in the unit after the slash (the result's units)"
+        "(in volts) is divided by it and the result is in the unit after the slash (the result's units). V, mV, uV "
+        "or µV, case-sensitive"
     )
     detrend: Literal["none", "constant", "linear"] = Field(
         "none", description="remove the signal's mean (constant) or least-squares line (linear) before the analysis"

@@ -185,15 +185,27 @@ def test_db_with_a_stated_reference_is_20_log10_of_the_linear_amplitude(kind):
     ("100mV/g", 0.1, "g", "100 mV/g"), ("10.2 mV/(m/s^2)", 0.0102, "m/s^2", "10.2 mV/(m/s^2)"),
     ("1V/g", 1.0, "g", "1 V/g"), ("50 uV/Pa", 50e-6, "Pa", "50 uV/Pa"), ("2.5e2 µV/mm/s", 250e-6, "mm/s",
                                                                           "250 µV/(mm/s)"),
+    # the value exactly as given (was rounded to 6 digits: 10.2346), not only its first digits
+    ("10.23456789 mV/g", 10.23456789e-3, "g", "10.23456789 mV/g"), ("1e-05 V/g", 1e-5, "g", "1e-05 V/g"),
+    # parentheses around the whole unit go, those of its parts stay (were stripped to "m)/(s")
+    ("1 mV/(m)/(s)", 1e-3, "(m)/(s)", "1 mV/((m)/(s))"), ("1 mV/((m/s^2))", 1e-3, "m/s^2", "1 mV/(m/s^2)"),
+    ("3 mV/(m/s)^2", 3e-3, "(m/s)^2", "3 mV/((m/s)^2)"),
 ])
 def test_sensitivity_is_parsed_with_its_unit(text, v_per_unit, units, canonical):
     s = parse_sensitivity(text)
     assert s.volts_per_unit == pytest.approx(v_per_unit, rel=1e-12) and s.units == units and s.text == canonical
     assert OrderParams(sensitivity=text).sensitivity == canonical
+    again = parse_sensitivity(canonical)  # what the job stores and reads back means the same, to the bit
+    assert (again.volts_per_unit, again.units, again.text) == (s.volts_per_unit, s.units, s.text)
 
 
 @pytest.mark.parametrize("bad, needle", [("100", "expected VALUE UNIT/ENG_UNIT"), ("100mA/g", "'mA' is not V"),
-                                         ("0 mV/g", "must be positive"), ("mV/g", "expected VALUE")])
+                                         ("0 mV/g", "must be positive"), ("mV/g", "expected VALUE"),
+                                         # case-sensitive: MV is megavolts (was read as mV, a factor 1e9)
+                                         ("100MV/g", "'MV' is not V, mV, uV or µV (units are case-sensitive"),
+                                         ("1 UV/g", "'UV' is not V"), ("1 mv/g", "did you mean mV?"),
+                                         ("1 mV/(m/s", "parentheses of the engineering unit '(m/s' do not match"),
+                                         ("1 mV/m)/(s", "do not match")])
 def test_bad_sensitivity_names_the_parameter(bad, needle):
     with pytest.raises(BadParameter) as exc:
         parse_sensitivity(bad)
