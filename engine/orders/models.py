@@ -66,7 +66,7 @@ class IasSpeed(_Model):
 
     job_id: str | None = None
     path: str | None = None
-    time_offset_s: float = Field(0.0, description="t_acc = t_video + time_offset_s")
+    time_offset_s: float = Field(0.0, allow_inf_nan=False, description="t_acc = t_video + time_offset_s")
 
     @model_validator(mode="after")
     def _one(self) -> "IasSpeed":
@@ -81,7 +81,7 @@ class ProfileSpeed(_Model):
     t_s: list[float] = Field(min_length=2)
     rev_per_s: list[float] | None = None
     rpm: list[float] | None = None
-    time_offset_s: float = Field(0.0, description="added to t_s to reach the signal clock")
+    time_offset_s: float = Field(0.0, allow_inf_nan=False, description="added to t_s to reach the signal clock")
 
     @model_validator(mode="after")
     def _one(self) -> "ProfileSpeed":
@@ -104,8 +104,9 @@ class TachoSpeed(_Model):
                                 "teeth counts them too (60 for a 60-2 wheel)")
     missing_teeth: int = Field(0, ge=0, le=1000, description="teeth missing in a row at the wheel's reference "
                                "mark (2 for 60-2); 0: none. The gap is found once per revolution and is angle 0")
-    trigger: float | None = Field(None, description="trigger level; default mid-range")
-    hysteresis: float | None = Field(None, ge=0, description="full hysteresis width; default 20 % of the range")
+    trigger: float | None = Field(None, allow_inf_nan=False, description="trigger level; default mid-range")
+    hysteresis: float | None = Field(None, ge=0, allow_inf_nan=False,
+                                     description="full hysteresis width; default 20 % of the range")
     smooth_pulses: int | None = Field(
         None, ge=0, description="LSQ spline knot every m pulses; default max(4, pulses_per_rev); 0: interpolate exactly"
     )
@@ -120,14 +121,18 @@ class PulseTimesSpeed(_Model):
     smooth_pulses: int | None = Field(
         None, ge=0, description="LSQ spline knot every m pulses; default max(4, pulses_per_rev); 0: interpolate exactly"
     )
-    time_offset_s: float = Field(0.0, description="added to the pulse times to reach the signal clock")
+    time_offset_s: float = Field(0.0, allow_inf_nan=False,
+                                 description="added to the pulse times to reach the signal clock")
 
 
 SpeedSpec = IasSpeed | ProfileSpeed | TachoSpeed | PulseTimesSpeed
 
 
 class OrderParams(_Model):
-    """Parameters of one order analysis (CLI flags, API request body)."""
+    """Parameters of one order analysis (CLI flags, API request body). Every number is finite
+    (NaN and infinity are refused, as JSON cannot carry them)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     fs: float | None = Field(None, gt=0, description="sample rate, Hz; from the file when it has one (WAV)")
     column: Column = Field(

@@ -284,9 +284,12 @@ def _numbers(text: str | None, flag: str) -> list[float] | None:
     if not text:
         return None
     try:
-        return [float(v) for v in text.split(",") if v.strip()]
+        values = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise InputError(f"{flag}: not a comma-separated list of numbers: {text!r}") from None
+    if not all(np.isfinite(values)):
+        raise InputError(f"{flag}: every value must be a finite number (not NaN or infinity): {text!r}")
+    return values
 
 
 def _validation_message(exc: ValidationError) -> str:

@@ -179,6 +179,24 @@ def test_db_with_a_stated_reference_is_20_log10_of_the_linear_amplitude(kind):
     assert to_db([0.0], 1e-3, kind)[0] == pytest.approx(-300.0)  # JSON has no -inf
 
 
+@pytest.mark.parametrize("field, value", [("db_ref", float("inf")), ("fixed_hz", [46.0, float("inf")]),
+                                          ("freq_max_hz", float("inf")), ("fs", float("nan")),
+                                          ("highpass_hz", float("inf")), ("map_rpm_step", float("nan"))])
+def test_infinite_or_nan_parameters_are_refused_by_the_model(field, value):
+    """db_ref inf made every amplitude -300 dB and the JSON say db_ref null beside amplitude_scale
+    db; a fixed line at inf Hz was accepted with a warning."""
+    with pytest.raises(ValidationError) as exc:
+        OrderParams(**{field: value})
+    e = exc.value.errors()[0]
+    assert e["loc"][0] == field and e["type"] == "finite_number", e
+    from engine.orders.models import ProfileSpeed, TachoSpeed
+
+    with pytest.raises(ValidationError):
+        ProfileSpeed(t_s=[0, 1], rev_per_s=[5, 5], time_offset_s=float("inf"))
+    with pytest.raises(ValidationError):
+        TachoSpeed(tacho_column=1, trigger=float("nan"))
+
+
 # --- calibration, detrend, high-pass ---------------------------------------------------------------
 
 @pytest.mark.parametrize("text, v_per_unit, units, canonical", [
