@@ -53,8 +53,12 @@ def test_campbell_map_finds_the_resonance_stated_and_unstated(window):
     fm = res.freq_map
     assert res.map is None and fm is not None  # fixed_hz implies the frequency map, not the order map
     df = fm.resolution_hz
-    longest_s = max(b - a for a, b in res.meta["analysed_spans_s"])  # default: 16 / the longest span
-    assert df == pytest.approx(4000.0 / round(4000.0 / (16 / longest_s)), rel=1e-9) and 1.9 < df < 2.1
+    # the default resolution is 16 / the analysed span (the 8 s record less the resampler's ends, 1
+    # % at most): about 2 Hz; a segment of n samples at 4 kHz has its bins fs / n apart, and the
+    # map's frequencies are that far apart
+    assert 16 / 8.0 <= df <= 16 / 8.0 * 1.02
+    assert res.meta["freq_map"]["segment_samples"] * df == pytest.approx(4000.0, rel=1e-12)
+    np.testing.assert_allclose(np.diff(fm.freq_hz), df, rtol=1e-6)
     stated = fm.fixed_lines[0]
     assert stated.stated_hz == 44.0
     assert abs(stated.freq_hz - RESONANCE_HZ) <= df, (stated.freq_hz, df)
@@ -349,14 +353,39 @@ def test_tracks_vs_time_in_time_windows():
 
 
 def test_rpm_step_bins_lie_on_multiples_of_the_step():
+    """300 rpm = 5 rev/s bins over the 10 -> 50 rev/s run-up: each column of both maps is the mean
+    speed of the segments that share one floor(v / 5) (bins on multiples of the step, not counted
+    from the lowest speed). The segments' speeds come from the run-up's closed-form angle: the
+    order map's are 8 revolutions (map_resolution 0.125) every 4 (overlap 0.5) from the run's
+    first angle, each at 8 rev / its duration; the rpm-frequency map's are segment_samples long
+    every half of that from the run's first sample, each at its revolutions / its duration."""
     fs, prof = 4000.0, profile("runup", 6.0)
     t = np.arange(int(fs * prof.duration_s)) / fs
-    res = order_spectrum(synth(prof.angle_rev(t)), fs, true_shaft(prof),
-                         OrderParams(max_order=10, map=True, map_rpm_step=300.0))
-    v = np.asarray(res.map.rev_per_s)
-    k = np.floor(v / 5.0)
-    assert np.all(np.diff(k) >= 1) and k[0] >= 2 and k[-1] <= 9  # 300 rpm = 5 rev/s bins over 10..50 rev/s
-    assert len(v) >= 7
+    an = analyse_orders(synth(prof.angle_rev(t)), fs, true_shaft(prof),
+                        OrderParams(max_order=10, map=True, freq_map=True, map_rpm_step=300.0))
+    res, (run,) = an.result, an.angle_signals
+    a, b, T = prof.v0, prof.v1, prof.duration_s
+    t_of = lambda th: (np.sqrt(a * a + 2 * (b - a) / T * th) - a) / ((b - a) / T)  # noqa: E731
+
+    spr = res.samples_per_rev
+    starts = run.angle_rev[0] + 4.0 * np.arange(1 + (run.x.size - 8 * spr) // (4 * spr))
+    v_order = 8.0 / (t_of(starts + 8.0) - t_of(starts))
+    n_fft = res.meta["freq_map"]["segment_samples"]
+    i0 = int(np.ceil(run.t_s[0] * fs - 1e-9))
+    i1 = int(np.floor(run.t_s[-1] * fs + 1e-9))
+    ta = (i0 + np.arange(i0, i1 - n_fft + 2, n_fft // 2) - i0) / fs
+    tb = ta + (n_fft - 1) / fs
+    v_freq = (prof.angle_rev(tb) - prof.angle_rev(ta)) / (tb - ta)
+    for v_seg, got in ((v_order, res.map.rev_per_s), (v_freq, res.freq_map.rev_per_s)):
+        k = np.floor(v_seg / 5.0)
+        want = [v_seg[k == u].mean() for u in np.unique(k)]
+        np.testing.assert_allclose(got, want, atol=2e-4)
+        assert np.array_equal(np.floor(np.asarray(got) / 5.0), np.unique(k))  # one column per multiple of 5
+        # bins counted from the lowest segment's speed would group them otherwise
+        k_low = np.floor((v_seg - v_seg.min()) / 5.0)
+        low = [v_seg[k_low == u].mean() for u in np.unique(k_low)]
+        assert len(low) != len(want) or np.max(np.abs(np.asarray(low) - want)) > 0.5
+    assert len(res.map.rev_per_s) >= 7
 
 
 def test_a_step_too_fine_is_refused_naming_it_before_anything_is_allocated():
