@@ -62,7 +62,7 @@ from engine.orders.speed import (
     tacho_pulse_times,
 )
 from engine.orders.spectrum import (
-    _CHUNK_SAMPLES,
+    CHUNK_SAMPLES,
     averaged_order_spectrum,
     coherent_order_spectrum,
     MAX_SPEED_BINS,
@@ -256,7 +256,7 @@ def analysis_memory(
         # the map's cells: its speed bins (map_bins or map_rpm_step's) x its frequencies, combined (8
         # bytes) and listed
         terms["freq_resolution_hz"] = int(n_seg * n_freq * 8 + n_freq * speed_cols(n_seg) * (_LIST_VALUE_BYTES + 16)
-                                          + min(n, _CHUNK_SAMPLES) * _SEGMENT_SAMPLE_BYTES)
+                                          + min(n, CHUNK_SAMPLES) * _SEGMENT_SAMPLE_BYTES)
     if p.waveform_orders:
         # per order: the demodulated angle signal and its filtered copy (complex), the waveform (8
         # bytes a sample) and its table row

@@ -49,6 +49,7 @@ __all__ = [
     "speed_binned_power",
     "time_segment_power",
     "fixed_frequency_lines",
+    "CHUNK_SAMPLES",
     "step_bin_count",
     "MAX_SPEED_BINS",
     "MAX_TIME_WINDOWS",
@@ -76,7 +77,7 @@ PHASE_MIN_SNR_DB = 20.0
 #: about 1 / sqrt(segments) for noise).
 PHASE_MIN_COHERENCE = 0.5
 #: Segments transformed at once (bounds the transient arrays of :func:`segment_power`), in samples.
-_CHUNK_SAMPLES = 1 << 22
+CHUNK_SAMPLES = 1 << 22
 
 _EXAMPLES = "e.g. flattop, hann, rect, blackmanharris, kaiser:8.6, chebwin:100, tukey:0.25"
 
@@ -297,7 +298,7 @@ def segment_power(
     keep = np.unique(np.asarray([] if keep_bins is None else keep_bins, dtype=int))  # sorted: searched later
     if keep.size and (keep[0] < 0 or keep[-1] >= n_bins):
         raise ValueError(f"keep_bins: outside the {n_bins} bins")
-    rows = max(1, _CHUNK_SAMPLES // seg)
+    rows = max(1, CHUNK_SAMPLES // seg)
     # exp(-2j pi m / seg) for every turn m: a table look-up is cheaper than a complex exp per value
     turns = np.exp(-2j * np.pi * np.arange(seg) / seg)
     powers, speeds, times, speeds_mid, floors, kept = [], [], [], [], [], []
@@ -624,7 +625,7 @@ def time_segment_power(
     scale = _amplitude_scale(w, n_bins)
     starts = np.asarray(starts, dtype=int)
     frames = np.lib.stride_tricks.sliding_window_view(np.asarray(x, dtype=float), seg)
-    rows = max(1, _CHUNK_SAMPLES // seg)
+    rows = max(1, CHUNK_SAMPLES // seg)
     out = np.empty((starts.size, n_bins))
     for c in range(0, starts.size, rows):
         z = np.fft.rfft(frames[starts[c : c + rows]] * w, axis=1)[:, :n_bins] * scale

@@ -354,7 +354,7 @@ def run(args) -> int:
              "speed_csv": args.speed_csv, "waveform_csv": args.waveform_csv, "waterfall": args.waterfall,
              "bode": args.bode, "polar": args.polar}
     check_outputs(files)
-    outputs = orders.OrderOutputs(**{("angle" if k == "angle" else k): v for k, v in files.items()})
+    outputs = orders.OrderOutputs(**files)
     # a few coarse steps: worth a bar on a terminal when they take a while, never lines in a log
     bar = ProgressBar("orders", unit="steps", enabled=not args.quiet and sys.stderr.isatty(), delay_s=2.0)
     try:

@@ -277,12 +277,7 @@ def write_waveform_csv(path: str, waves, keys: list[str] | None = None) -> None:
     per_channel = waves if keys else waves[:1]
     header = ["t_s"] + [f"{key + ':' if keys else ''}order_{o:g}" for key, w in zip(keys or [""], per_channel)
                         for o in w.orders]
-    with open(path, "w", encoding="utf-8", newline="") as fh:
-        fh.write(",".join(header) + "\n")
-        np.savetxt(fh, np.column_stack([per_channel[0].t_s, *(row for w in per_channel for row in w.x)]),
-                   delimiter=",", fmt="%.10g")
-        fh.flush()
-        os.fsync(fh.fileno())
+    write_table(path, header, [per_channel[0].t_s, *(row for w in per_channel for row in w.x)])
 
 
 def write_speed_csv(path: str, shaft) -> None:
@@ -291,9 +286,15 @@ def write_speed_csv(path: str, shaft) -> None:
     from engine.orders.speed import speed_samples
 
     t, v = speed_samples(shaft)
+    write_table(path, ["t_s", "rev_per_s", "rpm"], [t, v, 60.0 * v])
+
+
+def write_table(path: str, header: list[str], columns) -> None:
+    """A CSV of equally long numeric ``columns`` under a ``header`` row (10 significant digits),
+    flushed to disk before it is published."""
     with open(path, "w", encoding="utf-8", newline="") as fh:
-        fh.write("t_s,rev_per_s,rpm\n")
-        np.savetxt(fh, np.column_stack([t, v, 60.0 * v]), delimiter=",", fmt="%.10g")
+        fh.write(",".join(header) + "\n")
+        np.savetxt(fh, np.column_stack(list(columns)), delimiter=",", fmt="%.10g")
         fh.flush()
         os.fsync(fh.fileno())
 
