@@ -90,6 +90,7 @@ __all__ = [
     "analysis_memory",
     "check_analysis_memory",
     "check_steps",
+    "ignored_options",
     "estimate_analysis_bytes",
     "ShaftAngle",
     "SpeedCurve",
@@ -335,6 +336,31 @@ def _ceil_sig(x: float, digits: int = 3) -> float:
     return float(np.ceil(x / e * (1 - 1e-12)) * e)
 
 
+def ignored_options(params: OrderParams) -> list[str]:
+    """One warning line per option given without the part of the analysis it modifies (it is
+    then ignored): freq_max_hz and freq_resolution_hz without the rpm-frequency map,
+    map_rpm_step and average peak-hold without a map or tracks, track_time_step_s without
+    tracks. Each line starts with the parameter's name."""
+    p = params
+    freq = p.freq_map or bool(p.fixed_hz)
+    binned = p.map or bool(p.track_orders) or freq
+    out = []
+    for name in ("freq_max_hz", "freq_resolution_hz"):
+        if getattr(p, name) is not None and not freq:
+            out.append(f"{name}: ignored: it sets the rpm-frequency map, which was not asked for (freq_map or fixed_hz)")
+    if p.map_rpm_step is not None and not binned:
+        out.append("map_rpm_step: ignored: it sets the speed bins of the maps and of the tracks vs speed, none of "
+                   "which was asked for (map, freq_map, fixed_hz or track_orders)")
+    if p.average != "rms" and not binned:
+        out.append(f"average: {p.average} ignored: it combines the segments of the maps and the tracks, none of which "
+                   "was asked for (map, freq_map, fixed_hz or track_orders); the order spectrum is always the rms "
+                   "(Welch) average")
+    if p.track_time_step_s is not None and not p.track_orders:
+        out.append("track_time_step_s: ignored: it sets the time windows of the order tracks, which were not asked "
+                   "for (track_orders)")
+    return out
+
+
 def positive_runs(
     shaft: ShaftAngle, ta_s: float, tb_s: float, min_rev_per_s: float | None = None
 ) -> tuple[list[tuple[float, float]], list[tuple[float, float]], float]:
@@ -446,6 +472,12 @@ def analyse_orders(
             f"max_order {p.max_order:g} is above what fs {fs_hz:g} Hz allows at the top speed {v_max:.4g} rev/s "
             f"({NYQUIST_FRACTION:g} x Nyquist / speed = {o_lim:.4g}); max_order_used {max_order:g}"
         )
+    warnings += ignored_options(p)
+    top_hz = max_order * v_max
+    if p.highpass_hz is not None and p.highpass_hz >= top_hz:
+        warnings.append(f"highpass_hz: {p.highpass_hz:g} Hz is above every analysed order's frequency (max_order_used "
+                        f"{max_order:g} x the top speed {v_max:.4g} rev/s = {top_hz:.4g} Hz): the high-pass takes "
+                        "them all out (-6 dB at the cut-off, -48 dB an octave below)")
     spr = default_samples_per_rev(max_order) if p.samples_per_rev is None else int(p.samples_per_rev)
     # a step too fine for the speeds / time it divides: named before anything is allocated
     v_min = min(float(np.min(speed.rev_per_s(np.linspace(a, b, 2001)))) for a, b in runs)

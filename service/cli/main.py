@@ -88,6 +88,7 @@ FLAGS = {
     "waveform_bandwidth": "--waveform-bandwidth",
     "map_rpm_step": "--rpm-step",
     "track_time_step_s": "--time-step",
+    "average": "--average",
 }
 #: An output of a job (``CannotWrite.output``) as the command line names it.
 OUTPUT_FLAGS = {"result": "--out", "plot": "--plot", "overlay": "--overlay", "angle": "--angle-out",

@@ -367,8 +367,12 @@ def run(args) -> int:
     warning = span_warning(result.meta)
     if warning:
         sys.stderr.write(warning + "\n")
-    for w in result.warnings:  # the engine's (max_order clamped to what fs allows; the rpm-frequency map's)
-        hint = " (check --max-order)" if w.startswith("max_order") else ""
+    from .main import FLAGS
+
+    for w in result.warnings:  # the engine's (max_order clamped, an option ignored, the rpm-frequency map's)
+        param = w.split(":", 1)[0].split(" ", 1)[0]
+        flag = "--max-order" if param == "max_order" else FLAGS.get(param, "").split(" ")[0]
+        hint = f" (check {flag})" if flag else ""
         sys.stderr.write(f"ordertrack: warning: {w}{hint}\n")
     if to_stdout:
         sys.stdout.write(result.model_dump_json() + "\n")

@@ -126,6 +126,25 @@ def test_cli_bad_input_exit_2_one_line(files, args, needle):
     assert needle in lines[0]
 
 
+def test_cli_warns_of_options_that_change_nothing(files):
+    """--freq-max without a frequency map and --average peak-hold without a map or tracks are
+    ignored: one warning line each naming the flag; a --highpass-hz above every order's
+    frequency (10 x 50 rev/s) one more; the run still succeeds and its result carries them."""
+    d, sig, rpm = files
+    out = d / "ignored.json"
+    r = run_cli(str(sig), "--fs", str(FS), "--rpm", str(rpm), "--max-order", "10", "--freq-max", "100",
+                "--average", "peak-hold", "--highpass-hz", "600", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    warn = [ln for ln in r.stderr.splitlines() if ln.startswith("ordertrack: warning:")]
+    assert len(warn) == 3, r.stderr
+    assert warn[0].startswith("ordertrack: warning: freq_max_hz: ignored") and warn[0].endswith("(check --freq-max)")
+    assert warn[1].startswith("ordertrack: warning: average: peak-hold ignored") and warn[1].endswith("(check --average)")
+    assert warn[2].startswith("ordertrack: warning: highpass_hz: 600 Hz is above") and warn[2].endswith(
+        "(check --highpass-hz)")
+    assert [w.split(":")[0] for w in json.loads(out.read_text())["warnings"]] == ["freq_max_hz", "average",
+                                                                                 "highpass_hz"]
+
+
 def test_cli_campbell_map_fixed_line_db_and_waveform(files):
     """The run-up's fixed 400 Hz line (synth_signal), stated 2 % off: found at 400 Hz and named in
     the summary line; amplitudes in dB re 1e-3 as the result says; the waveform table of order 1

@@ -434,6 +434,44 @@ def test_a_fine_step_numbers_only_the_occupied_bins_and_counts_in_the_memory_est
     assert fine["map_rpm_step"] / mid["map_resolution"] == pytest.approx(751 / 101, rel=0.02)
 
 
+@pytest.mark.parametrize("given, param", [
+    ({"freq_max_hz": 100.0}, "freq_max_hz"), ({"freq_resolution_hz": 1.0}, "freq_resolution_hz"),
+    ({"map_rpm_step": 300.0}, "map_rpm_step"), ({"average": "peak-hold"}, "average"),
+    ({"track_time_step_s": 0.5}, "track_time_step_s"),
+])
+def test_an_option_without_what_it_modifies_is_ignored_with_a_warning(given, param):
+    """Each of these only changes a map or the tracks: asked for without them it changes nothing
+    (the spectrum is the same to the bit) and a warning line says so, naming it; with what it
+    modifies there is no such line."""
+    fs, prof = 4000.0, profile("runup", 3.0)
+    t = np.arange(int(fs * prof.duration_s)) / fs
+    x, shaft = synth(prof.angle_rev(t), noise_rms=0.01), true_shaft(prof)
+    plain = order_spectrum(x, fs, shaft, OrderParams(max_order=10))
+    res = order_spectrum(x, fs, shaft, OrderParams(max_order=10, **given))
+    assert res.amplitude == plain.amplitude and res.map is res.freq_map is res.tracks is None
+    mine = [w for w in res.warnings if w.startswith(param + ":")]
+    assert len(mine) == 1 and "ignored" in mine[0], res.warnings
+    needs = {"freq_max_hz": {"freq_map": True}, "freq_resolution_hz": {"freq_map": True},
+             "map_rpm_step": {"map": True}, "average": {"track_orders": [1]}, "track_time_step_s": {"track_orders": [1]}}
+    used = order_spectrum(x, fs, shaft, OrderParams(max_order=10, **given, **needs[param]))
+    assert not [w for w in used.warnings if "ignored" in w], used.warnings
+
+
+def test_a_highpass_above_every_order_says_so():
+    """Orders up to 10 of a 10 -> 50 rev/s run-up lie below 500 Hz: a high-pass at 600 Hz takes
+    every one out (order 1 at its top speed, 50 Hz, is down by 1 / (1 + 12^8)), and a warning
+    says so; at 5 Hz (every order passes within 0.4 % from 10 Hz) there is none."""
+    fs, prof = 4000.0, profile("runup", 3.0)
+    t = np.arange(int(fs * prof.duration_s)) / fs
+    x, shaft = synth(prof.angle_rev(t)), true_shaft(prof)
+    res = order_spectrum(x, fs, shaft, OrderParams(max_order=10, amplitude="peak", highpass_hz=600.0))
+    assert max(res.amplitude) < 1e-3  # order 1 was 1 peak
+    mine = [w for w in res.warnings if w.startswith("highpass_hz:")]
+    assert len(mine) == 1 and "above every analysed order's frequency" in mine[0], res.warnings
+    ok = order_spectrum(x, fs, shaft, OrderParams(max_order=10, amplitude="peak", highpass_hz=5.0))
+    assert not [w for w in ok.warnings if w.startswith("highpass_hz")] and max(ok.amplitude) > 0.99
+
+
 # --- order waveforms ---------------------------------------------------------------------------------
 
 def test_order_waveform_matches_the_analytic_component():
