@@ -66,7 +66,7 @@ class IasSpeed(_Model):
 
     job_id: str | None = None
     path: str | None = None
-    time_offset_s: float = Field(0.0, description="t_acc = t_video + time_offset_s")
+    time_offset_s: float = Field(0.0, allow_inf_nan=False, description="t_acc = t_video + time_offset_s")
 
     @model_validator(mode="after")
     def _one(self) -> "IasSpeed":
@@ -81,7 +81,7 @@ class ProfileSpeed(_Model):
     t_s: list[float] = Field(min_length=2)
     rev_per_s: list[float] | None = None
     rpm: list[float] | None = None
-    time_offset_s: float = Field(0.0, description="added to t_s to reach the signal clock")
+    time_offset_s: float = Field(0.0, allow_inf_nan=False, description="added to t_s to reach the signal clock")
 
     @model_validator(mode="after")
     def _one(self) -> "ProfileSpeed":
@@ -104,8 +104,9 @@ class TachoSpeed(_Model):
                                 "teeth counts them too (60 for a 60-2 wheel)")
     missing_teeth: int = Field(0, ge=0, le=1000, description="teeth missing in a row at the wheel's reference "
                                "mark (2 for 60-2); 0: none. The gap is found once per revolution and is angle 0")
-    trigger: float | None = Field(None, description="trigger level; default mid-range")
-    hysteresis: float | None = Field(None, ge=0, description="full hysteresis width; default 20 % of the range")
+    trigger: float | None = Field(None, allow_inf_nan=False, description="trigger level; default mid-range")
+    hysteresis: float | None = Field(None, ge=0, allow_inf_nan=False,
+                                     description="full hysteresis width; default 20 % of the range")
     smooth_pulses: int | None = Field(
         None, ge=0, description="LSQ spline knot every m pulses; default max(4, pulses_per_rev); 0: interpolate exactly"
     )
@@ -120,14 +121,18 @@ class PulseTimesSpeed(_Model):
     smooth_pulses: int | None = Field(
         None, ge=0, description="LSQ spline knot every m pulses; default max(4, pulses_per_rev); 0: interpolate exactly"
     )
-    time_offset_s: float = Field(0.0, description="added to the pulse times to reach the signal clock")
+    time_offset_s: float = Field(0.0, allow_inf_nan=False,
+                                 description="added to the pulse times to reach the signal clock")
 
 
 SpeedSpec = IasSpeed | ProfileSpeed | TachoSpeed | PulseTimesSpeed
 
 
 class OrderParams(_Model):
-    """Parameters of one order analysis (CLI flags, API request body)."""
+    """Parameters of one order analysis (CLI flags, API request body). Every number is finite
+    (NaN and infinity are refused, as JSON cannot carry them)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     fs: float | None = Field(None, gt=0, description="sample rate, Hz; from the file when it has one (WAV)")
     column: Column = Field(
@@ -175,11 +180,12 @@ class OrderParams(_Model):
     )
     map_rpm_step: float | None = Field(
         None, gt=0, le=1e6, description="speed bins of the maps and the tracks vs speed this many rpm wide, on "
-        "multiples of it (an rpm window); instead of map_bins"
+        "multiples of it (an rpm window; only the occupied ones are listed); instead of map_bins. At most 2000 "
+        "bins over the analysed speeds: a finer step is refused"
     )
     track_time_step_s: float | None = Field(
         None, gt=0, le=1e6, description="tracks vs time: combine the segments within windows of this many seconds "
-        "(as average says); default: one point per segment"
+        "(as average says); default: one point per segment. At most 1,000,000 windows over the analysed time"
     )
     freq_map: bool = Field(False, description="also compute the rpm-frequency (Campbell) map, as MATLAB's rpmfreqmap")
     freq_resolution_hz: float | None = Field(
@@ -201,7 +207,8 @@ class OrderParams(_Model):
     )
     sensitivity: str | None = Field(
         None, max_length=64, description="transducer sensitivity, e.g. 100mV/g or 10.2 mV/(m/s^2): the signal "
-        "(in volts) is divided by it and the result is in the unit after the slash (the result's units)"
+        "(in volts) is divided by it and the result is in the unit after the slash (the result's units). V, mV, uV "
+        "or µV, case-sensitive"
     )
     detrend: Literal["none", "constant", "linear"] = Field(
         "none", description="remove the signal's mean (constant) or least-squares line (linear) before the analysis"
@@ -210,13 +217,15 @@ class OrderParams(_Model):
         None, gt=0, description="zero-phase high-pass before the analysis, Hz: Butterworth order 4 forward and "
         "backward (phases unchanged), -6 dB at highpass_hz, within 0.4 % above twice it"
     )
-    waveform_orders: list[float] | None = Field(
-        None, max_length=32, description="orders to reconstruct as time-domain waveforms (as MATLAB's "
-        "orderwaveform): t_s and one column per order in the waveform table"
-    )
     waveform_bandwidth: float = Field(
         0.5, gt=0, le=10, description="full width of the band kept around each waveform order, orders: "
         "modulations up to a quarter of it pass, content three quarters of it away is attenuated 80 dB"
+    )
+    waveform_orders: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]] | None = Field(
+        None, max_length=32, description="orders to reconstruct as time-domain waveforms (as MATLAB's "
+        "orderwaveform): t_s and one column per order in the waveform table; each at least 3/4 of "
+        "waveform_bandwidth (the demodulation low-pass must keep DC and the order's image out) and at most "
+        "max_order (and max_order_used, which the job checks)"
     )
 
     @model_validator(mode="after")
@@ -224,6 +233,19 @@ class OrderParams(_Model):
         if self.columns is not None and "column" in self.model_fields_set:
             raise ValueError("give column or columns, not both")
         return self
+
+    @field_validator("waveform_orders")
+    @classmethod
+    def _waveform_orders(cls, v: list[float] | None, info) -> list[float] | None:
+        # waveform_bandwidth and max_order come first, so they are checked already (absent: invalid)
+        bw, top = info.data.get("waveform_bandwidth"), info.data.get("max_order")
+        for o in v or ():
+            if bw is not None and o < 0.75 * bw:
+                raise ValueError(f"order {o:g} is closer to 0 than 3/4 of the waveform bandwidth {bw:g}: lower "
+                                 "waveform_bandwidth or leave the order out")
+            if top is not None and o > top:
+                raise ValueError(f"order {o:g} is above max_order {top:g}")
+        return v
 
     @field_validator("sensitivity")
     @classmethod
@@ -302,7 +324,8 @@ class FixedLine(_Model):
     stated_hz: float | None = Field(description="the frequency stated in fixed_hz, Hz; null: found without "
                                     "being stated")
     freq_hz: float | None = Field(description="the ridge's frequency (a bin of the map), Hz; null: no ridge "
-                                  "stands clear near the stated frequency. The centroid of the ridge's bins within 3 dB of its peak")
+                                  "stands clear near the stated frequency, or the one there moves with the speed (an order; see "
+                                  "warnings). The centroid of the ridge's bins within 3 dB of its peak")
     prominence_db: float | None = Field(
         description="how far the ridge (the lower quartile over the speed bins of each frequency's power) rises "
         "above the higher of the lowest points on either side within 8 main-lobe widths, dB; a line is stated as "
@@ -323,7 +346,8 @@ class FrequencyMap(_Model):
     segments: int = Field(description="time segments combined into the map")
     fixed_lines: list[FixedLine] = Field(default_factory=list, description="the stated fixed_hz lines (in that "
                                          "order), then up to 5 found without being stated (prominence from 20 "
-                                         "dB), largest first")
+                                         "dB), largest first. A ridge is a line only where its peak stays at one "
+                                         "frequency over the speed bins (an order's moves with the speed)")
 
 
 class Tsa(_Model):

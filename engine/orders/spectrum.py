@@ -49,6 +49,13 @@ __all__ = [
     "speed_binned_power",
     "time_segment_power",
     "fixed_frequency_lines",
+    "CHUNK_SAMPLES",
+    "step_bin_count",
+    "MAX_SPEED_BINS",
+    "MAX_TIME_WINDOWS",
+    "speed_bin_peaks",
+    "line_tolerance_bins",
+    "line_apart_hz",
     "AVERAGES",
     "track_bins",
     "order_tracks",
@@ -70,7 +77,7 @@ PHASE_MIN_SNR_DB = 20.0
 #: about 1 / sqrt(segments) for noise).
 PHASE_MIN_COHERENCE = 0.5
 #: Segments transformed at once (bounds the transient arrays of :func:`segment_power`), in samples.
-_CHUNK_SAMPLES = 1 << 22
+CHUNK_SAMPLES = 1 << 22
 
 _EXAMPLES = "e.g. flattop, hann, rect, blackmanharris, kaiser:8.6, chebwin:100, tukey:0.25"
 
@@ -291,7 +298,7 @@ def segment_power(
     keep = np.unique(np.asarray([] if keep_bins is None else keep_bins, dtype=int))  # sorted: searched later
     if keep.size and (keep[0] < 0 or keep[-1] >= n_bins):
         raise ValueError(f"keep_bins: outside the {n_bins} bins")
-    rows = max(1, _CHUNK_SAMPLES // seg)
+    rows = max(1, CHUNK_SAMPLES // seg)
     # exp(-2j pi m / seg) for every turn m: a table look-up is cheaper than a complex exp per value
     turns = np.exp(-2j * np.pi * np.arange(seg) / seg)
     powers, speeds, times, speeds_mid, floors, kept = [], [], [], [], [], []
@@ -456,18 +463,38 @@ def order_peaks(orders, amplitude, n: int = 3, *, lobe_half_width_bins: float = 
 AVERAGES = ("rms", "peak-hold")
 
 
+#: Most speed bins a map_rpm_step may make over the analysed speeds (as many as map_bins allows).
+MAX_SPEED_BINS = 2000
+#: Most time windows a track_time_step_s may make over the analysed time.
+MAX_TIME_WINDOWS = 1_000_000
+
+
+def step_bin_count(lo: float, hi: float, step: float, *, origin: float | None = None) -> float:
+    """How many windows ``step`` wide cover ``lo..hi``: on multiples of the step (``origin``
+    None, the speed bins), or from ``origin`` (the time windows). A float: inf for a step too
+    small to count with."""
+    lo, hi, step = float(lo), float(hi), float(step)
+    if not (step > 0 and np.isfinite(step)):
+        return float("inf")
+    o = 0.0 if origin is None else float(origin)
+    n = np.floor((hi - o) / step + 1e-9) - np.floor((lo - o) / step + 1e-9) + 1
+    return float(n) if np.isfinite(n) else float("inf")
+
+
 def _speed_bins(rev_per_s: np.ndarray, n_bins: int, step_rev_per_s: float | None = None) -> tuple[np.ndarray, int]:
     """Speed-bin index of each segment and the number of bins.
 
     Without ``step_rev_per_s``: ``n_bins`` equal-width bins between the lowest and the highest
     segment speed (one bin when the speed is constant). With it: bins ``step_rev_per_s`` wide
-    on multiples of the step (an rpm window, so that two records' bins line up), counted from
-    the lowest segment's bin.
+    on multiples of the step (an rpm window, so that two records' bins line up); only the
+    occupied ones are numbered (in speed order), so a fine step costs no more than one bin per
+    segment.
     """
     v = np.asarray(rev_per_s, dtype=float)
     if step_rev_per_s is not None:
-        k = np.floor(v / float(step_rev_per_s) + 1e-9).astype(np.int64)
-        return (k - k.min()).astype(int), int(k.max() - k.min() + 1)
+        _, idx = np.unique(np.floor(v / float(step_rev_per_s) + 1e-9), return_inverse=True)
+        idx = idx.reshape(-1)
+        return idx.astype(int), int(idx.max() + 1) if idx.size else 0
     lo, hi = float(v.min()), float(v.max())
     if hi - lo <= 1e-9 * max(hi, 1.0):
         return np.zeros(v.size, dtype=int), 1
@@ -476,12 +503,14 @@ def _speed_bins(rev_per_s: np.ndarray, n_bins: int, step_rev_per_s: float | None
 
 def _time_windows(t_s: np.ndarray, step_s: float | None) -> tuple[np.ndarray, int]:
     """Window index of each segment (by its middle time): windows ``step_s`` long from the first
-    segment's time; without a step every segment is its own window."""
+    segment's time, only the occupied ones numbered (in time order); without a step every
+    segment is its own window."""
     t = np.asarray(t_s, dtype=float)
     if step_s is None:
         return np.arange(t.size), int(t.size)
-    k = np.floor((t - t.min()) / float(step_s) + 1e-9).astype(int)
-    return k, int(k.max() + 1)
+    _, idx = np.unique(np.floor((t - t.min()) / float(step_s) + 1e-9), return_inverse=True)
+    idx = idx.reshape(-1)
+    return idx.astype(int), int(idx.max() + 1) if idx.size else 0
 
 
 def _bin_means(values: np.ndarray, idx: np.ndarray, n_bins: int) -> tuple[np.ndarray, np.ndarray]:
@@ -596,7 +625,7 @@ def time_segment_power(
     scale = _amplitude_scale(w, n_bins)
     starts = np.asarray(starts, dtype=int)
     frames = np.lib.stride_tricks.sliding_window_view(np.asarray(x, dtype=float), seg)
-    rows = max(1, _CHUNK_SAMPLES // seg)
+    rows = max(1, CHUNK_SAMPLES // seg)
     out = np.empty((starts.size, n_bins))
     for c in range(0, starts.size, rows):
         z = np.fft.rfft(frames[starts[c : c + rows]] * w, axis=1)[:, :n_bins] * scale
@@ -615,12 +644,35 @@ RIDGE_WINDOW_LOBES = 8
 FIXED_LINE_AUTO_MIN_DB = 20.0
 #: Fixed lines found without being stated: at most this many.
 FIXED_LINES_AUTO = 5
+#: A ridge is a fixed line only when, in at least this fraction of the speed bins, the spectrum's
+#: nearest peak lies within :func:`line_tolerance_bins` of the ridge's frequency (and in more of
+#: them than an order's path f = o x speed explains): an order's own spill also makes a ridge on
+#: the quartile when the speed varies little, but its peak moves with the speed.
+LINE_MIN_FRACTION = 0.5
+
+
+def line_tolerance_bins(lobe_half_width_bins: float) -> float:
+    """How far (bins) a speed bin's peak may lie from a fixed line's frequency and still be it:
+    half the window's main-lobe half-width, at least one bin (a peak's centroid is read to a
+    fraction of a bin; a noise-driven resonance's wanders by about one)."""
+    return max(1.0, 0.5 * float(lobe_half_width_bins))
+
+
+def line_apart_hz(df_hz: float, lobe_half_width_bins: float, v_lo: float, v_hi: float) -> float:
+    """Lowest frequency at which an order moves far enough over the speeds ``v_lo..v_hi`` to be
+    told from a fixed line by where its peak is in each speed bin: four line tolerances
+    (:func:`line_tolerance_bins`; at least one main-lobe width, ``2 x lobe_half_width_bins``
+    bins) between the lowest and the highest speed. Below it an order at that frequency stays
+    within a tolerance of it in half the speed bins, as a fixed line would (inf at one speed)."""
+    if not v_hi > v_lo:
+        return float("inf")
+    return float(4.0 * line_tolerance_bins(lobe_half_width_bins) * df_hz * v_hi / (v_hi - v_lo))
 
 
 def fixed_frequency_lines(
     freq_hz: np.ndarray, power_map: np.ndarray, stated_hz=(), *, lobe_half_width_bins: float = 1.0,
     min_db: float = FIXED_LINE_MIN_DB, auto_min_db: float = FIXED_LINE_AUTO_MIN_DB,
-    max_auto: int = FIXED_LINES_AUTO, min_auto_hz: float = 0.0,
+    max_auto: int = FIXED_LINES_AUTO, min_auto_hz: float = 0.0, rev_per_s=None,
 ) -> list[dict]:
     """Fixed-frequency ridges (resonances, electrical lines) of an rpm-frequency map.
 
@@ -631,6 +683,16 @@ def fixed_frequency_lines(
     either side within RIDGE_WINDOW_LOBES main-lobe widths) are the ridges. A ridge's frequency is the power-weighted centroid of its peak's
     contiguous bins within 3 dB of the peak: the centre of the window's main lobe around a
     line, or of a resonance's peak, to a fraction of a bin.
+
+    The quartile alone cannot tell a line from an order whose speed varies little: the order
+    then stays within a few bins of one frequency, and its main lobe and spill fill every speed
+    bin there. So a ridge is a line only where it stays put: in each speed bin the spectrum's
+    peak nearest the ridge (a local maximum over the main lobe, its centroid) is found, and in at
+    least LINE_MIN_FRACTION of the speed bins it must lie within :func:`line_tolerance_bins` of
+    the ridge's frequency, and (given ``rev_per_s``) in more of them than along the best order's
+    path ``f = o x rev_per_s`` (an order's peak moves in proportion to the speed). Where the
+    orders move too little for that (``min_auto_hz``, :func:`line_apart_hz`) nothing is listed
+    unasked.
 
     Parameters
     ----------
@@ -646,7 +708,11 @@ def fixed_frequency_lines(
         to a larger one are its shoulders, not lines.
     min_auto_hz : float
         No line is listed unasked below this frequency (where the orders move too little over the
-        speeds to be told from a fixed line).
+        speeds to be told from a fixed line, :func:`line_apart_hz`); a stated line there is
+        taken as found without the test of its peak's movement.
+    rev_per_s : array_like, shape (b,), optional
+        Speed of each speed bin, rev/s: a ridge whose peaks follow an order's path better than a
+        constant frequency is no line.
     min_db, auto_min_db : float
         Prominence from which a stated line is found, and from which one is listed unasked
         (higher: where low orders crowd behind a wide window, the quartile can make a plateau
@@ -659,7 +725,8 @@ def fixed_frequency_lines(
         first: ``stated_hz`` (None for one found unasked), ``freq_hz`` (the ridge's bin, None
         when no ridge stands ``min_db`` clear near a stated frequency), ``prominence_db`` (at
         ``freq_hz``, or the best near the stated one), ``bin`` (index into ``freq_hz``, None as
-        ``freq_hz``).
+        ``freq_hz``), ``moves_with_speed`` (True: the ridge near a stated line is an order's, its
+        peak moving with the speed; it is then not found).
     """
     f = np.asarray(freq_hz, dtype=float)
     p = np.asarray(power_map, dtype=float)
@@ -695,8 +762,13 @@ def fixed_frequency_lines(
         cand = near[is_peak[near]]
         k = int(cand[np.argmax(ridge[cand])]) if cand.size else None
         found = k is not None and prom[k] >= min_db
+        moves = False
+        if found and f[k] >= min_auto_hz:
+            moves = not _stays_put(f, p, _centroid(f, ridge, k), lobe_half_width_bins, rev_per_s)
+            found = not moves
         lines.append({"stated_hz": fs, "freq_hz": _centroid(f, ridge, k) if found else None,
-                      "prominence_db": None if k is None else float(prom[k]), "bin": k if found else None})
+                      "prominence_db": None if k is None else float(prom[k]), "bin": k if found else None,
+                      "moves_with_speed": moves})
     taken = [ln["bin"] for ln in lines if ln["bin"] is not None]
     sep = 2.0 * lobe_half_width_bins
     for k in order_peaks(f, ridge, max_auto + len(taken), lobe_half_width_bins=lobe_half_width_bins):
@@ -704,10 +776,67 @@ def fixed_frequency_lines(
             break
         if prom[k] < auto_min_db or f[k] < min_auto_hz or any(abs(int(k) - j) <= sep for j in taken):
             continue
-        lines.append({"stated_hz": None, "freq_hz": _centroid(f, ridge, int(k)), "prominence_db": float(prom[k]),
-                      "bin": int(k)})
+        fc = _centroid(f, ridge, int(k))
+        if not _stays_put(f, p, fc, lobe_half_width_bins, rev_per_s):
+            continue  # an order's ridge: its peak moves with the speed
+        lines.append({"stated_hz": None, "freq_hz": fc, "prominence_db": float(prom[k]), "bin": int(k),
+                      "moves_with_speed": False})
         taken.append(int(k))
     return lines
+
+
+def speed_bin_peaks(freq_hz: np.ndarray, power_map: np.ndarray, near_hz: float) -> np.ndarray:
+    """In each speed bin (row of ``power_map``), the frequency of the spectrum's peak nearest
+    ``near_hz``: a local maximum (not below either neighbour, above one of them), at the
+    power-weighted centroid of it and its two neighbours (Hz). A weak line beside a strong
+    order's main lobe still peaks where it rises above the lobe's flank; an order's flank, its
+    side lobes sampled at the bins, falls monotonically and has no peak. NaN for a row without one.
+
+    Returns
+    -------
+    ndarray, shape (b,)
+    """
+    f = np.asarray(freq_hz, dtype=float)
+    p = np.atleast_2d(np.asarray(power_map, dtype=float))
+    df = f[1] - f[0] if f.size > 1 else 1.0
+    left = np.concatenate([np.full((p.shape[0], 1), -np.inf), p[:, :-1]], axis=1)
+    right = np.concatenate([p[:, 1:], np.full((p.shape[0], 1), -np.inf)], axis=1)
+    is_max = (p >= left) & (p >= right) & ((p > left) | (p > right)) & (p > 0)
+    is_max[:, 0] = False  # DC is no peak
+    out = np.full(p.shape[0], np.nan)
+    k0 = (float(near_hz) - f[0]) / df
+    for j in range(p.shape[0]):
+        idx = np.flatnonzero(is_max[j])
+        if not idx.size:
+            continue
+        i = int(idx[np.argmin(np.abs(idx - k0))])
+        lo, hi = max(0, i - 1), min(p.shape[1], i + 2)
+        w = p[j, lo:hi]
+        out[j] = float(np.sum(f[lo:hi] * w) / np.sum(w))
+    return out
+
+
+def _stays_put(f: np.ndarray, p: np.ndarray, f_line: float, lobe_half_width_bins: float, rev_per_s) -> bool:
+    """Whether the ridge at ``f_line`` is a fixed line by its peaks' movement (see
+    :func:`fixed_frequency_lines`): in at least LINE_MIN_FRACTION of the speed bins the nearest
+    peak lies within the line tolerance of ``f_line``, and (with ``rev_per_s``) in more of them
+    than along the order ``o x rev_per_s`` that best fits those peaks."""
+    df = f[1] - f[0] if f.size > 1 else 1.0
+    tol = line_tolerance_bins(lobe_half_width_bins) * df
+    phi = speed_bin_peaks(f, p, f_line)
+    at_line = np.abs(phi - f_line) <= tol  # NaN: False
+    if at_line.sum() < LINE_MIN_FRACTION * p.shape[0]:
+        return False
+    if rev_per_s is None:
+        return True
+    v = np.asarray(rev_per_s, dtype=float)
+    ok = np.isfinite(phi) & (v > 0)
+    if not ok.any():
+        return True
+    # the order whose path best explains the peaks: each peak's own order is a candidate
+    cands = np.unique(phi[ok] / v[ok])
+    on_order = max(int(np.sum(np.abs(phi - o * v) <= tol)) for o in cands)
+    return int(at_line.sum()) > on_order
 
 
 def _centroid(f: np.ndarray, ridge: np.ndarray, k: int) -> float:

@@ -284,9 +284,12 @@ def _numbers(text: str | None, flag: str) -> list[float] | None:
     if not text:
         return None
     try:
-        return [float(v) for v in text.split(",") if v.strip()]
+        values = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise InputError(f"{flag}: not a comma-separated list of numbers: {text!r}") from None
+    if not all(np.isfinite(values)):
+        raise InputError(f"{flag}: every value must be a finite number (not NaN or infinity): {text!r}")
+    return values
 
 
 def _validation_message(exc: ValidationError) -> str:
@@ -351,7 +354,7 @@ def run(args) -> int:
              "speed_csv": args.speed_csv, "waveform_csv": args.waveform_csv, "waterfall": args.waterfall,
              "bode": args.bode, "polar": args.polar}
     check_outputs(files)
-    outputs = orders.OrderOutputs(**{("angle" if k == "angle" else k): v for k, v in files.items()})
+    outputs = orders.OrderOutputs(**files)
     # a few coarse steps: worth a bar on a terminal when they take a while, never lines in a log
     bar = ProgressBar("orders", unit="steps", enabled=not args.quiet and sys.stderr.isatty(), delay_s=2.0)
     try:
@@ -364,8 +367,12 @@ def run(args) -> int:
     warning = span_warning(result.meta)
     if warning:
         sys.stderr.write(warning + "\n")
-    for w in result.warnings:  # the engine's (max_order clamped to what fs allows; the rpm-frequency map's)
-        hint = " (check --max-order)" if w.startswith("max_order") else ""
+    from .main import FLAGS
+
+    for w in result.warnings:  # the engine's (max_order clamped, an option ignored, the rpm-frequency map's)
+        param = w.split(":", 1)[0].split(" ", 1)[0]
+        flag = "--max-order" if param == "max_order" else FLAGS.get(param, "").split(" ")[0]
+        hint = f" (check {flag})" if flag else ""
         sys.stderr.write(f"ordertrack: warning: {w}{hint}\n")
     if to_stdout:
         sys.stdout.write(result.model_dump_json() + "\n")

@@ -96,8 +96,23 @@ def test_cli_tacho_column_stdout(files):
         (["--fs", "8000", "--rpm", "{rpm}", "--sensitivity", "100mA/g"], "--sensitivity: '100mA/g': 'mA' is not V"),
         (["--fs", "8000", "--rpm", "{rpm}", "--bode", "{d}/b.png"], "--bode: give the orders to track"),
         (["--fs", "8000", "--rpm", "{rpm}", "--rpm-step", "-1"], "--rpm-step: Input should be greater than 0"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--map", "--rpm-step", "1e-6"], "more than 2000: raise it (to "),
+        (["--fs", "8000", "--rpm", "{rpm}", "--map", "--rpm-step", "1e-6"], "(check --rpm-step)"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--tracks", "1", "--time-step", "1e-9"], "(check --time-step)"),
         (["--fs", "8000", "--rpm", "{rpm}", "--highpass-hz", "5000"], "(check --highpass-hz)"),
         (["--fs", "8000", "--rpm", "{rpm}", "--waveform", "1"], "--waveform: give the table to write"),
+        # infinity is no number to analyse with (--db-ref inf gave -300 dB everywhere and exit 0)
+        (["--fs", "8000", "--rpm", "{rpm}", "--db-ref", "inf"], "--db-ref: Input should be a finite number"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--fixed-hz", "46,inf"], "--fixed-hz: every value must be a finite"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--freq-map", "--freq-max", "inf"],
+         "--freq-max: Input should be a finite number"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--time-offset-s", "nan"], "--time-offset-s: Input should be a finite"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--waveform", "1,nan", "--waveform-csv", "{d}/w.csv"],
+         "--waveform: every value must be a finite number"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--waveform", "0", "--waveform-csv", "{d}/w.csv"],
+         "--waveform: Input should be greater than 0"),
+        (["--fs", "8000", "--rpm", "{rpm}", "--waveform", "0.2", "--waveform-csv", "{d}/w.csv"],
+         "--waveform: order 0.2 is closer to 0 than 3/4 of the waveform bandwidth 0.5"),
         (["--fs", "8000", "--rpm", "{sig}"], "not strictly increasing"),
     ],
 )
@@ -109,6 +124,25 @@ def test_cli_bad_input_exit_2_one_line(files, args, needle):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("ordertrack: error:"), r.stderr
     assert needle in lines[0]
+
+
+def test_cli_warns_of_options_that_change_nothing(files):
+    """--freq-max without a frequency map and --average peak-hold without a map or tracks are
+    ignored: one warning line each naming the flag; a --highpass-hz above every order's
+    frequency (10 x 50 rev/s) one more; the run still succeeds and its result carries them."""
+    d, sig, rpm = files
+    out = d / "ignored.json"
+    r = run_cli(str(sig), "--fs", str(FS), "--rpm", str(rpm), "--max-order", "10", "--freq-max", "100",
+                "--average", "peak-hold", "--highpass-hz", "600", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    warn = [ln for ln in r.stderr.splitlines() if ln.startswith("ordertrack: warning:")]
+    assert len(warn) == 3, r.stderr
+    assert warn[0].startswith("ordertrack: warning: freq_max_hz: ignored") and warn[0].endswith("(check --freq-max)")
+    assert warn[1].startswith("ordertrack: warning: average: peak-hold ignored") and warn[1].endswith("(check --average)")
+    assert warn[2].startswith("ordertrack: warning: highpass_hz: 600 Hz is above") and warn[2].endswith(
+        "(check --highpass-hz)")
+    assert [w.split(":")[0] for w in json.loads(out.read_text())["warnings"]] == ["freq_max_hz", "average",
+                                                                                 "highpass_hz"]
 
 
 def test_cli_campbell_map_fixed_line_db_and_waveform(files):

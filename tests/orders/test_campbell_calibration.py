@@ -53,8 +53,12 @@ def test_campbell_map_finds_the_resonance_stated_and_unstated(window):
     fm = res.freq_map
     assert res.map is None and fm is not None  # fixed_hz implies the frequency map, not the order map
     df = fm.resolution_hz
-    longest_s = max(b - a for a, b in res.meta["analysed_spans_s"])  # default: 16 / the longest span
-    assert df == pytest.approx(4000.0 / round(4000.0 / (16 / longest_s)), rel=1e-9) and 1.9 < df < 2.1
+    # the default resolution is 16 / the analysed span (the 8 s record less the resampler's ends, 1
+    # % at most): about 2 Hz; a segment of n samples at 4 kHz has its bins fs / n apart, and the
+    # map's frequencies are that far apart
+    assert 16 / 8.0 <= df <= 16 / 8.0 * 1.02
+    assert res.meta["freq_map"]["segment_samples"] * df == pytest.approx(4000.0, rel=1e-12)
+    np.testing.assert_allclose(np.diff(fm.freq_hz), df, rtol=1e-6)
     stated = fm.fixed_lines[0]
     assert stated.stated_hz == 44.0
     assert abs(stated.freq_hz - RESONANCE_HZ) <= df, (stated.freq_hz, df)
@@ -108,6 +112,32 @@ def test_campbell_map_reads_a_fixed_sinusoid_and_reports_a_stated_line_that_is_n
     assert again.freq_map.fixed_lines == fm.fixed_lines
 
 
+@pytest.mark.parametrize("v1, order, window", [(33.0, 3.0, "hann"), (33.0, 3.0, "flattop"), (33.0, 2.2, "hann"),
+                                               (33.0, 2.4, "hann"), (31.5, 3.0, "hann"), (31.5, 2.4, "hann")])
+def test_an_order_over_a_narrow_speed_range_is_no_fixed_line(v1, order, window):
+    """30 -> v1 rev/s over 20 s: one clean order moves by 5 to 10 % of its frequency, a few main
+    lobes, so its main lobe and spill fill every speed bin around its middle frequency and the
+    quartile makes a ridge there (it was listed as a line of 25 to 55 dB). Its peak in each speed
+    bin is at order x speed, not at one frequency: no line is listed unasked, one stated at the
+    order's middle frequency is not found (a warning says it moves with the speed); a fixed
+    231.7 Hz sinusoid added to the same record is found within a quarter bin, and is the only line."""
+    fs, dur = 2000.0, 20.0
+    prof = Profile("linear", dur, 30.0, v1)
+    t = np.arange(int(fs * dur)) / fs
+    x = np.cos(2 * np.pi * order * prof.angle_rev(t)) + 0.01 * np.random.default_rng(0).standard_normal(t.size)
+    shaft = true_shaft(prof)
+    res = order_spectrum(x, fs, shaft, OrderParams(max_order=10, freq_map=True, window=window))
+    assert res.freq_map.fixed_lines == [], [(ln.freq_hz, ln.prominence_db) for ln in res.freq_map.fixed_lines]
+    mid_hz = order * 0.5 * (30.0 + v1)
+    stated = order_spectrum(x, fs, shaft, OrderParams(max_order=10, fixed_hz=[mid_hz], window=window))
+    ln = stated.freq_map.fixed_lines[0]
+    assert ln.stated_hz == mid_hz and ln.freq_hz is None and ln.amplitude == []
+    assert any("moves with the speed" in w for w in stated.warnings), stated.warnings
+    line = x + 0.2 * np.cos(2 * np.pi * 231.7 * t + 0.3)
+    fm = order_spectrum(line, fs, shaft, OrderParams(max_order=10, freq_map=True, window=window)).freq_map
+    assert len(fm.fixed_lines) == 1 and abs(fm.fixed_lines[0].freq_hz - 231.7) <= 0.25 * fm.resolution_hz
+
+
 def test_campbell_map_warns_when_the_speed_hardly_varies():
     """At a constant speed an order is a fixed line too: the map says it cannot tell them apart."""
     fs, prof = 4000.0, profile("const", 4.0)
@@ -153,21 +183,51 @@ def test_db_with_a_stated_reference_is_20_log10_of_the_linear_amplitude(kind):
     assert to_db([0.0], 1e-3, kind)[0] == pytest.approx(-300.0)  # JSON has no -inf
 
 
+@pytest.mark.parametrize("field, value", [("db_ref", float("inf")), ("fixed_hz", [46.0, float("inf")]),
+                                          ("freq_max_hz", float("inf")), ("fs", float("nan")),
+                                          ("highpass_hz", float("inf")), ("map_rpm_step", float("nan"))])
+def test_infinite_or_nan_parameters_are_refused_by_the_model(field, value):
+    """db_ref inf made every amplitude -300 dB and the JSON say db_ref null beside amplitude_scale
+    db; a fixed line at inf Hz was accepted with a warning."""
+    with pytest.raises(ValidationError) as exc:
+        OrderParams(**{field: value})
+    e = exc.value.errors()[0]
+    assert e["loc"][0] == field and e["type"] == "finite_number", e
+    from engine.orders.models import ProfileSpeed, TachoSpeed
+
+    with pytest.raises(ValidationError):
+        ProfileSpeed(t_s=[0, 1], rev_per_s=[5, 5], time_offset_s=float("inf"))
+    with pytest.raises(ValidationError):
+        TachoSpeed(tacho_column=1, trigger=float("nan"))
+
+
 # --- calibration, detrend, high-pass ---------------------------------------------------------------
 
 @pytest.mark.parametrize("text, v_per_unit, units, canonical", [
     ("100mV/g", 0.1, "g", "100 mV/g"), ("10.2 mV/(m/s^2)", 0.0102, "m/s^2", "10.2 mV/(m/s^2)"),
     ("1V/g", 1.0, "g", "1 V/g"), ("50 uV/Pa", 50e-6, "Pa", "50 uV/Pa"), ("2.5e2 µV/mm/s", 250e-6, "mm/s",
                                                                           "250 µV/(mm/s)"),
+    # the value exactly as given (was rounded to 6 digits: 10.2346), not only its first digits
+    ("10.23456789 mV/g", 10.23456789e-3, "g", "10.23456789 mV/g"), ("1e-05 V/g", 1e-5, "g", "1e-05 V/g"),
+    # parentheses around the whole unit go, those of its parts stay (were stripped to "m)/(s")
+    ("1 mV/(m)/(s)", 1e-3, "(m)/(s)", "1 mV/((m)/(s))"), ("1 mV/((m/s^2))", 1e-3, "m/s^2", "1 mV/(m/s^2)"),
+    ("3 mV/(m/s)^2", 3e-3, "(m/s)^2", "3 mV/((m/s)^2)"),
 ])
 def test_sensitivity_is_parsed_with_its_unit(text, v_per_unit, units, canonical):
     s = parse_sensitivity(text)
     assert s.volts_per_unit == pytest.approx(v_per_unit, rel=1e-12) and s.units == units and s.text == canonical
     assert OrderParams(sensitivity=text).sensitivity == canonical
+    again = parse_sensitivity(canonical)  # what the job stores and reads back means the same, to the bit
+    assert (again.volts_per_unit, again.units, again.text) == (s.volts_per_unit, s.units, s.text)
 
 
 @pytest.mark.parametrize("bad, needle", [("100", "expected VALUE UNIT/ENG_UNIT"), ("100mA/g", "'mA' is not V"),
-                                         ("0 mV/g", "must be positive"), ("mV/g", "expected VALUE")])
+                                         ("0 mV/g", "must be positive"), ("mV/g", "expected VALUE"),
+                                         # case-sensitive: MV is megavolts (was read as mV, a factor 1e9)
+                                         ("100MV/g", "'MV' is not V, mV, uV or µV (units are case-sensitive"),
+                                         ("1 UV/g", "'UV' is not V"), ("1 mv/g", "did you mean mV?"),
+                                         ("1 mV/(m/s", "parentheses of the engineering unit '(m/s' do not match"),
+                                         ("1 mV/m)/(s", "do not match")])
 def test_bad_sensitivity_names_the_parameter(bad, needle):
     with pytest.raises(BadParameter) as exc:
         parse_sensitivity(bad)
@@ -293,14 +353,123 @@ def test_tracks_vs_time_in_time_windows():
 
 
 def test_rpm_step_bins_lie_on_multiples_of_the_step():
+    """300 rpm = 5 rev/s bins over the 10 -> 50 rev/s run-up: each column of both maps is the mean
+    speed of the segments that share one floor(v / 5) (bins on multiples of the step, not counted
+    from the lowest speed). The segments' speeds come from the run-up's closed-form angle: the
+    order map's are 8 revolutions (map_resolution 0.125) every 4 (overlap 0.5) from the run's
+    first angle, each at 8 rev / its duration; the rpm-frequency map's are segment_samples long
+    every half of that from the run's first sample, each at its revolutions / its duration."""
     fs, prof = 4000.0, profile("runup", 6.0)
     t = np.arange(int(fs * prof.duration_s)) / fs
-    res = order_spectrum(synth(prof.angle_rev(t)), fs, true_shaft(prof),
-                         OrderParams(max_order=10, map=True, map_rpm_step=300.0))
-    v = np.asarray(res.map.rev_per_s)
-    k = np.floor(v / 5.0)
-    assert np.all(np.diff(k) >= 1) and k[0] >= 2 and k[-1] <= 9  # 300 rpm = 5 rev/s bins over 10..50 rev/s
-    assert len(v) >= 7
+    an = analyse_orders(synth(prof.angle_rev(t)), fs, true_shaft(prof),
+                        OrderParams(max_order=10, map=True, freq_map=True, map_rpm_step=300.0))
+    res, (run,) = an.result, an.angle_signals
+    a, b, T = prof.v0, prof.v1, prof.duration_s
+    t_of = lambda th: (np.sqrt(a * a + 2 * (b - a) / T * th) - a) / ((b - a) / T)  # noqa: E731
+
+    spr = res.samples_per_rev
+    starts = run.angle_rev[0] + 4.0 * np.arange(1 + (run.x.size - 8 * spr) // (4 * spr))
+    v_order = 8.0 / (t_of(starts + 8.0) - t_of(starts))
+    n_fft = res.meta["freq_map"]["segment_samples"]
+    i0 = int(np.ceil(run.t_s[0] * fs - 1e-9))
+    i1 = int(np.floor(run.t_s[-1] * fs + 1e-9))
+    ta = (i0 + np.arange(i0, i1 - n_fft + 2, n_fft // 2) - i0) / fs
+    tb = ta + (n_fft - 1) / fs
+    v_freq = (prof.angle_rev(tb) - prof.angle_rev(ta)) / (tb - ta)
+    for v_seg, got in ((v_order, res.map.rev_per_s), (v_freq, res.freq_map.rev_per_s)):
+        k = np.floor(v_seg / 5.0)
+        want = [v_seg[k == u].mean() for u in np.unique(k)]
+        np.testing.assert_allclose(got, want, atol=2e-4)
+        assert np.array_equal(np.floor(np.asarray(got) / 5.0), np.unique(k))  # one column per multiple of 5
+        # bins counted from the lowest segment's speed would group them otherwise
+        k_low = np.floor((v_seg - v_seg.min()) / 5.0)
+        low = [v_seg[k_low == u].mean() for u in np.unique(k_low)]
+        assert len(low) != len(want) or np.max(np.abs(np.asarray(low) - want)) > 0.5
+    assert len(res.map.rev_per_s) >= 7
+
+
+def test_a_step_too_fine_is_refused_naming_it_before_anything_is_allocated():
+    """--rpm-step 1e-6 over a 600..3000 rpm run-up would make 2.4e9 speed bins (their dense
+    arrays, bins x orders, were allocated: a MemoryError); --time-step 1e-9 over 6 s 6e9 windows.
+    Each is refused naming its parameter, with the least step that works; that least step
+    works."""
+    fs, prof = 4000.0, profile("runup", 6.0)
+    t = np.arange(int(fs * prof.duration_s)) / fs
+    x, shaft = synth(prof.angle_rev(t)), true_shaft(prof)
+    with pytest.raises(BadParameter) as exc:
+        order_spectrum(x, fs, shaft, OrderParams(max_order=10, map=True, map_rpm_step=1e-6))
+    assert exc.value.param == "map_rpm_step" and "more than 2000" in str(exc.value), str(exc.value)
+    least = float(str(exc.value).split("(to ")[1].split(" rpm")[0])
+    assert 2400 / 2000 < least < 1.01 * 2400 / 1998
+    res = order_spectrum(x, fs, shaft, OrderParams(max_order=10, map=True, freq_map=True, map_rpm_step=least))
+    assert len(res.map.rev_per_s) > 10 and np.all(np.diff(res.map.rev_per_s) > 0)
+    with pytest.raises(BadParameter) as exc:
+        order_spectrum(x, fs, shaft, OrderParams(max_order=10, track_orders=[1], track_time_step_s=1e-9))
+    assert exc.value.param == "track_time_step_s" and "more than 1,000,000" in str(exc.value)
+
+
+def test_a_fine_step_numbers_only_the_occupied_bins_and_counts_in_the_memory_estimate():
+    """Three segments at 10, 10.5 and 40 rev/s in bins of 1e-3 rev/s: three bins (not the 30,001
+    between the lowest and the highest, which the combining arrays were sized by), in speed
+    order; time windows likewise. The memory estimate counts the speed bins a step makes."""
+    from engine.orders.analysis import analysis_memory
+    from engine.orders.spectrum import _speed_bins, _time_windows, speed_binned_power
+
+    v = np.array([40.0, 10.0, 10.5, 10.0002])
+    idx, n = _speed_bins(v, 40, 1e-3)
+    assert n == 3 and idx.tolist() == [2, 0, 1, 0]
+    power = np.arange(8.0).reshape(4, 2)
+    vb, pb = speed_binned_power(power, v, step_rev_per_s=1e-3)
+    np.testing.assert_allclose(vb, [10.0001, 10.5, 40.0])
+    np.testing.assert_allclose(pb, [[4.0, 5.0], [4.0, 5.0], [0.0, 1.0]])
+    idx, n = _time_windows(np.array([0.0, 0.1, 500.0]), 1e-6)
+    assert n == 3 and idx.tolist() == [0, 1, 2]
+    # 3000 revolutions in map segments of 8 revolutions at a hop of 4: 751 segments; 161 map orders.
+    # 30 rpm makes 101 speed bins over 0..3000 rpm, 1.5 rpm 2001, of which at most 751 can be
+    # occupied: the map's cells (orders x speed bins) grow 751 / 101 times and are put down to the step
+    sizes = {"n_samples": 400_000, "fs_hz": 4000.0, "revolutions": 3000.0, "max_rev_per_s": 50.0}
+    mid = analysis_memory(OrderParams(map=True, map_rpm_step=30.0), **sizes)
+    fine = analysis_memory(OrderParams(map=True, map_rpm_step=1.5), **sizes)
+    assert "map_bins" not in fine and "map_rpm_step" not in mid  # 161 orders > 101 speed bins: the orders'
+    assert fine["map_rpm_step"] / mid["map_resolution"] == pytest.approx(751 / 101, rel=0.02)
+
+
+@pytest.mark.parametrize("given, param", [
+    ({"freq_max_hz": 100.0}, "freq_max_hz"), ({"freq_resolution_hz": 1.0}, "freq_resolution_hz"),
+    ({"map_rpm_step": 300.0}, "map_rpm_step"), ({"average": "peak-hold"}, "average"),
+    ({"track_time_step_s": 0.5}, "track_time_step_s"),
+])
+def test_an_option_without_what_it_modifies_is_ignored_with_a_warning(given, param):
+    """Each of these only changes a map or the tracks: asked for without them it changes nothing
+    (the spectrum is the same to the bit) and a warning line says so, naming it; with what it
+    modifies there is no such line."""
+    fs, prof = 4000.0, profile("runup", 3.0)
+    t = np.arange(int(fs * prof.duration_s)) / fs
+    x, shaft = synth(prof.angle_rev(t), noise_rms=0.01), true_shaft(prof)
+    plain = order_spectrum(x, fs, shaft, OrderParams(max_order=10))
+    res = order_spectrum(x, fs, shaft, OrderParams(max_order=10, **given))
+    assert res.amplitude == plain.amplitude and res.map is res.freq_map is res.tracks is None
+    mine = [w for w in res.warnings if w.startswith(param + ":")]
+    assert len(mine) == 1 and "ignored" in mine[0], res.warnings
+    needs = {"freq_max_hz": {"freq_map": True}, "freq_resolution_hz": {"freq_map": True},
+             "map_rpm_step": {"map": True}, "average": {"track_orders": [1]}, "track_time_step_s": {"track_orders": [1]}}
+    used = order_spectrum(x, fs, shaft, OrderParams(max_order=10, **given, **needs[param]))
+    assert not [w for w in used.warnings if "ignored" in w], used.warnings
+
+
+def test_a_highpass_above_every_order_says_so():
+    """Orders up to 10 of a 10 -> 50 rev/s run-up lie below 500 Hz: a high-pass at 600 Hz takes
+    every one out (order 1 at its top speed, 50 Hz, is down by 1 / (1 + 12^8)), and a warning
+    says so; at 5 Hz (every order passes within 0.4 % from 10 Hz) there is none."""
+    fs, prof = 4000.0, profile("runup", 3.0)
+    t = np.arange(int(fs * prof.duration_s)) / fs
+    x, shaft = synth(prof.angle_rev(t)), true_shaft(prof)
+    res = order_spectrum(x, fs, shaft, OrderParams(max_order=10, amplitude="peak", highpass_hz=600.0))
+    assert max(res.amplitude) < 1e-3  # order 1 was 1 peak
+    mine = [w for w in res.warnings if w.startswith("highpass_hz:")]
+    assert len(mine) == 1 and "above every analysed order's frequency" in mine[0], res.warnings
+    ok = order_spectrum(x, fs, shaft, OrderParams(max_order=10, amplitude="peak", highpass_hz=5.0))
+    assert not [w for w in ok.warnings if w.startswith("highpass_hz")] and max(ok.amplitude) > 0.99
 
 
 # --- order waveforms ---------------------------------------------------------------------------------
@@ -336,6 +505,24 @@ def test_order_waveform_matches_the_analytic_component():
     with pytest.raises(BadParameter) as exc:
         order_waveform(x, fs, true_shaft(prof), [12], OrderParams(max_order=10))
     assert exc.value.param == "waveform_orders"
+
+
+@pytest.mark.parametrize("orders, loc, needle", [
+    ([0.0], ("waveform_orders", 0), "greater than 0"), ([-2.0], ("waveform_orders", 0), "greater than 0"),
+    ([1.0, float("nan")], ("waveform_orders", 1), "finite"), ([float("inf")], ("waveform_orders", 0), "finite"),
+    ([0.2], ("waveform_orders",), "3/4 of the waveform bandwidth 0.5"), ([12.0], ("waveform_orders",), "max_order 10"),
+])
+def test_waveform_orders_are_checked_by_the_model(orders, loc, needle):
+    """What the waveform needs is checked where the parameters are (the CLI's flags, the API's
+    request), not after the whole analysis: a NaN order used to give an empty table, 0 or -2 to
+    fail the job at its end."""
+    with pytest.raises(ValidationError) as exc:
+        OrderParams(max_order=10, waveform_orders=orders)
+    e = exc.value.errors()[0]
+    assert e["loc"] == loc and needle in e["msg"], e
+    # 3/4 of the bandwidth is allowed; a narrower band lets a lower order through
+    assert OrderParams(max_order=10, waveform_orders=[0.375, 10]).waveform_orders == [0.375, 10]
+    assert OrderParams(waveform_bandwidth=0.2, waveform_orders=[0.2]).waveform_orders == [0.2]
 
 
 def test_order_waveform_skips_a_stop_and_is_calibrated():
