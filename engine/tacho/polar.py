@@ -520,9 +520,8 @@ class _MarkEvidence:
 
     def __init__(self):
         self.sums: dict[int, np.ndarray] = {}  # segment -> (N, R, M) complex
-        self.incoherent: dict[int, np.ndarray] = {}  # segment -> (N, M) energy of the pairs each alias counts
+        self.incoherent: dict[int, np.ndarray] = {}  # segment -> (N,) energy of the pairs each alias counts
         self.pairs: dict[int, int] = {}
-        self.harmonics: np.ndarray | None = None
 
     def add(self, spec: np.ndarray, harmonics: np.ndarray, first: int, cont: _Continuity, n_sym: int) -> None:
         """``spec``: the block's moving spectra at ``harmonics`` (none a multiple of N), frames from ``first`` on."""
@@ -541,13 +540,12 @@ class _MarkEvidence:
         seg = np.asarray(cont.seg)[idx]
         angle = np.asarray(cont.angle)[idx]
         count = np.asarray(cont.count)[idx]
-        energy = (spec.real ** 2 + spec.imag ** 2).sum(axis=1)  # per frame and harmonic
-        self.harmonics = np.asarray(harmonics)
+        energy = (spec.real ** 2 + spec.imag ** 2).sum(axis=tuple(range(1, spec.ndim)))  # per frame
         orders = np.arange(1, FIXED_ORDERS + 1)[:, None]
         for s in np.unique(seg[use]):
             sel = use & (seg == s)
             acc = self.sums.setdefault(int(s), np.zeros((n_sym,) + spec.shape[1:], np.complex128))
-            inco = self.incoherent.setdefault(int(s), np.zeros((n_sym, spec.shape[-1])))
+            inco = self.incoherent.setdefault(int(s), np.zeros(n_sym))
             for k in range(n_sym):
                 # this alias' turn per frame period; its pairs that hold what is fixed on screen
                 # nearly still are left out of its own sum (and of its own normaliser)
@@ -558,42 +556,17 @@ class _MarkEvidence:
                     continue
                 pick = np.flatnonzero(sel)[free]
                 acc[k] += rotor_pattern(spec[pick], angle[pick] + k * period * count[pick], harmonics)
-                inco[k] += energy[pick].sum(axis=0)
+                inco[k] += float(energy[pick].sum())
             self.pairs[int(s)] = self.pairs.get(int(s), 0) + int(sel.sum())
 
-    def coherence(self, s: int, sel: np.ndarray | None = None) -> np.ndarray | None:
+    def coherence(self, s: int) -> np.ndarray | None:
         """Per alias class k (mod N): energy of the turned-back sum over the incoherent one (1: no coherence;
-        0 for an alias with no pair of its own left), over the harmonics ``sel`` (bool, default all)."""
+        0 for an alias with no pair of its own left)."""
         if s not in self.sums or not np.any(self.incoherent.get(s, 0.0) > 0):
             return None
-        sel = slice(None) if sel is None else sel
-        e = (np.abs(self.sums[s][:, :, sel]) ** 2).sum(axis=(1, 2))
-        inco = self.incoherent[s][:, sel].sum(axis=1)
+        e = (np.abs(self.sums[s]) ** 2).sum(axis=(1, 2))
+        inco = self.incoherent[s]
         return np.where(inco > 0, e / np.where(inco > 0, inco, 1.0), 0.0)
-
-    def beats_all(self, s: int, b: int, n_sym: int, counts) -> bool:
-        """Whether alias class ``b`` beats every other on the harmonics that tell the two apart.
-
-        Classes ``b`` and ``k`` differ only in the harmonics ``m`` with
-        ``m (b - k)`` not a multiple of N (for N = 4 and classes 2 apart: the odd
-        ones): along ``b`` the rest of the pattern of a rotor that follows ``k``
-        adds up as well, so the totals of two such classes are close even when
-        a mark tells them apart plainly. ``counts(k)``: whether class ``k`` is
-        a rival (one that turns in step with what is fixed on screen proves
-        nothing; ``b`` need only be coherent on its own there).
-        """
-        m = self.harmonics
-        for k in range(n_sym):
-            if k == b:
-                continue
-            tells = (m * (b - k)) % n_sym != 0
-            if not tells.any():
-                return False
-            coh = self.coherence(s, tells)
-            cb, ck = float(coh[b]), float(coh[k]) if counts(k) else 0.0
-            if not (cb >= MARK_COHERENCE and cb - ck >= MARK_MARGIN and cb >= MARK_RATIO * ck):
-                return False
-        return True
 
 
 # --- alias resolution ------------------------------------------------------------
@@ -682,7 +655,7 @@ def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEviden
         seg.note = f"coherence {best:.1f} along the best alias, {second:.1f} along the next; 1 or less is none"
         if len(free) < 2 or fixed[b]:
             seg.note += "; the aliases turn in step with what is fixed on screen"
-        elif marks.beats_all(seg_id, b, n_sym, lambda k: not fixed[k]):
+        elif best >= MARK_COHERENCE and best - second >= MARK_MARGIN and best >= MARK_RATIO * second:
             k_mark = b
             mark_note = seg.note
     # standstill: the alias that is ~0 over a stretch
