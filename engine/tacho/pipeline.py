@@ -243,7 +243,7 @@ def _chunks_on(executor, bounds, path, crop, config, n_frames, progress, task) -
 
 def track_video(
     path: str, params: TrackParams | None = None, workers: int = 1, progress: Progress | None = None,
-    max_frames: int | None = None, executor=None,
+    max_frames: int | None = None, executor=None, calibration_executor=None,
 ) -> TrackResult:
     """Track a video file and estimate its IAS.
 
@@ -259,18 +259,24 @@ def track_video(
     max_frames : int, optional
         Track only the first frames.
     executor : concurrent.futures.Executor, optional
-        Runs the chunks (e.g. a Dask cluster's) instead of a private process pool.
+        Runs the chunks (e.g. a Dask cluster's) instead of a private process pool: every
+        chunk, a video of one chunk too, and the polar method's track as one task
+        (:func:`polar_task`), so that the caller's own thread tracks no frame.
+    calibration_executor : concurrent.futures.Executor, optional
+        Runs calibration's candidate fits (default: the private pool, if there is one,
+        else this thread). They carry ROI frames: meant for an executor on this
+        machine, not for one whose tasks cross a network.
     """
     params = params or TrackParams()
     if params.method == "polar":
-        return track_polar_result(path, params, max_frames=max_frames, progress=progress)
+        return _polar(executor, path, params, max_frames, progress)
     t0 = time.perf_counter()
     info = probe(path)
     size = params.size or default_size(info.height)
     n_total = info.n_frames if max_frames is None else min(info.n_frames, max_frames)
     # the chunks depend on the video alone: 1 or N workers (or an executor) track the same ones
     bounds = _grid(n_total, max_frames)
-    parallel = len(bounds) > 1 and (workers > 1 or executor is not None)
+    parallel = executor is not None or (len(bounds) > 1 and workers > 1)
     # the pool starts (and its workers import the engine) while the ROI is placed here
     pool = WorkerPool(min(workers, len(bounds)), path) if parallel and executor is None else None
     try:
@@ -287,7 +293,8 @@ def track_video(
         # (the paper profile stays the paper's method)
         try:
             cfg_cal, calibration = calibrated_config(path, crop, cfg, n_total, info.fps_nominal,
-                                                     executor=None if pool is None else pool.executor)
+                                                     executor=calibration_executor if pool is None
+                                                     else pool.executor)
         except BaseException:
             if pool is not None:
                 pool.shutdown()
@@ -297,8 +304,8 @@ def track_video(
         if params.method == "auto" and (calibration is None or not calibration.seen):
             if pool is not None:
                 pool.shutdown()
-            result = track_polar_result(path, params, max_frames=max_frames, progress=progress,
-                                        center=None if unusable_because else (cx, cy))
+            result = _polar(executor, path, params, max_frames, progress,
+                            center=None if unusable_because else (cx, cy))
             result.meta.method_reason = "no hexagonal screw head seen in the first seconds: the annulus' rotation"
             return result
     if parallel:
@@ -575,6 +582,30 @@ def _signed_ranges(params: TrackParams) -> list[tuple[float, float] | None]:
     if lo >= 0:
         return [(lo, hi), (-hi, -lo)]
     return [(lo, hi)]
+
+
+def polar_task(path: str, params: TrackParams, max_frames: int | None = None,
+               center: tuple[float, float] | None = None) -> TrackResult:
+    """:func:`track_polar_result` as one executor task (top level, so that a spawned worker can
+    unpickle it); its frames count into the worker's frame counter as a chunk's do."""
+    from .chunks import _count_frame
+
+    return track_polar_result(path, params, max_frames=max_frames, progress=_count_frame, center=center)
+
+
+def _polar(executor, path: str, params: TrackParams, max_frames: int | None, progress: Progress | None,
+           center: tuple[float, float] | None = None) -> TrackResult:
+    """The polar method here, or (with ``executor``) as one task there: the same function, the same result."""
+    if executor is None:
+        return track_polar_result(path, params, max_frames=max_frames, progress=progress, center=center)
+    fut = executor.submit(polar_task, path, params, max_frames, center)
+    try:
+        result = fut.result()
+    finally:
+        fut.cancel()
+    if progress is not None:
+        progress(result.meta.n_frames, result.meta.n_frames)
+    return result
 
 
 def track_polar_result(path: str, params: TrackParams, max_frames: int | None = None,

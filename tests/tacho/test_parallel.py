@@ -126,3 +126,38 @@ def test_a_killed_worker_is_retried_then_fails_clearly(phone_clip, tmp_path, mon
     assert repr(recs) == repr(track_chunks(path, crop, cfg, chunk_bounds(n)))
     with pytest.raises(TrackingError, match="died twice"):
         track_frames_parallel(path, crop, cfg, n, workers=2, task=_always_dies)
+
+
+class _Recording:
+    """An executor that runs each task on a spawn pool and notes the task's name."""
+
+    def __init__(self, pool):
+        self.pool, self.names = pool, []
+
+    def submit(self, fn, *args, **kwargs):
+        self.names.append(fn.__name__)
+        return self.pool.submit(fn, *args, **kwargs)
+
+
+@pytest.mark.parametrize("method", ["hex", "polar"])
+def test_an_executor_gets_every_frame_and_gives_the_same_result(phone_clip, method):
+    # the service's pool drives a job from a thread of the server: no frame may be tracked there,
+    # a video of one chunk and the polar method's track included
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from engine.tacho.pipeline import track_video
+
+    path = phone_clip[0]
+    params = TrackParams(method=method, readout_s=0.02)
+    here = track_video(path, params, workers=1)
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        ex = _Recording(pool)
+        there = track_video(path, params, executor=ex, calibration_executor=ex)
+    if method == "hex":
+        assert len(chunk_bounds(len(here.frames))) == 1
+        assert ex.names.count("chunk_task") == 1 and "fits_task" in ex.names
+    else:
+        assert ex.names == ["polar_task"]
+    here.meta.elapsed_s = there.meta.elapsed_s = 0.0
+    assert here.model_dump_json() == there.model_dump_json()
