@@ -1,36 +1,43 @@
 """The job runner: one thread in the server process owning one process pool.
 
-The runner claims queued jobs from the store and runs :func:`run_job` on a
-``spawn`` :class:`~concurrent.futures.ProcessPoolExecutor`. The worker writes
-its progress straight into SQLite (its own connection) and its result files
-into the attempt's folder (the job's module, :data:`service.jobs.JOBS`, does
-the work). A dead worker (``BrokenProcessPool``) rebuilds the pool and
-re-queues the job; after ``MAX_ATTEMPTS`` the job fails.
+The runner claims queued jobs from the store (as many at once as the pool has
+workers) and runs :func:`run_job` for each; the job's module
+(:data:`service.jobs.JOBS`) does the work, writes its result files into the
+attempt's folder and its progress into SQLite.
+
+* A chunked job (a video) is driven from a thread of this process: its chunk
+  tasks (and calibration's fits, or the polar method's one task) go to the
+  :class:`~service.pool.LocalPool`, which shares its ``spawn`` workers out
+  among the running jobs chunk by chunk. One job alone uses every worker, as
+  ``ordertrack track --workers N`` does, and gives the same result.
+* Any other job (an order analysis) runs on the pool as one task.
+
+A worker that dies (``BrokenProcessPool``) re-queues the job whose task it
+ran (and any other job with a task on the pool at that moment: they all fail
+with it); after ``MAX_ATTEMPTS`` the job fails. The pool starts new workers.
 
 With a Dask backend (:mod:`service.executors`, ``ORDERTRACK_EXECUTOR=dask``)
-the runner drives each job from a thread of this process instead and the
-job's chunk tasks run on the cluster. The runner claims no job while the
-scheduler is unreachable (``/readyz`` says why); a job whose scheduler is lost
-mid-run goes back to the queue.
+every job is driven from a thread of this process and the chunk tasks run on
+the cluster. The runner claims no job while the scheduler is unreachable
+(``/readyz`` says why); a job whose scheduler is lost mid-run goes back to the
+queue.
 """
 
 from __future__ import annotations
 
 import fcntl
 import logging
-import multiprocessing
 import os
 import shutil
-import signal
 import socket
 import threading
 import time
 import traceback
 import uuid
-from concurrent.futures import (FIRST_COMPLETED, CancelledError, Executor, Future, ProcessPoolExecutor,
-                                ThreadPoolExecutor, wait)
+from concurrent.futures import FIRST_COMPLETED, CancelledError, Executor, Future, ThreadPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
+from .pool import ChunkStopped, LocalPool, PoolClosed, warm
 from .store import JobStatus, Store
 
 log = logging.getLogger("ordertrack.runner")
@@ -94,24 +101,31 @@ def public_detail(text: str, job: dict, jobs_dir: str) -> str:
     return text
 
 
-class _CancelWatch(Executor):
-    """A Dask job's executor: it forwards to the cluster's and keeps the job's chunk futures.
+class _JobWatch(Executor):
+    """A chunked job's executor: it forwards to the local pool's or the Dask cluster's and keeps
+    the job's task futures.
 
-    ``progress`` only runs when a chunk finishes, so a cancel request (or a
-    fence-out: the job is no longer at this attempt) would wait for the
-    current chunks; this watch polls the store every ``PROGRESS_INTERVAL_S``
-    and cancels the chunk futures at once (Dask releases their tasks)."""
+    The engine reports progress only when a chunk finishes, so a cancel request (or a
+    fence-out: the job is no longer at this attempt) would wait for the running chunks.
+    This watch looks every ``PROGRESS_INTERVAL_S`` instead. On the local pool it writes
+    the frames the running chunks have tracked so far (their lanes, see
+    :mod:`service.pool`) with the job's chunks, and the store's answer says whether to
+    stop; with Dask it reads the job's row. To stop, it cancels the job's task futures
+    (Dask releases their tasks; the local pool drops the queued ones and stops the
+    running ones at their next frame)."""
 
-    def __init__(self, inner: Executor, store: Store, job: dict):
+    def __init__(self, inner: Executor, store: Store, job: dict, report=None):
         self._inner = inner
         self._store = store
         self._job_id = job["id"]
         self._attempt = int(job.get("attempts") or 0)
+        #: ``report(done, chunks) -> stop?`` (the local pool's lanes), else None
+        self._report = report if hasattr(inner, "frames_done") else None
         self._futures: list[Future] = []
         self._lock = threading.Lock()
         self.fired = threading.Event()
         self._done = threading.Event()
-        threading.Thread(target=self._watch, name=f"cancel-watch-{self._job_id}", daemon=True).start()
+        threading.Thread(target=self._watch, name=f"job-watch-{self._job_id}", daemon=True).start()
 
     def submit(self, fn, /, *args, **kwargs) -> Future:
         fut = self._inner.submit(fn, *args, **kwargs)
@@ -121,20 +135,31 @@ class _CancelWatch(Executor):
             fut.cancel()
         return fut
 
+    def _must_stop(self) -> bool:
+        if self._report is not None:
+            return self._report(self._inner.frames_done(), self._inner.chunks())
+        row = self._store.get(self._job_id)
+        return row is None or bool(row.get("cancel_requested")) or row["status"] != JobStatus.RUNNING \
+            or int(row.get("attempts") or 0) != self._attempt
+
     def _watch(self) -> None:
         while not self._done.wait(PROGRESS_INTERVAL_S):
             try:
-                row = self._store.get(self._job_id)
+                stop = self._must_stop()
             except Exception:  # a busy store: look again next time
                 continue
-            if row is None or row.get("cancel_requested") or row["status"] != JobStatus.RUNNING \
-                    or int(row.get("attempts") or 0) != self._attempt:
+            if stop:
                 self.fired.set()
-                with self._lock:
-                    futs = list(self._futures)
-                for fut in futs:
-                    fut.cancel()
+                self.cancel_all()
                 return
+
+    def cancel_all(self) -> None:
+        with self._lock:
+            futs = list(self._futures)
+        for fut in futs:
+            fut.cancel()
+        if hasattr(self._inner, "stop"):  # the local pool: its running tasks too
+            self._inner.stop()
 
     def stop(self) -> None:
         self._done.set()
@@ -143,26 +168,44 @@ class _CancelWatch(Executor):
         self.stop()
 
 
-def run_job(db_path: str, job: dict, jobs_dir: str, backend=None) -> dict:
-    """Run one attempt of a job inside a pool process (or, with a Dask
-    ``backend``, a thread); returns the finish fields for the store.
+#: The qualified names of the engine's tasks that track frames (what a job's ``chunks`` lists).
+CHUNK_TASKS = ("engine.tacho.chunks.chunk_task", "engine.tacho.pipeline.polar_task")
+
+
+def run_job(db_path: str, job: dict, jobs_dir: str, backend=None, pool: LocalPool | None = None) -> dict:
+    """Run one attempt of a job inside a pool process, or from a thread of the server with
+    a Dask ``backend`` or (a chunked job) the local ``pool`` for its chunk tasks; returns
+    the finish fields for the store.
 
     ``{"status": STALE}`` means the run was fenced out (the job is no
     longer at this attempt): the caller must not touch the job.
     ``{"status": REQUEUE}``: the Dask scheduler was lost; the job goes back to the queue.
+    ``BrokenProcessPool`` is raised: a pool worker died under one of the job's tasks.
     """
     store = Store(db_path)
     job_id = job["id"]
     attempt = int(job.get("attempts") or 0)
     out_dir = attempt_dir(jobs_dir, job)
     last = [0.0]
+    # the engine (a chunk done) and the watch (frames of the running chunks) both report:
+    # the store gets the larger count, so that progress never goes back
+    seen = {"done": 0, "total": int(job.get("progress_total") or 0)}
+    seen_lock = threading.Lock()
+
+    def report(done: int, total: int | None = None, chunks: list | None = None) -> bool:
+        with seen_lock:
+            seen["done"] = done = max(int(done), seen["done"])
+            if total is not None and total > 0:
+                seen["total"] = int(total)
+            total = max(seen["total"], done)
+        return store.progress(job_id, done, total, attempt, chunks=chunks)
 
     def progress(done: int, total: int) -> None:
         t = time.monotonic()
         if t - last[0] < PROGRESS_INTERVAL_S and done < total:
             return
         last[0] = t
-        if store.progress(job_id, done, total, attempt):
+        if report(done, total):
             raise Cancelled()
 
     def failed(slug: str, title: str, detail: str, status: int = 422) -> dict:
@@ -172,28 +215,42 @@ def run_job(db_path: str, job: dict, jobs_dir: str, backend=None) -> dict:
 
     from .jobs import JOBS, JobRun
 
-    watch = None
+    watch = local = None
     try:
         os.makedirs(out_dir, exist_ok=True)
         module = JOBS.get(job["kind"])
         if module is None:
             raise InputError(f"unknown job kind {job['kind']!r}")
-        executor, workers = None, 1
+        executor, calibration, workers = None, None, 1
         if backend is not None and module.CHUNKED:  # the chunks run on the cluster
-            watch = executor = _CancelWatch(backend.executor(), store, job)
+            watch = executor = _JobWatch(backend.executor(), store, job)
             workers = backend.parallelism()
+        elif pool is not None and module.CHUNKED:  # the chunks run on the local pool, shared with other jobs
+            local = pool.executor(f"{job_id}/a{attempt}", CHUNK_TASKS)
+            watch = executor = _JobWatch(local, store, job, report=lambda done, chunks: report(done, chunks=chunks))
+            # calibration's fits carry ROI frames: fine on this machine (not sent to a cluster)
+            calibration, workers = watch, pool.workers
         run = JobRun(id=job_id, params=job["params"], input_path=job["input_path"],
                      input_filename=job.get("input_filename"), jobs_dir=jobs_dir, out_dir=out_dir,
-                     progress=progress, options=job.get("options") or {}, executor=executor, workers=workers)
+                     progress=progress, options=job.get("options") or {}, executor=executor, workers=workers,
+                     calibration_executor=calibration)
         try:
             files = module.run_job(run)
-        except CancelledError:
+        except (CancelledError, ChunkStopped):
             if watch is not None and watch.fired.is_set():  # our own cancel, not a lost scheduler's
                 raise Cancelled() from None
             raise
         finally:
             if watch is not None:
                 watch.stop()
+            if local is not None:
+                # nothing of the job may run on after it (an error, a cancel): then its chunks as they ended
+                local.stop()
+                local.wait_stopped(WORKER_STOP_S)
+                try:
+                    report(local.frames_done(), chunks=local.chunks())
+                except Exception:  # the finish below says how the job ended; this is detail
+                    pass
     except Cancelled:
         if not store.is_current(job_id, attempt):
             return {"status": STALE}
@@ -204,6 +261,10 @@ def run_job(db_path: str, job: dict, jobs_dir: str, backend=None) -> dict:
         return failed("input-error", "Input cannot be processed", input_error_detail(exc, job["kind"]))
     except TrackingError as exc:
         return failed("tracking-failed", "Tracking failed", str(exc))
+    except BrokenProcessPool:
+        raise  # a worker died under one of its tasks: the runner re-queues the job
+    except PoolClosed:
+        return {"status": REQUEUE, "error": None}  # the server stops: the job goes back to the queue
     except (Exception, CancelledError) as exc:
         if storage_full_error(exc):
             # a half-written attempt is no use to anyone and takes the space that is missing
@@ -225,96 +286,8 @@ def run_job(db_path: str, job: dict, jobs_dir: str, backend=None) -> dict:
     return {"status": JobStatus.SUCCEEDED, "error": None, **files}
 
 
-#: A pool worker whose server died exits within this many seconds.
-ORPHAN_CHECK_S = 1.0
 #: A clean shutdown gives each pool worker this long to exit on SIGTERM before it is killed.
 WORKER_STOP_S = 5.0
-
-
-def _pid_running(pid: int | None) -> bool:
-    """Whether a process runs (a zombie, dead but not yet reaped, does not count). Not
-    ``Process.is_alive()``: the executor's own thread may reap the worker first, and then
-    that says "alive" for ever."""
-    if not pid:
-        return False
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            stat = fh.read()
-        return stat[stat.rindex(")") + 2:].split()[0] not in ("Z", "X")
-    except FileNotFoundError:
-        return False
-    except OSError:  # no /proc: ask the kernel
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            return False
-        except PermissionError:
-            return True
-        return True
-
-
-def _stop_processes(procs: list, timeout: float) -> bool:
-    """SIGTERM, then SIGKILL after ``timeout``, to every process; True when all are gone."""
-    pids = [getattr(p, "pid", None) for p in procs]
-
-    def send(sig: int, wait_s: float) -> None:
-        for pid in pids:
-            if _pid_running(pid):
-                try:
-                    os.kill(pid, sig)
-                except OSError:
-                    pass
-        deadline = time.monotonic() + wait_s
-        while any(_pid_running(pid) for pid in pids) and time.monotonic() < deadline:
-            time.sleep(0.05)
-
-    send(signal.SIGTERM, timeout)
-    send(signal.SIGKILL, 2.0)
-    alive = [pid for pid in pids if _pid_running(pid)]
-    if alive:
-        log.error("pool worker(s) %s did not exit", alive)
-    return not alive
-
-
-def _exit_when_orphaned(parent: int) -> None:
-    while True:
-        time.sleep(ORPHAN_CHECK_S)
-        if os.getppid() != parent:
-            os._exit(3)
-
-
-def _worker_init(nice: int) -> None:
-    """Pool worker start-up.
-
-    * The worker exits when its server process dies (``kill -9`` included):
-      a pool worker would otherwise outlive it, idle forever on its queue
-      (attempt fencing already stops the job it was running as soon as the
-      restarted server re-claims it).
-    * ``nice`` > 0 lets tracking take only the CPU that the HTTP side leaves
-      (``--worker-nice``; on a machine shared with other work it also yields
-      to that).
-    """
-    threading.Thread(target=_exit_when_orphaned, args=(os.getppid(),), name="orphan-watch", daemon=True).start()
-    # Ctrl-C in a terminal reaches the whole process group: the server stops its workers
-    # itself (and re-queues their jobs), a worker must not die of it mid-job first
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if nice:
-        try:
-            os.nice(int(nice))
-        except OSError:
-            pass
-
-
-def _warm() -> None:
-    """Import what jobs need (numpy, OpenCV, SciPy, matplotlib) before the first job arrives."""
-    import engine.orders.analysis  # noqa: F401
-    import engine.tacho.pipeline  # noqa: F401
-    import engine.plots.tacho  # noqa: F401
-    import engine.plots.orders  # noqa: F401
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot  # noqa: F401
 
 
 class Runner:
@@ -339,11 +312,18 @@ class Runner:
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
-        self._pool: ProcessPoolExecutor | ThreadPoolExecutor | None = None
+        #: the local executor's process pool (None with a Dask backend, and until this runner owns the data dir)
+        self._pool: LocalPool | None = None
+        #: the threads that drive chunked jobs (every job, with Dask): their tasks run on the pool or the cluster
+        self._drivers: ThreadPoolExecutor | None = None
         self._lock_fd: int | None = None
         self._running: dict[Future, dict] = {}
         self._last_beat = 0.0
-        self.pool_rebuilds = 0
+
+    @property
+    def pool_rebuilds(self) -> int:
+        """How often the pool started new workers after one died."""
+        return self._pool.rebuilds if self._pool is not None else 0
 
     # -- lifecycle --------------------------------------------------------
     def start(self) -> None:
@@ -370,7 +350,7 @@ class Runner:
             n = self.store.recover(self.owner_id)
             if n:
                 log.warning("re-queued %d job(s) left running by a previous server", n)
-            self._pool = self._new_pool()
+            self._start_pools()
             self._beat(force=True)
         except BaseException:
             os.close(fd)  # releases the flock for another try
@@ -383,23 +363,26 @@ class Runner:
         """Clean shutdown (SIGTERM / SIGINT of the server): claim nothing more, stop the
         pool's worker processes (a running job is abandoned, not waited for) and put
         the running jobs back in the queue. Their attempt is refunded (it was not the
-        job's fault) once their worker is known to be dead; with a Dask backend, whose
-        chunks may still run, the attempt counts."""
+        job's fault) once nothing of it runs any more: its workers are dead and its
+        driver thread has returned (its tasks failed with the pool, so it does at once
+        unless it is between two of them, e.g. drawing its plot). With a Dask backend,
+        whose chunks may still run, the attempt counts."""
         self._stop.set()
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout)
-        pool = self._pool
-        procs = list((getattr(pool, "_processes", None) or {}).values()) if isinstance(pool, ProcessPoolExecutor) \
-            else []
-        if pool is not None:
-            pool.shutdown(wait=False, cancel_futures=True)
-        workers_gone = self.backend is None and _stop_processes(procs, WORKER_STOP_S)
+        workers_gone = False
+        if self._pool is not None:
+            workers_gone = self._pool.close(WORKER_STOP_S)
         if self.backend is not None:
             self.backend.close()
+        if self._drivers is not None:
+            wait(list(self._running), timeout=WORKER_STOP_S)
+            self._drivers.shutdown(wait=False, cancel_futures=True)
         # Jobs still running go back to the queue for the next start.
-        for job in self._running.values():
-            if self.store.requeue(job["id"], job["attempts"], refund=workers_gone) and workers_gone:
+        for fut, job in self._running.items():
+            refund = workers_gone and fut.done()
+            if self.store.requeue(job["id"], job["attempts"], refund=refund) and refund:
                 shutil.rmtree(attempt_dir(self.jobs_dir, job), ignore_errors=True)  # its number is reused
             log.warning("job %s went back to the queue (server shutdown)", job["id"])
         self._running.clear()
@@ -414,7 +397,7 @@ class Runner:
         if self._thread is None or not self._thread.is_alive():
             return False
         if self.owner:
-            return self._pool is not None
+            return self._drivers is not None
         _, age = self.store.runner_heartbeat()  # standby: is the owner alive?
         return age is not None and age < STALE_S
 
@@ -424,19 +407,12 @@ class Runner:
             return None
         return self.backend.not_ready_reason()
 
-    def _new_pool(self) -> ProcessPoolExecutor | ThreadPoolExecutor:
-        if self.backend is not None:  # jobs are driven from threads here; their chunks run on the cluster
-            pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="ordertrack-job")
-            pool.submit(_warm)
-            return pool
-        pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_worker_init, initargs=(self.worker_nice,))
-        for _ in range(self.workers):  # start the workers now, not on the first job
-            try:
-                pool.submit(_warm)
-            except BrokenProcessPool:
-                break
-        return pool
+    def _start_pools(self) -> None:
+        self._drivers = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="ordertrack-job")
+        # the drivers import the engine here (probe, ROI, assembly, plot) before the first job needs it
+        self._drivers.submit(warm)
+        if self.backend is None:
+            self._pool = LocalPool(self.workers, self.worker_nice)
 
     def _beat(self, force: bool = False) -> None:
         t = time.monotonic()
@@ -464,26 +440,19 @@ class Runner:
             job = self.store.claim(self.owner_id)
             if job is None:
                 break
-            try:
-                extra = () if self.backend is None else (self.backend,)
-                fut = self._pool.submit(run_job, self.store.db_path, job, self.jobs_dir, *extra)
-            except BrokenProcessPool:
-                self.store.requeue(job["id"], job["attempts"])
-                self._rebuild()
-                return
-            self._running[fut] = job
+            self._running[self._submit(job)] = job
         if not self._running:
             self._wake.wait(self.poll_s)
             self._wake.clear()
             return
         done, _ = wait(list(self._running), timeout=self.poll_s, return_when=FIRST_COMPLETED)
-        broken = False
         for fut in done:
             job = self._running.pop(fut)
             try:
                 out = fut.result()
             except BrokenProcessPool:
-                broken = True
+                # a worker died under one of the job's tasks; every other job with a task on the pool
+                # then is told so by its own task, and the pool starts new workers for the rest
                 self._worker_died(job)
                 continue
             except Exception as exc:
@@ -500,12 +469,18 @@ class Runner:
                                    overlay_path=out.get("overlay_path"), quality=out.get("quality"))
             if ok and out["status"] == JobStatus.SUCCEEDED:
                 self._drop_other_attempts(job)
-        if broken:
-            # Every other in-flight job on the broken pool died with it.
-            for fut, job in list(self._running.items()):
-                self._running.pop(fut)
-                self._worker_died(job)
-            self._rebuild()
+
+    def _submit(self, job: dict) -> Future:
+        """Start one attempt: a chunked job (or any job, with Dask) is driven from a thread here,
+        any other job runs on the pool as one task."""
+        from .jobs import JOBS
+
+        module = JOBS.get(job["kind"])
+        if self.backend is not None:
+            return self._drivers.submit(run_job, self.store.db_path, job, self.jobs_dir, self.backend)
+        if module is not None and module.CHUNKED:
+            return self._drivers.submit(run_job, self.store.db_path, job, self.jobs_dir, None, self._pool)
+        return self._pool.submit(f"{job['id']}/a{job['attempts']}", run_job, self.store.db_path, job, self.jobs_dir)
 
     def _drop_other_attempts(self, job: dict) -> None:
         keep = os.path.basename(attempt_dir(self.jobs_dir, job))
@@ -526,11 +501,3 @@ class Runner:
         else:
             log.warning("worker died running job %s (attempt %d); re-queued", job["id"], job["attempts"])
             self.store.requeue(job["id"], job["attempts"])
-
-    def _rebuild(self) -> None:
-        try:
-            self._pool.shutdown(wait=False, cancel_futures=True)
-        except Exception:
-            pass
-        self._pool = self._new_pool()
-        self.pool_rebuilds += 1

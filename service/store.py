@@ -78,7 +78,8 @@ CREATE TABLE IF NOT EXISTS jobs (
     options TEXT,
     overlay_path TEXT,
     lease_owner TEXT,
-    quality TEXT
+    quality TEXT,
+    chunks TEXT
 );
 CREATE INDEX IF NOT EXISTS jobs_status ON jobs(status, seq);
 CREATE TABLE IF NOT EXISTS runner (
@@ -90,7 +91,9 @@ CREATE TABLE IF NOT EXISTS runner (
 #: Columns added after the first release: ``ALTER TABLE`` adds them to an older database.
 _ADDED_COLUMNS = {"options": "TEXT", "overlay_path": "TEXT", "lease_owner": "TEXT",
                   # the tracking verdict of a succeeded video job (engine.tacho.models.Quality as JSON)
-                  "quality": "TEXT"}
+                  "quality": "TEXT",
+                  # a video job's chunk tasks on the local pool: [{worker_pid, frames, state}] as JSON
+                  "chunks": "TEXT"}
 
 
 class StoreUnusable(Exception):
@@ -172,6 +175,7 @@ def _row(row: sqlite3.Row | None) -> dict | None:
     d["error"] = json.loads(d["error"]) if d["error"] else None
     d["options"] = json.loads(d["options"]) if d.get("options") else {}
     d["quality"] = json.loads(d["quality"]) if d.get("quality") else None
+    d["chunks"] = json.loads(d["chunks"]) if d.get("chunks") else None
     d["status"] = JobStatus(d["status"])
     d["kind"] = JobKind(d["kind"])
     return d
@@ -260,21 +264,23 @@ class Store:
             t = now()
             c.execute(
                 "UPDATE jobs SET status = ?, attempts = attempts + 1, started_at = ?, heartbeat_at = ?, "
-                "lease_owner = ?, progress_done = 0 WHERE id = ?",
+                "lease_owner = ?, progress_done = 0, chunks = NULL WHERE id = ?",
                 (_RUNNING, t, t, owner, row["id"]),
             )
             return _row(c.execute("SELECT * FROM jobs WHERE id = ?", (row["id"],)).fetchone())
 
-    def progress(self, job_id: str, done: int, total: int, attempt: int | None = None) -> bool:
-        """Record progress (and renew the lease); True when the worker must stop:
-        a cancel was requested, or the run is no longer the job's current
-        attempt (fenced out), or the job is gone."""
+    def progress(self, job_id: str, done: int, total: int, attempt: int | None = None,
+                 chunks: list[dict] | None = None) -> bool:
+        """Record progress (and renew the lease), and ``chunks`` (the job's chunk tasks so
+        far) when given; True when the worker must stop: a cancel was requested, or the
+        run is no longer the job's current attempt (fenced out), or the job is gone."""
         fence, args = ("", ()) if attempt is None else (" AND attempts = ?", (int(attempt),))
+        more, more_args = ("", ()) if chunks is None else (", chunks = ?", (json.dumps(chunks),))
         with self._conn() as c:
             cur = c.execute(
-                "UPDATE jobs SET progress_done = ?, progress_total = ?, heartbeat_at = ? "
-                "WHERE id = ? AND status = ?" + fence,
-                (int(done), int(total), now(), job_id, _RUNNING, *args),
+                "UPDATE jobs SET progress_done = ?, progress_total = ?, heartbeat_at = ?" + more +
+                " WHERE id = ? AND status = ?" + fence,
+                (int(done), int(total), now(), *more_args, job_id, _RUNNING, *args),
             )
             if cur.rowcount != 1:
                 return True
@@ -317,7 +323,8 @@ class Store:
         back = ", attempts = MAX(attempts - 1, 0)" if refund else ""
         with self._tx() as c:
             return c.execute(
-                "UPDATE jobs SET status = ?, started_at = NULL, lease_owner = NULL, progress_done = 0" + back +
+                "UPDATE jobs SET status = ?, started_at = NULL, lease_owner = NULL, progress_done = 0, "
+                "chunks = NULL" + back +
                 " WHERE id = ? AND status = ?" + fence, (_QUEUED, job_id, _RUNNING, *args)).rowcount == 1
 
     def recover(self, owner: str | None = None) -> int:

@@ -62,6 +62,19 @@ class JobStatus(BaseModel):
         None, description="a succeeded video job's tracking verdict (its result's meta.quality): good, degraded "
                           "or unusable, with the reasons; a job succeeds even when its video is unusable. "
                           "Null for order jobs, unfinished jobs and results without a verdict")
+    chunks: list[ChunkRun] | None = Field(
+        None, description="a video job's chunks so far, on the server's own worker pool: a video is tracked in "
+                          "chunks of its frames (about 10 s each; the polar method in one), which the pool's "
+                          "worker processes share out with the other running jobs' chunks. Null for order jobs, "
+                          "queued jobs and the Dask executor")
+
+
+class ChunkRun(BaseModel):
+    worker_pid: int = Field(description="process id of the server's pool worker that tracks (tracked) the chunk")
+    frames: int = Field(description="frames it has tracked")
+    state: Literal["running", "done", "stopped", "failed"] = Field(
+        description="done; stopped: its job was cancelled (or went back to the queue) while it ran; failed: it "
+                    "raised, or its worker died")
 
 
 class JobList(BaseModel):
@@ -97,6 +110,6 @@ def job_status(row: dict) -> JobStatus:
         created_at=row["created_at"], started_at=row["started_at"], finished_at=row["finished_at"],
         params=row["params"],
         input=JobInput(filename=row["input_filename"], bytes=row["input_bytes"], sha256=row["input_sha256"]),
-        error=row["error"], quality=row.get("quality"),
+        error=row["error"], quality=row.get("quality"), chunks=row.get("chunks"),
         overlay=bool((row.get("options") or {}).get("overlay")),
     )

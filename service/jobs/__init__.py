@@ -4,7 +4,7 @@ Each module's ``run`` is what the command line calls (``ordertrack track``,
 ``ordertrack orders``) and its ``run_job`` what the worker calls for one
 attempt of a stored job (:class:`~service.jobs.base.JobRun` -> the result
 files by store column); ``CHUNKED`` says whether its work is split into chunk
-tasks that an executor (a Dask cluster) can run. :mod:`service.runner` looks
+tasks that an executor (the local pool, a Dask cluster) can run. :mod:`service.runner` looks
 the kind up in :data:`JOBS`.
 """
 

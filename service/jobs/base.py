@@ -35,10 +35,12 @@ class JobRun:
     out_dir: str
     progress: Progress = no_progress
     options: dict = field(default_factory=dict)
-    #: the Dask backend's executor for the job's chunk tasks (None: this process)
+    #: the executor for the job's chunk tasks: the local pool's or the Dask cluster's (None: this process)
     executor: Executor | None = None
     #: processes, or chunks with an executor
     workers: int = 1
+    #: the executor for calibration's candidate fits (the local pool's; None: this thread)
+    calibration_executor: Executor | None = None
 
 
 class CannotWrite(Exception):

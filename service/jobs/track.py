@@ -15,7 +15,7 @@ from engine.tacho.models import TrackParams, TrackResult
 
 from .base import PLOT_LOCK, JobRun, Progress, publish, write_text
 
-#: the frames are tracked in chunks, which an executor (a Dask cluster) can run
+#: the frames are tracked in chunks, which an executor (the local pool, a Dask cluster) can run
 CHUNKED = True
 
 
@@ -30,7 +30,8 @@ class TrackOutputs:
 
 def run(video: str, params: TrackParams, outputs: TrackOutputs = TrackOutputs(), *,
         progress: Progress | None = None, workers: int = 1, executor: Executor | None = None,
-        max_frames: int | None = None, video_name: str | None = None) -> TrackResult:
+        max_frames: int | None = None, video_name: str | None = None,
+        calibration_executor: Executor | None = None) -> TrackResult:
     """Track ``video`` and write ``outputs``; returns the result.
 
     ``video_name`` replaces the path in ``meta.video`` (the service shows the
@@ -39,7 +40,7 @@ def run(video: str, params: TrackParams, outputs: TrackOutputs = TrackOutputs(),
     from engine.tacho.pipeline import track_video
 
     result = track_video(video, params, workers=workers, progress=progress, executor=executor,
-                         max_frames=max_frames)
+                         max_frames=max_frames, calibration_executor=calibration_executor)
     if video_name and result.meta.video is not None:
         result.meta.video = video_name
     write_outputs(video, result, outputs)
@@ -71,7 +72,8 @@ def run_job(job: JobRun) -> dict:
     result = run(job.input_path, TrackParams(**job.params),
                  TrackOutputs(result=files["result_path"], plot=files["plot_path"],
                               overlay=files.get("overlay_path")),
-                 progress=job.progress, workers=job.workers, executor=job.executor, video_name=job.input_filename)
+                 progress=job.progress, workers=job.workers, executor=job.executor, video_name=job.input_filename,
+                 calibration_executor=job.calibration_executor)
     quality = result.meta.quality
     return {**files, "quality": quality.model_dump(mode="json") if quality is not None else None}
 
