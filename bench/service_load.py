@@ -2,6 +2,8 @@
 
     PYTHONPATH=. python bench/service_load.py [--seconds 30] [--uploaders 20] [--poll-rate 200]
                                              [--big-mib 1024] [--workers 1] [--worker-nice 0]
+                                             [--idle-seconds 20] [--idle-workers 2] [--rounds 2]
+                                             [--no-orders]
 
 Starts a real ``ordertrack serve`` on 127.0.0.1 (a fresh data dir in a temp
 folder, removed afterwards), then:
@@ -18,13 +20,28 @@ folder, removed afterwards), then:
    once it has streamed them all to disk; prints the peak RSS of the server
    process (target < 200 MB) and the upload rate.
 
-Loopback only; everything stops by itself. Needs ``httpx`` and ``psutil``.
+3. one ``--idle-seconds`` s 1080p upload (rendered by ``ordertrack synth``) on an idle
+   server with ``--idle-workers`` workers, timed from the first byte sent to the job's
+   end, against ``ordertrack track --workers N --out --plot`` (the same files written) on the
+   same file, ``--rounds`` times each, alternated; prints each run, the ratio of their frame
+   rates (server / CLI: 1 is as fast, the target is >= 0.8) and whether the results are
+   identical (they must be).
+4. the largest order analysis the memory budget allows (the engine's estimate for the
+   issue's case, a 6000-sample signal at 200 rev/s with ``samples_per_rev`` as large as the
+   server's default ``--max-analysis-mb`` accepts; one step more is answered 422), run on a
+   fresh 1-worker server while the pool worker's RSS is sampled every 20 ms: prints the
+   budget, the estimate and the worker's peak RSS (and its RSS before, the engine already
+   imported).
+
+Loopback only; everything stops by itself. Needs ``httpx`` and ``psutil``. Times are this
+machine's at this moment: other work on it moves them (the load average is printed).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import os
 import random
 import shutil
@@ -157,8 +174,6 @@ class Conn:
 
 async def load_phase(url: str, clip: bytes, seconds: float, uploaders: int, poll_rate: float,
                      poll_conns: int = 32) -> dict:
-    import json
-
     host, port = url.split("//", 1)[1].split(":")
     port = int(port)
     errors: dict[str, int] = {}
@@ -266,6 +281,161 @@ def big_upload_phase(url: str, server_pid: int, mib: int) -> dict:
             "rss_peak_mb": peak[0] / 1e6}
 
 
+def _wait_idle(proc: psutil.Process, timeout: float = 90.0) -> None:
+    """Until the server and its pool workers use (almost) no CPU for a second: warmed up."""
+    deadline = time.monotonic() + timeout
+    last = sum(_cpu_s(proc))
+    while time.monotonic() < deadline:
+        time.sleep(1.0)
+        now = sum(_cpu_s(proc))
+        if now - last < 0.05:
+            return
+        last = now
+
+
+def _job_wall(url: str, path: str, params: dict | None = None) -> tuple[float, dict, dict]:
+    """Upload ``path`` as a video job and wait for it: (s from the first byte sent to the job's end,
+    the job, its result)."""
+    with httpx.Client(base_url=url, timeout=httpx.Timeout(120.0)) as client:
+        t0 = time.monotonic()
+        with open(path, "rb") as fh:
+            r = client.post("/v1/videos", params=params or {}, content=fh, headers={"Content-Type": "video/mp4"})
+        if r.status_code != 202:
+            raise RuntimeError(f"upload answered {r.status_code}: {r.text[:200]}")
+        job_id = r.json()["id"]
+        while True:
+            job = client.get(f"/v1/jobs/{job_id}").json()
+            if job["status"] in ("succeeded", "failed", "cancelled"):
+                wall = time.monotonic() - t0
+                break
+            time.sleep(0.05)
+        if job["status"] != "succeeded":
+            raise RuntimeError(f"the job {job['status']}: {job.get('error')}")
+        return wall, job, client.get(f"/v1/jobs/{job_id}/result").json()
+
+
+def _cli_wall(path: str, workers: int, out_dir: str) -> tuple[float, dict]:
+    out = os.path.join(out_dir, "cli.json")
+    env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    t0 = time.monotonic()
+    subprocess.run([sys.executable, "-m", "service.cli", "track", path, "--workers", str(workers), "--quiet",
+                    "--out", out, "--plot", os.path.join(out_dir, "cli.png")], cwd=ROOT, env=env, check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wall = time.monotonic() - t0
+    with open(out) as fh:
+        return wall, json.load(fh)
+
+
+def _same_result(a: dict, b: dict) -> bool:
+    a, b = json.loads(json.dumps(a)), json.loads(json.dumps(b))
+    for r in (a, b):
+        r["meta"].pop("elapsed_s", None)
+        r["meta"].pop("video", None)
+    return a == b
+
+
+def idle_phase(tmp: str, seconds: float, workers: int, rounds: int) -> None:
+    """One upload on an idle ``workers``-worker server vs ``ordertrack track --workers N`` (see the doc)."""
+    clip = os.path.join(tmp, "idle.mp4")
+    env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    subprocess.run([sys.executable, "-m", "service.cli", "synth", clip, "--seconds", str(seconds), "--seed", "1",
+                    "--quiet"], cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL)
+    proc, url = start_server(os.path.join(tmp, "idle-data"), workers, os.path.join(tmp, "idle-server.log"))
+    srv_runs, cli_runs, same, pids = [], [], True, set()
+    try:
+        server = psutil.Process(proc.pid)
+        n_frames = None
+        for k in range(rounds):
+            cli_wall, cli = _cli_wall(clip, workers, tmp)
+            cli_runs.append(cli_wall)
+            _wait_idle(server)
+            srv_wall, job, res = _job_wall(url, clip)
+            srv_runs.append(srv_wall)
+            n_frames = job["progress"]["total"]
+            pids |= {c["worker_pid"] for c in job.get("chunks") or []}
+            same = same and _same_result(res, cli)
+            print(f"idle server, round {k + 1}: {n_frames} frames of {seconds:g} s 1080p in {srv_wall:.1f} s "
+                  f"({n_frames / srv_wall:.1f} frames/s, upload to result, {len(job.get('chunks') or [])} chunks in "
+                  f"{len({c['worker_pid'] for c in job.get('chunks') or []})} workers); ordertrack track --workers "
+                  f"{workers}: {cli_wall:.1f} s ({n_frames / cli_wall:.1f} frames/s, start to exit)")
+    finally:
+        stop_server(proc)
+    best_srv, best_cli = min(srv_runs), min(cli_runs)
+    print(f"idle server vs CLI: frame-rate ratio server/CLI {best_cli / best_srv:.2f} (best of {rounds} each; "
+          f"target >= 0.8; load average {os.getloadavg()[0]:.1f}); results identical: {'yes' if same else 'NO'}")
+
+
+def largest_analysis_phase(tmp: str) -> None:
+    """The largest order analysis the default memory budget allows, and the pool worker's peak RSS (see the doc)."""
+    from engine.orders.analysis import estimate_analysis_bytes
+    from engine.orders.models import OrderParams
+    from service.settings import Settings
+
+    budget = Settings().max_analysis_bytes
+    fs, n, v = 2000.0, 6000, 200.0  # issue 13 row 1: 6000 samples, 200 rev/s constant
+    sizes = {"n_samples": n, "fs_hz": fs, "revolutions": v * n / fs, "max_rev_per_s": v, "channels": 1}
+
+    def params(spr: int) -> dict:
+        return {"fs": fs, "max_order": 5000, "samples_per_rev": spr,
+                "speed": {"t_s": [0.0, n / fs], "rev_per_s": [v, v]}}
+
+    def estimate(spr: int) -> int:
+        return estimate_analysis_bytes(OrderParams.model_validate(params(spr)), **sizes)
+
+    lo, hi = 8, 100000  # OrderParams' bounds of samples_per_rev
+    if estimate(hi) <= budget:
+        lo = hi
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (mid, hi) if estimate(mid) <= budget else (lo, mid)
+    t = np.arange(n) / fs
+    csv = "\n".join(f"{x:.6f}" for x in np.sin(2 * np.pi * 3 * v * t)).encode()
+    proc, url = start_server(os.path.join(tmp, "orders-data"), 1, os.path.join(tmp, "orders-server.log"))
+    try:
+        server = psutil.Process(proc.pid)
+        _wait_idle(server)
+        workers = [c for c in server.children() if "multiprocessing" in " ".join(c.cmdline())
+                   and "resource_tracker" not in " ".join(c.cmdline())]
+        before = max((w.memory_info().rss for w in workers), default=0)
+        peak = [before]
+        stop = threading.Event()
+
+        def sample() -> None:
+            while not stop.is_set():
+                for w in workers:
+                    try:
+                        peak[0] = max(peak[0], w.memory_info().rss)
+                    except psutil.Error:
+                        pass
+                time.sleep(0.02)
+
+        sampler = threading.Thread(target=sample, daemon=True)
+        sampler.start()
+        with httpx.Client(base_url=url, timeout=httpx.Timeout(120.0)) as client:
+            over = client.post("/v1/order-spectra", files={"signal": ("sig.csv", csv),
+                                                           "params": (None, json.dumps(params(lo + 1)))})
+            t0 = time.monotonic()
+            r = client.post("/v1/order-spectra", files={"signal": ("sig.csv", csv),
+                                                        "params": (None, json.dumps(params(lo)))})
+            if r.status_code != 202:
+                raise RuntimeError(f"the largest analysis allowed answered {r.status_code}: {r.text[:300]}")
+            while True:
+                job = client.get(f"/v1/jobs/{r.json()['id']}").json()
+                if job["status"] in ("succeeded", "failed", "cancelled"):
+                    break
+                time.sleep(0.05)
+            took = time.monotonic() - t0
+        stop.set()
+        sampler.join()
+    finally:
+        stop_server(proc)
+    print(f"largest order analysis within the budget ({budget / 2**20:.0f} MiB): samples_per_rev {lo} over "
+          f"{sizes['revolutions']:.0f} revolutions, estimate {estimate(lo) / 2**20:.0f} MiB; job {job['status']} "
+          f"in {took:.1f} s; pool worker RSS {before / 2**20:.0f} MiB before, peak {peak[0] / 2**20:.0f} MiB "
+          f"(+{(peak[0] - before) / 2**20:.0f} MiB; the budget bounds the analysis, not the worker's imports); "
+          f"samples_per_rev {lo + 1} answered {over.status_code}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=30.0)
@@ -274,9 +444,15 @@ def main(argv=None) -> int:
     ap.add_argument("--big-mib", type=int, default=1024, help="size of the streamed big upload, MiB (0: skip)")
     ap.add_argument("--workers", type=int, default=1, help="server pool workers")
     ap.add_argument("--worker-nice", type=int, default=0, help="server --worker-nice")
+    ap.add_argument("--idle-seconds", type=float, default=20.0,
+                    help="length of the 1080p clip of the idle-server comparison, s (0: skip)")
+    ap.add_argument("--idle-workers", type=int, default=2, help="workers of the idle server and of the CLI")
+    ap.add_argument("--rounds", type=int, default=2, help="runs of the server and of the CLI each")
+    ap.add_argument("--no-orders", action="store_true", help="skip the largest order analysis")
     args = ap.parse_args(argv)
     if not (0 < args.seconds <= 600 and 1 <= args.uploaders <= 200 and 0 < args.poll_rate <= 2000
-            and 0 <= args.big_mib <= 4000):
+            and 0 <= args.big_mib <= 4000 and 0 <= args.idle_seconds <= 120 and 1 <= args.idle_workers <= 16
+            and 1 <= args.rounds <= 5):
         ap.error("out of the bench's bounds")
     tmp = tempfile.mkdtemp(prefix="ordertrack-load-")
     try:
@@ -311,6 +487,10 @@ def main(argv=None) -> int:
                 return 1
         finally:
             stop_server(proc)
+        if args.idle_seconds:
+            idle_phase(tmp, args.idle_seconds, args.idle_workers, args.rounds)
+        if not args.no_orders:
+            largest_analysis_phase(tmp)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0
