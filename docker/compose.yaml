@@ -9,7 +9,7 @@
 #   ORDERTRACK_HOST_PORT      port on this PC (default 8000)
 #   ORDERTRACK_API_KEY        when set, every /v1 call needs "Authorization: Bearer <key>" (default: none)
 #   ORDERTRACK_MAX_UPLOAD_MB  largest accepted upload, MiB (default 2048)
-#   ORDERTRACK_WORKERS        tracking processes, i.e. jobs run at once (default 1)
+#   ORDERTRACK_WORKERS        worker processes, i.e. jobs run at once; a job's chunks use all of them (default 1)
 #   ORDERTRACK_MAX_QUEUED     queued jobs before new uploads get 429 (default 100)
 #   ORDERTRACK_WORKER_NICE    nice value of the tracking processes (default 10: the PC's other
 #                             programs and the API stay responsive while a job runs)

@@ -5,7 +5,7 @@ By default the tracking goes through the REST service, as a user's would: an
 (its data dir a temporary folder), the clip is uploaded with the Python client
 (:mod:`service.client`), the job is followed with a progress bar and its result
 fetched. ``--direct`` calls the engine in this process instead (and can use
-several tracking processes).
+the same number of tracking processes).
 """
 
 from __future__ import annotations
@@ -40,8 +40,8 @@ def add_parser(sub) -> None:
     p.add_argument("--profile", default="runup", choices=("runup", "steady", "rundown", "stopstart", "constant"),
                    help="speed over time (up to 10 rev/s = 600 rpm)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N",
-                   help="tracking processes with --direct; the service runs one job per pool worker "
-                        f"(default: the number of cores, {os.cpu_count() or 1} here)")
+                   help="tracking processes: the service's pool workers, which share out the job's chunks (or the "
+                        f"engine's with --direct) (default: the number of cores, {os.cpu_count() or 1} here)")
     p.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the video and the tracking")
     p.add_argument("--quiet", action="store_true", help="no progress bars on stderr")
     p.add_argument("--direct", action="store_true",
@@ -99,7 +99,7 @@ def _server_available() -> bool:
     return all(importlib.util.find_spec(m) is not None for m in ("fastapi", "uvicorn", "python_multipart"))
 
 
-def _track_via_server(video: str, readout_s: float, seed: int, bar, quiet: bool):
+def _track_via_server(video: str, readout_s: float, seed: int, bar, quiet: bool, workers: int = 1):
     import shutil
     import tempfile
 
@@ -109,7 +109,7 @@ def _track_via_server(video: str, readout_s: float, seed: int, bar, quiet: bool)
 
     data_dir = tempfile.mkdtemp(prefix="ordertrack-demo-")
     try:
-        with LocalServer(data_dir) as srv, Client(srv.url) as client:
+        with LocalServer(data_dir, workers=workers) as srv, Client(srv.url) as client:
             job = client.submit_video(video, readout_s=readout_s, seed=seed)
             if not quiet:
                 print(f"submitted {os.path.basename(video)} to the REST service at {srv.url} as job {job.id}")
@@ -165,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
             result = track_video(video, TrackParams(readout_s=readout_s, seed=args.seed), workers=args.workers,
                                  progress=bar)
         else:
-            result = _track_via_server(video, readout_s, args.seed, bar, args.quiet)
+            result = _track_via_server(video, readout_s, args.seed, bar, args.quiet, workers=args.workers)
     finally:
         bar.close()
     out_json = os.path.join(args.out_dir, "result.json")

@@ -24,7 +24,9 @@ def add_parser(sub) -> None:
     p.add_argument("--port", type=int, default=None, help="port (env ORDERTRACK_PORT, default 8000)")
     p.add_argument("--data-dir", default=None, help="jobs database, uploads and results "
                    "(env ORDERTRACK_DATA_DIR, default ./ordertrack-data)")
-    p.add_argument("--workers", type=int, default=None, help="tracking processes (env ORDERTRACK_WORKERS, default 1)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes: jobs run at once, and a video job's chunks are shared out over all of "
+                        "them (env ORDERTRACK_WORKERS, default 1)")
     p.add_argument("--max-upload-mb", type=float, default=None,
                    help="largest accepted upload, MiB (env ORDERTRACK_MAX_UPLOAD_MB, default 2048)")
     p.add_argument("--max-queued", type=int, default=None,
