@@ -67,15 +67,18 @@ def _error(slug: str, title: str, detail: str, status: int = 422) -> dict:
 
 def storage_full_error(exc: BaseException) -> bool:
     """Whether ``exc`` (or what caused it) says the disk is full: ENOSPC / EDQUOT from a
-    write (a result file's :class:`~service.jobs.base.CannotWrite` keeps it as its cause),
-    or SQLite's "database or disk is full"."""
+    write (a result file's :class:`~service.jobs.base.CannotWrite` keeps it as its cause, and
+    its errno: written on a pool worker, it comes back without its cause), or SQLite's
+    "database or disk is full"."""
     import errno
     import sqlite3
+
+    from .jobs.base import CannotWrite
 
     seen = set()
     while exc is not None and id(exc) not in seen:
         seen.add(id(exc))
-        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        if isinstance(exc, (OSError, CannotWrite)) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
             return True
         if isinstance(exc, sqlite3.OperationalError) and "full" in str(exc).lower():
             return True
@@ -221,19 +224,20 @@ def run_job(db_path: str, job: dict, jobs_dir: str, backend=None, pool: LocalPoo
         module = JOBS.get(job["kind"])
         if module is None:
             raise InputError(f"unknown job kind {job['kind']!r}")
-        executor, calibration, workers = None, None, 1
+        executor, local_ex, workers = None, None, 1
         if backend is not None and module.CHUNKED:  # the chunks run on the cluster
             watch = executor = _JobWatch(backend.executor(), store, job)
             workers = backend.parallelism()
         elif pool is not None and module.CHUNKED:  # the chunks run on the local pool, shared with other jobs
             local = pool.executor(f"{job_id}/a{attempt}", CHUNK_TASKS)
             watch = executor = _JobWatch(local, store, job, report=lambda done, chunks: report(done, chunks=chunks))
-            # calibration's fits carry ROI frames: fine on this machine (not sent to a cluster)
-            calibration, workers = watch, pool.workers
+            # calibration's fits carry ROI frames and the outputs are files here: fine on this machine's
+            # pool, not on a cluster
+            local_ex, workers = watch, pool.workers
         run = JobRun(id=job_id, params=job["params"], input_path=job["input_path"],
                      input_filename=job.get("input_filename"), jobs_dir=jobs_dir, out_dir=out_dir,
                      progress=progress, options=job.get("options") or {}, executor=executor, workers=workers,
-                     calibration_executor=calibration)
+                     local_executor=local_ex)
         try:
             files = module.run_job(run)
         except (CancelledError, ChunkStopped):
@@ -471,14 +475,22 @@ class Runner:
                 self._drop_other_attempts(job)
 
     def _submit(self, job: dict) -> Future:
-        """Start one attempt: a chunked job (or any job, with Dask) is driven from a thread here,
-        any other job runs on the pool as one task."""
+        """Start one attempt. A job that splits into several tasks (a video of several chunks;
+        any chunked job, with Dask) is driven from a thread here; any other runs on the pool
+        in one piece, as one task: driving it from here would only add the server's work (its
+        plot, tens of small tasks) to an upload that has nothing to share out."""
         from .jobs import JOBS
 
         module = JOBS.get(job["kind"])
         if self.backend is not None:
             return self._drivers.submit(run_job, self.store.db_path, job, self.jobs_dir, self.backend)
+        split = False
         if module is not None and module.CHUNKED:
+            try:
+                split = module.n_tasks(job["params"], int(job.get("progress_total") or 0)) > 1
+            except Exception:  # bad params: the job itself reports them
+                split = False
+        if split:
             return self._drivers.submit(run_job, self.store.db_path, job, self.jobs_dir, None, self._pool)
         return self._pool.submit(f"{job['id']}/a{job['attempts']}", run_job, self.store.db_path, job, self.jobs_dir)
 

@@ -66,7 +66,8 @@ class JobStatus(BaseModel):
         None, description="a video job's chunks so far, on the server's own worker pool: a video is tracked in "
                           "chunks of its frames (about 10 s each; the polar method in one), which the pool's "
                           "worker processes share out with the other running jobs' chunks. Null for order jobs, "
-                          "queued jobs and the Dask executor")
+                          "queued jobs, a video of one chunk and the polar method (run in one piece, in one "
+                          "worker) and the Dask executor")
 
 
 class ChunkRun(BaseModel):

@@ -4,8 +4,9 @@ Each module's ``run`` is what the command line calls (``ordertrack track``,
 ``ordertrack orders``) and its ``run_job`` what the worker calls for one
 attempt of a stored job (:class:`~service.jobs.base.JobRun` -> the result
 files by store column); ``CHUNKED`` says whether its work is split into chunk
-tasks that an executor (the local pool, a Dask cluster) can run. :mod:`service.runner` looks
-the kind up in :data:`JOBS`.
+tasks that an executor (the local pool, a Dask cluster) can run, and ``n_tasks(params,
+n_frames)`` into how many for a given job. :mod:`service.runner` looks the kind up in
+:data:`JOBS`.
 """
 
 from __future__ import annotations

@@ -39,16 +39,19 @@ class JobRun:
     executor: Executor | None = None
     #: processes, or chunks with an executor
     workers: int = 1
-    #: the executor for calibration's candidate fits (the local pool's; None: this thread)
-    calibration_executor: Executor | None = None
+    #: the local pool's executor, for what must stay on this machine but not in the calling
+    #: thread (the server's): calibration's candidate fits, writing the plot and overlay (None: this thread)
+    local_executor: Executor | None = None
 
 
 class CannotWrite(Exception):
-    """An output file cannot be written; ``output`` says which (``result``, ``plot``, ...)."""
+    """An output file cannot be written; ``output`` says which (``result``, ``plot``, ...),
+    ``errno`` the OSError's (kept here too: an exception that comes back from a pool worker
+    has lost its ``__cause__``)."""
 
-    def __init__(self, output: str, path: str, reason: str):
-        super().__init__(output, path, reason)
-        self.output, self.path, self.reason = output, path, reason
+    def __init__(self, output: str, path: str, reason: str, errno: int | None = None):
+        super().__init__(output, path, reason, errno)
+        self.output, self.path, self.reason, self.errno = output, path, reason, errno
 
     def __str__(self) -> str:
         return f"{self.path}: cannot write ({self.reason})"
@@ -70,7 +73,7 @@ def publish(output: str, path: str, write: Callable[[str], object]) -> str:
             os.remove(tmp)
         except OSError:
             pass
-        raise CannotWrite(output, path, exc.strerror or str(exc)) from exc
+        raise CannotWrite(output, path, exc.strerror or str(exc), exc.errno) from exc
     return path
 
 

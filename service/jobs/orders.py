@@ -24,6 +24,11 @@ STEPS = 3
 CHUNKED = False
 
 
+def n_tasks(params: dict, n_frames: int) -> int:
+    """An order analysis is one task."""
+    return 1
+
+
 @dataclass(frozen=True)
 class OrderOutputs:
     """The files to write (None: not wanted)."""

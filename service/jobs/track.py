@@ -19,6 +19,16 @@ from .base import PLOT_LOCK, JobRun, Progress, publish, write_text
 CHUNKED = True
 
 
+def n_tasks(params: dict, n_frames: int) -> int:
+    """How many chunk tasks a job of ``n_frames`` frames splits into: the engine's chunk grid,
+    one for the polar method (its track is one task whatever the video's length)."""
+    if TrackParams(**params).method == "polar":
+        return 1
+    from engine.tacho.pipeline import chunk_bounds
+
+    return max(1, len(chunk_bounds(n_frames)))
+
+
 @dataclass(frozen=True)
 class TrackOutputs:
     """The files to write (None: not wanted)."""
@@ -31,19 +41,25 @@ class TrackOutputs:
 def run(video: str, params: TrackParams, outputs: TrackOutputs = TrackOutputs(), *,
         progress: Progress | None = None, workers: int = 1, executor: Executor | None = None,
         max_frames: int | None = None, video_name: str | None = None,
-        calibration_executor: Executor | None = None) -> TrackResult:
+        local_executor: Executor | None = None) -> TrackResult:
     """Track ``video`` and write ``outputs``; returns the result.
 
     ``video_name`` replaces the path in ``meta.video`` (the service shows the
-    client's file name, never its own path).
+    client's file name, never its own path). ``local_executor`` (the service's
+    pool) runs what the server's thread should not: calibration's candidate
+    fits and the writing of the outputs (the plot takes longer than the rest of
+    a short job, the overlay decodes the whole video again).
     """
     from engine.tacho.pipeline import track_video
 
     result = track_video(video, params, workers=workers, progress=progress, executor=executor,
-                         max_frames=max_frames, calibration_executor=calibration_executor)
+                         max_frames=max_frames, calibration_executor=local_executor)
     if video_name and result.meta.video is not None:
         result.meta.video = video_name
-    write_outputs(video, result, outputs)
+    if local_executor is None:
+        write_outputs(video, result, outputs)
+    else:
+        local_executor.submit(write_outputs, video, result, outputs).result()
     return result
 
 
@@ -73,7 +89,7 @@ def run_job(job: JobRun) -> dict:
                  TrackOutputs(result=files["result_path"], plot=files["plot_path"],
                               overlay=files.get("overlay_path")),
                  progress=job.progress, workers=job.workers, executor=job.executor, video_name=job.input_filename,
-                 calibration_executor=job.calibration_executor)
+                 local_executor=job.local_executor)
     quality = result.meta.quality
     return {**files, "quality": quality.model_dump(mode="json") if quality is not None else None}
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import sqlite3
 import subprocess
 import sys
 import time
@@ -126,6 +127,34 @@ def test_a_cancel_stops_the_running_chunks(server, clips):
     # the workers are free again: the next job runs to the end on both
     again = wait_job(server, _submit(server, clips["short"]), timeout=180)
     assert again["status"] == "succeeded" and len({c["worker_pid"] for c in again["chunks"]}) == 2, again
+
+
+def test_a_worker_killed_under_a_chunk_reruns_the_job_once(server, clips):
+    import signal
+
+    job_id = _submit(server, clips["short"])
+    deadline = time.monotonic() + 120
+    while True:
+        body = server.client.get(f"/v1/jobs/{job_id}").json()
+        running = [c for c in body.get("chunks") or [] if c["state"] == "running" and c["frames"] > 0]
+        if running:
+            break
+        assert body["status"] in ("queued", "running") and time.monotonic() < deadline, body
+        time.sleep(0.05)
+    os.kill(running[0]["worker_pid"], signal.SIGKILL)
+    done = wait_job(server, job_id, timeout=180)
+    assert done["status"] == "succeeded", done
+    assert all(c["worker_pid"] != running[0]["worker_pid"] for c in done["chunks"])  # new workers
+    assert len({c["worker_pid"] for c in done["chunks"]}) == 2
+    server.log.flush()
+    assert f"worker died running job {job_id} (attempt 1); re-queued" in open(server.log.name).read()
+    with sqlite3.connect(os.path.join(server.data_dir, "jobs.sqlite3")) as c:
+        assert c.execute("SELECT attempts FROM jobs WHERE id = ?", (job_id,)).fetchone()[0] == 2
+    # the second attempt's result is the one the first would have given
+    other = wait_job(server, _submit(server, clips["short"]), timeout=180)
+    a = server.client.get(f"/v1/jobs/{job_id}/result").json()
+    b = server.client.get(f"/v1/jobs/{other['id']}/result").json()
+    assert a["ias"] == b["ias"] and a["frames"] == b["frames"]
 
 
 def _gated(gate: str, log: str, name: str) -> str:

@@ -125,6 +125,27 @@ def test_result_write_on_a_full_disk_fails_the_job_as_storage_full(small_disk, c
     assert wait_job(srv, r.json()["id"], timeout=120)["status"] == "succeeded"
 
 
+def test_a_job_split_over_the_pool_on_a_full_disk_fails_as_storage_full(small_disk, tmp_path):
+    # 240 frames: two chunks, so the job is driven from the server and its result files are
+    # written by a pool worker (whose exception comes back without its cause)
+    from engine.synth.video import preset, render_video
+
+    srv, jobs, _ = small_disk
+    path = str(tmp_path / "two_chunks.mp4")
+    render_video(path, preset("phone", width=640, height=360, seconds=8.0, profile="runup", seed=1))
+    r = srv.client.post("/v1/videos", content=open(path, "rb").read(), headers={"Content-Type": "video/mp4"})
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    filler = _fill(jobs)
+    try:
+        done = wait_job(srv, job_id, timeout=180)
+        assert done["status"] == "failed" and done["error"]["type"].endswith("/storage-full"), done
+        assert len(done["chunks"]) == 2, done  # it was split
+        assert [f for f in _files_under(os.path.join(jobs, job_id))] == []
+    finally:
+        os.remove(filler)
+
+
 def test_disk_filling_up_during_an_upload_is_507_and_leaves_nothing(small_disk, clip):
     srv, jobs, uploads = small_disk
     data = open(clip, "rb").read()
