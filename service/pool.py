@@ -249,7 +249,8 @@ class LocalPool:
         self._queues: dict[str, deque[_Task]] = {}  # per job, in submission order
         self._running: dict[int, _Task] = {}  # lane -> task
         self._held: dict[str, int] = {}  # job -> tasks running
-        self._served: dict[str, int] = {}  # job -> when it last got a worker
+        self._served: dict[str, int] = {}  # job -> when it last got a worker (kept while its executor is open)
+        self._open: set[str] = set()  # jobs with an open JobExecutor
         self._clock = itertools.count()
         self._broken = False
         self._closed = False
@@ -278,7 +279,19 @@ class LocalPool:
     def executor(self, key: str, chunk_tasks: tuple[str, ...] = ()) -> JobExecutor:
         """A job's executor; ``chunk_tasks``: the qualified names of the task functions that
         track frames (what :meth:`JobExecutor.chunks` lists)."""
+        with self._cond:
+            self._open.add(key)
         return JobExecutor(self, key, chunk_tasks)
+
+    def _forget(self, key: str) -> None:
+        """(under the lock) Drop an idle job's record; one whose executor is open keeps its turn."""
+        if key not in self._open and key not in self._queues and key not in self._held:
+            self._served.pop(key, None)
+
+    def close_executor(self, key: str) -> None:
+        with self._cond:
+            self._open.discard(key)
+            self._forget(key)
 
     def submit(self, key: str, fn, /, *args, **kwargs) -> Future:
         """Queue ``fn(*args, **kwargs)`` as a task of job ``key``."""
@@ -385,6 +398,7 @@ class LocalPool:
                 self._held[task.key] = n
             else:
                 self._held.pop(task.key, None)
+                self._forget(task.key)
             if isinstance(exc, BrokenProcessPool) or requeue:
                 self._broken = self._broken or ppe is self._ppe
             if requeue and not self._closed:
@@ -484,6 +498,10 @@ class JobExecutor(Executor):
                 return False
             time.sleep(0.02)
         return True
+
+    def close(self) -> None:
+        """The job is over: the pool forgets it once nothing of it runs."""
+        self._pool.close_executor(self._key)
 
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         if cancel_futures:

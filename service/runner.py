@@ -251,6 +251,7 @@ def run_job(db_path: str, job: dict, jobs_dir: str, backend=None, pool: LocalPoo
                 # nothing of the job may run on after it (an error, a cancel): then its chunks as they ended
                 local.stop()
                 local.wait_stopped(WORKER_STOP_S)
+                local.close()
                 try:
                     report(local.frames_done(), chunks=local.chunks())
                 except Exception:  # the finish below says how the job ended; this is detail
