@@ -144,7 +144,15 @@ def worker_init(nice: int) -> None:
 
 
 def warm() -> None:
-    """Import what jobs need (numpy, OpenCV, SciPy, matplotlib) before the first job arrives."""
+    """Import what jobs need (numpy, OpenCV, SciPy, numba, matplotlib) before the first job arrives.
+
+    Then ``gc.freeze()``: what was just imported lives as long as the process, and the
+    garbage collector stops walking it. Those imports hold about 110 000 objects, which
+    made every full collection of the server (where the drivers of video jobs import
+    them too) take 150 ms instead of 20: pauses that the status latency showed.
+    """
+    import gc
+
     import engine.orders.analysis  # noqa: F401
     import engine.tacho.pipeline  # noqa: F401
     import engine.plots.tacho  # noqa: F401
@@ -153,6 +161,8 @@ def warm() -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot  # noqa: F401
+
+    gc.freeze()
 
 
 class _Lanes:
