@@ -321,6 +321,7 @@ class Runner:
         self._pool: LocalPool | None = None
         #: the threads that drive chunked jobs (every job, with Dask): their tasks run on the pool or the cluster
         self._drivers: ThreadPoolExecutor | None = None
+        self._drivers_warm = False
         self._lock_fd: int | None = None
         self._running: dict[Future, dict] = {}
         self._last_beat = 0.0
@@ -414,10 +415,18 @@ class Runner:
 
     def _start_pools(self) -> None:
         self._drivers = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="ordertrack-job")
-        # the drivers import the engine here (probe, ROI, assembly, plot) before the first job needs it
-        self._drivers.submit(warm)
         if self.backend is None:
             self._pool = LocalPool(self.workers, self.worker_nice)
+        else:  # every job is driven from here: import the engine now, before the first job needs it
+            self._warm_drivers()
+
+    def _warm_drivers(self) -> None:
+        """The drivers import the engine here (ROI, assembly): about 160 MB and two seconds of CPU
+        in the server, so the local executor pays them only when a job is split (the first one
+        waits for them)."""
+        if not self._drivers_warm:
+            self._drivers_warm = True
+            self._drivers.submit(warm)
 
     def _beat(self, force: bool = False) -> None:
         t = time.monotonic()
@@ -492,6 +501,7 @@ class Runner:
             except Exception:  # bad params: the job itself reports them
                 split = False
         if split:
+            self._warm_drivers()
             return self._drivers.submit(run_job, self.store.db_path, job, self.jobs_dir, None, self._pool)
         return self._pool.submit(f"{job['id']}/a{job['attempts']}", run_job, self.store.db_path, job, self.jobs_dir)
 
