@@ -462,6 +462,8 @@ def main(argv=None) -> int:
         try:
             print(f"server {url} (pid {proc.pid}), clip {len(clip)} bytes, {os.cpu_count()} cpu(s)")
             server = psutil.Process(proc.pid)
+            # ready is not warm: the server and its workers import the engine first (seconds of CPU)
+            _wait_idle(server)
             cpu0 = _cpu_s(server), time.process_time()
             res = asyncio.run(load_phase(url, clip, args.seconds, args.uploaders, args.poll_rate))
             cpu1 = _cpu_s(server), time.process_time()
