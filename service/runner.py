@@ -5,12 +5,14 @@ workers) and runs :func:`run_job` for each; the job's module
 (:data:`service.jobs.JOBS`) does the work, writes its result files into the
 attempt's folder and its progress into SQLite.
 
-* A chunked job (a video) is driven from a thread of this process: its chunk
-  tasks (and calibration's fits, or the polar method's one task) go to the
-  :class:`~service.pool.LocalPool`, which shares its ``spawn`` workers out
-  among the running jobs chunk by chunk. One job alone uses every worker, as
-  ``ordertrack track --workers N`` does, and gives the same result.
-* Any other job (an order analysis) runs on the pool as one task.
+* A job that splits into several tasks (a video of several chunks) is driven
+  from a thread of this process: its chunk tasks (and calibration's fits, the
+  writing of its plot; the polar method's one task if ``auto`` picks it) go
+  to the :class:`~service.pool.LocalPool`, which shares its ``spawn`` workers
+  out among the running jobs chunk by chunk. One job alone uses every worker,
+  as ``ordertrack track --workers N`` does, and gives the same result.
+* Any other job (a video of one chunk, the polar method, an order analysis)
+  runs on the pool in one piece, as one task.
 
 A worker that dies (``BrokenProcessPool``) re-queues the job whose task it
 ran (and any other job with a task on the pool at that moment: they all fail
