@@ -107,7 +107,9 @@ def init_worker(counter) -> None:
     _PROGRESS = counter
 
 
-def _count_frame(done: int, _total: int) -> None:
+def count_frame(done: int, _total: int) -> None:
+    """A progress callback that adds one frame to the worker's shared counter (see :func:`init_worker`):
+    what a pool task passes as its ``progress``."""
     if _PROGRESS is not None:
         with _PROGRESS.get_lock():
             _PROGRESS.value += 1
@@ -117,7 +119,7 @@ def chunk_task(path: str, crop: tuple, config: dict, start: int, stop: int, warm
     # top-level so that a spawned worker can unpickle it; one decoder thread:
     # the workers are the parallelism
     cfg = TrackerConfig(**config)
-    return track_range(path, Crop(*crop), cfg, start, stop, warmup, progress=_count_frame, decode_threads=1)
+    return track_range(path, Crop(*crop), cfg, start, stop, warmup, progress=count_frame, decode_threads=1)
 
 
 def warm_task(path: str) -> int:

@@ -588,9 +588,9 @@ def polar_task(path: str, params: TrackParams, max_frames: int | None = None,
                center: tuple[float, float] | None = None) -> TrackResult:
     """:func:`track_polar_result` as one executor task (top level, so that a spawned worker can
     unpickle it); its frames count into the worker's frame counter as a chunk's do."""
-    from .chunks import _count_frame
+    from .chunks import count_frame
 
-    return track_polar_result(path, params, max_frames=max_frames, progress=_count_frame, center=center)
+    return track_polar_result(path, params, max_frames=max_frames, progress=count_frame, center=center)
 
 
 def _polar(executor, path: str, params: TrackParams, max_frames: int | None, progress: Progress | None,
