@@ -423,9 +423,9 @@ class Runner:
             self._warm_drivers()
 
     def _warm_drivers(self) -> None:
-        """The drivers import the engine here (ROI, assembly): about 160 MB and two seconds of CPU
-        in the server, so the local executor pays them only when a job is split (the first one
-        waits for them)."""
+        """The drivers import the engine here (the chunk grid, ROI, assembly): about 160 MB and
+        two seconds of CPU in the server, so the local executor pays them only once a video job
+        comes (the first one waits for them; order jobs never need them)."""
         if not self._drivers_warm:
             self._drivers_warm = True
             self._drivers.submit(warm)
@@ -489,23 +489,31 @@ class Runner:
     def _submit(self, job: dict) -> Future:
         """Start one attempt. A job that splits into several tasks (a video of several chunks;
         any chunked job, with Dask) is driven from a thread here; any other runs on the pool
-        in one piece, as one task: driving it from here would only add the server's work (its
-        plot, tens of small tasks) to an upload that has nothing to share out."""
+        in one piece, as one task: driving it from here would only add the server's work (tens
+        of small tasks) to an upload that has nothing to share out."""
         from .jobs import JOBS
 
         module = JOBS.get(job["kind"])
         if self.backend is not None:
             return self._drivers.submit(run_job, self.store.db_path, job, self.jobs_dir, self.backend)
-        split = False
         if module is not None and module.CHUNKED:
-            try:
-                split = module.n_tasks(job["params"], int(job.get("progress_total") or 0)) > 1
-            except Exception:  # bad params: the job itself reports them
-                split = False
-        if split:
+            # how many tasks it splits into is the engine's to say (its chunk grid): asked in a
+            # driver thread, which imports the engine, not in this loop
             self._warm_drivers()
-            return self._drivers.submit(run_job, self.store.db_path, job, self.jobs_dir, None, self._pool)
+            return self._drivers.submit(self._split_or_whole, job, module)
         return self._pool.submit(f"{job['id']}/a{job['attempts']}", run_job, self.store.db_path, job, self.jobs_dir)
+
+    def _split_or_whole(self, job: dict, module) -> dict:
+        """(a driver thread) Drive a job that splits into several tasks from here; run any other on
+        the pool in one piece and wait for it."""
+        try:
+            split = module.n_tasks(job["params"], int(job.get("progress_total") or 0)) > 1
+        except Exception:  # bad params: the job itself reports them
+            split = False
+        if split:
+            return run_job(self.store.db_path, job, self.jobs_dir, None, self._pool)
+        return self._pool.submit(f"{job['id']}/a{job['attempts']}", run_job, self.store.db_path, job,
+                                 self.jobs_dir).result()
 
     def _drop_other_attempts(self, job: dict) -> None:
         keep = os.path.basename(attempt_dir(self.jobs_dir, job))
