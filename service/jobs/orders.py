@@ -26,6 +26,11 @@ CHUNKED = False
 WAVEFORM_CSV = "waveform.csv"
 
 
+def n_tasks(params: dict, n_frames: int) -> int:
+    """An order analysis is one task."""
+    return 1
+
+
 @dataclass(frozen=True)
 class OrderOutputs:
     """The files to write (None: not wanted)."""
