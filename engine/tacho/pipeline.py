@@ -468,9 +468,9 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
     doubt = float(sector_doubt.mean()) if n else 0.0
     if doubt > 1.0 - GOOD_VALID:
         quality.reasons.append(
-            f"the hexagon looks the same after every 60 deg: in {doubt * 100:.0f} % of the samples neither the "
-            "logo nor the centre's wobble tells the speed from its aliases (60 deg per frame apart), so they are "
-            "marked invalid")
+            f"the hexagon looks the same after every 60 deg: in {doubt * 100:.0f} % of the samples nothing tells "
+            "the speed from its aliases (60 deg per frame apart): not the logo, the centre's wobble or the "
+            "rotor's once-per-turn pattern, so they are marked invalid")
         if quality.verdict == "good":
             quality.verdict = "degraded"
     if unusable_because:
