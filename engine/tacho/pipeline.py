@@ -449,9 +449,8 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
                                    order, marks=marks, harmonics=MARK_HARMONICS) & judgeable
         diff_valid &= ~sector_doubt
         # a sample that passes every check only for an instant, between failing ones, passed at the
-        # margin of its checks' noise: it is no confirmed speed (seen: 2 samples 3 % off near a stop);
-        # nor is the first or last sample of a run next to failing ones (seen: 2.02 % off after a rest)
-        diff_valid = without_short_runs(diff_valid, MIN_VALID_RUN, judgeable=judgeable)
+        # margin of its checks' noise: it is no confirmed speed (seen: 2 samples 3 % off near a stop)
+        diff_valid = without_short_runs(diff_valid, MIN_VALID_RUN)
     if params.stages >= 2:
         # (the Hilbert speed stays in the methods; a few times noisier, it is no
         # stand-in for a confirmed angle track)

@@ -291,30 +291,18 @@ def timing_ok(t_s: np.ndarray, v: np.ndarray, delay_uncertainty_s: float, top: f
         return ~(np.abs(acc) * delay_uncertainty_s > tol)
 
 
-#: the shortest run of valid samples kept (shorter ones are marginal passes), and the samples taken off
-#: a run's ends where it borders invalid ones: there each check passes at its margin, and the margins
-#: add up (seen: a run-up from rest whose first valid sample was 2.02 % off, bias and noise each in bounds)
+#: the shortest run of valid samples kept (shorter ones are marginal passes)
 MIN_VALID_RUN = 5
-VALID_RUN_TRIM = 1
 
 
-def without_short_runs(valid: np.ndarray, min_run: int = MIN_VALID_RUN, trim: int = VALID_RUN_TRIM,
-                       judgeable: np.ndarray | None = None) -> np.ndarray:
-    """``valid`` with every run of True shorter than ``min_run`` samples set False, and ``trim`` samples
-    taken off each end of a run that borders a sample failing its checks (one of ``judgeable``, default
-    all: not the record's own ends, nor the filter's, which are never judged)."""
+def without_short_runs(valid: np.ndarray, min_run: int = MIN_VALID_RUN) -> np.ndarray:
+    """``valid`` with every run of True shorter than ``min_run`` samples set False."""
     v = np.asarray(valid, bool)
-    failing = ~v & (np.ones(v.size, bool) if judgeable is None else np.asarray(judgeable, bool))
     out = v.copy()
     edges = np.flatnonzero(np.diff(np.concatenate([[False], v, [False]]).astype(np.int8)))
     for a, b in zip(edges[::2], edges[1::2]):
         if b - a < min_run:
             out[a:b] = False
-            continue
-        if a > 0 and failing[a - 1]:
-            out[a:a + trim] = False
-        if b < v.size and failing[b]:
-            out[max(a, b - trim):b] = False
     return out
 
 

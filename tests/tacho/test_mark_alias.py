@@ -88,24 +88,17 @@ def test_each_stretch_is_judged_on_its_own():
     np.testing.assert_allclose(np.diff(moved), STEP, atol=1e-9)
 
 
-def test_an_instant_of_validity_between_failures_is_not_kept_and_runs_lose_their_marginal_ends():
-    from engine.tacho.quality import MIN_VALID_RUN, VALID_RUN_TRIM, without_short_runs
+def test_an_instant_of_validity_between_failures_is_not_kept():
+    from engine.tacho.quality import MIN_VALID_RUN, without_short_runs
 
-    n = 60
-    v = np.zeros(n, bool)
-    v[2:4] = True  # 2 samples between failing ones: a marginal pass
-    v[10:10 + MIN_VALID_RUN] = True  # long enough: its two ends go
-    v[30:40] = True  # after samples that cannot be judged (the filter's end, a standstill): kept whole
-    v[50:] = True  # up to the record's end: that end stays
-    judgeable = np.ones(n, bool)
-    judgeable[25:30] = False
-    out = without_short_runs(v, judgeable=judgeable)
+    v = np.zeros(40, bool)
+    v[2:4] = True  # 2 samples: a marginal pass
+    v[10:10 + MIN_VALID_RUN] = True  # just long enough
+    v[30:] = True  # up to the end
+    out = without_short_runs(v)
     assert not out[:10].any()
-    t = VALID_RUN_TRIM
-    assert out[10 + t:10 + MIN_VALID_RUN - t].all() and not out[10:10 + t].any()
-    assert not out[10 + MIN_VALID_RUN - t:30].any()
-    assert out[30:40 - t].all() and not out[40 - t:40].any()
-    assert out[50 + t:].all() and not out[50:50 + t].any()
+    assert out[10:10 + MIN_VALID_RUN].all() and out[30:].all()
+    assert out.sum() == MIN_VALID_RUN + 10
 
 
 def test_a_creeping_rotor_is_not_moved_to_the_half_turn_alias():
