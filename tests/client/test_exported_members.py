@@ -15,7 +15,7 @@ EXPORTED = [
 METHODS = {
     "Client": ["close", "health", "job", "jobs", "order_spectrum", "ready", "submit_video"],
     "AsyncClient": ["aclose", "health", "job", "jobs", "order_spectrum", "ready", "submit_video"],
-    "Job": ["cancel", "delete", "overlay", "plot", "result", "speed_csv", "status", "url", "wait"],
+    "Job": ["cancel", "delete", "overlay", "plot", "result", "speed_csv", "status", "url", "wait", "waveform_csv"],
 }
 
 
