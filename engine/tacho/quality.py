@@ -687,18 +687,10 @@ def _vouched_by_continuity(angle: np.ndarray, vouched: np.ndarray, contradicted:
     throughout, so what the logo or the wobble vouches for in part of it holds
     for all of it, unless something contradicts it there.
     """
-    n = angle.size
     out = vouched.copy()
-    if n < 3:
+    if angle.size < 3:
         return out
-    inc = np.full(n, np.nan)
-    inc[1:] = np.diff(angle)
-    step = np.abs((np.diff(inc) + np.pi) % TWO_PI - np.pi)  # step[k - 1]: frame k - 1 -> k
-    breaks = np.zeros(n, bool)
-    breaks[0] = True  # (frame 0 has no increment: it goes with frame 1's stretch)
-    with np.errstate(invalid="ignore"):
-        breaks[2:] = ~(step[1:] < ALIAS_JUMP_RAD)  # NaN (a missing frame) breaks too
-    seg = np.cumsum(breaks)
+    seg = _stretches(angle)
     for s_id in np.unique(seg):
         sel = seg == s_id
         if vouched[sel].sum() >= MIN_VOUCHED and not contradicted[sel].any():
