@@ -193,9 +193,29 @@ def smoothing_bias(t_s: np.ndarray, angle_rad: np.ndarray, order: int = 50, cuto
     out = np.full(d.size, np.nan)
     if ok.sum() > 3 * order:
         out[ok] = lowpass(d[ok], order, min(0.95, 1.5 * cutoff))
+        # smoothing the estimate spreads a sharp bend's bias out and moves its peak
+        # a few frames off: each sample takes the largest estimate near it (seen: 9
+        # frames after a start from rest, a true bias of 1.3 % estimated at 0.3 %;
+        # with the angle's noise that sample was 2.02 % off)
+        out = _largest_near(out, BIAS_SPREAD_FRAMES)
     elif ok.any():
         out[ok] = d[ok]
     return out
+
+
+#: frames either side of a sample over which the smoothed bias estimate is taken at its largest
+BIAS_SPREAD_FRAMES = 3
+
+
+def _largest_near(x: np.ndarray, spread: int) -> np.ndarray:
+    """Each finite sample replaced by the value of largest magnitude within ``spread`` samples."""
+    n = x.size
+    if spread <= 0 or n == 0:
+        return x
+    mag = np.concatenate([np.full(spread, -1.0), np.nan_to_num(np.abs(x), nan=-1.0), np.full(spread, -1.0)])
+    win = np.lib.stride_tricks.sliding_window_view(mag, 2 * spread + 1)
+    at = np.arange(n) + np.argmax(win, axis=1) - spread
+    return np.where(np.isfinite(x), x[at], np.nan)
 
 
 def unbiased(v: np.ndarray, bias: np.ndarray, top_rev_per_s: float) -> np.ndarray:

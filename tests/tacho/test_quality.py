@@ -128,3 +128,28 @@ def test_real_fan_by_default_states_its_blade_alias_and_confirms_nothing():
     assert q.verdict == "degraded" and q.valid_fraction == 0.0 and not any(res.ias.valid)
     assert res.meta.ambiguity["symmetry"] == 3
     assert min(abs(c + 249.0) for c in res.meta.ambiguity["candidates_rpm"]) < 0.03 * 249.0
+
+
+def test_bias_check_holds_at_a_start_from_standstill():
+    """A run-up from rest: the low-pass rounds the bend off; no sample it passes carries more than
+    ~1 % of true smoothing bias (the truth is the analytic angle's own low-passed speed)."""
+    from engine.tacho.ias import ias_lowpassed
+    from engine.tacho.quality import SPEED_FLOOR_REL, smoothing_bias, unbiased
+
+    fs, acc, top = 30.0, 5.0, 6.0  # rev/s^2 up to 6 rev/s
+    t = np.arange(300) / fs
+    passed = worst = 0
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        t0 = 4.0 + rng.uniform(0, 1 / fs)
+        tau = np.clip(t - t0, 0.0, top / acc)
+        v = acc * tau
+        angle = 2 * np.pi * (0.5 * acc * tau**2 + top * np.maximum(t - t0 - top / acc, 0.0))
+        measured = angle + np.radians(rng.uniform(0.3, 2.0)) * rng.standard_normal(t.size)
+        est = ias_lowpassed(t, measured, 50, 0.1)
+        ok = unbiased(est, smoothing_bias(t, measured, 50, 0.1), top) & (np.abs(est) >= SPEED_FLOOR_REL * top)
+        true_bias = np.abs(ias_lowpassed(t, angle, 50, 0.1) - v) / np.maximum(v, SPEED_FLOOR_REL * top)
+        passed += int(ok.sum())
+        worst = max(worst, float(true_bias[ok].max()))
+    assert passed > 20 * 80  # the steady parts and most of the ramp pass
+    assert worst <= 0.012
