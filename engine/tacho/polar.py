@@ -82,6 +82,7 @@ Public API: :func:`track_polar`, :class:`PolarResult`.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -251,8 +252,10 @@ class _Measure:
                  rpm_range: tuple[float, float] | None = None):
         self.readout_per_px = readout_s / frame_height  # s per image row
         self.rpm_range = rpm_range
-        # rolling shutter: per alias offset k, the pairs' rotation measured with the shear of that speed undone
+        # rolling shutter: per alias offset k, the pairs' rotation measured with the shear of that speed
+        # undone (:meth:`unsheared`), from the blocks kept in ``spill`` until the alias is known
         self.alt: dict[int, dict[int, tuple[float, float]]] = {}
+        self.spill = _Spill()
         self.sampler = AnnulusSampler(radii, n_bins, center)
         self.n_bins = n_bins
         self.probing = probing  # radii not chosen yet: the first block decides
@@ -340,17 +343,18 @@ class _Measure:
             self._track(moving[own][:, :, marks] if marks.size else None, marks, first)
             del moving
             if self.readout_per_px > 0:
-                self._unshear(stack, harm, first, bool(lead))
+                self._keep_for_unshear(stack, harm, first, bool(lead))
         self.frames, self.polar = [], []
 
-    def _unshear(self, stack: np.ndarray, harm: np.ndarray, first: int, lead: bool) -> None:
-        """The block's rotations again, with each alias speed's rolling-shutter shear undone.
+    def _keep_for_unshear(self, stack: np.ndarray, harm: np.ndarray, first: int, lead: bool) -> None:
+        """Keep the block (on disk) with the followed speed and the aliases in question, for :meth:`unsheared`.
 
         A row ``y`` below the annulus' centre row is exposed ``readout_per_px * y`` later:
         at a fixed radius the rotor then looks turned by ``omega * that``, a purely
         angular warp that each polar image can be resampled back from - if ``omega`` is
-        the true speed, which is known only once the alias is resolved. So the block is
-        measured for every alias in question and the resolved one is picked at the end.
+        the true speed, which is known only once the alias is resolved. So the block
+        waits until then, and only the resolved alias is measured (measuring every alias
+        in question as the block went by cost most of the polar time).
         """
         cont, n_sym = self.cont, self.symmetry
         period = TWO_PI / n_sym
@@ -388,26 +392,53 @@ class _Measure:
             k_lo, k_hi = int(np.floor((-half - base) / spacing)) - 1, int(np.ceil((half - base) / spacing)) + 2
             ks = [k for k in range(k_lo, k_hi) if abs(base + k * spacing) <= 1.05 * half]
         angle = np.asarray(cont.angle)[idx]
-        radii = self.sampler.radii.astype(np.float32)[:, None]
+        self.spill.put(stack, dict(ks=frozenset(int(k) for k in ks), idx=idx, rate=rate, step=step, angle=angle,
+                                   harm=harm, lead=lead, radii=self.sampler.radii.astype(np.float32)))
+
+    def unsheared(self, k: int) -> dict[int, tuple[float, float]]:
+        """Per frame index, the pair rotation and peak height with alias ``k``'s shear undone.
+
+        Only blocks that had ``k`` among their aliases in question (as they went by) are
+        measured; the result is kept for the next segment with the same alias.
+        """
+        k = int(k)
+        if k in self.alt or self.readout_per_px <= 0:
+            return self.alt.get(k, {})
+        store = self.alt.setdefault(k, {})
+        todo = [b for b, info in enumerate(self.spill.blocks) if k in info["ks"]]
+        if not todo:
+            return store
+        # blocks are independent and remap/FFT release the GIL: the decoder is done, so use every core
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=max(1, min(len(todo), os.cpu_count() or 1))) as ex:
+            for info, lag, height in ex.map(lambda b: self._unshear_block(b, k), todo):
+                for j in range(1 if info["lead"] else 0, info["idx"].size):
+                    store[int(info["idx"][j])] = (float(lag[j]), float(height[j]))
+        return store
+
+    def _unshear_block(self, b: int, k: int):
+        """One kept block's pair rotations with alias ``k``'s shear undone."""
+        info = self.spill.blocks[b]
+        stack = self.spill.get(b)
         n_bins = self.n_bins
         phi = (TWO_PI * np.arange(n_bins) / n_bins).astype(np.float32)[None, :]
-        rows = np.broadcast_to(np.arange(radii.shape[0], dtype=np.float32)[:, None], (radii.shape[0], n_bins))
         scale = np.float32(n_bins / TWO_PI)
-        for k in ks:
-            warped = np.empty_like(stack)
-            for j in range(stack.shape[0]):
-                beta = np.float32((rate[j] + k * step[j]) * self.readout_per_px) * radii  # rad, per row
-                src = phi
-                for _ in range(3):
-                    src = phi - beta * np.sin(src)
-                warped[j] = cv2.remap(stack[j], src * scale, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
-            sub = scipy.fft.rfft(warped, axis=2)[:, :, harm]
-            del warped
-            sub = sub - static_spectrum(sub, angle, harm)
-            lag, height = pair_rotation(sub, harm, n_bins)
-            store = self.alt.setdefault(int(k), {})
-            for j in range(1 if lead else 0, idx.size):
-                store[int(idx[j])] = (float(lag[j]), float(height[j]))
+        radii = info["radii"][:, None]
+        rows = np.broadcast_to(np.arange(radii.shape[0], dtype=np.float32)[:, None], (radii.shape[0], n_bins))
+        rate, step, harm = info["rate"], info["step"], info["harm"]
+        warped = np.empty_like(stack)
+        for j in range(stack.shape[0]):
+            beta = np.float32((rate[j] + k * step[j]) * self.readout_per_px) * radii  # rad, per row
+            src = phi
+            for _ in range(3):
+                src = phi - beta * np.sin(src)
+            warped[j] = cv2.remap(stack[j], src * scale, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        sub = scipy.fft.rfft(warped, axis=2)[:, :, harm]
+        del warped
+        sub = sub - static_spectrum(sub, info["angle"], harm)
+        lag, height = pair_rotation(sub, harm, n_bins)
+        return info, lag, height
 
     def _track(self, spec: np.ndarray | None, harmonics: np.ndarray | None, first: int) -> None:
         """Continuity for every frame not yet followed, and the once-per-revolution sums of this block."""
@@ -423,6 +454,47 @@ class _Measure:
         if self.symmetry is None:
             self.symmetry = symmetry_order(self.power, MAX_SYMMETRY) if self.power is not None else 1
         self._track(None, None, 0)
+
+
+#: the most the kept polar blocks may take on disk (float16); blocks beyond it are not unsheared
+MAX_SPILL_BYTES = 4 << 30
+
+
+class _Spill:
+    """Polar image blocks kept in an anonymous temporary file (float16) until the alias is resolved.
+
+    At most ``MAX_SPILL_BYTES``; a block past that is left out (its pairs keep the
+    rotation measured without the shear correction). The file goes when the object does.
+    """
+
+    def __init__(self):
+        self.fh = None
+        self.blocks: list[dict] = []
+        self.bytes = 0
+
+    def put(self, stack: np.ndarray, info: dict) -> None:
+        data = np.ascontiguousarray(stack, dtype=np.float16)
+        if self.bytes + data.nbytes > MAX_SPILL_BYTES:
+            return
+        if self.fh is None:
+            import tempfile
+
+            self.fh = tempfile.TemporaryFile(prefix="ordertrack-polar-")
+        self.fh.seek(self.bytes)
+        self.fh.write(data.tobytes())
+        self.blocks.append(dict(info, offset=self.bytes, shape=data.shape))
+        self.bytes += data.nbytes
+
+    def get(self, b: int) -> np.ndarray:
+        info = self.blocks[b]
+        n = int(np.prod(info["shape"]))
+        raw = os.pread(self.fh.fileno(), 2 * n, info["offset"])  # (no shared file position: thread-safe)
+        return np.frombuffer(raw, dtype=np.float16).reshape(info["shape"]).astype(np.float32)
+
+    def close(self) -> None:
+        if self.fh is not None:
+            self.fh.close()
+            self.fh = None
 
 
 def _local_track(lag: np.ndarray, n_sym: int) -> np.ndarray:
@@ -813,16 +885,19 @@ def track_polar(
     meas = _Measure(probe_radii, n_bins, (cx - crop.x0, cy - crop.y0), probing, symmetry,
                     readout_s=readout_s, frame_height=info.height, rpm_range=rpm_range)
     done = 0
-    for fr in _prefetched(iter_frames(path, crop, stop=n_total, luma_plane=True)):
-        meas.add(fr.index, fr.t_s, fr.image)
-        done += 1
-        if progress is not None:
-            progress(done, n_total)
-    if done < 2:
-        raise InputError(f"{path}: fewer than 2 decodable frames: no rotation to measure")
-    meas.finish()
-    result = _assemble(path, info, meas, cx, cy, rpm_range, readout_s, lowpass_order, lowpass_cutoff,
-                       unusable_because, symmetry is not None)
+    try:
+        for fr in _prefetched(iter_frames(path, crop, stop=n_total, luma_plane=True)):
+            meas.add(fr.index, fr.t_s, fr.image)
+            done += 1
+            if progress is not None:
+                progress(done, n_total)
+        if done < 2:
+            raise InputError(f"{path}: fewer than 2 decodable frames: no rotation to measure")
+        meas.finish()
+        result = _assemble(path, info, meas, cx, cy, rpm_range, readout_s, lowpass_order, lowpass_cutoff,
+                           unusable_because, symmetry is not None)
+    finally:
+        meas.spill.close()
     result.elapsed_s = time.perf_counter() - t0
     return result
 
@@ -914,7 +989,7 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
         inc[sg.pairs] += sg.k * per[sg.pairs] * period
         if sg.ambiguous:
             ambiguous_pair[sg.pairs] = True
-        alt = meas.alt.get(sg.k)
+        alt = meas.unsheared(sg.k)
         if alt:
             # the rotation measured with this alias' rolling-shutter shear undone
             for i in sg.pairs:

@@ -144,6 +144,25 @@ def test_once_per_revolution_feature_resolves_the_alias(tmp_path_factory, name, 
     assert rms <= 0.003 and worst <= 0.02, (rms, worst)
 
 
+def test_rolling_shutter_shear_is_undone_for_the_resolved_alias_and_bounded(tmp_path_factory, monkeypatch):
+    """The blocks wait on disk until the alias is resolved; then only that alias is unsheared.
+    Past the disk bound they are not kept: the pairs keep their uncorrected rotation, and the answer
+    stays within the same error bounds on this clip (its shear is small)."""
+    import engine.tacho.polar as polar
+
+    path, cfg = _rotor(tmp_path_factory, "mark7", 7, "steady", 3.5, seconds=3.0, hub_mark_lum=0.05)
+    r = _track(path, cfg)
+    assert not r.ambiguous
+    assert r.stats["rolling_shutter_corrected_pairs"] >= 0.8 * r.valid.sum() > 0
+    rms, worst = _errors(r, cfg)
+    assert rms <= 0.003 and worst <= 0.02, (rms, worst)
+    monkeypatch.setattr(polar, "MAX_SPILL_BYTES", 0)
+    bare = _track(path, cfg)
+    assert bare.stats["rolling_shutter_corrected_pairs"] == 0 and not bare.ambiguous
+    rms0, worst0 = _errors(bare, cfg)
+    assert rms0 <= 0.003 and worst0 <= 0.02, (rms0, worst0)
+
+
 @pytest.mark.parametrize("name, n_blades, rev_per_s, direction", [
     ("plain4", 4, 5.0, 1),    # 60 deg/frame, above the 45 deg/frame limit
     ("plain6", 6, 1.0, -1),   # 12 deg/frame clockwise, below the limit: still nothing to tell the aliases apart
