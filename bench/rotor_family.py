@@ -100,6 +100,9 @@ def run_draw(seed: int, out_dir: str, method: str) -> dict:
         measured = _arr(res.ias.methods.differencing.rev_per_s)
         c0 = amb["candidates_rpm"][0]
         fin = np.isfinite(measured) & inner
+        span = amb.get("candidates_t_s")
+        if span:  # the candidates describe the longest stretch followed without a break, not the whole video
+            fin &= (t >= span[0]) & (t <= span[1])
         listed = bool(fin.any()) and min(
             float(np.median(np.abs(measured[fin] + (c - c0) / 60.0 - truth[fin]))) for c in amb["candidates_rpm"]
         ) <= 0.02 * top

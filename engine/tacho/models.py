@@ -174,8 +174,10 @@ class TrackMeta(_Model):
                                                        "alias (60 deg per frame apart) because the rotor's "
                                                        "once-per-turn pattern (logo, marks, blades) adds up along "
                                                        "that one")
-    ambiguity: dict | None = Field(None, description="polar: {symmetry, candidates_rpm} where the blade alias "
-                                                      "could not be resolved (give rpm_min/rpm_max)")
+    ambiguity: dict | None = Field(None, description="polar: {symmetry, candidates_rpm, candidates_t_s} where the "
+                                                      "blade alias could not be resolved (give rpm_min/rpm_max); "
+                                                      "the candidates are the median speeds of the longest stretch "
+                                                      "followed without a break, candidates_t_s = [start, end] s")
     quality: Quality | None = Field(None, description="verdict on the track; absent in results of older versions")
 
 

@@ -679,7 +679,8 @@ def track_polar_result(path: str, params: TrackParams, max_frames: int | None = 
         video=os.path.basename(path), readout_s=params.readout_s, lowpass_order=params.lowpass_order,
         lowpass_cutoff=params.lowpass_cutoff, engine_version=__version__, fs_hz=float(pr.fps),
         method="polar", quality=Quality(**q.as_dict()),
-        ambiguity={"symmetry": int(pr.symmetry), "candidates_rpm": [float(c) for c in pr.candidates_rpm]}
+        ambiguity={"symmetry": int(pr.symmetry), "candidates_rpm": [float(c) for c in pr.candidates_rpm],
+                   "candidates_t_s": None if pr.candidates_t_s is None else [float(x) for x in pr.candidates_t_s]}
         if pr.ambiguous else None,
         polar={"radii_px": [float(r1), float(r2)], "symmetry": int(pr.symmetry),
                "symmetry_source": pr.symmetry_source, "resolved_by": pr.resolved_by, "reason": pr.reason},

@@ -171,6 +171,7 @@ class PolarResult:
     ambiguous: bool  # the alias could not be resolved (then no sample is valid)
     resolved_by: str | None  # "rpm_range", "once-per-revolution feature", "standstill", "no symmetry" or None
     candidates_rpm: list[float]  # median rpm of the aliases considered, nearest zero first (signed)
+    candidates_t_s: tuple[float, float] | None  # the stretch (s) the candidates are the median speeds of
     reason: str  # plain-language statement of what is known about the speed
     quality: Assessment
     readout_s: float = 0.0
@@ -216,6 +217,7 @@ class PolarResult:
             "ambiguous": self.ambiguous,
             "resolved_by": self.resolved_by,
             "candidates_rpm": list(self.candidates_rpm),
+            "candidates_t_s": None if self.candidates_t_s is None else list(self.candidates_t_s),
             "rpm_range": None if self.rpm_range is None else list(self.rpm_range),
             "median_rpm": self.median_rpm,
             "reason": self.reason,
@@ -1094,6 +1096,8 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
         valid=valid, peak=height, symmetry=n_sym,
         symmetry_source="given" if given_symmetry else "detected", ambiguous=ambiguous,
         resolved_by=None if ambiguous else (main.resolved_by if main else None), candidates_rpm=candidates,
+        candidates_t_s=(float(t[main.pairs[0] - 1]), float(t[main.pairs[-1]])) if main is not None and candidates
+        else None,
         reason=reason, quality=quality, readout_s=readout_s, lowpass_order=order, lowpass_cutoff=cutoff,
         rpm_range=rpm_range, stats=stats,
     )

@@ -179,6 +179,9 @@ def test_symmetric_rotor_without_evidence_is_ambiguous(tmp_path_factory, name, n
     assert r.verdict == "degraded" and not r.valid.any() and r.quality.valid_fraction == 0.0
     assert "ambiguous" in r.reason and "rpm_range" in r.reason
     assert min(abs(c - true_rpm) for c in r.candidates_rpm) <= 0.01 * abs(true_rpm), (true_rpm, r.candidates_rpm)
+    # a steady rotor is followed without a break: the candidates describe (nearly) the whole clip
+    t0, t1 = r.candidates_t_s
+    assert r.t_s[0] <= t0 < t1 <= r.t_s[-1] and t1 - t0 >= 0.8 * (r.t_s[-1] - r.t_s[0])
 
 
 def test_rpm_range_resolves_an_ambiguous_rotor(tmp_path_factory):
