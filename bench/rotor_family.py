@@ -93,19 +93,15 @@ def run_draw(seed: int, out_dir: str, method: str) -> dict:
     amb = res.meta.ambiguity
     listed = None
     if amb and amb["candidates_rpm"]:
-        # each candidate is the measured track moved by whole aliases (its median speed is the
-        # candidate): the truth is listed when one of those tracks is the true speed curve
-        # (median error within 2 % of the top speed; a median speed alone would not say so for a
-        # stop-start, whose candidates are medians over the moving stretches)
-        measured = _arr(res.ias.methods.differencing.rev_per_s)
-        c0 = amb["candidates_rpm"][0]
-        fin = np.isfinite(measured) & inner
-        span = amb.get("candidates_t_s")
-        if span:  # the candidates describe the longest stretch followed without a break, not the whole video
-            fin &= (t >= span[0]) & (t <= span[1])
-        listed = bool(fin.any()) and min(
-            float(np.median(np.abs(measured[fin] + (c - c0) / 60.0 - truth[fin]))) for c in amb["candidates_rpm"]
-        ) <= 0.02 * top
+        # the candidates are the median speeds of the longest stretch followed without a break
+        # (candidates_t_s): the truth is listed when one is within 3 % of the true median speed there
+        # (a stop-start's other stretches can sit on other aliases, and the low-passed speed is smeared
+        # across the breaks, so the whole measured curve moved by an alias is no test)
+        span = amb.get("candidates_t_s") or (float(t[0]), float(t[-1]))
+        within = (t >= span[0]) & (t <= span[1])
+        true_rpm = 60.0 * float(np.median(truth[within])) if within.any() else np.nan
+        listed = bool(np.isfinite(true_rpm)) and min(
+            abs(c - true_rpm) for c in amb["candidates_rpm"]) <= 0.03 * max(abs(true_rpm), 1e-9)
     os.remove(path)
     for extra in (path + ".truth.csv", path[:-4] + ".appearance.json", path + ".appearance.json"):
         if os.path.exists(extra):

@@ -150,6 +150,8 @@ class SynthConfig(_Model):
     noise_sigma: float = Field(3.0, ge=0.0, le=50.0, description="sensor noise sigma, grey levels")
     vfr_jitter: float = Field(0.0, ge=0.0, le=0.45, description="timestamp jitter, fraction of a frame period (peak-peak)")
     drop_fraction: float = Field(0.0, ge=0.0, le=0.5, description="fraction of frames dropped")
+    shake_px: float = Field(0.0, ge=0.0, le=50.0, description="hand-held camera shake: the whole image moves by a "
+                                                              "smooth seeded walk of this RMS radius, px")
     profile_kw: dict[str, float] = Field(default_factory=dict, description="extra make_profile options")
     appearance: Appearance | None = Field(None, description="look of hub, nut, head, logos, blades, camera; None = the original look")
     scene: Literal["fan", "noise", "black", "static", "round_hub"] = Field(
@@ -607,6 +609,7 @@ def iter_frames(config: SynthConfig, time_base=None) -> Iterator[tuple[int, int,
     blank = config.scene in ("noise", "black")
     renderer = None if blank else FrameRenderer(params)
     noise = _Noise(config)
+    shake = camera_shake(config)
     nominal, pts = frame_times(config, tb)
     for nom, p in zip(nominal, pts):
         t_s = float(p * tb)
@@ -617,9 +620,41 @@ def iter_frames(config: SynthConfig, time_base=None) -> Iterator[tuple[int, int,
             yield int(nom), int(p), t_s, i420, _NO_TRUTH
             continue
         rgb = renderer.render(t_s)
+        truth = renderer.truth(t_s)
+        if config.shake_px > 0:
+            rgb, shift = _shaken(rgb, shake, t_s)
+            truth = (truth[0], truth[1], truth[2] + shift, truth[3] + shift)
         i420 = cv2.cvtColor(rgb, cv2.COLOR_RGB2YUV_I420)
         noise.apply(i420, int(nom))
-        yield int(nom), int(p), t_s, i420, renderer.truth(t_s)
+        yield int(nom), int(p), t_s, i420, truth
+
+
+def camera_shake(config: SynthConfig):
+    """The hand-held camera's image shift at time t, ``shake(t_s) -> (dx, dy)`` px (seeded by ``config.seed``).
+
+    Six sinusoids per axis between 0.3 and 6 Hz (sway to tremor), amplitudes
+    falling as 1/f, scaled so the shift's RMS radius is ``config.shake_px``.
+    """
+    rng = np.random.default_rng([int(config.seed), 0x5AA4E])
+    f = np.exp(rng.uniform(np.log(0.3), np.log(6.0), (2, 6)))
+    ph = rng.uniform(0.0, 2.0 * np.pi, (2, 6))
+    amp = 1.0 / f
+    # RMS radius of sum a_i sin(...) over both axes: sqrt(sum a^2 / 2)
+    amp *= float(config.shake_px) / max(np.sqrt(np.sum(amp**2) / 2.0), 1e-12)
+
+    def shake(t_s: float) -> tuple[float, float]:
+        d = np.sum(amp * np.sin(2.0 * np.pi * f * float(t_s) + ph), axis=1)
+        return float(d[0]), float(d[1])
+
+    return shake
+
+
+def _shaken(rgb: np.ndarray, shake, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The frame moved by the camera shake at ``t_s``, and the shift (px)."""
+    dx, dy = shake(t_s)
+    out = cv2.warpAffine(rgb, np.float32([[1, 0, dx], [0, 1, dy]]), (rgb.shape[1], rgb.shape[0]),
+                         flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    return out, np.array([dx, dy])
 
 
 def render_frame(config: SynthConfig, t_s: float = 0.0, frame_index: int = 0) -> np.ndarray:
@@ -643,7 +678,10 @@ def render_frame(config: SynthConfig, t_s: float = 0.0, frame_index: int = 0) ->
         if config.scene == "noise":
             return cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)
     else:
-        i420 = cv2.cvtColor(FrameRenderer(params).render(float(t_s)), cv2.COLOR_RGB2YUV_I420)
+        rgb = FrameRenderer(params).render(float(t_s))
+        if config.shake_px > 0:
+            rgb, _ = _shaken(rgb, camera_shake(config), float(t_s))
+        i420 = cv2.cvtColor(rgb, cv2.COLOR_RGB2YUV_I420)
     _Noise(config).apply(i420, frame_index)
     return cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)
 

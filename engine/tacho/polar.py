@@ -130,6 +130,8 @@ FIXED_ORDERS = 3
 STILL_DEG_PER_FRAME = 1.0
 STILL_RUN_S = 0.2
 STILL_RUN_MIN = 5
+#: and it must also be seen turning faster than this per frame (along the same alias) for as long
+STILL_EXIT_DEG_PER_FRAME = 5.0
 #: pairs within this of standstill do not count for the once-per-revolution test (what is fixed on screen stays put)
 MARK_MIN_DEG_PER_FRAME = 2.0
 #: and, per alias track, its pairs that turn what is fixed on screen (orders 1..FIXED_ORDERS) by less than
@@ -143,6 +145,10 @@ JUMP_DEG = 4.0
 JUMP_REL = 0.1
 #: aliases listed in candidates_rpm
 N_CANDIDATES = 6
+#: splits of each block into the static scene and the rotor, each along the track the last one gave,
+#: at most; they stop once no pair's rotation changes by more than STATIC_SETTLED_RAD
+STATIC_PASSES = 6
+STATIC_SETTLED_RAD = 1e-4
 
 
 @dataclass
@@ -267,6 +273,7 @@ class _Measure:
         self.frames: list[int] = []
         self.before: tuple[int, np.ndarray] | None = None
         self.power: np.ndarray | None = None
+        self.power_unsheared: np.ndarray | None = None  # (while the symmetry is not known: see _sheared_out_power)
         # per frame
         self.index: list[int] = []
         self.t: list[float] = []
@@ -324,19 +331,35 @@ class _Measure:
         p = harmonic_power(moving[own])
         self.power = p if self.power is None else self.power + p
         if self.symmetry is None:
+            # the rolling shutter's shear spreads an N-fold pattern's power to N +- 1 (seen: a fast
+            # 10-blade rotor whose 9th harmonic outweighed its 10th): the symmetry is judged unsheared
+            unsheared = _sheared_out_power(stack[own], self.sampler.radii)
+            u = p if unsheared is None else unsheared
+            self.power_unsheared = u if self.power_unsheared is None else self.power_unsheared + u
             every = np.arange(1, k_top + 1)
             lag_all, h_all = pair_rotation(moving[:, :, every], every, self.n_bins)
             if _moves(h_all[own], lag_all[own]):
-                self.symmetry = symmetry_order(self.power, MAX_SYMMETRY)
+                self.symmetry = symmetry_order(self.power_unsheared, MAX_SYMMETRY)
         n_sym = self.symmetry or 1
         harm = np.arange(n_sym, k_top + 1, n_sym)
         # first pass: the mean as the static scene; its angle track then splits the
         # static scene from the rotor (a slow or still rotor is part of the mean)
         lag1, _ = pair_rotation(moving[:, :, harm], harm, self.n_bins)
-        sub = spec[:, :, harm]
-        sub = sub - static_spectrum(sub, _local_track(lag1, n_sym), harm)
+        full = spec[:, :, harm]
+        sub = full - static_spectrum(full, _local_track(lag1, n_sym), harm)
         lag, height = pair_rotation(sub, harm, self.n_bins)
-        del sub
+        for _ in range(STATIC_PASSES - 1):
+            # the first track is pulled towards standstill by the rotor held in the mean, and the split
+            # it gives is off by that much: split again along the track it gave, until it settles
+            # (seen: a rotor approaching a stop measured 4 % slow, and valid)
+            sub = full - static_spectrum(full, _local_track(lag, n_sym), harm)
+            before = lag
+            lag, height = pair_rotation(sub, harm, self.n_bins)
+            with np.errstate(invalid="ignore"):
+                change = np.nanmax(np.abs(lag - before)) if np.isfinite(lag - before).any() else 0.0
+            if not change > STATIC_SETTLED_RAD:
+                break
+        del sub, full
         self.lag.extend(lag[own].tolist())
         self.height.extend(height[own].tolist())
         first = len(self.index) - len(self.frames)
@@ -454,7 +477,7 @@ class _Measure:
     def finish(self) -> None:
         self._flush()
         if self.symmetry is None:
-            self.symmetry = symmetry_order(self.power, MAX_SYMMETRY) if self.power is not None else 1
+            self.symmetry = symmetry_order(self.power_unsheared, MAX_SYMMETRY) if self.power is not None else 1
         self._track(None, None, 0)
 
 
@@ -497,6 +520,65 @@ class _Spill:
         if self.fh is not None:
             self.fh.close()
             self.fh = None
+
+
+#: shear searched for the symmetry test: at most this many rad at the outer radius, in SHEAR_STEPS steps
+SHEAR_MAX_RAD = 1.2
+SHEAR_STEPS = 25
+SHEAR_FRAMES = 32
+
+
+def _sheared_out_power(stack: np.ndarray, radii: np.ndarray) -> np.ndarray | None:
+    """The harmonic power of a block of polar images with the rolling-shutter shear that concentrates it most undone.
+
+    A rotor turning at ``omega`` under a rolling shutter is seen warped,
+    ``phi -> phi - beta(r) sin phi`` with ``beta = omega * readout * r / height``:
+    a modulation at the first harmonic that moves an N-fold pattern's power to
+    sidebands N +- 1, which can outweigh N itself. Neither the speed nor the
+    readout is known yet, so ``beta`` at the outer radius is searched over
+    +-``SHEAR_MAX_RAD``, and the warp whose power has the strongest single
+    harmonic (of orders 1..MAX_SYMMETRY) is kept; None where no warp beats
+    ``beta`` = 0. Uses up to ``SHEAR_FRAMES`` frames spread over the block.
+    """
+    n = stack.shape[0]
+    pick = np.unique(np.round(np.linspace(0, n - 1, min(n, SHEAR_FRAMES))).astype(int))
+    sub = stack[pick]
+    n_rows, n_bins = sub.shape[1], sub.shape[2]
+    phi = (TWO_PI * np.arange(n_bins) / n_bins).astype(np.float32)[None, :]
+    rows = np.broadcast_to(np.arange(n_rows, dtype=np.float32)[:, None], (n_rows, n_bins))
+    scale = np.float32(n_bins / TWO_PI)
+    rel = (np.asarray(radii, dtype=np.float32) / np.float32(max(float(np.max(radii)), 1e-6)))[:, None]
+    top = min(MAX_SYMMETRY, n_bins // 2)
+
+    def power(beta_outer: float) -> np.ndarray:
+        if beta_outer == 0.0:
+            warped = sub
+        else:
+            beta = np.float32(beta_outer) * rel
+            src = phi
+            for _ in range(3):
+                src = phi - beta * np.sin(src)
+            mx, my = src * scale, rows
+            warped = np.stack([cv2.remap(f, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP) for f in sub])
+        spec = scipy.fft.rfft(warped, axis=2)
+        return harmonic_power(spec - spec.mean(axis=0))
+
+    def peak(pw: np.ndarray) -> float:
+        band = pw[1:top + 1]
+        return float(band.max() / band.sum()) if band.sum() > 0 else 0.0
+
+    base = power(0.0)
+    best, best_peak = 0.0, peak(base)
+    for b in np.linspace(-SHEAR_MAX_RAD, SHEAR_MAX_RAD, SHEAR_STEPS):
+        if b == 0.0:
+            continue
+        pk = peak(power(float(b)))
+        if pk > best_peak * 1.05:  # (a warp must earn its place: no shear stays no shear)
+            best, best_peak = float(b), pk
+    if best == 0.0:
+        return None
+    # scaled to the whole block's frames, as the power it replaces
+    return power(best) * (n / pick.size)
 
 
 def _local_track(lag: np.ndarray, n_sym: int) -> np.ndarray:
@@ -755,6 +837,13 @@ def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEviden
         still_s = votes[k_still]
         if len(votes) > 1 and sorted(votes.values())[-2] > 0.5 * still_s:
             k_still = None  # standstills at two different aliases: the tracking slipped between them
+    if k_still is not None:
+        # an N-fold rotor turning k * 360/N deg per frame looks still too (a strobe): a standstill is
+        # told from it only by the rotor's motion into or out of it, along the same alias (seen: a
+        # steady 10-blade rotor at 72.7 deg per frame, 0.7 deg from a strobe, "at rest" for 3.5 s)
+        moving = strong & (np.abs(inc + k_still * per * period) > np.radians(STILL_EXIT_DEG_PER_FRAME) * per)
+        if moving.sum() < run_min:
+            k_still = None
     still_note = f"the rotor stands still for {still_s:.1f} s" if k_still is not None else ""
     notes = {"once-per-revolution feature": mark_note, "standstill": still_note}
 

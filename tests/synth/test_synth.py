@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 
 from engine.errors import InputError
-from engine.synth.video import PROFILE_NAMES, make_profile, preset, read_truth, render_frame, render_video
+from engine.synth.video import (
+    PROFILE_NAMES, make_profile, preset, read_truth, render_frame, render_video, scene_params,
+)
 
 REPO = Path(__file__).resolve().parents[2]
 SMALL = dict(width=320, height=240)
@@ -211,6 +213,23 @@ def test_wobble_moves_the_nut_where_truth_says(tmp_path):
         m = cv2.moments(filled, binaryImage=True)
         assert abs(m["m10"] / m["m00"] - truth.outer_x[i]) < 0.3
         assert abs(m["m01"] / m["m00"] - truth.outer_y[i]) < 0.3
+
+
+def test_camera_shake_moves_the_whole_image_where_truth_says(tmp_path):
+    cfg = preset("clean", width=640, height=360, seconds=2.0, fps=10, profile="constant",
+                 max_rev_per_s=0.5, wobble_px=0.0, shake_px=3.0, seed=4)
+    truth = render_video(tmp_path / "s.mkv", cfg)
+    still = cfg.model_copy(update=dict(shake_px=0.0))
+    centre = np.array(scene_params(still).center_xy)
+    shift = np.c_[truth.outer_x, truth.outer_y] - centre
+    assert 1.5 < np.sqrt(np.mean(np.sum(shift**2, axis=1))) < 6.0  # about the RMS radius asked for
+    assert np.ptp(shift[:, 0]) > 2.0 and np.ptp(shift[:, 1]) > 2.0  # both axes move
+    win = cv2.createHanningWindow((640, 360), cv2.CV_32F)
+    for i in (0, 7, 15):
+        a = cv2.cvtColor(render_frame(cfg, truth.t_s[i]), cv2.COLOR_RGB2GRAY).astype(np.float32)
+        b = cv2.cvtColor(render_frame(still, truth.t_s[i]), cv2.COLOR_RGB2GRAY).astype(np.float32)
+        (dx, dy), _ = cv2.phaseCorrelate(b, a, win)  # the whole frame, background and all, moved
+        assert abs(dx - shift[i, 0]) < 0.3 and abs(dy - shift[i, 1]) < 0.3, (dx, dy, shift[i])
 
 
 def test_rolling_shutter_delays_lower_rows():

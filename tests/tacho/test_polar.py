@@ -93,6 +93,35 @@ def test_symmetry_order_is_the_blade_count():
     assert symmetry_order(np.zeros(50)) == 1
 
 
+@pytest.mark.parametrize("n_blades", [7, 10, 12])
+def test_symmetry_is_told_through_the_rolling_shutter_shear(n_blades):
+    """A fast rotor under a rolling shutter is seen warped, phi -> phi - beta(r) sin phi: its power moves
+    to the sidebands N +- 1 (and beyond), and the strongest harmonic is no longer N; unsheared it is."""
+    import scipy.fft
+
+    from engine.tacho.evidence import harmonic_power
+    from engine.tacho.polar import _sheared_out_power
+
+    phi = np.linspace(0, 2 * np.pi, 1440, endpoint=False)
+    radii = np.linspace(60.0, 200.0, 8)
+    rng = np.random.default_rng(n_blades)
+    for beta_outer in (0.6, 0.9):
+        stack = []
+        for _ in range(40):
+            th = rng.uniform(0, 2 * np.pi)
+            src = phi[None, :] - beta_outer * (radii / radii.max())[:, None] * np.sin(phi)[None, :]
+            stack.append(0.5 + 0.4 * np.cos(n_blades * (src - th)) + 0.1 * np.cos(2 * n_blades * (src - th)))
+        stack = np.asarray(stack, np.float32)
+        spec = scipy.fft.rfft(stack, axis=2)
+        raw = harmonic_power(spec - spec.mean(axis=0))
+        assert symmetry_order(raw) != n_blades  # what the shear does to the plain test
+        assert symmetry_order(_sheared_out_power(stack, radii)) == n_blades
+    # no shear: nothing to undo
+    stack = np.asarray([0.5 + 0.4 * np.cos(n_blades * (phi[None, :] - rng.uniform(0, 6.3))) * np.ones((8, 1))
+                        for _ in range(40)], np.float32)
+    assert _sheared_out_power(stack, radii) is None
+
+
 def test_marks_render_where_the_truth_angle_points():
     look = dict(width=640, height=360, seconds=1.0, profile="constant", max_rev_per_s=1.0, seed=3, scene="round_hub")
     plain = preset("clean", **look, appearance=Appearance(n_blades=5), angle0_rad=0.0)
