@@ -73,8 +73,10 @@ def _arr(v) -> np.ndarray:
     return np.array([np.nan if x is None else x for x in v], dtype=float)
 
 
-def run_draw(seed: int, out_dir: str, method: str) -> dict:
+def run_draw(seed: int, out_dir: str, method: str, shake_px: float = 0.0) -> dict:
     cfg, marker = draw_config(seed)
+    if shake_px:
+        cfg = cfg.model_copy(update=dict(shake_px=shake_px))
     path = os.path.join(out_dir, f"rotor{seed}.mp4")
     synth.render_video(path, cfg)
     sp = synth.scene_params(cfg)
@@ -119,12 +121,13 @@ def main(argv=None) -> int:
     ap.add_argument("--draws", type=int, default=20)
     ap.add_argument("--seed-base", type=int, default=1000, help="first seed (tune on 0-99, report on 1000+)")
     ap.add_argument("--method", default="polar", choices=("polar", "auto"))
+    ap.add_argument("--shake-px", type=float, default=0.0, help="hand-held camera shake on every draw (RMS px)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     rows = []
     with tempfile.TemporaryDirectory() as d:
         for seed in range(args.seed_base, args.seed_base + args.draws):
-            r = run_draw(seed, d, args.method)
+            r = run_draw(seed, d, args.method, args.shake_px)
             rows.append(r)
             amb = f"ambiguous, truth {'listed' if r['listed'] else 'NOT listed'}" if r["ambiguous"] else \
                 f"resolved by {r['resolved_by']}"
@@ -135,7 +138,8 @@ def main(argv=None) -> int:
     clear = [r for r in rows if not r["ambiguous"] and np.isfinite(r["rms"])]
     rms = np.array([r["rms"] for r in clear])
     amb = [r for r in rows if r["ambiguous"]]
-    print(f"\nrotors={len(rows)} seeds {args.seed_base}..{args.seed_base + args.draws - 1} method={args.method}")
+    print(f"\nrotors={len(rows)} seeds {args.seed_base}..{args.seed_base + args.draws - 1} method={args.method}"
+          f"{f' shake {args.shake_px:g} px' if args.shake_px else ''}")
     print("verdicts: " + ", ".join(f"{v} {sum(r['verdict'] == v for r in rows)}"
                                    for v in ("good", "degraded", "unusable")))
     if rms.size:

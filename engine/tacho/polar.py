@@ -328,7 +328,8 @@ class _Measure:
         spec = scipy.fft.rfft(stack, axis=2)  # (scipy's pocketfft keeps float32: ~3x numpy's here)
         k_top = spec.shape[2] - 1
         moving = spec - spec.mean(axis=0)
-        p = harmonic_power(moving[own])
+        # (for the symmetry test: without what a shaking camera's translation puts in the first harmonic)
+        p = harmonic_power(_without_translation(moving[own], spec.mean(axis=0), self.sampler.radii))
         self.power = p if self.power is None else self.power + p
         if self.symmetry is None:
             # the rolling shutter's shear spreads an N-fold pattern's power to N +- 1 (seen: a fast
@@ -528,6 +529,31 @@ SHEAR_STEPS = 25
 SHEAR_FRAMES = 32
 
 
+def _without_translation(moving: np.ndarray, mean: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Moving angular spectra less what a translation of the whole image puts in their first harmonic.
+
+    A hand-held camera shifts the image by ``d`` each frame: the annulus then samples
+    ``I - d . grad I``, whose radially symmetric part gives a first harmonic
+    ``(dI0/dr) (d_x - i d_y) / 2`` on every radius - a screen-fixed shake that can
+    outweigh the blades (seen: 2 px of shake took a 7-blade rotor for one without
+    symmetry). Per frame, the part of the first harmonic along ``dI0/dr`` is removed.
+
+    ``moving``: (n, R, K) spectra less their mean; ``mean``: (R, K) the mean spectrum;
+    ``radii``: (R,) px. Returns a copy.
+    """
+    out = moving.copy()
+    if moving.shape[2] < 2 or moving.shape[1] < 3:
+        return out
+    g = np.gradient(mean[:, 0].real.astype(np.float64), np.asarray(radii, dtype=np.float64))
+    gg = float(g @ g)
+    if not gg > 0:
+        return out
+    c1 = out[:, :, 1]
+    a = (c1 @ g) / gg  # (n,) complex: the frame's shift, in these units
+    out[:, :, 1] = c1 - a[:, None] * g[None, :].astype(c1.real.dtype)
+    return out
+
+
 def _sheared_out_power(stack: np.ndarray, radii: np.ndarray) -> np.ndarray | None:
     """The harmonic power of a block of polar images with the rolling-shutter shear that concentrates it most undone.
 
@@ -561,7 +587,8 @@ def _sheared_out_power(stack: np.ndarray, radii: np.ndarray) -> np.ndarray | Non
             mx, my = src * scale, rows
             warped = np.stack([cv2.remap(f, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP) for f in sub])
         spec = scipy.fft.rfft(warped, axis=2)
-        return harmonic_power(spec - spec.mean(axis=0))
+        mean = spec.mean(axis=0)
+        return harmonic_power(_without_translation(spec - mean, mean, radii))
 
     def peak(pw: np.ndarray) -> float:
         band = pw[1:top + 1]

@@ -28,12 +28,12 @@ _CLIPS: dict = {}
 
 
 def _rotor(tmp_path_factory, name, n_blades, profile, rev_per_s, seconds=4.0, seed=1, direction=1, scene="round_hub",
-           wobble_px=None, size=(1280, 720), **look):
+           wobble_px=None, size=(1280, 720), shake_px=0.0, **look):
     """A rendered rotor clip, 720p unless told (cached per test session), and its config."""
     if name not in _CLIPS:
         cfg = preset("phone", width=size[0], height=size[1], seconds=seconds, profile=profile, max_rev_per_s=rev_per_s,
                      seed=seed, direction=direction, scene=scene, appearance=Appearance(n_blades=n_blades, **look),
-                     wobble_px=wobble_px)
+                     wobble_px=wobble_px, shake_px=shake_px)
         path = str(tmp_path_factory.mktemp("polar") / f"{name}.mp4")
         render_video(path, cfg)
         _CLIPS[name] = (path, cfg)
@@ -190,6 +190,23 @@ def test_rolling_shutter_shear_is_undone_for_the_resolved_alias_and_bounded(tmp_
     assert bare.stats["rolling_shutter_corrected_pairs"] == 0 and not bare.ambiguous
     rms0, worst0 = _errors(bare, cfg)
     assert rms0 <= 0.003 and worst0 <= 0.02, (rms0, worst0)
+
+
+def test_hand_held_shake_does_not_hide_the_blades(tmp_path):
+    """A shaking camera moves the whole image: its first harmonic then changes every frame, more than
+    faint blades do (about the luminance of what is behind them); the blade count is still found, and
+    the speed is right. (Without the shake removed this clip came out as a rotor without symmetry.)"""
+    cfg = preset("phone", width=1280, height=720, seconds=4.0, profile="rundown", max_rev_per_s=1.54, seed=2017,
+                 direction=-1, scene="round_hub", quality=25, exposure_s=0.0073, wobble_px=0.0, shake_px=2.0,
+                 appearance=Appearance(n_blades=7, hub_lum=0.54, background_lum=0.57, blade_lum=0.58,
+                                       blade_texture=0.24, blade_shade=0.22))
+    path = str(tmp_path / "shaky7.mp4")
+    render_video(path, cfg)
+    r = _track(path, cfg)
+    assert r.symmetry == 7
+    assert not r.ambiguous and r.verdict in ("good", "degraded")
+    rms, worst = _errors(r, cfg)
+    assert rms <= 0.003 and worst <= 0.02, (rms, worst)
 
 
 @pytest.mark.parametrize("name, n_blades, rev_per_s, direction", [
