@@ -145,6 +145,9 @@ JUMP_DEG = 4.0
 JUMP_REL = 0.1
 #: aliases listed in candidates_rpm
 N_CANDIDATES = 6
+#: slower than this per frame, a speed is not confirmed (its rotation between frames is too small to be
+#: measured to 1 %)
+MIN_DEG_PER_FRAME = 3.0
 #: splits of each block into the static scene and the rotor, each along the track the last one gave,
 #: at most; they stop once no pair's rotation changes by more than STATIC_SETTLED_RAD
 STATIC_PASSES = 6
@@ -1140,6 +1143,12 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     bias_ok = unbiased(v, smoothing_bias(t, angle, order, cutoff), top) if fin.sum() > 3 else np.zeros(n, bool)
     with np.errstate(invalid="ignore"):
         floor_ok = fin & (np.abs(v) >= SPEED_FLOOR_REL * top) & (top > 0)
+        # and an absolute floor: the rotation between two frames is measured to a few hundredths of a
+        # degree at best (static residue, a shaking camera), so a rotor turning less than
+        # MIN_DEG_PER_FRAME per frame cannot be confirmed to 2 % (seen: 0.016 deg/frame off at
+        # 0.7 deg/frame, 2.3 % slow, valid)
+        slow = fin & (np.abs(v) * 360.0 / fps < MIN_DEG_PER_FRAME)
+        floor_ok &= ~slow
     edge = settled_mask(n, order)
     valid = fin & edge & ~bad & ~amb & bias_ok & floor_ok
     # --- the statements
@@ -1188,7 +1197,8 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
             why += f" ({main.note})"
     reason = f"{sym_txt}; {why}"
     # --- the verdict
-    quality = _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin)
+    quality = _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin,
+                      slow=slow if fin.sum() > 0 else None)
     if quality.verdict == "unusable":
         valid[:] = False
     if not quality.rotating:
@@ -1223,7 +1233,8 @@ def _pct(x: float) -> str:
     return f"{100.0 * x:.0f} %"
 
 
-def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin) -> Assessment:
+def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin,
+            slow=None) -> Assessment:
     n = valid.size
     reasons: list[str] = list(unusable_because)
     stats: dict = {}
@@ -1249,6 +1260,11 @@ def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segme
         if bent > 1.0 - GOOD_VALID:
             reasons.append(f"the speed changes too fast for the low-pass filter in {_pct(bent)} of samples: "
                            "those are marked invalid")
+        slow_frac = float(np.mean(slow[edge & fin])) if slow is not None and (edge & fin).any() else 0.0
+        stats["too_slow_fraction"] = slow_frac
+        if slow_frac > 1.0 - GOOD_VALID:
+            reasons.append(f"the rotor turns less than {MIN_DEG_PER_FRAME:g} deg per frame in {_pct(slow_frac)} of "
+                           "samples, too little to be measured to 2 %: those are marked invalid")
         part = [sg for sg in segments if sg.ambiguous]
         if part:
             reasons.append("part of the video stays ambiguous (its samples are invalid)")
