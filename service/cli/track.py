@@ -157,7 +157,7 @@ def summary_line(result, written: list[str]) -> str:
     elif round(min(rpm)) == round(max(rpm)):
         speed = f"{min(rpm):.0f} rpm"
     else:
-        speed = f"{min(rpm):.0f}-{max(rpm):.0f} rpm"
+        speed = f"{min(rpm):.0f} to {max(rpm):.0f} rpm"  # ("-250--245" read badly for a clockwise fan)
     q = m.quality
     if q is not None:
         verdict = f"verdict {q.verdict} ({100 * q.valid_fraction:.0f} % of the samples valid)"
