@@ -593,16 +593,6 @@ def crosscheck(records: list[FrameRecord], t_angle: np.ndarray, angle: np.ndarra
     return CrossCheck(image=image, outer_contrast=contrast[:, 0], inner_contrast=contrast[:, 1], logo_seen=logo_seen)
 
 
-def _signed_ranges(params: TrackParams) -> list[tuple[float, float] | None]:
-    """The rpm ranges to try: the signed one, and for a range of magnitudes (both ends >= 0) either direction."""
-    if params.rpm_min is None:
-        return [None]
-    lo, hi = float(params.rpm_min), float(params.rpm_max)
-    if lo >= 0:
-        return [(lo, hi), (-hi, -lo)]
-    return [(lo, hi)]
-
-
 def polar_task(path: str, params: TrackParams, max_frames: int | None = None,
                center: tuple[float, float] | None = None) -> TrackResult:
     """:func:`track_polar_result` as one executor task (top level, so that a spawned worker can
@@ -636,13 +626,13 @@ def track_polar_result(path: str, params: TrackParams, max_frames: int | None = 
         center = (params.center_x, params.center_y)
     info = probe(path)
     pr = None
-    for rng in _signed_ranges(params):
-        pr = track_polar(path, center_x=None if center is None else center[0],
-                         center_y=None if center is None else center[1], symmetry=params.symmetry, rpm_range=rng,
-                         readout_s=params.readout_s, lowpass_order=params.lowpass_order,
-                         lowpass_cutoff=params.lowpass_cutoff, max_frames=max_frames, progress=progress)
-        if rng is None or not pr.ambiguous:
-            break
+    rng = None if params.rpm_min is None else (float(params.rpm_min), float(params.rpm_max))
+    # a range of magnitudes (both ends >= 0) allows either direction, in one pass
+    pr = track_polar(path, center_x=None if center is None else center[0],
+                     center_y=None if center is None else center[1], symmetry=params.symmetry, rpm_range=rng,
+                     either_direction=rng is not None and rng[0] >= 0, readout_s=params.readout_s,
+                     lowpass_order=params.lowpass_order, lowpass_cutoff=params.lowpass_cutoff,
+                     max_frames=max_frames, progress=progress)
     n = len(pr.t_s)
     valid = np.asarray(pr.valid, bool).copy()
     if params.readout_s <= 0 and valid.any():

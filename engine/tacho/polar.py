@@ -187,6 +187,7 @@ class PolarResult:
     lowpass_order: int = 50
     lowpass_cutoff: float = 0.1
     rpm_range: tuple[float, float] | None = None
+    rpm_either_direction: bool = False  # rpm_range bounds the magnitude: either direction
     elapsed_s: float = 0.0
     stats: dict = field(default_factory=dict)
 
@@ -228,6 +229,7 @@ class PolarResult:
             "candidates_rpm": list(self.candidates_rpm),
             "candidates_t_s": None if self.candidates_t_s is None else list(self.candidates_t_s),
             "rpm_range": None if self.rpm_range is None else list(self.rpm_range),
+            "rpm_either_direction": self.rpm_either_direction,
             "median_rpm": self.median_rpm,
             "reason": self.reason,
             "quality": {**self.quality.as_dict(), "stats": self.quality.stats},
@@ -260,9 +262,9 @@ class _Measure:
 
     def __init__(self, radii: np.ndarray, n_bins: int, center: tuple[float, float], probing: bool,
                  symmetry: int | None, readout_s: float = 0.0, frame_height: int = 1080,
-                 rpm_range: tuple[float, float] | None = None):
+                 rpm_range: list[tuple[float, float]] | None = None):
         self.readout_per_px = readout_s / frame_height  # s per image row
-        self.rpm_range = rpm_range
+        self.rpm_range = rpm_range  # signed intervals (see _ranges_of)
         # rolling shutter: per alias offset k, the pairs' rotation measured with the shear of that speed
         # undone (:meth:`unsheared`), from the blocks kept in ``spill`` until the alias is known
         self.alt: dict[int, dict[int, tuple[float, float]]] = {}
@@ -412,10 +414,12 @@ class _Measure:
             return
         fps = 1.0 / float(np.median(dt[dt > 0]))
         if self.rpm_range is not None:
-            lo, hi = (v * TWO_PI / 60.0 for v in self.rpm_range)
-            ks = list(range(int(np.floor((lo - base) / spacing)) - 1, int(np.ceil((hi - base) / spacing)) + 2))
-            mid = 0.5 * (lo + hi)
-            ks = sorted(ks, key=lambda k: abs(base + k * spacing - mid))[:N_CANDIDATES + 2]
+            ks = []
+            for r_lo, r_hi in self.rpm_range:
+                lo, hi = r_lo * TWO_PI / 60.0, r_hi * TWO_PI / 60.0
+                near = range(int(np.floor((lo - base) / spacing)) - 1, int(np.ceil((hi - base) / spacing)) + 2)
+                mid = 0.5 * (lo + hi)
+                ks += sorted(near, key=lambda k: abs(base + k * spacing - mid))[:N_CANDIDATES + 2]
         else:
             half = np.pi * fps
             k_lo, k_hi = int(np.floor((-half - base) / spacing)) - 1, int(np.ceil((half - base) / spacing)) + 2
@@ -611,6 +615,23 @@ def _sheared_out_power(stack: np.ndarray, radii: np.ndarray) -> np.ndarray | Non
     return power(best) * (n / pick.size)
 
 
+def _ranges_of(rpm_range: tuple[float, float] | None, either_direction: bool) -> list[tuple[float, float]] | None:
+    """The signed rpm intervals a speed range allows: itself, or for either direction also its mirror."""
+    if rpm_range is None:
+        return None
+    lo, hi = rpm_range
+    return [(lo, hi), (-hi, -lo)] if either_direction else [(lo, hi)]
+
+
+def _in_ranges(rpm: float, ranges: list[tuple[float, float]]) -> bool:
+    return any(lo <= rpm <= hi for lo, hi in ranges)
+
+
+def _range_text(ranges: list[tuple[float, float]]) -> str:
+    lo, hi = ranges[0]
+    return f"[{lo:g}, {hi:g}] rpm" + (" (either direction)" if len(ranges) > 1 else "")
+
+
 def _local_track(lag: np.ndarray, n_sym: int) -> np.ndarray:
     """Angle of each frame in a block (modulo the symmetry angle it is right), from its pair rotations."""
     period = TWO_PI / n_sym
@@ -776,7 +797,7 @@ def _median_rpm(rate0: np.ndarray, step: np.ndarray, k: int) -> float:
 
 
 def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEvidence, n_sym: int, fps: float,
-             rpm_range: tuple[float, float] | None, seg_id: int) -> None:
+             rpm_range: list[tuple[float, float]] | None, seg_id: int) -> None:
     period = TWO_PI / n_sym
     idx = seg.pairs
     inc = np.asarray(cont.inc)[idx]
@@ -794,13 +815,15 @@ def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEviden
     # the aliases considered: within rpm_range, else within half a turn per frame (beyond it even a
     # marked rotor is aliased by whole turns); the listing looks as far as N/2 turns per frame
     if rpm_range is not None:
-        lo, hi = (v * TWO_PI / 60.0 for v in rpm_range)
-        ks = np.arange(int(np.ceil((lo - base) / spacing)) - 1, int(np.floor((hi - base) / spacing)) + 2)
-        if ks.size > 10000:
-            raise BadParameter(f"rpm_range {rpm_range} spans {ks.size} aliases of the {n_sym}-fold pattern; "
-                               "narrow it", param="rpm_range")
-        cands = [(int(k), _median_rpm(rate0, step, int(k))) for k in ks]
-        cands = [c for c in cands if rpm_range[0] <= c[1] <= rpm_range[1]]
+        ks = []
+        for r_lo, r_hi in rpm_range:
+            lo, hi = r_lo * TWO_PI / 60.0, r_hi * TWO_PI / 60.0
+            ks += list(range(int(np.ceil((lo - base) / spacing)) - 1, int(np.floor((hi - base) / spacing)) + 2))
+        if len(ks) > 10000:
+            raise BadParameter(f"rpm_range {_range_text(rpm_range)} spans {len(ks)} aliases of the {n_sym}-fold "
+                               "pattern; narrow it", param="rpm_range")
+        cands = [(int(k), _median_rpm(rate0, step, int(k))) for k in sorted(set(ks))]
+        cands = [c for c in cands if _in_ranges(c[1], rpm_range)]
     else:
         half = np.pi * fps  # half a turn per frame, rad/s
         k_lo = int(np.ceil((-half - base) / spacing))
@@ -812,14 +835,14 @@ def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEviden
     kk = int(np.round(-base / spacing))
     for k in range(kk - 2 * n_sym - 2, kk + 2 * n_sym + 3):
         r = _median_rpm(rate0, step, k)
-        if abs(r) <= wide and (rpm_range is None or rpm_range[0] <= r <= rpm_range[1]):
+        if abs(r) <= wide and (rpm_range is None or _in_ranges(r, rpm_range)):
             listing.append((k, r))
     listing.sort(key=lambda c: abs(c[1]))
     seg.candidates = sorted(cands, key=lambda c: abs(c[1])) or listing[:N_CANDIDATES]
     if not cands:
         seg.ambiguous, seg.ambiguous_why = True, "outside_range"
         seg.k = listing[0][0] if listing else 0
-        seg.note = f"no alias of the {n_sym}-fold pattern has its median speed within rpm_range {list(rpm_range)}"
+        seg.note = f"no alias of the {n_sym}-fold pattern has its median speed within rpm_range {_range_text(rpm_range)}"
         return
     ks = [c[0] for c in cands]
     # once-per-revolution feature (its alias class mod N)
@@ -927,6 +950,7 @@ def track_polar(
     radii: tuple[float, float] | None = None,
     symmetry: int | None = None,
     rpm_range: tuple[float, float] | None = None,
+    either_direction: bool = False,
     readout_s: float = 0.0,
     lowpass_order: int = 50,
     lowpass_cutoff: float = 0.1,
@@ -949,6 +973,10 @@ def track_polar(
         Signed rpm ``(lo, hi)``, counter-clockwise positive as seen in the video
         (a clockwise fan at 250 rpm: ``(-300, -200)``), that the speed lies in;
         resolves the blade aliases when only one falls inside.
+    either_direction : bool
+        ``rpm_range`` bounds the speed's magnitude (``0 <= lo``): it may turn
+        either way, and an alias in either direction counts (two, one each way,
+        leave it ambiguous).
     readout_s : float
         Rolling-shutter readout of a full frame, s: the annulus' centre row is
         exposed ``readout_s * y / height`` after the frame's timestamp.
@@ -977,6 +1005,10 @@ def track_polar(
         if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
             raise BadParameter(f"rpm_range must be (lo, hi) with lo < hi, got {rpm_range!r}", param="rpm_range")
         rpm_range = (lo, hi)
+        if either_direction and lo < 0:
+            raise BadParameter(f"rpm_range for either direction must have lo >= 0, got {rpm_range!r}",
+                               param="rpm_range")
+    ranges = _ranges_of(rpm_range, bool(either_direction))
     if not (isinstance(lowpass_order, (int, np.integer)) and lowpass_order >= 2):
         raise BadParameter(f"lowpass_order must be an integer >= 2, got {lowpass_order!r}", param="lowpass_order")
     if not 0.0 < lowpass_cutoff < 1.0:
@@ -1004,7 +1036,7 @@ def track_polar(
     n_bins = _n_bins_for(float(probe_radii[-1]))
     crop = crop_for(cx, cy, int(2 * np.ceil(r_hi) + 7), info.width, info.height)
     meas = _Measure(probe_radii, n_bins, (cx - crop.x0, cy - crop.y0), probing, symmetry,
-                    readout_s=readout_s, frame_height=info.height, rpm_range=rpm_range)
+                    readout_s=readout_s, frame_height=info.height, rpm_range=ranges)
     done = 0
     try:
         for fr in _prefetched(iter_frames(path, crop, stop=n_total, luma_plane=True)):
@@ -1015,10 +1047,11 @@ def track_polar(
         if done < 2:
             raise InputError(f"{path}: fewer than 2 decodable frames: no rotation to measure")
         meas.finish()
-        result = _assemble(path, info, meas, cx, cy, rpm_range, readout_s, lowpass_order, lowpass_cutoff,
+        result = _assemble(path, info, meas, cx, cy, ranges, readout_s, lowpass_order, lowpass_cutoff,
                            unusable_because, symmetry is not None)
     finally:
         meas.spill.close()
+    result.rpm_range, result.rpm_either_direction = rpm_range, bool(either_direction) and rpm_range is not None
     result.elapsed_s = time.perf_counter() - t0
     return result
 
@@ -1181,8 +1214,7 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
                    "rpm_range=(lo, hi) in signed rpm, or put a mark on the rotor")
     else:
         how = {
-            "rpm_range": (f"rpm_range: only one alias lies in [{rpm_range[0]:g}, {rpm_range[1]:g}] rpm"
-                          if rpm_range else "rpm_range"),
+            "rpm_range": (f"rpm_range: only one alias lies in {_range_text(rpm_range)}" if rpm_range else "rpm_range"),
             "once-per-revolution feature": "a once-per-revolution feature: the rotor's pattern is coherent only "
                                            "along this alias' angle track",
             "standstill": "continuity from standstill: the rotor is seen standing still and followed from there",

@@ -242,6 +242,15 @@ def test_rpm_range_resolves_an_ambiguous_rotor(tmp_path_factory):
     # an rpm_range holding no alias says so
     r2 = _track(path, cfg, rpm_range=(350.0, 400.0))
     assert r2.ambiguous and "rpm_range" in r2.reason and not r2.valid.any()
+    # a range of magnitudes, either direction, in one pass: the 450 rpm alias spacing puts +300 and -150 rpm
+    # both within 100..350 rpm, which is no answer; 250..350 holds only +300
+    both = _track(path, cfg, rpm_range=(100.0, 350.0), either_direction=True, symmetry=4)
+    assert both.ambiguous and not both.valid.any()
+    got = sorted(both.candidates_rpm)
+    assert len(got) == 2 and abs(got[0] + 150.0) < 6.0 and abs(got[1] - 300.0) < 6.0, got
+    one = _track(path, cfg, rpm_range=(250.0, 350.0), either_direction=True, symmetry=4)
+    assert not one.ambiguous and one.resolved_by == "rpm_range" and "either direction" in one.reason
+    assert abs(one.median_rpm - true_rpm) < 0.02 * true_rpm
 
 
 @pytest.mark.parametrize("scene", ["noise", "black"])
