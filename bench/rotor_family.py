@@ -1,6 +1,6 @@
 """Polar tracking on a seeded FAMILY of rotors without a screw: accuracy, lies and stated aliases.
 
-``python bench/rotor_family.py [--draws 20] [--seed-base 1000] [--method polar|auto]``
+``python bench/rotor_family.py [--draws 20] [--seed-base 1000] [--method polar|auto] [--shake-px PX]``
 
 Each draw renders a rotor (``scene="round_hub"``: a round hub cap, no screw
 head) whose look and motion come from its seed: 3-12 blades, a plain hub, a
@@ -12,9 +12,9 @@ fraction, the IAS RMS of the valid samples (% of the top speed, first and
 last second left out) and **lies** (valid samples more than 2 % off the true
 speed, with a floor of 5 % of the top speed). An ambiguous draw (a blade alias
 left open) must have no valid sample and the true speed among its
-candidates: the measured track moved by one of the candidates' alias steps is
-the true speed curve (median error within 2 % of the top speed: "truth
-listed").
+candidates: one candidate within 3 % of the true median speed over the
+stretch the candidates describe (``meta.ambiguity.candidates_t_s``): "truth
+listed". ``--shake-px`` adds a hand-held camera's shake to every draw.
 
 Tune on seeds 0-99, report on seeds 1000+.
 """

@@ -151,7 +151,8 @@ class SynthConfig(_Model):
     vfr_jitter: float = Field(0.0, ge=0.0, le=0.45, description="timestamp jitter, fraction of a frame period (peak-peak)")
     drop_fraction: float = Field(0.0, ge=0.0, le=0.5, description="fraction of frames dropped")
     shake_px: float = Field(0.0, ge=0.0, le=50.0, description="hand-held camera shake: the whole image moves by a "
-                                                              "smooth seeded walk of this RMS radius, px")
+                                                              "seeded sum of sinusoids (0.3-6 Hz) of this RMS "
+                                                              "radius, px")
     profile_kw: dict[str, float] = Field(default_factory=dict, description="extra make_profile options")
     appearance: Appearance | None = Field(None, description="look of hub, nut, head, logos, blades, camera; None = the original look")
     scene: Literal["fan", "noise", "black", "static", "round_hub"] = Field(

@@ -13,7 +13,7 @@ held) the angular spectra of consecutive images are circularly correlated
 peak interpolation) with the static scene removed
 (:func:`~engine.tacho.evidence.static_spectrum`: the block mean, then split
 by least squares from the turning rotor, which a slow start leaves in the
-mean). Only the multiples of the symmetry order ``N`` are correlated: that is
+mean; the split is made again along the track it gives until that settles). Only the multiples of the symmetry order ``N`` are correlated: that is
 all an N-fold rotor tells anyway, and it drops the side-bands that anything
 fixed on screen (a light gradient, perspective, an axis off the annulus'
 centre, e.g. a hand-held camera drifting) puts in between. The rotations are
@@ -23,8 +23,9 @@ differentiated and low-passed to the IAS exactly as the hex method does
 
 Rolling shutter (``readout_s`` > 0): a row exposed later shows the rotor
 turned further, a purely angular warp of each polar row that grows with the
-*true* speed. Each block is measured again for every alias speed in question
-with that speed's warp undone, and the resolved alias' measurement is used.
+*true* speed, known only once the alias is. So the blocks wait in a temporary
+file (float16, at most ``MAX_SPILL_BYTES``) and, once each stretch's alias is
+resolved, are measured again with that speed's warp undone.
 
 Symmetry and aliasing
 ---------------------
@@ -33,13 +34,16 @@ same after ``360/N`` deg: one frame pair tells its rotation only modulo
 ``360/N`` deg, i.e. its speed modulo ``60 * fps / N`` rpm. ``N`` is the
 strongest harmonic of the moving part's angular profile, reduced to its
 fundamental (:func:`~engine.tacho.evidence.symmetry_order`; ``symmetry=N``
-overrides it). The increments are followed continuously (each frame's
+overrides it), judged with the rolling shutter's shear undone (searched: it
+moves an N-fold pattern's power to N +- 1) and without the first-harmonic
+change a shaking camera's translation makes. The increments are followed continuously (each frame's
 rotation is the alias nearest the speed so far), which fixes the speed up to
 one constant alias per stretch of video (a weak stretch longer than
 ``GAP_S`` starts a new one); that alias is resolved by
 
-1. ``rpm_range=(lo, hi)`` (signed rpm, counter-clockwise positive) when only
-   one alias' median speed lies in it;
+1. ``rpm_range=(lo, hi)`` (signed rpm, counter-clockwise positive; with
+   ``either_direction`` a range of magnitudes, in one pass) when only one
+   alias' median speed lies in it;
 2. a once-per-revolution feature (a paint mark, a taped blade, a blade that
    differs, a hub that runs out of true): the frames turned back along the
    right angle track add up to the rotor's own pattern, whose harmonics that
@@ -50,9 +54,10 @@ one constant alias per stretch of video (a weak stretch longer than
    test "the peak at the true lag is higher than at lag + 360/N" made over
    the whole stretch, which a lens or perspective warp cannot fake;
 3. continuity from standstill: where the rotor visibly stands still (the
-   nearest alias ~0 for at least 0.2 s), the speed there is taken as 0 and
-   followed from there (a rotor strobing at exactly ``k * 360/N`` deg per
-   frame for that long would fool it).
+   nearest alias ~0 for at least 0.2 s) and, in the same stretch, is also seen
+   turning (faster than ``STILL_EXIT_DEG_PER_FRAME`` along that alias: a rotor
+   strobing at ``k * 360/N`` deg per frame looks still throughout), the speed
+   there is taken as 0 and followed from there.
 
 Evidence that disagrees (a mark against a standstill) leaves it ambiguous.
 Where nothing resolves it, ``ambiguous`` is True, no sample is valid and the
@@ -66,8 +71,8 @@ Validity and verdict
 --------------------
 A valid sample is meant to be right to within 2 %: samples are invalid at the
 low-pass' ends, near a weak correlation peak (< 0.3) or a jump, where the
-low-pass bends the speed off (a fast run-up), below 5 % of the top speed and
-where the alias is unresolved. The verdict is an
+low-pass bends the speed off (a fast run-up), below 5 % of the top speed or
+``MIN_DEG_PER_FRAME`` per frame, and where the alias is unresolved. The verdict is an
 :class:`~engine.tacho.quality.Assessment` (``good``, ``degraded``,
 ``unusable`` with reasons; ``hexagon_found`` is always False here): no
 consistent rotation (noise, black) or nothing turning is ``unusable``.
@@ -361,9 +366,11 @@ class _Measure:
             sub = full - static_spectrum(full, _local_track(lag, n_sym), harm)
             before = lag
             lag, height = pair_rotation(sub, harm, self.n_bins)
-            with np.errstate(invalid="ignore"):
-                change = np.nanmax(np.abs(lag - before)) if np.isfinite(lag - before).any() else 0.0
-            if not change > STATIC_SETTLED_RAD:
+            # (lags are in [0, 2 pi) and known modulo the symmetry angle: compare them so, on strong pairs)
+            per = TWO_PI / n_sym
+            d = (lag - before + 0.5 * per) % per - 0.5 * per
+            sure = np.isfinite(d) & (np.nan_to_num(height, nan=0.0) >= MIN_PEAK)
+            if not (sure.any() and float(np.max(np.abs(d[sure]))) > STATIC_SETTLED_RAD):
                 break
         del sub, full
         self.lag.extend(lag[own].tolist())
@@ -444,7 +451,8 @@ class _Measure:
         # blocks are independent and remap/FFT release the GIL: the decoder is done, so use every core
         from concurrent.futures import ThreadPoolExecutor
 
-        with ThreadPoolExecutor(max_workers=max(1, min(len(todo), os.cpu_count() or 1))) as ex:
+        # (each block in flight holds about 100 MB: two at a time)
+        with ThreadPoolExecutor(max_workers=max(1, min(len(todo), os.cpu_count() or 1, 2))) as ex:
             for info, lag, height in ex.map(lambda b: self._unshear_block(b, k), todo):
                 for j in range(1 if info["lead"] else 0, info["idx"].size):
                     store[int(info["idx"][j])] = (float(lag[j]), float(height[j]))
@@ -496,25 +504,32 @@ MAX_SPILL_BYTES = 4 << 30
 class _Spill:
     """Polar image blocks kept in an anonymous temporary file (float16) until the alias is resolved.
 
-    At most ``MAX_SPILL_BYTES``; a block past that is left out (its pairs keep the
-    rotation measured without the shear correction). The file goes when the object does.
+    At most ``MAX_SPILL_BYTES``, and as long as the temporary disk takes them; a block
+    past that is left out (its pairs keep the rotation measured without the shear
+    correction, and ``full`` says so). The file goes with :meth:`close`.
     """
 
     def __init__(self):
         self.fh = None
         self.blocks: list[dict] = []
         self.bytes = 0
+        self.full = False  # a block was left out (the bound, or the disk)
 
     def put(self, stack: np.ndarray, info: dict) -> None:
         data = np.ascontiguousarray(stack, dtype=np.float16)
-        if self.bytes + data.nbytes > MAX_SPILL_BYTES:
+        if self.full or self.bytes + data.nbytes > MAX_SPILL_BYTES:
+            self.full = True
             return
-        if self.fh is None:
-            import tempfile
+        try:
+            if self.fh is None:
+                import tempfile
 
-            self.fh = tempfile.TemporaryFile(prefix="ordertrack-polar-")
-        self.fh.seek(self.bytes)
-        self.fh.write(data.tobytes())
+                self.fh = tempfile.TemporaryFile(prefix="ordertrack-polar-", buffering=0)
+            # unbuffered, at an explicit offset: get() reads with os.pread, past any buffer
+            os.pwrite(self.fh.fileno(), data.tobytes(), self.bytes)
+        except OSError:  # a full temporary disk: the rest goes uncorrected, the track goes on
+            self.full = True
+            return
         self.blocks.append(dict(info, offset=self.bytes, shape=data.shape))
         self.bytes += data.nbytes
 
@@ -522,6 +537,8 @@ class _Spill:
         info = self.blocks[b]
         n = int(np.prod(info["shape"]))
         raw = os.pread(self.fh.fileno(), 2 * n, info["offset"])  # (no shared file position: thread-safe)
+        if len(raw) != 2 * n:
+            raise OSError(f"polar spill: read {len(raw)} of {2 * n} bytes of block {b}")
         return np.frombuffer(raw, dtype=np.float16).reshape(info["shape"]).astype(np.float32)
 
     def close(self) -> None:
@@ -1143,7 +1160,7 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
         inc[sg.pairs] += sg.k * per[sg.pairs] * period
         if sg.ambiguous:
             ambiguous_pair[sg.pairs] = True
-        alt = meas.unsheared(sg.k)
+        alt = meas.unsheared(sg.k) if not sg.ambiguous else None  # (an ambiguous stretch has no valid sample)
         if alt:
             # the rotation measured with this alias' rolling-shutter shear undone
             for i in sg.pairs:
@@ -1166,11 +1183,10 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     if bad_pair.any():
         # a bad pair i spoils the increment between samples i-1 and i, and the filtered speed around it
         b = bad_pair | np.roll(bad_pair, -1) & (np.arange(n) < n - 1)
-        bad = np.convolve(b.astype(float), np.ones(2 * reach + 1), mode="same") > 0
+        bad = _near(b, reach)
     amb = np.zeros(n, bool)
     if ambiguous_pair.any():
-        amb = np.convolve((ambiguous_pair | np.roll(ambiguous_pair, -1)).astype(float),
-                          np.ones(2 * reach + 1), mode="same") > 0
+        amb = _near(ambiguous_pair | np.roll(ambiguous_pair, -1), reach)
     fin = np.isfinite(v)
     top = float(np.nanpercentile(np.abs(v[fin]), 95)) if fin.any() else 0.0
     bias_ok = unbiased(v, smoothing_bias(t, angle, order, cutoff), top) if fin.sum() > 3 else np.zeros(n, bool)
@@ -1188,6 +1204,9 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     # the answer is the longest stretch's (a shorter ambiguous one only loses its samples)
     main = max(segments, key=lambda sg: sg.pairs.size) if segments else None
     ambiguous = main is None or main.ambiguous
+    if main is None or main.ambiguous_why == "few_pairs":
+        # nothing to choose between: too short (or too faint) a clip to measure a speed at all
+        unusable_because = unusable_because + ["too few frame pairs could be measured to tell a speed"]
     candidates = [round(c[1], 1) for c in (main.candidates if main else [])][:N_CANDIDATES if rpm_range is None else 12]
     spacing_rpm = 60.0 * fps / n_sym
     source = "given" if given_symmetry else "detected from its angular harmonics"
@@ -1202,7 +1221,9 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     elif ambiguous:
         amb_seg = max((sg for sg in segments if sg.ambiguous), key=lambda sg: sg.pairs.size)
         c_txt = ", ".join(_fmt_rpm(c[1]) for c in amb_seg.candidates[:N_CANDIDATES if rpm_range is None else 12])
-        if amb_seg.ambiguous_why == "outside_range":
+        if amb_seg.ambiguous_why == "few_pairs":
+            why = "too few frame pairs could be measured to tell a speed"
+        elif amb_seg.ambiguous_why == "outside_range":
             why = f"ambiguous: {amb_seg.note}; the nearest aliases are {c_txt} rpm"
         elif amb_seg.ambiguous_why == "disagree":
             why = (f"ambiguous: the speed could be {c_txt} rpm (counter-clockwise positive): {amb_seg.note}; "
@@ -1261,6 +1282,12 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     )
 
 
+def _near(mask: np.ndarray, reach: int) -> np.ndarray:
+    """Samples within ``reach`` of a True one (as long as ``mask``, however short the clip)."""
+    n = mask.size
+    return np.convolve(mask.astype(float), np.ones(2 * reach + 1), mode="full")[reach:reach + n] > 0
+
+
 def _pct(x: float) -> str:
     return f"{100.0 * x:.0f} %"
 
@@ -1280,7 +1307,7 @@ def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segme
         rotating = False
         reasons.append("nothing turns in the annulus (or it turns by exactly a multiple of the pattern's "
                        "symmetry angle per frame)")
-    if rotating and ambiguous:
+    if rotating and ambiguous and reason.split("; ", 1)[-1] not in reasons:
         reasons.append(reason.split("; ", 1)[-1])
     settled = int(edge.sum())
     valid_fraction = float(valid.mean()) if n else 0.0

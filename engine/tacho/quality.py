@@ -141,7 +141,7 @@ def unsupported_near(img: ImageSpeed, order: int) -> np.ndarray:
     bad[0] = False
     if not bad.any():
         return bad
-    return np.convolve(bad.astype(float), np.ones(2 * reach + 1), mode="same") > 0
+    return _convolve_same(bad.astype(float), np.ones(2 * reach + 1)) > 0
 
 
 def agreement(v_track: np.ndarray, img: ImageSpeed, order: int = 50) -> np.ndarray:
@@ -164,9 +164,9 @@ def agreement(v_track: np.ndarray, img: ImageSpeed, order: int = 50) -> np.ndarr
     # the difference's running mean over the filter's length, where the
     # scatter averages out and a bias does not, must stay within the tolerance.
     w = _window(order, v.size)
-    count = np.convolve(ok.astype(float), w, mode="same")
+    count = _convolve_same(ok.astype(float), w)
     with np.errstate(invalid="ignore", divide="ignore"):
-        mean_d = np.convolve(d, w, mode="same") / count
+        mean_d = _convolve_same(d, w) / count
     spread = 2.0 * np.nan_to_num(img.noise, nan=0.0) if img.noise is not None else 0.0
     with np.errstate(invalid="ignore"):
         ok &= (np.abs(mean_d) <= tol) & (np.abs(d) <= tol + spread)
@@ -360,6 +360,17 @@ class Assessment:
                 "reasons": list(self.reasons)}
 
 
+def _convolve_same(x: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``np.convolve(x, w, mode="same")``, but always as long as ``x`` (numpy's is as long as the
+    longer of the two: a clip shorter than the window would not line up with its own samples)."""
+    x = np.asarray(x, dtype=np.float64)
+    w = np.asarray(w, dtype=np.float64)
+    if x.size == 0:
+        return x.copy()
+    k = w.size
+    return np.convolve(x, w, mode="full")[(k - 1) // 2:(k - 1) // 2 + x.size]
+
+
 def _pct(x: float) -> str:
     return f"{100.0 * x:.0f} %"
 
@@ -494,9 +505,9 @@ def alias_evidence(increment_rad: np.ndarray, lag0_rad: np.ndarray, aliases: np.
     e = al[rows, (j0[:, None] + np.arange(6)[None, :]) % 6]  # column 0: the track's lag
     d = np.where(use[:, None], e[:, :1] - e[:, 1:], 0.0)  # (n, 5)
     w = _window(order, n)
-    cnt = np.convolve(use.astype(float), w, mode="same")
-    s1 = np.stack([np.convolve(d[:, m], w, mode="same") for m in range(5)], axis=1)
-    s2 = np.stack([np.convolve(d[:, m] ** 2, w, mode="same") for m in range(5)], axis=1)
+    cnt = _convolve_same(use.astype(float), w)
+    s1 = np.stack([_convolve_same(d[:, m], w) for m in range(5)], axis=1)
+    s2 = np.stack([_convolve_same(d[:, m] ** 2, w) for m in range(5)], axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = s1 / cnt[:, None]
         var = np.maximum(s2 / cnt[:, None] - mean ** 2, 0.0) * cnt[:, None] / np.maximum(cnt[:, None] - 1, 1)
@@ -782,8 +793,8 @@ def alias_doubt(angle_rad: np.ndarray, v_track: np.ndarray, v_wobble: np.ndarray
         raw = np.asarray(logo_angle_rad, dtype=np.float64)
         seen = logo_seen & np.isfinite(raw) & np.isfinite(a)
         off = np.abs((np.nan_to_num(a) - np.nan_to_num(raw) + np.pi) % TWO_PI - np.pi)
-        agree = np.convolve((seen & (off < np.pi / 6)).astype(float), win, mode="same")
-        disagree = np.convolve((seen & (off >= np.pi / 6)).astype(float), win, mode="same")
+        agree = _convolve_same((seen & (off < np.pi / 6)).astype(float), win)
+        disagree = _convolve_same((seen & (off >= np.pi / 6)).astype(float), win)
         vouched |= (agree >= LOGO_VOTES) & (agree > 2 * disagree)
     vouched = _vouched_by_continuity(a, vouched, contradicted)
-    return np.convolve((~vouched | contradicted).astype(float), win, mode="same") > 0
+    return _convolve_same((~vouched | contradicted).astype(float), win) > 0

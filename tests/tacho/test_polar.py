@@ -287,3 +287,21 @@ def test_real_ceiling_fan():
     assert free.ambiguous and free.verdict == "degraded" and not free.valid.any()
     assert min(abs(c + 249.0) for c in free.candidates_rpm) <= 0.03 * 249.0, free.candidates_rpm
     assert "ambiguous" in free.reason
+
+
+def test_polar_blocks_kept_on_disk_round_trip_however_small(monkeypatch):
+    import engine.tacho.polar as polar
+
+    sp = polar._Spill()
+    try:
+        tiny = np.arange(2 * 1 * 720, dtype=np.float32).reshape(2, 1, 720) / 1440.0  # under any write buffer
+        big = np.random.default_rng(0).random((30, 24, 1440), dtype=np.float32)
+        sp.put(tiny, {})
+        sp.put(big, {})
+        assert np.allclose(sp.get(0), tiny, atol=1e-3) and np.allclose(sp.get(1), big, atol=1e-3)
+        monkeypatch.setattr(polar, "MAX_SPILL_BYTES", sp.bytes)  # the bound reached: the next is left out
+        sp.put(tiny, {})
+        assert len(sp.blocks) == 2 and sp.full
+    finally:
+        sp.close()
+

@@ -153,3 +153,14 @@ def test_bias_check_holds_at_a_start_from_standstill():
         worst = max(worst, float(true_bias[ok].max()))
     assert passed > 20 * 80  # the steady parts and most of the ramp pass
     assert worst <= 0.012
+
+
+@pytest.mark.parametrize("n_frames", [3, 5])
+def test_a_clip_of_a_few_frames_gets_a_verdict_not_a_traceback(tmp_path, n_frames):
+    path = str(tmp_path / f"c{n_frames}.mp4")
+    render_video(path, preset("phone", width=640, height=360, seconds=n_frames / 30.0, scene="round_hub"))
+    for method in ("hex", "polar", "auto"):
+        res = track_video(path, TrackParams(method=method), workers=1)
+        q = res.meta.quality
+        assert q.verdict in ("unusable", "degraded") and q.reasons and not any(res.ias.valid), (method, q)
+        assert all("could be  rpm" not in r for r in q.reasons)  # no empty candidate list
