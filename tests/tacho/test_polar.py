@@ -305,3 +305,30 @@ def test_polar_blocks_kept_on_disk_round_trip_however_small(monkeypatch):
     finally:
         sp.close()
 
+
+def test_a_strobing_rotor_is_not_taken_for_one_at_rest(tmp_path_factory, monkeypatch):
+    """10 blades at 72.7 deg/frame: 0.7 deg/frame from two blade pitches, the rotor looks nearly still
+    all the time. Without motion into or out of the "standstill" nothing says it is one."""
+    import engine.tacho.polar as polar
+
+    path, cfg = _rotor(tmp_path_factory, "strobe10", 10, "steady", 72.7 * 30.0 / 360.0, seconds=3.0,
+                       wobble_px=0.0)
+    r = _track(path, cfg)
+    assert r.ambiguous and r.resolved_by is None and not r.valid.any(), r.reason
+    assert min(abs(c - _median_rpm(cfg, r)) for c in r.candidates_rpm) <= 0.03 * abs(_median_rpm(cfg, r))
+    # the guard is what stops it: without it the "standstill" settles the wrong alias
+    monkeypatch.setattr(polar, "STILL_EXIT_DEG_PER_FRAME", 0.0)
+    fooled = _track(path, cfg)
+    followed_rpm = float(np.median(fooled.increment_rad[1:])) * fooled.fps * 60.0 / (2 * np.pi)
+    assert fooled.resolved_by == "standstill" and abs(followed_rpm) < 0.1 * abs(_median_rpm(cfg, r))
+    assert not fooled.valid.any()  # (and the 3 deg/frame floor keeps its samples from being a lie)
+
+
+def test_a_rotor_creeping_under_3_deg_per_frame_is_not_confirmed(tmp_path_factory):
+    # 2 deg/frame at 30 fps = 10 rpm; the range settles the alias, so only the floor can refuse it
+    path, cfg = _rotor(tmp_path_factory, "creep5", 5, "steady", 2.0 * 30.0 / 360.0, seconds=3.0)
+    r = _track(path, cfg, rpm_range=(5.0, 15.0))
+    assert not r.ambiguous and r.resolved_by == "rpm_range", r.reason
+    assert not r.valid.any()
+    assert any("less than 3 deg per frame" in x for x in r.quality.reasons), r.quality.reasons
+
