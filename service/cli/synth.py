@@ -22,7 +22,7 @@ _SCENES = ("fan", "noise", "black", "static", "round_hub")
 _FIELDS = (
     "profile", "seconds", "width", "height", "fps", "max_rev_per_s", "direction", "codec", "seed",
     "readout_s", "exposure_s", "wobble_px", "vfr_jitter", "drop_fraction", "logo_contrast",
-    "noise_sigma", "quality", "scene",
+    "noise_sigma", "quality", "scene", "shake_px",
 )
 
 # A flag given explicitly wins over the appearance's own value of the same factor.
@@ -94,6 +94,8 @@ def add_parser(sub) -> None:
                    help="strength of the 8.8 logo, 1 strong .. 0.2 faint " + _d("logo_contrast"))
     p.add_argument("--noise-sigma", type=float, metavar="L",
                    help="sensor noise, standard deviation in grey levels (0..255) " + _d("noise_sigma"))
+    p.add_argument("--shake-px", type=float, metavar="PX",
+                   help="hand-held camera shake: the whole image moves, RMS radius in pixels " + _d("shake_px"))
     p.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
     p.set_defaults(func=run)
 
