@@ -332,3 +332,16 @@ def test_a_rotor_creeping_under_3_deg_per_frame_is_not_confirmed(tmp_path_factor
     assert not r.valid.any()
     assert any("less than 3 deg per frame" in x for x in r.quality.reasons), r.quality.reasons
 
+
+def test_a_rotor_with_only_a_paint_mark_stays_one_fold(tmp_path_factory):
+    """Blades as grey as the wall behind them and one dark mark on the hub: no symmetry. The shake
+    removal of the symmetry test takes out only the first harmonic's part along the mean image's
+    radial slope, not the mark."""
+    path, cfg = _rotor(tmp_path_factory, "mark_only", 3, "steady", 1.2, seconds=3.0, seed=5, wobble_px=0.0,
+                       blade_lum=0.5, background_lum=0.5, blade_texture=0.0, blade_shade=0.0, blade_radial=0.0,
+                       hub_mark_lum=0.05)
+    r = _track(path, cfg)
+    assert r.symmetry == 1 and r.resolved_by == "no symmetry"
+    rms, worst = _errors(r, cfg)
+    assert rms <= 0.003 and worst <= 0.02, (rms, worst)
+
