@@ -255,6 +255,12 @@ export function qualityOf(job, result) {
 
 const sentence = (text) => (text ? text.charAt(0).toUpperCase() + text.slice(1) : text);
 
+/** ", median speeds from A s to B s": the stretch the candidates describe (meta.ambiguity.candidates_t_s). */
+function spanText(span) {
+  return Array.isArray(span) && span.length === 2 && span.every(Number.isFinite)
+    ? `; median speeds from ${span[0].toFixed(1)} s to ${span[1].toFixed(1)} s` : "";
+}
+
 /** The banner over the speed result: a warning for a degraded track, an error for an unusable one;
  * with ``ambiguity`` (a blade alias left open, meta.ambiguity) the candidate speeds. */
 export function showQuality(quality, ambiguity) {
@@ -264,7 +270,8 @@ export function showQuality(quality, ambiguity) {
   cand.hidden = !c;
   cand.textContent = c
     ? `A ${ambiguity.symmetry}-fold pattern: the speed is one of ${c.slice(0, 6).map((v) => `${v > 0 ? "+" : ""}${Math.round(v)}`).join(", ")} rpm ` +
-      "(counter-clockwise positive). Give a speed range under Tracking and start again to settle it."
+      "(counter-clockwise positive" + spanText(ambiguity.candidates_t_s) +
+      "). Give a speed range under Tracking and start again to settle it."
     : "";
   const verdict = quality && quality.verdict;
   if (verdict !== "degraded" && verdict !== "unusable") {

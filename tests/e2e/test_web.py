@@ -745,6 +745,8 @@ def test_a_bladed_rotor_by_polar_shows_its_candidates_and_a_range_settles_it(web
     cand.wait_for(state="visible")
     text = cand.inner_text()
     assert "4-fold" in text and "speed range" in text, text
+    span = web.client.get(f"/v1/jobs/{job['id']}/result").json()["meta"]["ambiguity"]["candidates_t_s"]
+    assert f"from {span[0]:.1f} s to {span[1]:.1f} s" in text, (text, span)  # the stretch they describe
     shown = [float(x) for x in re.findall(r"[+-]\d+", text.split("one of", 1)[1].split("rpm", 1)[0])]
     result = web.client.get(f"/v1/jobs/{job['id']}/result").json()
     assert shown == [round(c) for c in result["meta"]["ambiguity"]["candidates_rpm"][:6]]
