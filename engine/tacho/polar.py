@@ -150,6 +150,8 @@ JUMP_DEG = 4.0
 JUMP_REL = 0.1
 #: aliases listed in candidates_rpm
 N_CANDIDATES = 6
+#: samples this close to a standstill (s) are not confirmed
+STOP_GUARD_S = 0.5
 #: slower than this per frame, a speed is not confirmed (its rotation between frames is too small to be
 #: measured to 1 %)
 MIN_DEG_PER_FRAME = 3.0
@@ -1199,7 +1201,12 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
         slow = fin & (np.abs(v) * 360.0 / fps < MIN_DEG_PER_FRAME)
         floor_ok &= ~slow
     edge = settled_mask(n, order)
-    valid = fin & edge & ~bad & ~amb & bias_ok & floor_ok
+    # near a standstill the rotor at rest is part of the block's static scene, and the split of the
+    # two is least sure: the speed into and out of a stop is not confirmed (seen: 2.2 % slow, valid,
+    # 0.25 s before a stop, the rotation measured 0.18 deg/frame short)
+    still = _still_runs(inc, per, strong, max(STILL_RUN_MIN, int(round(STILL_RUN_S * fps))))
+    stop_ok = ~_near(still, max(1, int(round(STOP_GUARD_S * fps)))) if still.any() else np.ones(n, bool)
+    valid = fin & edge & ~bad & ~amb & bias_ok & floor_ok & stop_ok
     # --- the statements
     # the answer is the longest stretch's (a shorter ambiguous one only loses its samples)
     main = max(segments, key=lambda sg: sg.pairs.size) if segments else None
@@ -1280,6 +1287,24 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
         reason=reason, quality=quality, readout_s=readout_s, lowpass_order=order, lowpass_cutoff=cutoff,
         rpm_range=rpm_range, stats=stats,
     )
+
+
+def _still_runs(inc: np.ndarray, periods: np.ndarray, strong: np.ndarray, run_min: int) -> np.ndarray:
+    """Pairs in runs of at least ``run_min`` that turn less than STILL_DEG_PER_FRAME per frame period."""
+    near = strong & (np.abs(inc) < np.radians(STILL_DEG_PER_FRAME) * np.maximum(periods, 1))
+    out = np.zeros(inc.size, bool)
+    i = 0
+    while i < near.size:
+        if near[i]:
+            j = i
+            while j + 1 < near.size and near[j + 1]:
+                j += 1
+            if j - i + 1 >= run_min:
+                out[i:j + 1] = True
+            i = j + 1
+        else:
+            i += 1
+    return out
 
 
 def _near(mask: np.ndarray, reach: int) -> np.ndarray:
