@@ -177,17 +177,25 @@ def calibrate(frames: list[np.ndarray], size: int, config: TrackerConfig, execut
                              head_only=True, head_r_range=window)
             return _with_axis(Calibration(chosen, head, head, _named(outer_scores), _named(inner_scores), True,
                                           {f"{_name(c)} r {w[0]:.2f}-{w[1]:.2f}": round(v, 3)
-                                           for (c, w), v in head_scores.items()}, seen=True), fitter)
+                                           for (c, w), v in head_scores.items()}, seen=True),
+                              head_jobs[(head, window)].result())
     chosen = replace(config, threshold=outer[0], invert=outer[1], inner_threshold=inner[0], inner_invert=inner[1],
                      head_only=False)
     return _with_axis(Calibration(chosen, outer, inner, _named(outer_scores), _named(inner_scores), False,
                                   {f"{_name(c)} r {w[0]:.2f}-{w[1]:.2f}": round(v, 3)
-                                   for (c, w), v in head_scores.items()}, seen=nut_score >= HEX_SEEN), fitter)
+                                   for (c, w), v in head_scores.items()}, seen=nut_score >= HEX_SEEN),
+                      inner_jobs[inner].result() if config.stages >= 2 else outer_jobs[outer].result())
 
 
-def _with_axis(cal: Calibration, fitter: _Fitter) -> Calibration:
-    """The rotation axis (ROI px): the median centre of the chosen layout's head over the frames it is seen in."""
-    fits = fitter.submit(cal.config).result()
+def _with_axis(cal: Calibration, fits: list) -> Calibration:
+    """The rotation axis (ROI px): the median centre of the chosen layout's head over the frames it is seen in.
+
+    ``fits``: the chosen layout's cold fits, as its candidate job made them. A
+    stage's fit does not depend on the stages after it (they come later and
+    draw their random numbers after it), so the candidate's fits with fewer
+    stages are the chosen config's own: refitting them cost a round of the
+    pool with one worker idle (tests/tacho/test_calibrate.py checks the two agree).
+    """
     stage = 1 if cal.config.stages >= 2 and not cal.config.head_only else 0
     pts = np.array([(f[3], f[4]) for f in fits if np.nan_to_num(f[stage], nan=-1.0) >= HEX_SEEN])
     if len(pts) >= 2:
