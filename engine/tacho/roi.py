@@ -7,6 +7,15 @@ axis while the static background is not, so the axis is the point about
 which that map best matches its own 180-degree rotation; a second pass on the
 mean image of a window around it (the turning hexagons average to concentric
 rings) refines it below a pixel.
+
+A 180-degree match needs a pattern with even symmetry. A rotor with an odd
+number of blades that stops (or turns unevenly) inside the first seconds
+leaves its blades in the std map, which then matches its point reflection
+nowhere well: seen, a 5-blade fan whose centre came out 24 px off, so that
+neither method found anything turning. Each estimate is therefore checked by
+how much the map varies around circles about it (:func:`radial_asymmetry`,
+which any symmetry satisfies) and replaced by the least asymmetric point
+nearby when that one is clearly better.
 """
 
 from __future__ import annotations
@@ -52,6 +61,54 @@ def symmetry_center(img: np.ndarray, weight: np.ndarray | None = None) -> tuple[
     return ((w - 1) + dx) / 2.0, ((h - 1) + dy) / 2.0, float(response)
 
 
+def radial_asymmetry(img: np.ndarray, cx: float, cy: float, r_max: float,
+                     n_angles: int = 96, n_radii: int = 48) -> float:
+    """How much ``img`` varies around circles about ``(cx, cy)``: 0 for a radially symmetric image.
+
+    The mean over radii ``1..r_max`` px of the variance along each circle,
+    over the variance of the whole disc (so about 1 for no symmetry about it).
+    """
+    r = np.linspace(1.0, max(float(r_max), 2.0), n_radii, dtype=np.float32)
+    a = np.linspace(0.0, 2.0 * np.pi, n_angles, endpoint=False, dtype=np.float32)
+    xs = (np.float32(cx) + r[:, None] * np.cos(a)[None]).astype(np.float32)
+    ys = (np.float32(cy) + r[:, None] * np.sin(a)[None]).astype(np.float32)
+    ring = cv2.remap(img.astype(np.float32), xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    total = float(ring.var())
+    return float(np.mean(ring.var(axis=1)) / total) if total > 0 else 1.0
+
+
+#: an estimate is replaced by a nearby point this much less radially asymmetric (a clear improvement)
+ASYMMETRY_GAIN = 0.7
+
+
+def _least_asymmetric(img: np.ndarray, cx: float, cy: float, reach: float, r_max: float) -> tuple[float, float, float]:
+    """The point within ``reach`` px of ``(cx, cy)`` about which ``img`` is most radially symmetric.
+
+    A coarse-to-fine grid search (steps reach/9, then 1/4 and 1/16 of that
+    neighbourhood); returns ``(x, y, asymmetry)``.
+    """
+    best = (radial_asymmetry(img, cx, cy, r_max), cx, cy)
+    step = max(reach / 9.0, 0.25)
+    span = reach
+    for _ in range(3):
+        x_c, y_c = best[1], best[2]
+        offsets = np.arange(-span, span + 1e-9, step)
+        for dy in offsets:
+            for dx in offsets:
+                v = radial_asymmetry(img, x_c + dx, y_c + dy, r_max)
+                if v < best[0]:
+                    best = (v, x_c + dx, y_c + dy)
+        span, step = 2.0 * step, step / 4.0
+    return best[1], best[2], best[0]
+
+
+def _symmetric_center(img: np.ndarray, cx: float, cy: float, reach: float, r_max: float) -> tuple[float, float]:
+    """``(cx, cy)``, or the least radially asymmetric point near it if that is clearly better."""
+    here = radial_asymmetry(img, cx, cy, r_max)
+    x, y, v = _least_asymmetric(img, cx, cy, reach, r_max)
+    return (x, y) if v < ASYMMETRY_GAIN * here else (cx, cy)
+
+
 def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: float = 0.25) -> tuple[float, float]:
     """Rotation centre (full-frame px) from the first ``seconds`` of video.
 
@@ -87,6 +144,11 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     if float(std.max()) < 0.02:
         raise NoRotation(f"{path}: nothing turns in the first {seconds:g} s")
     cx, cy, _ = symmetry_center(std)
+    h_s, w_s = std.shape
+    # (the disc checked: as far as the map reaches about the estimate, at most most of its height)
+    r_max = min(cx, cy, w_s - 1 - cx, h_s - 1 - cy, 0.45 * min(h_s, w_s))
+    if r_max >= 4:
+        cx, cy = _symmetric_center(std, cx, cy, 0.1 * min(h_s, w_s), r_max)
     cx, cy = (cx + 0.5) / scale - 0.5, (cy + 0.5) / scale - 0.5
     # refine on the full-resolution mean image around the coarse centre
     size = default_size(info.height)
@@ -97,7 +159,16 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     y0 = min(max(y0, 0), info.height - size)
     mean_roi = luminance(full[y0 : y0 + size, x0 : x0 + size].astype(np.float64) / count)
     fx, fy, _ = symmetry_center(mean_roi.astype(np.float64))
+    # the refinement keeps the coarse centre where it makes the mean less symmetric
+    # about itself (a window it cannot match with its reflection: seen, 24 px off)
+    half_r = 0.5 * size - 1.0
+    if radial_asymmetry(mean_roi, fx, fy, half_r) > radial_asymmetry(mean_roi, cx - x0, cy - y0, half_r) + REFINE_SLACK:
+        return cx, cy
     return x0 + fx, y0 + fy
+
+
+#: the refinement may leave the mean this much more radially asymmetric (it matches the reflection, not circles)
+REFINE_SLACK = 0.1
 
 
 #: the reason a result gets when nothing turns and no centre was given

@@ -1,0 +1,52 @@
+"""The automatic rotation centre, against rendered truth: also where the scene is not point-symmetric."""
+
+import numpy as np
+import pytest
+
+from engine.synth.appearance import Appearance
+from engine.synth.video import preset, read_truth, render_video
+from engine.tacho import roi
+from engine.tacho.roi import _least_asymmetric, auto_center, radial_asymmetry
+
+
+def _std_map(h, w, cx, cy, n, r_hub=6.0, r_tip=40.0):
+    """What the temporal std of a rotor that turns, then stops, looks like.
+
+    Rings about the axis (the turning hub and blade tips) and the imprint of
+    ``n`` blades where they came to rest, on a faint gradient.
+    """
+    y, x = np.mgrid[0:h, 0:w].astype(float)
+    r = np.hypot(x - cx, y - cy)
+    phi = np.arctan2(y - cy, x - cx)
+    rings = 0.3 * (np.abs(r - r_hub) < 2.0) + 0.2 * (np.abs(r - r_tip) < 1.5) + 0.1 * (r < r_tip)
+    imprint = 0.1 * ((np.cos(n * phi) > 0.3) & (r > r_hub) & (r < r_tip))
+    return 0.01 + 0.0001 * x + rings + imprint
+
+
+@pytest.mark.parametrize("n", [3, 5, 6])
+def test_the_least_asymmetric_point_is_the_rotors_centre(n):
+    h, w, cx, cy = 180, 320, 171.3, 84.6
+    img = _std_map(h, w, cx, cy, n)
+    gx, gy = cx - 9.0, cy + 7.0  # a guess as far off as the reflection's was on a stopping 3-blade fan
+    x, y, asym = _least_asymmetric(img, gx, gy, 18.0, 45.0)
+    assert np.hypot(x - cx, y - cy) < 0.5
+    assert asym < 0.7 * radial_asymmetry(img, gx, gy, 45.0)
+
+
+def test_a_three_blade_rotor_that_stops_is_centred_to_a_pixel(tmp_path, monkeypatch):
+    # a stop inside the first seconds leaves the three blades in the std map the centre is found on
+    look = Appearance(hub_lum=0.444, background_lum=0.617, blade_lum=0.503, n_blades=3, blade_texture=0.186,
+                      blade_shade=-0.326, hub_mark_lum=0.222)
+    cfg = preset("phone", width=640, height=360, fps=30.0, seconds=4.0, profile="stopstart", max_rev_per_s=14.0,
+                 seed=4, quality=32, exposure_s=0.011, wobble_px=0.0, scene="round_hub", appearance=look)
+    path = str(tmp_path / "stop.mp4")
+    render_video(path, cfg)
+    truth = read_truth(path + ".truth.csv")
+    axis = np.mean(truth.inner_x), np.mean(truth.inner_y)
+    cx, cy = auto_center(path)
+    assert np.hypot(cx - axis[0], cy - axis[1]) < 1.0
+    # the case is a hard one: the 180-degree reflection alone (the circles' check off) is pixels away
+    monkeypatch.setattr(roi, "ASYMMETRY_GAIN", 0.0)
+    monkeypatch.setattr(roi, "REFINE_SLACK", np.inf)
+    rx, ry = auto_center(path)
+    assert np.hypot(rx - axis[0], ry - axis[1]) > 3.0
