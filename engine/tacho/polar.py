@@ -137,6 +137,9 @@ STILL_RUN_S = 0.2
 STILL_RUN_MIN = 5
 #: and it must also be seen turning faster than this per frame (along the same alias) for as long
 STILL_EXIT_DEG_PER_FRAME = 5.0
+#: a standstill is also a strobe when the rotor looks blurrier there than where it is seen turning:
+#: its power at the pattern's harmonics there below this share of the sharpest turning frames'
+STILL_SHARP_RATIO = 0.5
 #: pairs within this of standstill do not count for the once-per-revolution test (what is fixed on screen stays put)
 MARK_MIN_DEG_PER_FRAME = 2.0
 #: and, per alias track, its pairs that turn what is fixed on screen (orders 1..FIXED_ORDERS) by less than
@@ -291,6 +294,9 @@ class _Measure:
         self.t: list[float] = []
         self.lag: list[float] = []
         self.height: list[float] = []
+        # per frame, the annulus' power at harmonics 1..MARK_ORDERS (summed over radii): how sharp the
+        # pattern is (motion blur and the rolling shutter's shear take it from the high harmonics)
+        self.sharp: list[np.ndarray] = []
         self.selection: dict = {}
         self.cont = _Continuity()
         self.marks = _MarkEvidence()
@@ -377,6 +383,13 @@ class _Measure:
         del sub, full
         self.lag.extend(lag[own].tolist())
         self.height.extend(height[own].tolist())
+        top = min(MARK_ORDERS, k_top)
+        pw = np.zeros((stack.shape[0] - own.start, MARK_ORDERS + 1))
+        pw[:, 1:top + 1] = np.einsum("ijk,ijk->ik", spec[own][:, :, 1:top + 1].real, spec[own][:, :, 1:top + 1].real,
+                                     dtype=np.float64)
+        pw[:, 1:top + 1] += np.einsum("ijk,ijk->ik", spec[own][:, :, 1:top + 1].imag,
+                                      spec[own][:, :, 1:top + 1].imag, dtype=np.float64)
+        self.sharp.extend(pw)
         first = len(self.index) - len(self.frames)
         if self.symmetry is not None:
             marks = np.array([m for m in range(1, min(MARK_ORDERS, k_top) + 1) if m % n_sym], dtype=np.int64)
@@ -816,7 +829,7 @@ def _median_rpm(rate0: np.ndarray, step: np.ndarray, k: int) -> float:
 
 
 def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEvidence, n_sym: int, fps: float,
-             rpm_range: list[tuple[float, float]] | None, seg_id: int) -> None:
+             rpm_range: list[tuple[float, float]] | None, seg_id: int, sharp: np.ndarray | None = None) -> None:
     period = TWO_PI / n_sym
     idx = seg.pairs
     inc = np.asarray(cont.inc)[idx]
@@ -916,6 +929,19 @@ def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEviden
         moving = strong & (np.abs(inc + k_still * per * period) > np.radians(STILL_EXIT_DEG_PER_FRAME) * per)
         if moving.sum() < run_min:
             k_still = None
+    if k_still is not None and sharp is not None:
+        # ... and a strobe at speed, unlike a rotor at rest, is blurred: the motion into or out of it
+        # may itself be an alias's (seen: a 12-blade rotor running down from 59 deg per frame, two
+        # blade pitches, taken for one at rest that then sped up the other way, 211 samples 100 % off)
+        still = near & (k_near == k_still)
+        s = sharp[idx]
+        if still.sum() >= run_min and moving.sum() >= run_min:
+            s_still = float(np.median(s[still]))
+            s_moving = float(np.percentile(s[moving], 90))
+            if s_still < STILL_SHARP_RATIO * s_moving:
+                k_still = None
+                seg.note = (seg.note + "; " if seg.note else "") + (f"what looks still is blurred ({s_still / s_moving:.2f} of the pattern's power where "
+                            "it turns): a strobe, not a standstill")
     still_note = f"the rotor stands still for {still_s:.1f} s" if k_still is not None else ""
     notes = {"once-per-revolution feature": mark_note, "standstill": still_note}
 
@@ -1145,6 +1171,10 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     jump = np.asarray(cont.jump)
     seg_of = np.asarray(cont.seg)
     per = np.asarray(cont.periods)
+    # how sharp each frame's pattern is, at the symmetry's harmonics
+    sharp = None
+    if len(meas.sharp) == n and n_sym <= MARK_ORDERS:
+        sharp = np.asarray(meas.sharp)[:, n_sym::n_sym].sum(axis=1)
     # segments: resolve each one's alias
     segments: list[_Segment] = []
     for s in np.unique(seg_of[1:]) if n > 1 else []:
@@ -1153,7 +1183,7 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
         if pairs.size == 0:
             continue
         sg = _Segment(pairs)
-        _resolve(sg, cont, t, meas.marks, n_sym, fps, rpm_range, int(s))
+        _resolve(sg, cont, t, meas.marks, n_sym, fps, rpm_range, int(s), sharp)
         segments.append(sg)
     inc = np.asarray(cont.inc, dtype=np.float64).copy()
     ambiguous_pair = np.zeros(n, bool)

@@ -324,6 +324,31 @@ def test_a_strobing_rotor_is_not_taken_for_one_at_rest(tmp_path_factory, monkeyp
     assert not fooled.valid.any()  # (and the 3 deg/frame floor keeps its samples from being a lie)
 
 
+def test_a_blurred_strobe_running_down_is_not_a_standstill(tmp_path, monkeypatch):
+    """12 blades running down from 59 deg/frame (two blade pitches, minus 1) to 2 deg/frame. Followed
+    from the start, it looks like a rotor at rest that then speeds up the other way, 60 deg/frame
+    off: the motion out of the "standstill" is there, along the wrong alias. What tells them apart
+    is blur: at 59 deg/frame the blades are smeared over most of a pitch, at rest they are sharp."""
+    import engine.tacho.polar as polar
+
+    look = Appearance(n_blades=12, hub_lum=0.541, background_lum=0.274, blade_lum=0.419, blade_texture=0.144,
+                      blade_shade=-0.29)
+    cfg = preset("phone", width=640, height=360, fps=60.0, seconds=5.0, profile="rundown", max_rev_per_s=9.78,
+                 seed=2507, quality=22, exposure_s=0.00756, scene="round_hub", appearance=look)
+    path = str(tmp_path / "strobe12down.mp4")
+    render_video(path, cfg)
+    r = _track(path, cfg)
+    assert r.resolved_by != "standstill" and not r.valid.any(), r.reason
+    assert "blurred" in r.reason
+    # without the blur check the "standstill" settles the alias 60 deg/frame off, and is believed
+    monkeypatch.setattr(polar, "STILL_SHARP_RATIO", 0.0)
+    fooled = _track(path, cfg)
+    truth = scene_params(cfg).profile.rev_per_s(fooled.t_s)
+    assert fooled.resolved_by == "standstill"
+    ok = fooled.valid
+    assert ok.any() and np.all(np.abs(fooled.rev_per_s[ok] - truth[ok]) > 1.0)  # 10 rev/s off, all of them
+
+
 def test_a_rotor_creeping_under_3_deg_per_frame_is_not_confirmed(tmp_path_factory):
     # 2 deg/frame at 30 fps = 10 rpm; the range settles the alias, so only the floor can refuse it
     path, cfg = _rotor(tmp_path_factory, "creep5", 5, "steady", 2.0 * 30.0 / 360.0, seconds=3.0)
