@@ -512,9 +512,13 @@ def pair_rotation(spec: np.ndarray, harmonics: np.ndarray, n_bins: int, iteratio
     return lag, height
 
 
-def harmonic_power(spec: np.ndarray) -> np.ndarray:
-    """Power of each angular harmonic, summed over frames and radii, shape ``(K,)``."""
-    return np.einsum("ijk,ijk->k", spec.real, spec.real) + np.einsum("ijk,ijk->k", spec.imag, spec.imag)
+def harmonic_power(spec: np.ndarray, per_frame: bool = False) -> np.ndarray:
+    """Power of each angular harmonic, summed over frames and radii, shape ``(K,)``.
+
+    ``per_frame``: summed over radii only, shape ``(n_frames, K)``.
+    """
+    out = "ik" if per_frame else "k"
+    return np.einsum(f"ijk,ijk->{out}", spec.real, spec.real) + np.einsum(f"ijk,ijk->{out}", spec.imag, spec.imag)
 
 
 def symmetry_order(power: np.ndarray, max_order: int = 32, fundamental: float = 0.25) -> int:

@@ -385,10 +385,7 @@ class _Measure:
         self.height.extend(height[own].tolist())
         top = min(MARK_ORDERS, k_top)
         pw = np.zeros((stack.shape[0] - own.start, MARK_ORDERS + 1))
-        pw[:, 1:top + 1] = np.einsum("ijk,ijk->ik", spec[own][:, :, 1:top + 1].real, spec[own][:, :, 1:top + 1].real,
-                                     dtype=np.float64)
-        pw[:, 1:top + 1] += np.einsum("ijk,ijk->ik", spec[own][:, :, 1:top + 1].imag,
-                                      spec[own][:, :, 1:top + 1].imag, dtype=np.float64)
+        pw[:, 1:top + 1] = harmonic_power(spec[own][:, :, 1:top + 1], per_frame=True)
         self.sharp.extend(pw)
         first = len(self.index) - len(self.frames)
         if self.symmetry is not None:
@@ -940,8 +937,9 @@ def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEviden
             s_moving = float(np.percentile(s[moving], 90))
             if s_still < STILL_SHARP_RATIO * s_moving:
                 k_still = None
-                seg.note = (seg.note + "; " if seg.note else "") + (f"what looks still is blurred ({s_still / s_moving:.2f} of the pattern's power where "
-                            "it turns): a strobe, not a standstill")
+                blurred = (f"what looks still is blurred ({s_still / s_moving:.2f} of the pattern's power where it "
+                           "turns): a strobe, not a standstill")
+                seg.note = f"{seg.note}; {blurred}" if seg.note else blurred
     still_note = f"the rotor stands still for {still_s:.1f} s" if k_still is not None else ""
     notes = {"once-per-revolution feature": mark_note, "standstill": still_note}
 

@@ -11,8 +11,8 @@ rings) refines it below a pixel.
 A 180-degree match needs a pattern with even symmetry. A rotor with an odd
 number of blades that stops (or turns unevenly) inside the first seconds
 leaves its blades in the std map, which then matches its point reflection
-nowhere well: seen, a 5-blade fan whose centre came out 24 px off, so that
-neither method found anything turning. Each estimate is therefore checked by
+nowhere well: seen, 3- and 5-blade rotors whose centre came out 28-54 px
+off, so that neither method found anything turning. Each estimate is therefore checked by
 how much the map varies around circles about it (:func:`radial_asymmetry`,
 which any symmetry satisfies) and replaced by the least asymmetric point
 nearby when that one is clearly better.
@@ -79,15 +79,19 @@ def radial_asymmetry(img: np.ndarray, cx: float, cy: float, r_max: float,
 
 #: an estimate is replaced by a nearby point this much less radially asymmetric (a clear improvement)
 ASYMMETRY_GAIN = 0.7
+#: the refinement may leave the mean this much more radially asymmetric (it matches the reflection, not circles)
+REFINE_SLACK = 0.1
 
 
-def _least_asymmetric(img: np.ndarray, cx: float, cy: float, reach: float, r_max: float) -> tuple[float, float, float]:
+def _least_asymmetric(img: np.ndarray, cx: float, cy: float, reach: float, r_max: float,
+                      here: float | None = None) -> tuple[float, float, float]:
     """The point within ``reach`` px of ``(cx, cy)`` about which ``img`` is most radially symmetric.
 
     A coarse-to-fine grid search (steps reach/9, then 1/4 and 1/16 of that
-    neighbourhood); returns ``(x, y, asymmetry)``.
+    neighbourhood); ``here``: the asymmetry at ``(cx, cy)``, if known. Returns
+    ``(x, y, asymmetry)``.
     """
-    best = (radial_asymmetry(img, cx, cy, r_max), cx, cy)
+    best = (radial_asymmetry(img, cx, cy, r_max) if here is None else here, cx, cy)
     step = max(reach / 9.0, 0.25)
     span = reach
     for _ in range(3):
@@ -105,7 +109,7 @@ def _least_asymmetric(img: np.ndarray, cx: float, cy: float, reach: float, r_max
 def _symmetric_center(img: np.ndarray, cx: float, cy: float, reach: float, r_max: float) -> tuple[float, float]:
     """``(cx, cy)``, or the least radially asymmetric point near it if that is clearly better."""
     here = radial_asymmetry(img, cx, cy, r_max)
-    x, y, v = _least_asymmetric(img, cx, cy, reach, r_max)
+    x, y, v = _least_asymmetric(img, cx, cy, reach, r_max, here)
     return (x, y) if v < ASYMMETRY_GAIN * here else (cx, cy)
 
 
@@ -162,13 +166,10 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     # the refinement keeps the coarse centre where it makes the mean less symmetric
     # about itself (a window it cannot match with its reflection: seen, 24 px off)
     half_r = 0.5 * size - 1.0
-    if radial_asymmetry(mean_roi, fx, fy, half_r) > radial_asymmetry(mean_roi, cx - x0, cy - y0, half_r) + REFINE_SLACK:
+    coarse = radial_asymmetry(mean_roi, cx - x0, cy - y0, half_r)
+    if radial_asymmetry(mean_roi, fx, fy, half_r) > coarse + REFINE_SLACK:
         return cx, cy
     return x0 + fx, y0 + fy
-
-
-#: the refinement may leave the mean this much more radially asymmetric (it matches the reflection, not circles)
-REFINE_SLACK = 0.1
 
 
 #: the reason a result gets when nothing turns and no centre was given
