@@ -23,7 +23,9 @@ def clips(tmp_path_factory):
     d = tmp_path_factory.mktemp("quality_clips")
     noise, normal = str(d / "noise.mp4"), str(d / "normal.mp4")
     render_video(noise, preset("phone", width=640, height=360, seconds=2, scene="noise"))
-    render_video(normal, preset("phone", width=1280, height=720, seconds=3))
+    # 5 s, not 3: a 3 s run-up is nearly all filter ends and fast change, and whether any of it can be
+    # confirmed was marginal (0 % valid on one machine, some on another); 5 s is about half valid
+    render_video(normal, preset("phone", width=1280, height=720, seconds=5))
     return {"noise": noise, "normal": normal}
 
 

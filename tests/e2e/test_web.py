@@ -462,7 +462,7 @@ def test_verdict_banner_and_unconfirmed_samples(web, tab, tmp_path, scene):
     if scene == "noise":
         render_video(path, preset("phone", width=640, height=360, seconds=2, scene="noise"))
     else:
-        render_video(path, preset("phone", width=1280, height=720, seconds=3))
+        render_video(path, preset("phone", width=1280, height=720, seconds=5))
     r = web.client.post("/v1/videos", content=open(path, "rb").read(), headers={"Content-Type": "video/mp4"})
     assert r.status_code == 202, r.text
     job = wait_job(web, r.json()["id"], timeout=120)
