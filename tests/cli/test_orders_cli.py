@@ -1,4 +1,5 @@
-"""``ordertrack orders`` run as a subprocess (issue 4)."""
+"""``ordertrack orders`` (issue 4), through ``service.cli.main`` in this process; the process itself in
+:func:`test_cli_as_a_process_exits_2_with_one_line` and the h5 test."""
 
 from __future__ import annotations
 
@@ -17,6 +18,26 @@ FS = 8000.0
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
+    """``ordertrack orders ARGS`` in this process (as ``service.cli.main`` runs it, stdout and stderr
+    captured): a subprocess per case spent most of this file's time importing. The real process, its
+    exit status and its streams, is what :func:`test_cli_as_a_process_exits_2_with_one_line` and the
+    h5 test run."""
+    import contextlib
+    import io
+
+    from service.cli.main import main
+
+    out, err = io.StringIO(), io.StringIO()
+    argv = ["orders", *args]
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rc = main(argv)
+        except SystemExit as exc:  # argparse's errors and --help
+            rc = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    return subprocess.CompletedProcess(argv, rc, out.getvalue(), err.getvalue())
+
+
+def run_process(*args: str) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""), MPLBACKEND="Agg")
     return subprocess.run(
         [sys.executable, "-m", "service.cli", "orders", *args],
@@ -327,6 +348,16 @@ def _one_error_line(r: subprocess.CompletedProcess) -> str:
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("ordertrack: error:"), r.stderr
     return lines[0]
+
+
+def test_cli_as_a_process_exits_2_with_one_line(named):
+    """The real process: a bad column is one stderr line and exit status 2, a good run prints JSON."""
+    _, sig, _ = named
+    line = _one_error_line(run_process(str(sig), "--tacho-column", "tach", "--max-order", "10"))
+    assert f"tacho column 'tach': {sig} has no column of that name" in line, line
+    r = run_process(str(sig), "--column", "acc", "--tacho-column", "tacho", "--max-order", "10")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["meta"]["fs_hz"] == pytest.approx(FS)
 
 
 def test_cli_columns_by_name_fs_from_the_time_column(named):
