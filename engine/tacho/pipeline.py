@@ -318,6 +318,18 @@ def track_video(
     result = assemble_result(records, info, crop, params, unusable_because)
     if params.method == "auto":
         result.meta.method_reason = "a hexagonal screw head was seen in the first seconds"
+        q = result.meta.quality
+        if q.verdict == "unusable" and not unusable_because:
+            # the head was seen, but its track could not be confirmed (seen: a hand-held camera, whose
+            # shake the image's own rotation about the axis does not survive): the annulus' rotation,
+            # which takes the shake out, where it does better; else the hex result and its reasons
+            alt = _polar(executor, path, params, max_frames, None, center=(cx, cy))
+            if alt.meta.quality.verdict != "unusable":
+                alt.meta.method_reason = ("a hexagonal screw head was seen in the first seconds, but its track was "
+                                          f"unusable ({q.reasons[0] if q.reasons else 'no sample confirmed'}): "
+                                          "the annulus' rotation")
+                alt.meta.elapsed_s = time.perf_counter() - t0
+                return alt
     if calibration is not None:
         result.meta.search = {"outer": _search_name(calibration.outer), "inner": _search_name(calibration.inner),
                               "outer_contrast": calibration.outer_contrast,

@@ -151,8 +151,13 @@ GAP_S = 0.3
 #: a strong pair whose increment jumps off the predicted one by more than this is not trusted
 JUMP_DEG = 4.0
 JUMP_REL = 0.1
-#: aliases listed in candidates_rpm
-N_CANDIDATES = 6
+#: aliases named in a reason (all of them, up to MAX_CANDIDATES, are in candidates_rpm): the rest are
+#: counted. Every alias within half a turn per frame is as possible as the next, and the listing once
+#: stopped at six of ten, leaving out a shaken rotor's true 590 rpm
+N_CANDIDATES = 8
+MAX_CANDIDATES = 64
+#: aliases nearest the middle of each rpm_range whose shear a kept block is measured for
+UNSHEAR_ALIASES = 8
 #: samples this close to a standstill (s) are not confirmed
 STOP_GUARD_S = 0.5
 #: slower than this per frame, a speed is not confirmed (its rotation between frames is too small to be
@@ -438,7 +443,7 @@ class _Measure:
                 lo, hi = r_lo * TWO_PI / 60.0, r_hi * TWO_PI / 60.0
                 near = range(int(np.floor((lo - base) / spacing)) - 1, int(np.ceil((hi - base) / spacing)) + 2)
                 mid = 0.5 * (lo + hi)
-                ks += sorted(near, key=lambda k: abs(base + k * spacing - mid))[:N_CANDIDATES + 2]
+                ks += sorted(near, key=lambda k: abs(base + k * spacing - mid))[:UNSHEAR_ALIASES]
         else:
             half = np.pi * fps
             k_lo, k_hi = int(np.floor((-half - base) / spacing)) - 1, int(np.ceil((half - base) / spacing)) + 2
@@ -1242,7 +1247,7 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     if main is None or main.ambiguous_why == "few_pairs":
         # nothing to choose between: too short (or too faint) a clip to measure a speed at all
         unusable_because = unusable_because + ["too few frame pairs could be measured to tell a speed"]
-    candidates = [round(c[1], 1) for c in (main.candidates if main else [])][:N_CANDIDATES if rpm_range is None else 12]
+    candidates = [round(c[1], 1) for c in (main.candidates if main else [])][:MAX_CANDIDATES]
     spacing_rpm = 60.0 * fps / n_sym
     source = "given" if given_symmetry else "detected from its angular harmonics"
     sym_txt = (f"the pattern repeats {n_sym} times per turn ({source})" if n_sym > 1
@@ -1255,17 +1260,19 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
         why = "no frame pair could be measured"
     elif ambiguous:
         amb_seg = max((sg for sg in segments if sg.ambiguous), key=lambda sg: sg.pairs.size)
-        c_txt = ", ".join(_fmt_rpm(c[1]) for c in amb_seg.candidates[:N_CANDIDATES if rpm_range is None else 12])
+        c_txt = ", ".join(_fmt_rpm(c[1]) for c in amb_seg.candidates[:N_CANDIDATES])
+        c_more = "" if len(amb_seg.candidates) <= N_CANDIDATES else \
+            f" (or {len(amb_seg.candidates) - N_CANDIDATES} more, every {spacing_rpm:.0f} rpm)"
         if amb_seg.ambiguous_why == "few_pairs":
             why = "too few frame pairs could be measured to tell a speed"
         elif amb_seg.ambiguous_why == "outside_range":
-            why = f"ambiguous: {amb_seg.note}; the nearest aliases are {c_txt} rpm"
+            why = f"ambiguous: {amb_seg.note}; the nearest aliases are {c_txt} rpm{c_more}"
         elif amb_seg.ambiguous_why == "disagree":
-            why = (f"ambiguous: the speed could be {c_txt} rpm (counter-clockwise positive): {amb_seg.note}; "
+            why = (f"ambiguous: the speed could be {c_txt} rpm{c_more} (counter-clockwise positive): {amb_seg.note}; "
                    "give rpm_range")
         else:
             mark = f" ({amb_seg.note})" if amb_seg.note else ""
-            why = (f"ambiguous: the speed could be {c_txt} rpm (counter-clockwise positive) and nothing in the video "
+            why = (f"ambiguous: the speed could be {c_txt} rpm{c_more} (counter-clockwise positive) and nothing in the video "
                    f"tells these aliases apart: no once-per-revolution feature{mark} and no standstill; give "
                    "rpm_range=(lo, hi) in signed rpm, or put a mark on the rotor")
     else:

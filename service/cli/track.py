@@ -224,7 +224,10 @@ def verdict_status(result) -> int:
     q = result.meta.quality
     amb = getattr(result.meta, "ambiguity", None)
     if amb:
-        cands = ", ".join(f"{c:.0f}" for c in amb.get("candidates_rpm", [])[:5])
+        listed = amb.get("candidates_rpm", [])
+        cands = ", ".join(f"{c:.0f}" for c in listed[:8])  # (nearest standstill first)
+        if len(listed) > 8:
+            cands += f" or {len(listed) - 8} more (meta.ambiguity.candidates_rpm)"
         sys.stderr.write(f"ordertrack: warning: a {amb.get('symmetry')}-fold pattern: the speed is one of {cands} rpm "
                          f"(counter-clockwise positive); give --rpm-range LO,HI to settle it\n")
     if q is None or q.verdict == "good":

@@ -44,6 +44,24 @@ def test_auto_falls_back_to_polar_on_a_rotor_without_a_screw(tmp_path):
 
 
 @pytest.mark.skipif(not os.path.exists(FANREAL), reason="the shared real clips are not beside this checkout")
+def test_auto_takes_the_annulus_where_a_hand_held_screw_head_track_is_unusable(tmp_path):
+    """A hex screw filmed hand-held (2 px RMS of shake at 720p): the image's rotation about the axis does
+    not confirm the head's track, so hex is unusable; auto then measures the annulus' rotation, which
+    takes the shake out, and says why. Every sample it calls valid is within 2 % of the truth."""
+    path = str(tmp_path / "shaken.mp4")
+    cfg = preset("phone", width=1280, height=720, seconds=6.0, profile="runup", seed=2, shake_px=2.0)
+    render_video(path, cfg)
+    hexed = track_video(path, TrackParams(method="hex"), workers=2)
+    assert hexed.meta.quality.verdict == "unusable"
+    auto = track_video(path, TrackParams(method="auto"), workers=2)
+    assert auto.meta.method == "polar" and "unusable" in auto.meta.method_reason, auto.meta.method_reason
+    assert auto.meta.quality.verdict != "unusable" and auto.meta.quality.valid_fraction >= 0.3
+    t = np.asarray(auto.ias.t_s)
+    v, ok = _arr(auto.ias.rev_per_s), np.asarray(auto.ias.valid)
+    true_v = scene_params(cfg).profile.rev_per_s(t)
+    assert np.all(np.abs(v[ok] - true_v[ok]) <= 0.02 * np.abs(true_v[ok]))
+
+
 def test_real_fan_polar_states_the_alias_or_takes_the_hint():
     plain = track_video(FANREAL, TrackParams(method="polar"))
     assert plain.meta.ambiguity is not None and plain.meta.ambiguity["symmetry"] == 3

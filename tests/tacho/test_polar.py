@@ -212,6 +212,9 @@ def test_hand_held_shake_does_not_hide_the_blades(tmp_path):
 @pytest.mark.parametrize("name, n_blades, rev_per_s, direction", [
     ("plain4", 4, 5.0, 1),    # 60 deg/frame, above the 45 deg/frame limit
     ("plain6", 6, 1.0, -1),   # 12 deg/frame clockwise, below the limit: still nothing to tell the aliases apart
+    # 117.6 deg/frame: 588 rpm is the 7th alias from standstill of 10 within half a turn per frame (36 deg,
+    # 180 rpm apart), and every one of them is listed (the listing once stopped at six)
+    ("plain10", 10, 9.8, 1),
 ])
 def test_symmetric_rotor_without_evidence_is_ambiguous(tmp_path_factory, name, n_blades, rev_per_s, direction):
     # wobble_px=0: the renderer's hub otherwise wobbles once per turn, a (genuine) once-per-revolution feature
