@@ -651,6 +651,7 @@ def track_polar_result(path: str, params: TrackParams, max_frames: int | None = 
         # as for hex: without the readout time the rows' delay is unknown while the speed changes
         top = float(np.nanpercentile(np.abs(pr.rev_per_s[valid]), 95))
         valid &= timing_ok(pr.t_s, pr.rev_per_s, UNKNOWN_READOUT_FRAMES / max(float(pr.fps), 1e-9), top)
+        valid = without_short_runs(valid, MIN_VALID_RUN)
     pr.valid = valid
 
     def num(v):

@@ -102,8 +102,8 @@ from .evidence import (
 )
 from .ias import ias_lowpassed
 from .quality import (
-    GOOD_VALID, MIN_PEAK, SPEED_FLOOR_REL, STILL_RAD_PER_FRAME, USABLE_VALID, Assessment, settled_mask,
-    smoothing_bias, unbiased,
+    GOOD_VALID, MIN_PEAK, MIN_VALID_RUN, SPEED_FLOOR_REL, STILL_RAD_PER_FRAME, USABLE_VALID, Assessment, settled_mask,
+    smoothing_bias, unbiased, without_short_runs,
 )
 from .roi import rotation_center
 from .video import crop_for, iter_frames, probe
@@ -1240,6 +1240,9 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     still = _still_runs(inc, per, strong, max(STILL_RUN_MIN, int(round(STILL_RUN_S * fps))))
     stop_ok = ~_near(still, max(1, int(round(STOP_GUARD_S * fps)))) if still.any() else np.ones(n, bool)
     valid = fin & edge & ~bad & ~amb & bias_ok & floor_ok & stop_ok
+    # as on the hex path: a sample that passes every check only for an instant, between failing ones,
+    # passed at the margin of the checks' noise (seen: 4 samples 11 % slow, coasting to a stop)
+    valid = without_short_runs(valid, MIN_VALID_RUN)
     # --- the statements
     # the answer is the longest stretch's (a shorter ambiguous one only loses its samples)
     main = max(segments, key=lambda sg: sg.pairs.size) if segments else None

@@ -19,6 +19,7 @@ from engine.synth.appearance import Appearance
 from engine.synth.video import preset, render_frame, render_video, scene_params
 from engine.tacho.evidence import AnnulusSampler, pair_rotation, static_spectrum, symmetry_order
 from engine.tacho.polar import track_polar
+from engine.tacho.quality import MIN_VALID_RUN
 
 from ..conftest import ROOT
 
@@ -157,6 +158,9 @@ def test_runup_from_standstill_is_followed_through_the_aliases(tmp_path_factory,
     assert r.valid.mean() > 0.4
     rms, worst = _errors(r, cfg)
     assert rms <= 0.003 and worst <= 0.02, (rms, worst)
+    # the hex path's rule holds here too: no valid stretch shorter than MIN_VALID_RUN samples
+    edges = np.flatnonzero(np.diff(np.r_[0, r.valid.astype(int), 0]))
+    assert np.all(edges[1::2] - edges[::2] >= MIN_VALID_RUN)
 
 
 @pytest.mark.parametrize("name, n_blades, rev_per_s, look", [
