@@ -401,7 +401,7 @@ class AnnulusSampler(PolarSampler):
 
 
 def static_spectrum(spec: np.ndarray, angle_rad: np.ndarray | None = None, harmonics: np.ndarray | None = None,
-                    min_turn: float = 0.1) -> np.ndarray:
+                    min_turn: float = 0.1, frames: np.ndarray | None = None) -> np.ndarray:
     """Angular spectrum of what does not turn in a block of frames.
 
     Without an angle track it is the frames' mean (as :func:`rotation_peaks`
@@ -421,11 +421,17 @@ def static_spectrum(spec: np.ndarray, angle_rad: np.ndarray | None = None, harmo
         Rotation of each frame (only its value modulo ``2 pi / m`` matters for harmonic ``m``).
     harmonics : ndarray of int, shape (K,), optional
         The harmonic numbers ``spec`` holds; default ``0 .. K - 1``.
+    frames : ndarray of bool, shape (n,), optional
+        The frames the split is fitted on (default all).
 
     Returns
     -------
     ndarray, complex, shape (n_radii, K)
     """
+    if frames is not None:
+        frames = np.asarray(frames, dtype=bool)
+        spec = spec[frames]
+        angle_rad = None if angle_rad is None else np.asarray(angle_rad)[frames]
     n = spec.shape[0]
     mean = spec.mean(axis=0)
     if angle_rad is None or n < 3 or not np.isfinite(angle_rad).all():

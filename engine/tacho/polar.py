@@ -158,6 +158,9 @@ N_CANDIDATES = 8
 MAX_CANDIDATES = 64
 #: aliases nearest the middle of each rpm_range whose shear a kept block is measured for
 UNSHEAR_ALIASES = 8
+#: a speed that moves by more than this share when the static scene is fitted on the turning frames alone
+#: is not confirmed (half the 2 % a valid sample must be within)
+SPLIT_REL = 0.01
 #: samples this close to a standstill (s) are not confirmed
 STOP_GUARD_S = 0.5
 #: slower than this per frame, a speed is not confirmed (its rotation between frames is too small to be
@@ -298,6 +301,7 @@ class _Measure:
         self.index: list[int] = []
         self.t: list[float] = []
         self.lag: list[float] = []
+        self.lag_alt: list[float] = []  # with the static scene fitted on the turning frames alone
         self.height: list[float] = []
         # per frame, the annulus' power at harmonics 1..MARK_ORDERS (summed over radii): how sharp the
         # pattern is (motion blur and the rolling shutter's shear take it from the high harmonics)
@@ -385,6 +389,12 @@ class _Measure:
             sure = np.isfinite(d) & (np.nan_to_num(height, nan=0.0) >= MIN_PEAK)
             if not (sure.any() and float(np.max(np.abs(d[sure]))) > STATIC_SETTLED_RAD):
                 break
+        track, turning = _split_frames(lag, n_sym)
+        if turning is not None:
+            lag_alt, _ = pair_rotation(full - static_spectrum(full, track, harm, frames=turning), harm, self.n_bins)
+        else:
+            lag_alt = lag
+        self.lag_alt.extend(lag_alt[own].tolist())
         del sub, full
         self.lag.extend(lag[own].tolist())
         self.height.extend(height[own].tolist())
@@ -674,6 +684,19 @@ def _local_track(lag: np.ndarray, n_sym: int) -> np.ndarray:
     for i in range(1, lag.size):
         inc[i] = d[i] + period * np.round((inc[i - 1] - d[i]) / period) if np.isfinite(lag[i]) else inc[i - 1]
     return np.cumsum(inc)
+
+
+def _split_frames(lag: np.ndarray, n_sym: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """A block's angle track (:func:`_local_track`), and the frames where the rotor turns at least
+    STILL_DEG_PER_FRAME (None: all of them, or too few to fit on)."""
+    angle = _local_track(lag, n_sym)
+    inc = np.abs(np.diff(angle, prepend=angle[0]))
+    if inc.size > 1:
+        inc[0] = inc[1]
+    turning = inc >= np.radians(STILL_DEG_PER_FRAME)
+    if turning.all() or turning.sum() < max(3, STILL_RUN_MIN):
+        return angle, None
+    return angle, turning
 
 
 def _moves(height: np.ndarray, lag: np.ndarray) -> bool:
@@ -1239,7 +1262,20 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     # 0.25 s before a stop, the rotation measured 0.18 deg/frame short)
     still = _still_runs(inc, per, strong, max(STILL_RUN_MIN, int(round(STILL_RUN_S * fps))))
     stop_ok = ~_near(still, max(1, int(round(STOP_GUARD_S * fps)))) if still.any() else np.ones(n, bool)
-    valid = fin & edge & ~bad & ~amb & bias_ok & floor_ok & stop_ok
+    # the static split's choice of frames: refitted on the turning frames alone (the sharp rotor at rest
+    # and the blurred one turning are not one pattern), a speed that moves by more than SPLIT_REL is not
+    # sure to 2 % (seen: a blurred rotor coasting to a stop, about 14 % slow over the block up to 2 s
+    # before the stop, 4 samples valid; the refit alone made 17 others 2.3 % slow valid)
+    split_ok = np.ones(n, bool)
+    lag_alt = np.asarray(meas.lag_alt, dtype=np.float64)
+    if lag_alt.size == n and n >= 4:
+        d = np.nan_to_num((lag_alt - np.asarray(meas.lag, dtype=np.float64) + 0.5 * period) % period - 0.5 * period)
+        d[0] = 0.0
+        if np.any(d != 0.0):
+            v_alt = ias_lowpassed(t, np.cumsum(inc + d), order, cutoff)
+            with np.errstate(invalid="ignore"):
+                split_ok = ~(fin & (np.abs(v_alt - v) > SPLIT_REL * np.maximum(np.abs(v), SPEED_FLOOR_REL * top)))
+    valid = fin & edge & ~bad & ~amb & bias_ok & floor_ok & stop_ok & split_ok
     # as on the hex path: a sample that passes every check only for an instant, between failing ones,
     # passed at the margin of the checks' noise (seen: 4 samples 11 % slow, coasting to a stop)
     valid = without_short_runs(valid, MIN_VALID_RUN)
@@ -1296,7 +1332,7 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     reason = f"{sym_txt}; {why}"
     # --- the verdict
     quality = _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin,
-                      slow=slow if fin.sum() > 0 else None)
+                      slow=slow if fin.sum() > 0 else None, split_doubt=~split_ok)
     if quality.verdict == "unusable":
         valid[:] = False
     if not quality.rotating:
@@ -1356,7 +1392,7 @@ def _pct(x: float) -> str:
 
 
 def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin,
-            slow=None) -> Assessment:
+            slow=None, split_doubt=None) -> Assessment:
     n = valid.size
     reasons: list[str] = list(unusable_because)
     stats: dict = {}
@@ -1387,6 +1423,12 @@ def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segme
         if slow_frac > 1.0 - GOOD_VALID:
             reasons.append(f"the rotor turns less than {MIN_DEG_PER_FRAME:g} deg per frame in {_pct(slow_frac)} of "
                            "samples, too little to be measured to 2 %: those are marked invalid")
+        doubt = float(np.mean(split_doubt[edge & fin])) if split_doubt is not None and (edge & fin).any() else 0.0
+        stats["split_doubt_fraction"] = doubt
+        if doubt > 1.0 - GOOD_VALID:
+            reasons.append(f"around a stop the speed depends on which frames the static scene is taken from by more "
+                           f"than {100 * SPLIT_REL:g} % (the rotor at rest looks sharper than turning): "
+                           f"{_pct(doubt)} of samples are not confirmed")
         part = [sg for sg in segments if sg.ambiguous]
         if part:
             reasons.append("part of the video stays ambiguous (its samples are invalid)")
