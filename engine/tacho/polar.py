@@ -1366,19 +1366,7 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
 def _still_runs(inc: np.ndarray, periods: np.ndarray, strong: np.ndarray, run_min: int) -> np.ndarray:
     """Pairs in runs of at least ``run_min`` that turn less than STILL_DEG_PER_FRAME per frame period."""
     near = strong & (np.abs(inc) < np.radians(STILL_DEG_PER_FRAME) * np.maximum(periods, 1))
-    out = np.zeros(inc.size, bool)
-    i = 0
-    while i < near.size:
-        if near[i]:
-            j = i
-            while j + 1 < near.size and near[j + 1]:
-                j += 1
-            if j - i + 1 >= run_min:
-                out[i:j + 1] = True
-            i = j + 1
-        else:
-            i += 1
-    return out
+    return without_short_runs(near, run_min)
 
 
 def _near(mask: np.ndarray, reach: int) -> np.ndarray:
