@@ -377,3 +377,24 @@ def test_a_rotor_with_only_a_paint_mark_stays_one_fold(tmp_path_factory):
     rms, worst = _errors(r, cfg)
     assert rms <= 0.003 and worst <= 0.02, (rms, worst)
 
+
+
+def test_a_blurred_rotor_coasting_to_a_stop_is_not_confirmed_where_the_static_split_moves_it(tmp_path):
+    """A heavily blurred hex hub (one of the family's seeded looks) coasting from 2.4 rev/s to a stop at
+    60 fps: over the block that holds the stop the rotation is measured about 14 % slow (the sharp rotor
+    at rest and the blurred one turning are not one pattern). Refitting the static scene on the turning
+    frames moves that speed by far more than 1 %: those samples are not confirmed, and the verdict says
+    why; nothing valid is more than 2 % off."""
+    from engine.synth.appearance import random_appearance
+
+    cfg = preset("phone", width=1920, height=1080, fps=60.0, seconds=6.0, profile="stopstart", max_rev_per_s=2.4,
+                 seed=5023, appearance=random_appearance(5023))
+    path = str(tmp_path / "coast.mp4")
+    render_video(path, cfg)
+    r = _track(path, cfg)
+    truth = scene_params(cfg).profile.rev_per_s(r.t_s)
+    top = float(np.abs(truth).max())
+    off = np.abs(r.rev_per_s - truth) > 0.02 * np.maximum(np.abs(truth), 0.05 * top)
+    assert np.sum(off & np.isfinite(r.rev_per_s)) > 20  # the biased block is there to be caught
+    assert not (r.valid & off).any()
+    assert any("static scene" in x for x in r.quality.reasons), r.quality.reasons
