@@ -29,7 +29,8 @@ class TrackParams(_Model):
     method: Literal["hex", "polar", "auto"] = Field(
         "auto", description="hex: the hexagonal screw head and its logo (the paper's method); polar: the rotation of "
                             "an annulus around the axis (any rotating part; blade symmetry stated); auto (default): hex "
-                            "where a hexagonal screw head is seen in the first seconds, else polar; meta.method and "
+                            "where a hexagonal screw head is seen in the first seconds, else polar (polar too where the "
+                            "head's track comes out unusable and polar does better); meta.method and "
                             "meta.method_reason say which")
     symmetry: int | None = Field(None, ge=1, le=360, description="polar: the pattern repeats this many times per "
                                                                   "turn (blades); default detected")
