@@ -43,7 +43,6 @@ def test_auto_falls_back_to_polar_on_a_rotor_without_a_screw(tmp_path):
     assert not (ok & (np.abs(v - true_v) > 0.02 * np.maximum(np.abs(true_v), 0.05 * top))).any()
 
 
-@pytest.mark.skipif(not os.path.exists(FANREAL), reason="the shared real clips are not beside this checkout")
 def test_auto_takes_the_annulus_where_a_hand_held_screw_head_track_is_unusable(tmp_path):
     """A hex screw filmed hand-held (2 px RMS of shake at 720p): the image's rotation about the axis does
     not confirm the head's track, so hex is unusable; auto then measures the annulus' rotation, which
@@ -62,6 +61,7 @@ def test_auto_takes_the_annulus_where_a_hand_held_screw_head_track_is_unusable(t
     assert np.all(np.abs(v[ok] - true_v[ok]) <= 0.02 * np.abs(true_v[ok]))
 
 
+@pytest.mark.skipif(not os.path.exists(FANREAL), reason="the shared real clips are not beside this checkout")
 def test_real_fan_polar_states_the_alias_or_takes_the_hint():
     plain = track_video(FANREAL, TrackParams(method="polar"))
     assert plain.meta.ambiguity is not None and plain.meta.ambiguity["symmetry"] == 3
