@@ -5,6 +5,7 @@
 whose appearance (``engine.synth.appearance.random_appearance(seed)``) and
 motion (profile, speed, direction, frame rate) are drawn from its seed; the
 fast tracker and the angular-correlation baseline run on the same file.
+``--shake-px PX`` films every draw hand-held (the renderer's camera shake, RMS px).
 
 Tune on seeds 0-99, report on seeds 1000+ (``--seed-base``): a parameter
 changed for one draw does not show up as a better report.
@@ -74,8 +75,11 @@ def judge(t: np.ndarray, v: np.ndarray, valid: np.ndarray, truth_v: np.ndarray) 
                 valid=float(ok.mean()), top=top)
 
 
-def run_draw(seed: int, appearance: str, out_dir: str, workers: int, method: str = "hex") -> dict:
+def run_draw(seed: int, appearance: str, out_dir: str, workers: int, method: str = "hex",
+             shake_px: float = 0.0) -> dict:
     cfg = draw_config(seed, appearance)
+    if shake_px:
+        cfg = cfg.model_copy(update=dict(shake_px=shake_px))
     path = os.path.join(out_dir, f"draw{seed}.mp4")
     synth.render_video(path, cfg)
     sp = synth.scene_params(cfg)
@@ -126,6 +130,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--method", default="hex", choices=("hex", "polar", "auto"))
     ap.add_argument("--no-unusable", action="store_true", help="skip the must-be-unusable cases")
+    ap.add_argument("--shake-px", type=float, default=0.0, help="hand-held camera shake on every draw (RMS px)")
     args = ap.parse_args(argv)
     out_dir = tempfile.mkdtemp(prefix="track_family_")
     t0 = time.perf_counter()
@@ -134,7 +139,7 @@ def main(argv=None) -> int:
         for k in range(args.draws):
             seed = args.seed_base + k
             try:
-                row = run_draw(seed, args.appearance, out_dir, args.workers, args.method)
+                row = run_draw(seed, args.appearance, out_dir, args.workers, args.method, args.shake_px)
             except Exception as exc:
                 row = dict(seed=seed, verdict="ERROR", reasons=[f"{type(exc).__name__}: {exc}"], rms=np.nan,
                            lies_rel=0, lies_top=0, valid=0.0, baseline_rms=np.nan, profile="?", fps=0, height=0)
@@ -151,7 +156,8 @@ def main(argv=None) -> int:
     base = np.array([r["baseline_rms"] for r in rows], float)
     scored = np.where(np.isfinite(rms), rms, np.inf)  # no valid sample: counts as a miss, not as a lie
     print()
-    print(f"appearance={args.appearance} draws={args.draws} seeds {args.seed_base}..{args.seed_base + args.draws - 1}")
+    print(f"appearance={args.appearance} draws={args.draws} seeds {args.seed_base}..{args.seed_base + args.draws - 1}"
+          f"{f' shake {args.shake_px:g} px' if args.shake_px else ''}")
     verdicts = {v: sum(r["verdict"] == v for r in rows) for v in ("good", "degraded", "unusable", "ERROR")}
     print("verdicts: " + ", ".join(f"{k} {v}" for k, v in verdicts.items()))
     print(f"fast     IAS RMS (valid samples): median {np.median(scored):.3f} %, p90 {np.percentile(scored, 90):.3f} %, "
