@@ -147,7 +147,7 @@ def add_parser(sub) -> None:
 
 
 def summary_line(result, written: list[str]) -> str:
-    """The one line ``track`` ends with: frames, fps, speed range of the valid samples, verdict, files."""
+    """The one line ``track`` ends with: frames, fps, method, speed range of the valid samples, verdict, files."""
     m = result.meta
     rpm = [r for r, ok in zip(result.ias.rpm, result.ias.valid) if ok and r is not None]
     span = ""
@@ -165,7 +165,9 @@ def summary_line(result, written: list[str]) -> str:
     else:
         verdict = f"{100 * len(rpm) / max(len(result.ias.valid), 1):.0f} % of the samples valid"
     files = ("wrote " + ", ".join(written)) if written else "no files written (give --out, --csv, --plot or --overlay)"
-    return f"tracked {m.n_frames} frames at {m.fps_nominal:.3g} fps{span}: {speed}, {verdict}; {files}"
+    # which method did it: auto's choice is otherwise only in the JSON (meta.method, meta.method_reason)
+    by = f" by {m.method}" if getattr(m, "method", None) else ""
+    return f"tracked {m.n_frames} frames at {m.fps_nominal:.3g} fps{span}{by}: {speed}, {verdict}; {files}"
 
 
 def run(args: argparse.Namespace) -> int:

@@ -15,7 +15,7 @@ from .conftest import cli
 
 COLUMNS = ["t_s", "rev_per_s", "rpm", "valid", "differencing_rev_per_s", "differencing_valid",
            "hilbert_rev_per_s", "hilbert_valid", "correlation_rev_per_s", "correlation_valid"]
-SUMMARY = re.compile(r"^tracked (\d+) frames at ([0-9.]+) fps, ([0-9.]+) s: (\d+)(?:-(\d+))? rpm, "
+SUMMARY = re.compile(r"^tracked (\d+) frames at ([0-9.]+) fps, ([0-9.]+) s by (hex|polar): (\d+)(?: to (\d+))? rpm, "
                      r"verdict (good|degraded|unusable) \((\d+) % of the samples valid\); wrote (.+)$")
 
 
@@ -54,11 +54,12 @@ def test_summary_line_not_the_json(tracked):
     m = SUMMARY.match(lines[0])
     assert m, lines[0]
     assert int(m.group(1)) == res.meta.n_frames == 90 and float(m.group(2)) == 30
+    assert m.group(4) == res.meta.method == "hex"  # auto's choice, said on the line
     valid_rpm = [v for v, ok in zip(res.ias.rpm, res.ias.valid) if ok]
-    assert int(m.group(4)) == round(min(valid_rpm)) and int(m.group(5) or m.group(4)) == round(max(valid_rpm))
-    assert 280 <= int(m.group(4)) <= 320  # the clip turns at 5 rev/s = 300 rpm
-    assert m.group(6) == res.meta.quality.verdict == "good"
-    files = m.group(8).split(", ")
+    assert int(m.group(5)) == round(min(valid_rpm)) and int(m.group(6) or m.group(5)) == round(max(valid_rpm))
+    assert 280 <= int(m.group(5)) <= 320  # the clip turns at 5 rev/s = 300 rpm
+    assert m.group(7) == res.meta.quality.verdict == "good"
+    files = m.group(9).split(", ")
     assert [f.rsplit("/", 1)[-1] for f in files] == ["r.json", "s.csv", "ias.png", "overlay.png"]
     assert "ordertrack:" not in r.stderr  # a good verdict: no warning line
 
