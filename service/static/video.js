@@ -398,6 +398,7 @@ export function renderIas() {
     ["video", "Video", `${meta.width}×${meta.height}`],
     ["roi", "ROI centre, size (px)", `${meta.roi.center_x.toFixed(1)}, ${meta.roi.center_y.toFixed(1)}, ${meta.roi.size}`],
     ["flagged", "Flagged frames", `${meta.n_flagged}`],
+    ["tracked_by", "Tracked by", meta.method ? meta.method + (meta.method_reason ? ` (${meta.method_reason})` : "") : "–"],
     ["method", "Recommended method", rec],
     ["elapsed", "Tracking time (s)", meta.elapsed_s.toFixed(1)],
   ];

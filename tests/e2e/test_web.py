@@ -277,6 +277,7 @@ def test_video_preview_click_track_and_numbers(web, tab, clip):
     assert _stat(page, "frames") == str(meta["n_frames"])
     assert _stat(page, "roi") == f"{meta['roi']['center_x']:.1f}, {meta['roi']['center_y']:.1f}, {meta['roi']['size']}"
     assert _stat(page, "method") == ias["recommended"]
+    assert _stat(page, "tracked_by").startswith(meta["method"])  # auto's choice, and why
     tab.shot("05-speed-rpm", full=True)
     # the speed plot is drawn: the recommended series (dark blue, over the two methods) spans the run-up
     assert _ink(page, "#ias-canvas", (31, 78, 156), tol=50) > 300
