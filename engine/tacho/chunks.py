@@ -44,6 +44,9 @@ class FrameRecord:
     hex_contrast: tuple = (None, None)
     rot_lag: tuple = ()
     rot_height: tuple = ()
+    # the same about the centre this frame's fit saw (a shaking camera moves the axis on screen)
+    rot_lag_seen: tuple = ()
+    rot_height_seen: tuple = ()
     # the non-six-fold pattern's correlation at the best lag + j * 60 deg, j = 0..5 (tells hexagon aliases apart)
     rot_alias: tuple = ()
     # the six-fold angular harmonics of the ROI about the axis (SixfoldSampler; None: not sampled)
@@ -73,6 +76,14 @@ def _record(index: int, t_s: float, fit, crop: Crop, gray=None) -> FrameRecord:
                        hex_contrast=contrast)
 
 
+def _seen_axis(fit) -> tuple[float, float] | None:
+    """Where the frame's fit put the axis (crop px): the nut's centre, else the head's, else None."""
+    for h in (fit.outer, fit.inner):
+        if h is not None and np.isfinite(h.x) and np.isfinite(h.y):
+            return float(h.x), float(h.y)
+    return None
+
+
 def track_range(
     path: str, crop: Crop, config: TrackerConfig, start: int = 0, stop: int | None = None,
     warmup: int = 0, progress: Progress | None = None, decode_threads: int = 0,
@@ -86,7 +97,7 @@ def track_range(
     for fr in iter_frames(path, crop=crop, start=first, stop=stop, decode_threads=decode_threads):
         fit = tracker.update(fr.t_s, fr.image, frame_rng(config.seed, fr.index), index=fr.index)
         if fr.index >= start - 1:  # the kept frames and the one before the first
-            rotation.add(fr.index, fr.image)
+            rotation.add(fr.index, fr.image, _seen_axis(fit))
         if fr.index >= start:
             out.append(_record(fr.index, fr.t_s, fit, crop, fr.image))
             out[-1].six = sixfold.sample(fr.image)
@@ -95,8 +106,10 @@ def track_range(
     peaks = rotation.finish()
     nan = (float("nan"),) * N_PEAKS
     for rec in out:
-        lag, height, alias, marks = peaks.get(rec.index, (nan, nan, (float("nan"),) * 6, None))
+        lag, height, alias, marks, lag_seen, height_seen = peaks.get(
+            rec.index, (nan, nan, (float("nan"),) * 6, None, nan, nan))
         rec.rot_lag, rec.rot_height = tuple(map(float, lag)), tuple(map(float, height))
+        rec.rot_lag_seen, rec.rot_height_seen = tuple(map(float, lag_seen)), tuple(map(float, height_seen))
         rec.rot_alias = tuple(map(float, alias))
         rec.marks = marks
     return out

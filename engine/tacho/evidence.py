@@ -55,6 +55,7 @@ class PolarSampler:
         half = size / 2.0
         r = np.linspace(r_lo * half, r_hi * half, n_radii)[:, None]
         phi = TWO_PI * np.arange(n_bins)[None, :] / n_bins
+        self.center = (cx, cy)
         self.map_x = (cx + r * np.cos(phi)).astype(np.float32)
         self.map_y = (cy - r * np.sin(phi)).astype(np.float32)
         # arc length per bin grows with the radius: weight rows by it so that
@@ -62,9 +63,14 @@ class PolarSampler:
         self.row_weight = np.sqrt(r[:, 0] / r[-1, 0]).astype(np.float32)[:, None]
         self.n_bins = n_bins
 
-    def sample(self, gray: np.ndarray) -> np.ndarray:
-        """Polar image, shape ``(n_radii, n_bins)``, float32."""
-        p = cv2.remap(gray, self.map_x, self.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    def sample(self, gray: np.ndarray, center: tuple[float, float] | None = None) -> np.ndarray:
+        """Polar image, shape ``(n_radii, n_bins)``, float32; about ``center`` (px) if given, else
+        about the centre the sampler was made with."""
+        mx, my = self.map_x, self.map_y
+        if center is not None:
+            mx = mx + np.float32(center[0] - self.center[0])
+            my = my + np.float32(center[1] - self.center[1])
+        p = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         return p * self.row_weight
 
 
@@ -189,6 +195,16 @@ class RotationEvidence:
     Blocks are ``[b * BLOCK_FRAMES, (b + 1) * BLOCK_FRAMES)`` by absolute frame
     index, so a frame's evidence depends only on the frames of its block (and
     its predecessor), never on where a worker's chunk started.
+
+    A frame given the centre its fit saw (``add``'s ``center``) is also
+    sampled about that, for a second measure of the rotation: a hand-held
+    camera moves the whole picture, and about a fixed point the rotor then
+    seems to turn by what the shift does to its pattern (2 px RMS of shake at
+    720p left 80 % of a right track unconfirmed). Everything else (the peaks
+    that settle the hexagon's sector, the aliases, the once-per-turn marks)
+    stays about the fixed axis: the fitted centres' own scatter moved the best
+    peak to the wrong sector, and the axis' wobble about the fixed point is
+    itself a once-per-turn mark.
     """
 
     def __init__(self, size: int, center: tuple[float, float] | None = None):
@@ -196,17 +212,21 @@ class RotationEvidence:
         self.block: int | None = None
         self.frames: list[int] = []
         self.polar: list[np.ndarray] = []
-        self.before: np.ndarray | None = None  # the last frame of the previous block
-        self.out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.seen: list[np.ndarray] = []  # about each frame's seen centre (the fixed one where none)
+        self.before: tuple | None = None  # the last frame of the previous block: (index, fixed, seen)
+        self.out: dict[int, tuple] = {}
 
-    def add(self, index: int, gray: np.ndarray) -> None:
+    def add(self, index: int, gray: np.ndarray, center: tuple[float, float] | None = None) -> None:
+        """Frame ``index``; ``center`` (px): where the frame's fit saw the axis (None: not seen)."""
         b = index // BLOCK_FRAMES
         if self.block is not None and b != self.block:
             self._flush()
         if self.block != b:
             self.block = b
         self.frames.append(index)
-        self.polar.append(self.sampler.sample(gray))
+        fixed = self.sampler.sample(gray)
+        self.polar.append(fixed)
+        self.seen.append(fixed if center is None else self.sampler.sample(gray, center))
 
     def _flush(self) -> None:
         if not self.frames:
@@ -220,16 +240,26 @@ class RotationEvidence:
         lags, heights, aliases, static = rotation_peaks(stack, with_aliases=True, with_static=True)
         if lead:
             lags, heights, aliases = lags[1:], heights[1:], aliases[1:]
+        if all(a is b for a, b in zip(self.seen, self.polar)):
+            lags_seen, heights_seen = lags, heights
+        else:
+            seen = np.stack(self.seen)
+            if lead:
+                seen = np.concatenate([self.before[2][None], seen])
+            lags_seen, heights_seen = rotation_peaks(seen)
+            if lead:
+                lags_seen, heights_seen = lags_seen[1:], heights_seen[1:]
         # each frame's moving pattern (its own block's static scene removed) at the mark harmonics
         own = np.stack(self.polar).astype(np.float32) - static.astype(np.float32)
         marks = np.fft.rfft(own, axis=2)[:, :, MARK_HARMONICS].astype(np.complex64) / np.float32(own.shape[2])
         for j, idx in enumerate(self.frames):
-            self.out[idx] = (lags[j], heights[j], aliases[j], marks[j])
-        self.before = (self.frames[-1], self.polar[-1])
-        self.frames, self.polar = [], []
+            self.out[idx] = (lags[j], heights[j], aliases[j], marks[j], lags_seen[j], heights_seen[j])
+        self.before = (self.frames[-1], self.polar[-1], self.seen[-1])
+        self.frames, self.polar, self.seen = [], [], []
 
     def finish(self) -> dict[int, tuple]:
-        """Flush the last block; ``{frame index: (lag_rad (k,), height (k,), aliases (6,), marks)}``.
+        """Flush the last block; ``{frame index: (lag_rad (k,), height (k,), aliases (6,), marks, lag_rad_seen (k,),
+        height_seen (k,))}`` (the last two about each frame's seen centre).
 
         ``marks``: complex64, shape ``(n_radii, len(MARK_HARMONICS))``, the
         frame's moving pattern at :data:`MARK_HARMONICS` (harmonic ``m`` of a

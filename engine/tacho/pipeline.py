@@ -434,9 +434,16 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
     top = float(np.nanpercentile(np.abs(img.rev_per_s[fin]), 95)) if fin.any() else 0.0
     edge = settled_mask(n, order)  # the filter's ends guess what comes before and after
     judgeable = edge & above_floor(track, img)  # near standstill, 2 % of almost nothing
-    image_ok = agreement(track, img, order) | ~judgeable
-    diff_valid &= agreement(diff, img, order) & judgeable
-    hil_valid &= agreement(hil_f, img, order) & judgeable
+
+    def agrees(v):
+        # confirmed by the image's rotation about the fixed axis, or about each frame's seen centre
+        # (a hand-held camera moves the axis on screen; both are the image's own, not the fits')
+        ok = agreement(v, img, order)
+        return ok if check.image_seen is None else ok | agreement(v, check.image_seen, order)
+
+    image_ok = agrees(track) | ~judgeable
+    diff_valid &= agrees(diff) & judgeable
+    hil_valid &= agrees(hil_f) & judgeable
     bias_ok = np.ones(n, bool)
     noise_ok = np.ones(n, bool)
     if params.stages >= 2 and np.isfinite(angle).sum() > 3:
@@ -562,11 +569,14 @@ def _median_noise(t_s: np.ndarray, angle_rad: np.ndarray, order: int, cutoff: fl
     return float(np.nanmedian(noise)) if np.isfinite(noise).any() else np.inf
 
 
-def rotation_peak_arrays(records: list[FrameRecord]) -> tuple[np.ndarray, np.ndarray]:
-    """The image's rotation peaks of the records as ``(lag_rad, height)``, each ``(n, N_PEAKS)``."""
+def rotation_peak_arrays(records: list[FrameRecord], seen: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """The image's rotation peaks of the records as ``(lag_rad, height)``, each ``(n, N_PEAKS)``; ``seen``:
+    those measured about each frame's seen centre."""
     nan = (np.nan,) * N_PEAKS
-    lag = np.array([r.rot_lag if len(r.rot_lag) == N_PEAKS else nan for r in records], dtype=float)
-    height = np.array([r.rot_height if len(r.rot_height) == N_PEAKS else nan for r in records], dtype=float)
+    lags = [r.rot_lag_seen if seen else r.rot_lag for r in records]
+    heights = [r.rot_height_seen if seen else r.rot_height for r in records]
+    lag = np.array([x if len(x) == N_PEAKS else nan for x in lags], dtype=float)
+    height = np.array([x if len(x) == N_PEAKS else nan for x in heights], dtype=float)
     return lag, height
 
 
@@ -578,6 +588,8 @@ class CrossCheck:
     outer_contrast: np.ndarray
     inner_contrast: np.ndarray
     logo_seen: np.ndarray | None
+    # the same image speed measured about each frame's seen centre (None: no frame had one)
+    image_seen: ImageSpeed | None = None
 
 
 def crosscheck(records: list[FrameRecord], t_angle: np.ndarray, angle: np.ndarray | None, hil_rev_per_s: np.ndarray,
@@ -597,12 +609,18 @@ def crosscheck(records: list[FrameRecord], t_angle: np.ndarray, angle: np.ndarra
     else:
         inc[1:] = TWO_PI * hil_rev_per_s[1:] * np.diff(t_angle)
     image = image_speed(t_angle, inc, lag, height, params.lowpass_order, params.lowpass_cutoff)
+    lag_s, height_s = rotation_peak_arrays(records, seen=True)
+    image_seen = None
+    if np.isfinite(height_s).any() and not (np.array_equal(lag_s, lag, equal_nan=True)
+                                            and np.array_equal(height_s, height, equal_nan=True)):
+        image_seen = image_speed(t_angle, inc, lag_s, height_s, params.lowpass_order, params.lowpass_cutoff)
     contrast = np.array([[nan if c is None else c for c in r.hex_contrast] for r in records], dtype=float)
     logo_seen = None
     if params.stages >= 3:
         margin = np.array([nan if r.fitness[3] is None else r.fitness[3] for r in records])
         logo_seen = np.nan_to_num(margin, nan=0.0) > LOGO_CONFIDENT_MARGIN
-    return CrossCheck(image=image, outer_contrast=contrast[:, 0], inner_contrast=contrast[:, 1], logo_seen=logo_seen)
+    return CrossCheck(image=image, outer_contrast=contrast[:, 0], inner_contrast=contrast[:, 1], logo_seen=logo_seen,
+                      image_seen=image_seen)
 
 
 def polar_task(path: str, params: TrackParams, max_frames: int | None = None,

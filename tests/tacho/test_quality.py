@@ -164,3 +164,21 @@ def test_a_clip_of_a_few_frames_gets_a_verdict_not_a_traceback(tmp_path, n_frame
         q = res.meta.quality
         assert q.verdict in ("unusable", "degraded") and q.reasons and not any(res.ias.valid), (method, q)
         assert all("could be  rpm" not in r for r in q.reasons)  # no empty candidate list
+
+
+def test_a_hand_held_screw_head_is_confirmed_by_its_rotation_about_the_seen_centre(tmp_path):
+    """A hex screw at 3 rev/s filmed hand-held (2 px RMS of shake at 720p): about the fixed axis the
+    image's rotation contradicts the right track in about half the frames (0.29 valid); measured
+    about the centre each frame's fit saw as well, it confirms it (about 0.5 valid), and no valid
+    sample is more than 2 % off."""
+    cfg = preset("phone", width=1280, height=720, seconds=5, profile="constant", max_rev_per_s=3.0, seed=3,
+                 shake_px=2.0)
+    path = str(tmp_path / "hand_held.mp4")
+    render_video(path, cfg)
+    r = track_video(path, TrackParams(method="hex"))
+    t = np.asarray(r.ias.t_s)
+    v = np.array([np.nan if x is None else x for x in r.ias.rev_per_s])
+    ok = np.asarray(r.ias.valid, bool)
+    truth = scene_params(cfg).profile.rev_per_s(t)
+    assert r.meta.quality.verdict != "unusable" and r.meta.quality.valid_fraction >= 0.4, r.meta.quality
+    assert np.all(np.abs(v[ok] - truth[ok]) <= 0.02 * np.abs(truth[ok]))
