@@ -609,11 +609,10 @@ def crosscheck(records: list[FrameRecord], t_angle: np.ndarray, angle: np.ndarra
     else:
         inc[1:] = TWO_PI * hil_rev_per_s[1:] * np.diff(t_angle)
     image = image_speed(t_angle, inc, lag, height, params.lowpass_order, params.lowpass_cutoff)
+    # (where no frame's fit saw a centre these are the fixed axis' peaks again: confirming by either is the same)
     lag_s, height_s = rotation_peak_arrays(records, seen=True)
-    image_seen = None
-    if np.isfinite(height_s).any() and not (np.array_equal(lag_s, lag, equal_nan=True)
-                                            and np.array_equal(height_s, height, equal_nan=True)):
-        image_seen = image_speed(t_angle, inc, lag_s, height_s, params.lowpass_order, params.lowpass_cutoff)
+    image_seen = image_speed(t_angle, inc, lag_s, height_s, params.lowpass_order, params.lowpass_cutoff) \
+        if np.isfinite(height_s).any() else None
     contrast = np.array([[nan if c is None else c for c in r.hex_contrast] for r in records], dtype=float)
     logo_seen = None
     if params.stages >= 3:
