@@ -16,7 +16,7 @@ check them against the image (:mod:`engine.tacho.quality`):
   (a round hub cap, noise or a blade pattern do not follow it, a hexagonal
   nut or screw head does, even blurred by the rotation).
 
-Only numpy and OpenCV: a worker imports this with the tracker.
+Only numpy, scipy.fft and OpenCV: a worker imports this with the tracker.
 Angles are radians, counter-clockwise positive as seen in the video.
 """
 
@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import scipy.fft as _fft  # pocketfft that keeps float32 (numpy's took 5x as long on a block of polar images)
 
 TWO_PI = 2.0 * np.pi
 N_PEAKS = 4  # correlation peaks kept per frame pair
@@ -154,10 +155,10 @@ def _alias_scores(polar: np.ndarray, static: np.ndarray, lag0: np.ndarray) -> np
     n, _, n_bins = polar.shape
     out = np.full((n, 6), np.nan)
     moving = polar.astype(np.float32) - static.astype(np.float32)
-    spec = np.fft.rfft(moving, axis=2)
+    spec = _fft.rfft(moving, axis=2)
     spec[:, :, ::6] = 0.0  # the mean and every sixth harmonic: what a hexagon (or 6, 12 blades) puts there
     energy = (np.abs(spec) ** 2).sum(axis=(1, 2))
-    c = np.fft.irfft((spec[1:] * np.conj(spec[:-1])).sum(axis=1), UPSAMPLE * n_bins, axis=1)
+    c = _fft.irfft((spec[1:] * np.conj(spec[:-1])).sum(axis=1), UPSAMPLE * n_bins, axis=1)
     norm = np.sqrt(energy[1:] * energy[:-1])
     good = (norm > 1e-12) & np.isfinite(lag0[1:])
     m = UPSAMPLE * n_bins
@@ -173,14 +174,14 @@ def _correlate(polar: np.ndarray, static: np.ndarray, k: int) -> tuple[np.ndarra
     lags = np.full((n, k), np.nan)
     heights = np.full((n, k), np.nan)
     moving = polar.astype(np.float32) - static.astype(np.float32)
-    spec = np.fft.rfft(moving, axis=2)
+    spec = _fft.rfft(moving, axis=2)
     energy = np.einsum("ijk,ijk->i", moving, moving, dtype=np.float64)
     n_bins = polar.shape[2]
     # c[m] = sum over radii and angles of cur(phi + m) prev(phi): a pattern
     # turned counter-clockwise by d bins peaks at m = d
     # zero-padded (x UPSAMPLE): the band-limited correlation between the bins, so
     # that the parabola through the peak does not lock onto whole bins
-    c = np.fft.irfft((spec[1:] * np.conj(spec[:-1])).sum(axis=1), UPSAMPLE * n_bins, axis=1) * UPSAMPLE
+    c = _fft.irfft((spec[1:] * np.conj(spec[:-1])).sum(axis=1), UPSAMPLE * n_bins, axis=1) * UPSAMPLE
     norm = np.sqrt(energy[1:] * energy[:-1])
     good = norm > 1e-12
     c = c / np.where(good, norm, 1.0)[:, None]
@@ -251,7 +252,7 @@ class RotationEvidence:
                 lags_seen, heights_seen = lags_seen[1:], heights_seen[1:]
         # each frame's moving pattern (its own block's static scene removed) at the mark harmonics
         own = np.stack(self.polar).astype(np.float32) - static.astype(np.float32)
-        marks = np.fft.rfft(own, axis=2)[:, :, MARK_HARMONICS].astype(np.complex64) / np.float32(own.shape[2])
+        marks = _fft.rfft(own, axis=2)[:, :, MARK_HARMONICS].astype(np.complex64) / np.float32(own.shape[2])
         for j, idx in enumerate(self.frames):
             self.out[idx] = (lags[j], heights[j], aliases[j], marks[j], lags_seen[j], heights_seen[j])
         self.before = (self.frames[-1], self.polar[-1], self.seen[-1])
