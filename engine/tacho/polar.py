@@ -1178,7 +1178,8 @@ def _prefetched(frames, depth: int = 6):
 
 
 def _fmt_rpm(v: float) -> str:
-    return f"{v:+.0f}"
+    r = round(v)  # (an int: a candidate of -0.1 rpm reads 0, not -0)
+    return f"{r:+d}" if r else "0"
 
 
 def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, cutoff,

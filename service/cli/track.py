@@ -228,7 +228,7 @@ def verdict_status(result) -> int:
     amb = getattr(result.meta, "ambiguity", None)
     if amb:
         listed = amb.get("candidates_rpm", [])
-        cands = ", ".join(f"{c:.0f}" for c in listed[:8])  # (nearest standstill first)
+        cands = ", ".join(f"{round(c):d}" for c in listed[:8])  # (round: -0.1 rpm reads 0, not -0)  # (nearest standstill first)
         if len(listed) > 8:
             cands += f" or {len(listed) - 8} more (meta.ambiguity.candidates_rpm)"
         sys.stderr.write(f"ordertrack: warning: a {amb.get('symmetry')}-fold pattern: the speed is one of {cands} rpm "

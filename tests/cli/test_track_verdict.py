@@ -84,6 +84,22 @@ def test_verdict_status_directly(capsys):
     assert err.count("\n") == 1 and "unusable" in err
 
 
+def test_a_candidate_next_to_standstill_reads_0_not_minus_0(capsys):
+    from engine.tacho.models import Quality
+    from engine.tacho.polar import _fmt_rpm
+
+    from service.cli.track import verdict_status
+
+    class R:
+        def __init__(self):
+            self.meta = type("M", (), {"quality": Quality(verdict="degraded", valid_fraction=0.0, reasons=["x"]),
+                                       "ambiguity": {"symmetry": 9, "candidates_rpm": [-0.1, 199.9, -200.1]}})()
+
+    assert verdict_status(R()) == 0
+    err = capsys.readouterr().err
+    assert "one of 0, 200, -200 rpm" in err, err
+    assert [_fmt_rpm(v) for v in (-0.1, 0.4, 199.9, -200.1)] == ["0", "0", "+200", "-200"]
+
 
 def test_an_ambiguous_rotor_warns_once_with_its_candidates_and_exits_0(tmp_path):
     """A plain 4-bladed rotor at 60 deg/frame: measured, but only modulo 90 deg per frame."""
