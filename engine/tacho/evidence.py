@@ -185,9 +185,39 @@ def _correlate(polar: np.ndarray, static: np.ndarray, k: int) -> tuple[np.ndarra
     norm = np.sqrt(energy[1:] * energy[:-1])
     good = norm > 1e-12
     c = c / np.where(good, norm, 1.0)[:, None]
-    lg, ht = _peaks(c.astype(np.float64), k)
+    # What is fixed on screen and multiplies the turning pattern (a light gradient, a highlight that
+    # saturates part of the head, an arc of the annulus where nothing turns) makes the correlation
+    # fall off with the lag as the envelope's own overlap with itself does, and pulls every peak
+    # towards 0 (seen: 2 % slow at 43 deg/frame, and the right track unconfirmed). The peaks are
+    # found with that overlap divided out; their heights stay the plain correlation there.
+    env = _envelope_overlap(moving)
+    lg, ht = _peaks((c / env[None, :]).astype(np.float64), k)
+    at = np.round(np.nan_to_num(lg) * (c.shape[1] / TWO_PI)).astype(np.int64) % c.shape[1]
+    ht = ht * env[at]
     lags[1:][good], heights[1:][good] = lg[good], ht[good]
     return lags, heights
+
+
+#: the envelope's overlap is not divided out below this fraction of its value at lag 0
+ENVELOPE_FLOOR = 0.2
+
+
+def _envelope_overlap(moving: np.ndarray) -> np.ndarray:
+    """How much of the moving pattern's envelope overlaps itself turned by each lag, 1 at lag 0.
+
+    ``moving``: polar images with the static scene removed, ``(n, radii, bins)``.
+    The envelope is each bin's standard deviation over the frames (where the
+    image changes, and how much); its circular autocorrelation, summed over
+    radii, on the correlation's lag grid (``UPSAMPLE`` per bin), floored at
+    :data:`ENVELOPE_FLOOR`.
+    """
+    n_bins = moving.shape[2]
+    s = moving.std(axis=0, dtype=np.float64)
+    spec = np.fft.rfft(s, axis=1)
+    o = np.fft.irfft((spec * np.conj(spec)).sum(axis=0), UPSAMPLE * n_bins)
+    if not o[0] > 0:
+        return np.ones(UPSAMPLE * n_bins)
+    return np.maximum(o / o[0], ENVELOPE_FLOOR)
 
 
 class RotationEvidence:

@@ -62,6 +62,29 @@ def test_rotation_peaks_measure_a_turned_pattern_with_the_static_scene_removed()
     assert (heights[1:, 0] > 0.8).all()
 
 
+def test_rotation_peaks_are_not_pulled_towards_zero_by_light_fixed_on_screen():
+    # a smooth turning pattern (a broad correlation peak) lit unevenly by light fixed on screen:
+    # one half of the ROI in shadow. The turning part is seen through that envelope, whose overlap
+    # with itself falls off with the lag; not divided out, it read 0.49 deg short of 43.1 deg/frame
+    n, rng = 121, np.random.default_rng(3)
+    base = cv2.GaussianBlur(rng.random((n, n)).astype(np.float32), (0, 0), 5.0)
+    base = (base - base.mean()) / base.std() * 0.15 + 0.5
+    xx = np.mgrid[0:n, 0:n][1].astype(np.float32)
+    gain = cv2.GaussianBlur(np.where(xx > 60, 1.0, 0.15).astype(np.float32), (0, 0), 3.0)
+    sampler = PolarSampler(n)
+    step_deg = 43.1
+    frames = []
+    for k in range(40):
+        m = cv2.getRotationMatrix2D(((n - 1) / 2, (n - 1) / 2), step_deg * k, 1.0)
+        turned = cv2.warpAffine(base, m, (n, n), borderMode=cv2.BORDER_REFLECT)
+        frames.append(sampler.sample((turned * gain).astype(np.float32)))
+    lags, heights = rotation_peaks(np.stack(frames))
+    d = np.degrees((lags[1:, 0] + np.pi) % (2 * np.pi) - np.pi)
+    assert abs(float(np.mean(d)) - step_deg) < 0.1, np.mean(d)
+    # the heights stay the plain normalised correlation (1 for a perfect match)
+    assert (heights[1:, 0] > 0.6).all() and (heights[1:, 0] <= 1.0 + 1e-6).all()
+
+
 def test_image_speed_confirms_a_right_track_and_rejects_a_wrong_one():
     fs, n = 30.0, 240
     t = np.arange(n) / fs
