@@ -87,6 +87,7 @@ Public API: :func:`track_polar`, :class:`PolarResult`.
 
 from __future__ import annotations
 
+import logging
 import os
 import time
 from dataclasses import dataclass, field
@@ -109,6 +110,8 @@ from .roi import rotation_center
 from .video import crop_for, iter_frames, probe
 
 __all__ = ["track_polar", "PolarResult"]
+
+_log = logging.getLogger(__name__)
 
 TWO_PI = 2.0 * np.pi
 
@@ -290,6 +293,7 @@ class _Measure:
         self.sampler = AnnulusSampler(radii, n_bins, center)
         self.n_bins = n_bins
         self.probing = probing  # radii not chosen yet: the first block decides
+        self.rows: np.ndarray | None = None  # the probe's rows it chose
         self.symmetry = symmetry
         self.block: int | None = None
         self.polar: list[np.ndarray] = []
@@ -338,12 +342,27 @@ class _Measure:
             rows = rows[np.round(np.linspace(0, rows.size - 1, MAX_RADII)).astype(int)]
         return rows
 
+    def add_block(self, index: np.ndarray, t_s: np.ndarray, stack: np.ndarray) -> None:
+        """A whole block's frames at once, their polar images already unwrapped (``stack``, as
+        :meth:`add` would have stacked them): what the parallel decode hands over."""
+        if self.frames:
+            self._flush()
+        self.block = int(index[0]) // BLOCK_FRAMES
+        self.frames = [int(i) for i in index]
+        self.index.extend(self.frames)
+        self.t.extend(float(x) for x in t_s)
+        self._measure_block(stack)
+
     def _flush(self) -> None:
         if not self.frames:
             return
-        stack = np.stack(self.polar)
+        self._measure_block(np.stack(self.polar))
+
+    def _measure_block(self, stack: np.ndarray) -> None:
+        """Measure the block of ``self.frames``, whose polar images are ``stack``."""
         if self.probing:
             rows = self._choose_rows(stack)
+            self.rows = rows  # (the parallel decode unwraps the later frames at these rows only)
             stack = stack[:, rows]
             self.sampler = AnnulusSampler(self.sampler.radii[rows], self.n_bins, self.sampler.center)
             self.probing = False
@@ -1027,6 +1046,7 @@ def track_polar(
     lowpass_cutoff: float = 0.1,
     max_frames: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    workers: int = 1,
 ) -> PolarResult:
     """Speed of any rotating part from the rotation of an annulus around its axis.
 
@@ -1057,6 +1077,15 @@ def track_polar(
         Only the first frames.
     progress : callable, optional
         ``progress(done, total)`` after each frame.
+    workers : int
+        Processes that decode and unwrap the frames: with 2 or more, spawned
+        worker processes (single-threaded decoders, see
+        :mod:`engine.tacho.polar_segments`) take contiguous segments of the
+        video while this process measures the blocks in frame order. The
+        result does not depend on it: the same frames, timestamps and polar
+        images, measured in the same order (where a seek would decode a frame
+        otherwise than reading on, the video is read in order here instead).
+        1 decodes in this process (in a thread of its own).
 
     Returns
     -------
@@ -1093,6 +1122,21 @@ def track_polar(
     if (center_x is None) != (center_y is None):
         raise BadParameter("give both center_x and center_y, or neither", param="center")
     n_total = info.n_frames if max_frames is None else max(0, min(info.n_frames, int(max_frames)))
+    pool = None
+    if int(workers) >= 2 and n_total >= 2 * SEGMENT_FRAMES:
+        # started now: the workers import and read the file's timestamps while the centre is found here
+        pool = _SegmentPool.start(path, int(workers))
+    try:
+        return _track_polar(path, info, n_total, center_x, center_y, radii, symmetry, rpm_range, either_direction,
+                            ranges, readout_s, lowpass_order, lowpass_cutoff, progress, pool, t0)
+    finally:
+        if pool is not None:
+            pool.close()
+
+
+def _track_polar(path, info, n_total, center_x, center_y, radii, symmetry, rpm_range, either_direction, ranges,
+                 readout_s, lowpass_order, lowpass_cutoff, progress, pool, t0) -> PolarResult:
+    """:func:`track_polar` past its checks of the parameters (``pool``: the started workers, or None)."""
     cx, cy, why = rotation_center(path, info, center_x, center_y)
     unusable_because: list[str] = [why] if why else []
     if radii is None:
@@ -1100,21 +1144,37 @@ def track_polar(
         probe_radii = np.linspace(r_lo, r_hi, PROBE_RADII)
         probing = True
     else:
+        r1, r2 = (float(v) for v in radii)
         n_r = int(np.clip(round((r2 - r1) / 4.0), 8, MAX_RADII))
         probe_radii = np.linspace(r1, r2, n_r)
         r_hi = r2
         probing = False
     n_bins = _n_bins_for(float(probe_radii[-1]))
     crop = crop_for(cx, cy, int(2 * np.ceil(r_hi) + 7), info.width, info.height)
-    meas = _Measure(probe_radii, n_bins, (cx - crop.x0, cy - crop.y0), probing, symmetry,
-                    readout_s=readout_s, frame_height=info.height, rpm_range=ranges)
-    done = 0
+
+    def measure():
+        return _Measure(probe_radii, n_bins, (cx - crop.x0, cy - crop.y0), probing, symmetry,
+                        readout_s=readout_s, frame_height=info.height, rpm_range=ranges)
+
+    meas = measure()
     try:
-        for fr in _prefetched(iter_frames(path, crop, stop=n_total, luma_plane=True)):
-            meas.add(fr.index, fr.t_s, fr.image)
-            done += 1
-            if progress is not None:
-                progress(done, n_total)
+        done = None
+        if pool is not None:
+            try:
+                done = _track_segments(path, meas, crop, n_total, pool, progress)
+            except _ParallelFailed as exc:
+                # the frames in order here instead (the same result, only slower)
+                _log.info("%s: polar workers fell back to one decoder: %s", path, exc)
+                pool.close()
+                meas.spill.close()
+                meas = measure()
+        if done is None:
+            done = 0
+            for fr in _prefetched(iter_frames(path, crop, stop=n_total, luma_plane=True)):
+                meas.add(fr.index, fr.t_s, fr.image)
+                done += 1
+                if progress is not None:
+                    progress(done, n_total)
         if done < 2:
             raise InputError(f"{path}: fewer than 2 decodable frames: no rotation to measure")
         meas.finish()
@@ -1175,6 +1235,236 @@ def _prefetched(frames, depth: int = 6):
         close = getattr(frames, "close", None)
         if close is not None:
             close()
+
+
+
+# --- the parallel decode (workers >= 2) ------------------------------------------------
+
+#: frames a polar worker decodes after one seek: short enough that the workers finish about together
+#: (the last segments are the ones waited for), long enough that the seek's decoding from the key
+#: frame before it stays small beside them
+SEGMENT_FRAMES = 120
+#: segments handed out beyond one per worker: what the workers may decode ahead of the block measured
+#: here (their polar images wait on disk: at most workers + SEGMENTS_AHEAD segments' worth)
+SEGMENTS_AHEAD = 2
+
+
+class _ParallelFailed(Exception):
+    """The workers cannot give the frames a read in order gives (a seek that decodes otherwise, a lost
+    worker): the caller reads them in order instead."""
+
+
+class _SegmentPool:
+    """Spawned polar workers (:func:`engine.tacho.polar_segments.worker_main`), their queues and the
+    temporary directory of their segments' files; :meth:`close` stops them and removes it."""
+
+    def __init__(self):
+        self.procs: list = []
+        self.dir: str | None = None
+        self.tasks = self.out = None
+
+    @classmethod
+    def start(cls, path: str, workers: int) -> "_SegmentPool":
+        import multiprocessing as mp
+        import tempfile
+
+        from . import polar_segments
+
+        pool = cls()
+        ctx = mp.get_context("spawn")  # (a fork would copy this process' threads and memory)
+        try:
+            pool.dir = tempfile.mkdtemp(prefix="ordertrack-polar-")
+            pool.tasks, pool.out = ctx.Queue(), ctx.Queue()
+            for _ in range(workers):
+                proc = ctx.Process(target=polar_segments.worker_main, args=(path, pool.tasks, pool.out),
+                                   name="ordertrack-polar", daemon=True)
+                proc.start()
+                pool.procs.append(proc)
+        except BaseException:
+            pool.close()
+            raise
+        return pool
+
+    def get(self, poll_s: float = 0.5):
+        """The next message from the workers; :class:`_ParallelFailed` when one died without one."""
+        import queue
+
+        while True:
+            try:
+                return self.out.get(timeout=poll_s)
+            except queue.Empty:
+                if all(p.is_alive() for p in self.procs):
+                    continue
+                try:  # (what a dying worker put last may still be on its way)
+                    return self.out.get(timeout=poll_s)
+                except queue.Empty:
+                    raise _ParallelFailed("a polar worker process died") from None
+
+    def close(self) -> None:
+        import shutil
+
+        if self.tasks is not None:
+            for _ in self.procs:
+                self.tasks.put(None)
+        for p in self.procs:
+            p.join(timeout=0.5)
+            if p.is_alive():  # (busy with a segment nobody waits for any more)
+                p.terminate()
+                p.join(timeout=2.0)
+        self.procs = []
+        for q in (self.tasks, self.out):
+            if q is not None:
+                q.cancel_join_thread()
+                q.close()
+        self.tasks = self.out = None
+        if self.dir is not None:
+            shutil.rmtree(self.dir, ignore_errors=True)
+            self.dir = None
+
+
+def _read_into(fd: int, dst: np.ndarray, offset: int) -> None:
+    """Fill the C-contiguous ``dst`` with the bytes at ``offset`` of ``fd``."""
+    view = memoryview(dst).cast("B")
+    while view:
+        got = os.preadv(fd, [view], offset)
+        if got <= 0:
+            raise OSError(f"polar segment file: {view.nbytes} bytes short at offset {offset}")
+        view, offset = view[got:], offset + got
+
+
+def _track_segments(path: str, meas: _Measure, crop, n_total: int, pool: _SegmentPool,
+                    progress: Callable[[int, int], None] | None) -> int:
+    """Feed ``meas`` the frames ``[0, n_total)`` that ``pool``'s workers decode and unwrap; returns their number.
+
+    The frames are cut into segments of ``SEGMENT_FRAMES``; each worker takes the
+    next one, seeks to it (one frame early) and appends its polar images to the
+    segment's file. Here the blocks are put together in frame order and measured
+    (:meth:`_Measure.add_block`) as soon as their frames are in, while the workers
+    decode on. Before the first block has chosen the annulus' rows, a worker past
+    that block samples all the probe's radii, unweighted; its images are cut to the
+    rows and weighted here exactly as :meth:`AnnulusSampler.sample` weights them.
+
+    The result is the in-order read's: each segment's first decoded frame, the one
+    before it, must be the previous segment's last (index, timestamp and pixels),
+    its frames must follow on, and a segment that ends early ends the video (as a
+    read in order stops). Otherwise :class:`_ParallelFailed`. A worker's error is
+    raised when its segment is reached (a read in order meets it there).
+    """
+    bounds = [(a, min(a + SEGMENT_FRAMES, n_total)) for a in range(0, n_total, SEGMENT_FRAMES)]
+    probe_radii = meas.sampler.radii.copy()
+    split = BLOCK_FRAMES if meas.probing else 0
+    base = dict(crop=(crop.x0, crop.y0, crop.size), center=tuple(meas.sampler.center), n_bins=meas.n_bins,
+                block_frames=BLOCK_FRAMES)
+    segs: dict[int, dict] = {}
+    n_sent = 0
+
+    def dispatch() -> None:
+        nonlocal n_sent
+        k = n_sent
+        a, b = bounds[k]
+        if meas.probing:  # the rows are not chosen yet: the probe block as sampled, the rest bare
+            before, after = (probe_radii, True), (probe_radii, False)
+        else:
+            before = after = (meas.sampler.radii.copy(), True)
+        task = dict(base, seg=k, start=a, stop=b, split=split, before=before, after=after,
+                    file=os.path.join(pool.dir, f"segment-{k}.f32"))
+        segs[k] = dict(task=task, seam=False, pieces=[], end=None, error=None)
+        pool.tasks.put(task)
+        n_sent += 1
+
+    def pump() -> None:
+        msg = pool.get()
+        kind, k = msg[0], msg[1]
+        if kind == "ready":
+            return
+        if k not in segs:  # (an error before any segment: reading the file's timestamps)
+            if kind == "error":
+                raise msg[2]
+            return
+        st = segs[k]
+        if kind == "seam":
+            st["seam"] = (msg[2],)
+        elif kind == "piece":
+            st["pieces"].append(msg[2:])
+        elif kind == "end":
+            st["end"] = msg[2:]
+        elif kind == "error":
+            st["error"] = msg[2]
+
+    for _ in range(min(len(bounds), len(pool.procs) + SEGMENTS_AHEAD)):
+        dispatch()
+    done = 0
+    prev_last = None
+    block: dict | None = None  # the block being put together: its frames' index, t_s and images
+
+    def finish_block() -> None:
+        nonlocal block
+        n = block["n"]
+        meas.add_block(np.concatenate(block["index"]), np.concatenate(block["t"]), block["stack"][:n])
+        block = None
+
+    for k, (a, b) in enumerate(bounds):
+        st = segs[k]
+        while st["seam"] is False and st["error"] is None:
+            pump()
+        if st["error"] is not None:
+            raise st["error"]
+        if k > 0 and st["seam"][0] != prev_last:
+            raise _ParallelFailed(f"frame {a - 1} decoded after a seek differs from the one read on to it")
+        expect = a
+        fd = os.open(st["task"]["file"], os.O_RDONLY)
+        try:
+            while True:
+                while not st["pieces"] and st["end"] is None and st["error"] is None:
+                    pump()
+                if st["error"] is not None and not st["pieces"]:
+                    raise st["error"]
+                if not st["pieces"]:
+                    break  # the segment's end
+                index, t_s, offset = st["pieces"].pop(0)
+                n = index.size
+                if not (index[0] == expect and np.all(np.diff(index) == 1)):
+                    raise _ParallelFailed(f"segment from frame {a}: frames {index[0]}.. where {expect} was next")
+                expect += n
+                spec = st["task"]["before"] if index[0] < st["task"]["split"] else st["task"]["after"]
+                rows_here, n_bins = len(spec[0]), meas.n_bins
+                if block is None:
+                    b0 = int(index[0]) // BLOCK_FRAMES * BLOCK_FRAMES
+                    size = min(b0 + BLOCK_FRAMES, n_total) - b0
+                    block = dict(first=b0, n=0, index=[], t=[],
+                                 stack=np.empty((size, meas.sampler.radii.size, n_bins), np.float32))
+                dst = block["stack"][block["n"]:block["n"] + n]
+                if spec[1]:
+                    if rows_here != dst.shape[1]:
+                        raise _ParallelFailed("a segment was unwrapped at other radii than its block's")
+                    _read_into(fd, dst, offset)
+                else:
+                    # bare probe samples: this block's rows of them, weighted as the chosen sampler weighs
+                    raw = np.empty((n, rows_here, n_bins), np.float32)
+                    _read_into(fd, raw, offset)
+                    np.multiply(raw[:, meas.rows], meas.sampler.row_weight, out=dst)
+                    del raw
+                block["index"].append(index)
+                block["t"].append(t_s)
+                block["n"] += n
+                if progress is not None:
+                    for j in range(n):
+                        progress(done + j + 1, n_total)
+                done += n
+                if block["n"] == block["stack"].shape[0]:
+                    finish_block()
+        finally:
+            os.close(fd)
+        n_frames, prev_last = st["end"]
+        os.unlink(st["task"]["file"])
+        del segs[k]
+        if n_frames < b - a:
+            break  # the stream ended inside this segment: so does a read in order
+        if n_sent < len(bounds):
+            dispatch()
+    if block is not None and block["n"]:
+        finish_block()
+    return done
 
 
 def _fmt_rpm(v: float) -> str:

@@ -126,6 +126,7 @@ def iter_frames(
     step: int = 1,
     decode_threads: int = 0,
     luma_plane: bool = False,
+    timestamps: np.ndarray | None = None,
 ) -> Iterator[Frame]:
     """Stream frames ``start <= index < stop`` (every ``step``-th) in order.
 
@@ -139,13 +140,16 @@ def iter_frames(
     full frame (about 1.3-1.7x the decode rate at 1080p); where the stream's
     pixel format has no 8-bit luma plane (:func:`has_luma_plane`), the
     colour path as without it.
+
+    ``timestamps``: the file's :func:`packet_timestamps`, if known (the seek
+    to ``start`` checks against them; a caller seeking often reads them once).
     """
     # The hexagon path keeps the colour round trip: the Y plane measured worse
     # on faint logos there (the BGR conversion's rounding dithers the
     # 219-level luma, which the threshold and the logo match profit from).
     # The polar path correlates grey levels and is indifferent to that.
     luma_plane = bool(luma_plane and gray and has_luma_plane(path))
-    cap, index = open_at(path, start, threads=decode_threads)
+    cap, index = open_at(path, start, timestamps, threads=decode_threads)
     if luma_plane:
         cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
     try:
@@ -178,7 +182,8 @@ def iter_frames(
                     if img.ndim != 2 or img.dtype != np.uint8:
                         raise InputError(f"{path}: the decoder gave no 8-bit luma plane (shape {img.shape}, "
                                          f"{img.dtype}) for frame {index}")
-                    yield Frame(index, t_s, img.astype(np.float32) * np.float32(1.0 / 255.0))
+                    # (one pass, no uint8 -> float32 temporary: the same float32 product)
+                    yield Frame(index, t_s, np.multiply(img, np.float32(1.0 / 255.0), dtype=np.float32))
                 else:
                     yield Frame(index, t_s, luminance(img) if gray else img)
             index += 1
