@@ -342,40 +342,52 @@ class _Measure:
             rows = rows[np.round(np.linspace(0, rows.size - 1, MAX_RADII)).astype(int)]
         return rows
 
-    def add_block(self, index: np.ndarray, t_s: np.ndarray, stack: np.ndarray) -> None:
+    def add_block(self, index: np.ndarray, t_s: np.ndarray, stack: np.ndarray, led: bool = False) -> None:
         """A whole block's frames at once, their polar images already unwrapped (``stack``, as
-        :meth:`add` would have stacked them): what the parallel decode hands over."""
+        :meth:`add` would have stacked them): what the parallel decode hands over. ``led``: ``stack[0]``
+        is the image of the frame before the block (:meth:`leads`), the block's from ``stack[1]`` on."""
         if self.frames:
             self._flush()
         self.block = int(index[0]) // BLOCK_FRAMES
         self.frames = [int(i) for i in index]
         self.index.extend(self.frames)
         self.t.extend(float(x) for x in t_s)
-        self._measure_block(stack)
+        self._measure_block(stack, led)
+
+    def leads(self, first: int) -> bool:
+        """Whether the frame before ``first`` was measured last: it then leads the pairs of the block
+        from ``first`` on (its image is ``self.before[1]``)."""
+        return self.before is not None and self.before[0] == first - 1
 
     def _flush(self) -> None:
         if not self.frames:
             return
-        self._measure_block(np.stack(self.polar))
+        if not self.probing and self.leads(self.frames[0]):
+            # stacked with the frame before: the block is not copied a second time to put it in front
+            self._measure_block(np.stack([self.before[1]] + self.polar), led=True)
+        else:
+            self._measure_block(np.stack(self.polar))
 
-    def _measure_block(self, stack: np.ndarray) -> None:
-        """Measure the block of ``self.frames``, whose polar images are ``stack``."""
+    def _measure_block(self, stack: np.ndarray, led: bool = False) -> None:
+        """Measure the block of ``self.frames``, whose polar images are ``stack`` (``led``: after the
+        image of the frame before them)."""
         if self.probing:
             rows = self._choose_rows(stack)
             self.rows = rows  # (the parallel decode unwraps the later frames at these rows only)
             stack = stack[:, rows]
             self.sampler = AnnulusSampler(self.sampler.radii[rows], self.n_bins, self.sampler.center)
             self.probing = False
-        lead = self.before is not None and self.before[0] == self.frames[0] - 1
-        if lead:
+        lead = led or self.leads(self.frames[0])
+        if lead and not led:
             stack = np.concatenate([self.before[1][None], stack])
         self.before = (self.frames[-1], stack[-1])
         own = slice(1 if lead else 0, None)
         spec = scipy.fft.rfft(stack, axis=2)  # (scipy's pocketfft keeps float32: ~3x numpy's here)
         k_top = spec.shape[2] - 1
-        moving = spec - spec.mean(axis=0)
+        mean = spec.mean(axis=0)
+        moving = spec - mean
         # (for the symmetry test: without what a shaking camera's translation puts in the first harmonic)
-        p = harmonic_power(_without_translation(moving[own], spec.mean(axis=0), self.sampler.radii))
+        p = _power_without_translation(moving[own], mean, self.sampler.radii)
         self.power = p if self.power is None else self.power + p
         if self.symmetry is None:
             # the rolling shutter's shear spreads an N-fold pattern's power to N +- 1 (seen: a fast
@@ -571,8 +583,12 @@ class _Spill:
                 import tempfile
 
                 self.fh = tempfile.TemporaryFile(prefix="ordertrack-polar-", buffering=0)
-            # unbuffered, at an explicit offset: get() reads with os.pread, past any buffer
-            os.pwrite(self.fh.fileno(), data.tobytes(), self.bytes)
+            # unbuffered, at an explicit offset: get() reads with os.pread, past any buffer (and
+            # straight from the array: no bytes copy of the block)
+            view, at = memoryview(data).cast("B"), self.bytes
+            while view:
+                wrote = os.pwrite(self.fh.fileno(), view, at)
+                view, at = view[wrote:], at + wrote
         except OSError:  # a full temporary disk: the rest goes uncorrected, the track goes on
             self.full = True
             return
@@ -624,6 +640,30 @@ def _without_translation(moving: np.ndarray, mean: np.ndarray, radii: np.ndarray
     return out
 
 
+def _power_without_translation(moving: np.ndarray, mean: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """``harmonic_power(_without_translation(moving, mean, radii))``, without copying ``moving``.
+
+    The first harmonic is replaced in place for the sum and put back after it
+    (``moving`` is unchanged on return): the same numbers as the copy gives, the
+    sum taken over an array of the same shape and strides.
+    """
+    if moving.shape[2] < 2 or moving.shape[1] < 3:
+        return harmonic_power(moving)
+    g = np.gradient(mean[:, 0].real.astype(np.float64), np.asarray(radii, dtype=np.float64))
+    gg = float(g @ g)
+    if not gg > 0:
+        return harmonic_power(moving)
+    c1 = moving[:, :, 1]
+    a = (c1 @ g) / gg  # (n,) complex: the frame's shift, in these units
+    shifted = c1 - a[:, None] * g[None, :].astype(c1.real.dtype)
+    kept = c1.copy()
+    moving[:, :, 1] = shifted
+    try:
+        return harmonic_power(moving)
+    finally:
+        moving[:, :, 1] = kept
+
+
 def _sheared_out_power(stack: np.ndarray, radii: np.ndarray) -> np.ndarray | None:
     """The harmonic power of a block of polar images with the rolling-shutter shear that concentrates it most undone.
 
@@ -658,7 +698,7 @@ def _sheared_out_power(stack: np.ndarray, radii: np.ndarray) -> np.ndarray | Non
             warped = np.stack([cv2.remap(f, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP) for f in sub])
         spec = scipy.fft.rfft(warped, axis=2)
         mean = spec.mean(axis=0)
-        return harmonic_power(_without_translation(spec - mean, mean, radii))
+        return _power_without_translation(spec - mean, mean, radii)
 
     def peak(pw: np.ndarray) -> float:
         band = pw[1:top + 1]
@@ -1399,8 +1439,14 @@ def _track_segments(path: str, meas: _Measure, crop, n_total: int, pool: _Segmen
 
     def finish_block() -> None:
         nonlocal block
-        n = block["n"]
-        meas.add_block(np.concatenate(block["index"]), np.concatenate(block["t"]), block["stack"][:n])
+        n, lead = block["n"], block["lead"]
+        stack = block["stack"][:lead + n]
+        led = bool(lead) and meas.leads(block["first"])
+        if lead and not led:
+            stack = stack[1:]
+        elif led:
+            stack[0] = meas.before[1]  # (the slot kept in front: the block is not copied to put it there)
+        meas.add_block(np.concatenate(block["index"]), np.concatenate(block["t"]), stack, led=led)
         block = None
 
     for k, (a, b) in enumerate(bounds):
@@ -1431,9 +1477,11 @@ def _track_segments(path: str, meas: _Measure, crop, n_total: int, pool: _Segmen
                 if block is None:
                     b0 = int(index[0]) // BLOCK_FRAMES * BLOCK_FRAMES
                     size = min(b0 + BLOCK_FRAMES, n_total) - b0
-                    block = dict(first=b0, n=0, index=[], t=[],
-                                 stack=np.empty((size, meas.sampler.radii.size, n_bins), np.float32))
-                dst = block["stack"][block["n"]:block["n"] + n]
+                    lead = int(b0 > 0 and not meas.probing)  # a slot in front for the frame before the block
+                    block = dict(first=b0, n=0, lead=lead, index=[], t=[],
+                                 stack=np.empty((lead + size, meas.sampler.radii.size, n_bins), np.float32))
+                at = block["lead"] + block["n"]
+                dst = block["stack"][at:at + n]
                 if spec[1]:
                     if rows_here != dst.shape[1]:
                         raise _ParallelFailed("a segment was unwrapped at other radii than its block's")
@@ -1451,7 +1499,7 @@ def _track_segments(path: str, meas: _Measure, crop, n_total: int, pool: _Segmen
                     for j in range(n):
                         progress(done + j + 1, n_total)
                 done += n
-                if block["n"] == block["stack"].shape[0]:
+                if block["lead"] + block["n"] == block["stack"].shape[0]:
                     finish_block()
         finally:
             os.close(fd)
