@@ -254,7 +254,9 @@ def track_video(
     params : TrackParams
     workers : int
         Processes (or, with ``executor``, the executor's parallelism); 1 tracks in this process.
-        The result does not depend on it: every value tracks the same chunks.
+        The result does not depend on it: every value tracks the same chunks. For the polar
+        method, the processes that decode and unwrap its frames (the same frames, the same
+        result; with ``executor`` it stays one task).
     progress : callable(done, total), optional
     max_frames : int, optional
         Track only the first frames.
@@ -269,7 +271,7 @@ def track_video(
     """
     params = params or TrackParams()
     if params.method == "polar":
-        return _polar(executor, path, params, max_frames, progress)
+        return _polar(executor, path, params, max_frames, progress, workers=workers)
     t0 = time.perf_counter()
     info = probe(path)
     size = params.size or default_size(info.height)
@@ -305,7 +307,7 @@ def track_video(
             if pool is not None:
                 pool.shutdown()
             result = _polar(executor, path, params, max_frames, progress,
-                            center=None if unusable_because else (cx, cy))
+                            center=None if unusable_because else (cx, cy), workers=workers)
             result.meta.method_reason = "no hexagonal screw head seen in the first seconds: the annulus' rotation"
             return result
     if parallel:
@@ -323,7 +325,7 @@ def track_video(
             # the head was seen, but its track could not be confirmed (seen: a hand-held camera, whose
             # shake the image's own rotation about the axis does not survive): the annulus' rotation,
             # which takes the shake out, where it does better; else the hex result and its reasons
-            alt = _polar(executor, path, params, max_frames, None, center=(cx, cy))
+            alt = _polar(executor, path, params, max_frames, None, center=(cx, cy), workers=workers)
             if alt.meta.quality.verdict != "unusable":
                 alt.meta.method_reason = ("a hexagonal screw head was seen in the first seconds, but its track was "
                                           f"unusable ({q.reasons[0] if q.reasons else 'no sample confirmed'}): "
@@ -632,10 +634,12 @@ def polar_task(path: str, params: TrackParams, max_frames: int | None = None,
 
 
 def _polar(executor, path: str, params: TrackParams, max_frames: int | None, progress: Progress | None,
-           center: tuple[float, float] | None = None) -> TrackResult:
-    """The polar method here, or (with ``executor``) as one task there: the same function, the same result."""
+           center: tuple[float, float] | None = None, workers: int = 1) -> TrackResult:
+    """The polar method here (its frames decoded by ``workers`` processes), or (with ``executor``) as one
+    task there: the same function, the same result."""
     if executor is None:
-        return track_polar_result(path, params, max_frames=max_frames, progress=progress, center=center)
+        return track_polar_result(path, params, max_frames=max_frames, progress=progress, center=center,
+                                  workers=workers)
     fut = executor.submit(polar_task, path, params, max_frames, center)
     try:
         result = fut.result()
@@ -647,8 +651,13 @@ def _polar(executor, path: str, params: TrackParams, max_frames: int | None, pro
 
 
 def track_polar_result(path: str, params: TrackParams, max_frames: int | None = None,
-                       progress: Progress | None = None, center: tuple[float, float] | None = None) -> TrackResult:
-    """The ``polar`` method (:func:`engine.tacho.polar.track_polar`) as a :class:`TrackResult`."""
+                       progress: Progress | None = None, center: tuple[float, float] | None = None,
+                       workers: int = 1) -> TrackResult:
+    """The ``polar`` method (:func:`engine.tacho.polar.track_polar`) as a :class:`TrackResult`.
+
+    ``workers``: processes that decode the frames (:func:`~engine.tacho.polar.track_polar`'s
+    ``workers``; the result does not depend on it).
+    """
     from .polar import track_polar
 
     if center is None and params.center_x is not None:
@@ -661,7 +670,7 @@ def track_polar_result(path: str, params: TrackParams, max_frames: int | None = 
                      center_y=None if center is None else center[1], symmetry=params.symmetry, rpm_range=rng,
                      either_direction=rng is not None and rng[0] >= 0, readout_s=params.readout_s,
                      lowpass_order=params.lowpass_order, lowpass_cutoff=params.lowpass_cutoff,
-                     max_frames=max_frames, progress=progress)
+                     max_frames=max_frames, progress=progress, workers=workers)
     n = len(pr.t_s)
     valid = np.asarray(pr.valid, bool).copy()
     if params.readout_s <= 0 and valid.any():

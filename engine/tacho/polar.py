@@ -1163,7 +1163,7 @@ def track_polar(
         raise BadParameter("give both center_x and center_y, or neither", param="center")
     n_total = info.n_frames if max_frames is None else max(0, min(info.n_frames, int(max_frames)))
     pool = None
-    if int(workers) >= 2 and n_total >= 2 * SEGMENT_FRAMES:
+    if int(workers) >= 2 and n_total >= BLOCK_FRAMES + SEGMENT_FRAMES:
         # started now: the workers import and read the file's timestamps while the centre is found here
         pool = _SegmentPool.start(path, int(workers))
     try:
@@ -1280,13 +1280,31 @@ def _prefetched(frames, depth: int = 6):
 
 # --- the parallel decode (workers >= 2) ------------------------------------------------
 
-#: frames a polar worker decodes after one seek: short enough that the workers finish about together
-#: (the last segments are the ones waited for), long enough that the seek's decoding from the key
-#: frame before it stays small beside them
-SEGMENT_FRAMES = 120
+#: frames a polar worker decodes after one seek (about: see _segment_bounds): a seek decodes from the
+#: key frame before the frame 16 ahead of it (OpenCV's), some 20-60 frames, so a segment is long beside
+#: that; the polar images of at most workers + SEGMENTS_AHEAD segments wait on disk
+SEGMENT_FRAMES = 240
 #: segments handed out beyond one per worker: what the workers may decode ahead of the block measured
 #: here (their polar images wait on disk: at most workers + SEGMENTS_AHEAD segments' worth)
-SEGMENTS_AHEAD = 2
+SEGMENTS_AHEAD = 1
+
+
+def _segment_bounds(n_total: int, workers: int) -> list[tuple[int, int]]:
+    """The segments ``[a, b)`` the workers decode, in frame order, covering ``[0, n_total)``.
+
+    The first block (the probe that chooses the annulus' rows, which the blocks after it wait
+    for) is shared by all the workers; the rest is cut into a multiple of ``workers`` equal
+    segments of about ``SEGMENT_FRAMES`` (each costs a seek, and the last ``workers`` of them
+    then end together).
+    """
+    first = min(BLOCK_FRAMES, n_total)
+    edges = list(np.linspace(0, first, workers + 1).round().astype(int))
+    rest = n_total - first
+    if rest > 0:
+        m = max(1, int(round(rest / SEGMENT_FRAMES)))
+        m = workers * int(np.ceil(m / workers))
+        edges += list((first + np.linspace(0, rest, m + 1).round().astype(int))[1:])
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
 
 
 class _ParallelFailed(Exception):
@@ -1390,7 +1408,7 @@ def _track_segments(path: str, meas: _Measure, crop, n_total: int, pool: _Segmen
     read in order stops). Otherwise :class:`_ParallelFailed`. A worker's error is
     raised when its segment is reached (a read in order meets it there).
     """
-    bounds = [(a, min(a + SEGMENT_FRAMES, n_total)) for a in range(0, n_total, SEGMENT_FRAMES)]
+    bounds = _segment_bounds(n_total, len(pool.procs))
     probe_radii = meas.sampler.radii.copy()
     split = BLOCK_FRAMES if meas.probing else 0
     base = dict(crop=(crop.x0, crop.y0, crop.size), center=tuple(meas.sampler.center), n_bins=meas.n_bins,

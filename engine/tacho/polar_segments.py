@@ -77,10 +77,11 @@ def run_segment(path: str, task: dict, timestamps, out) -> None:
     offset = piece_offset = 0
     last = None
     n_done = 0
+    # (the file exists before any message: the parent opens it once the seam is in)
+    fd = os.open(task["file"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     seam_sent = start == 0
     if seam_sent:
         out.put(("seam", seg, None))
-    fd = os.open(task["file"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     try:
         for fr in iter_frames(path, Crop(*task["crop"]), start=first, stop=stop, luma_plane=True, decode_threads=1,
                               timestamps=timestamps):

@@ -1,0 +1,105 @@
+"""The polar method with worker processes: the same frames, timestamps and polar images as one decoder,
+so the same result; progress, clean-up and errors as without them.
+
+Blocks and segments are made short (monkeypatched in this process, where they are decided) so that a
+few seconds of video cross every seam: the probe block shared by two workers, segments past it
+unwrapped before the rows are chosen (cut to them here) and after, blocks put together from two
+segments.
+"""
+
+import glob
+import multiprocessing
+import os
+import tempfile
+
+import numpy as np
+import pytest
+
+from engine.errors import InputError
+from engine.synth.appearance import Appearance
+from engine.synth.video import preset, render_video, scene_params
+from engine.tacho import polar
+from engine.tacho.polar import track_polar
+
+
+@pytest.fixture(scope="module")
+def marked_rotor(tmp_path_factory):
+    """4 s of a 7-blade rotor with a paint mark (the alias resolved, so the rolling-shutter
+    correction runs too), small."""
+    cfg = preset("phone", width=640, height=360, seconds=4.0, profile="steady", max_rev_per_s=3.5, seed=2,
+                 scene="round_hub", appearance=Appearance(n_blades=7, hub_mark_lum=0.05))
+    path = str(tmp_path_factory.mktemp("polar_parallel") / "mark7.mp4")
+    render_video(path, cfg)
+    return path, scene_params(cfg).readout_s
+
+
+@pytest.fixture
+def short_blocks(monkeypatch):
+    monkeypatch.setattr(polar, "BLOCK_FRAMES", 40)
+    monkeypatch.setattr(polar, "SEGMENT_FRAMES", 20)
+    segments = []
+    real = polar._track_segments
+
+    def spy(*args, **kwargs):  # (records that the workers' frames were used: no fall-back)
+        done = real(*args, **kwargs)
+        segments.append(done)
+        return done
+
+    monkeypatch.setattr(polar, "_track_segments", spy)
+    return segments
+
+
+def _same(a, b):
+    for name in ("frame", "t_s", "angle_rad", "increment_rad", "rev_per_s", "valid", "peak"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    for name in ("center_x", "center_y", "radii_px", "n_bins", "symmetry", "ambiguous", "resolved_by",
+                 "candidates_rpm", "reason", "verdict", "reasons", "stats"):
+        assert getattr(a, name) == getattr(b, name), name
+
+
+@pytest.mark.parametrize("radii", [None, (40.0, 120.0)])
+def test_two_workers_give_the_one_decoder_result(marked_rotor, short_blocks, radii):
+    path, readout_s = marked_rotor
+    one = track_polar(path, readout_s=readout_s, radii=radii, workers=1)
+    before = set(glob.glob(os.path.join(tempfile.gettempdir(), "ordertrack-polar-*")))
+    calls = []
+    two = track_polar(path, readout_s=readout_s, radii=radii, workers=2, progress=lambda d, t: calls.append((d, t)))
+    assert short_blocks == [one.frame.size]  # the workers decoded every frame
+    _same(one, two)
+    if radii is None:  # (the given annulus leaves the mark out: ambiguous, its candidates the same)
+        assert one.valid.any() and not one.ambiguous, one.reason
+        assert one.stats["rolling_shutter_corrected_pairs"] > 0
+    # progress after each frame, to the end; no worker left, no temporary file
+    assert [d for d, _ in calls] == list(range(1, one.frame.size + 1))
+    assert multiprocessing.active_children() == []
+    assert set(glob.glob(os.path.join(tempfile.gettempdir(), "ordertrack-polar-*"))) <= before
+
+
+def test_a_parallel_decode_that_cannot_be_trusted_falls_back_to_the_same_result(marked_rotor, monkeypatch):
+    path, readout_s = marked_rotor
+    monkeypatch.setattr(polar, "BLOCK_FRAMES", 40)
+    monkeypatch.setattr(polar, "SEGMENT_FRAMES", 20)
+
+    def fails(*args, **kwargs):
+        raise polar._ParallelFailed("a seam differs")
+
+    one = track_polar(path, readout_s=readout_s, workers=1)
+    monkeypatch.setattr(polar, "_track_segments", fails)
+    _same(one, track_polar(path, readout_s=readout_s, workers=2))
+    assert multiprocessing.active_children() == []
+
+
+def test_an_error_stops_the_workers(marked_rotor, short_blocks, tmp_path):
+    path, readout_s = marked_rotor
+
+    def cancel(done, total):
+        if done > 50:
+            raise KeyboardInterrupt  # (what a cancelled job's progress raises, as far as the engine knows)
+
+    with pytest.raises(KeyboardInterrupt):
+        track_polar(path, readout_s=readout_s, workers=2, progress=cancel)
+    assert multiprocessing.active_children() == []
+    bad = tmp_path / "not-a-video.mp4"
+    bad.write_bytes(b"\x00" * 4096)
+    with pytest.raises(InputError):
+        track_polar(str(bad), workers=2)
