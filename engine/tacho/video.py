@@ -12,14 +12,16 @@ from __future__ import annotations
 import functools
 import os
 from dataclasses import dataclass
-from typing import Iterator
+from typing import TYPE_CHECKING, Iterator
 
 import cv2
 import numpy as np
 
 from ..errors import InputError
-from .models import VideoInfo
 from .preprocess import luminance
+
+if TYPE_CHECKING:
+    from .models import VideoInfo
 
 VIDEO_EXTENSIONS = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm", ".3gp")
 
@@ -68,6 +70,9 @@ def probe(path: str) -> VideoInfo:
         Missing, empty, non-video, undecodable or frameless files, with the
         file name and the reason.
     """
+    # (imported here: pydantic is not needed by a worker process that only reads frames)
+    from .models import VideoInfo
+
     cap = _open(path)
     try:
         ok, frame = cap.read()
