@@ -1313,11 +1313,18 @@ class _ParallelFailed(Exception):
 
 
 class _SegmentPool:
-    """Spawned polar workers (:func:`engine.tacho.polar_segments.worker_main`), their queues and the
-    temporary directory of their segments' files; :meth:`close` stops them and removes it."""
+    """The polar workers (:func:`engine.tacho.polar_segments.worker_main`), their queues and the
+    temporary directory of their segments' files; :meth:`close` stops them and removes it.
+
+    Of ``workers``, one is a thread of this process (the decoder and remap release the GIL, and it
+    spares a process' start-up, about a quarter of a CPU second), the others spawned processes.
+    """
 
     def __init__(self):
         self.procs: list = []
+        self.thread = None
+        self.stop = None
+        self.workers = 0
         self.dir: str | None = None
         self.tasks = self.out = None
 
@@ -1325,6 +1332,7 @@ class _SegmentPool:
     def start(cls, path: str, workers: int) -> "_SegmentPool":
         import multiprocessing as mp
         import tempfile
+        import threading
 
         from . import polar_segments
 
@@ -1333,11 +1341,17 @@ class _SegmentPool:
         try:
             pool.dir = tempfile.mkdtemp(prefix="ordertrack-polar-")
             pool.tasks, pool.out = ctx.Queue(), ctx.Queue()
-            for _ in range(workers):
+            pool.workers = int(workers)
+            for _ in range(workers - 1):
                 proc = ctx.Process(target=polar_segments.worker_main, args=(path, pool.tasks, pool.out),
                                    name="ordertrack-polar", daemon=True)
                 proc.start()
                 pool.procs.append(proc)
+            pool.stop = threading.Event()
+            pool.thread = threading.Thread(target=polar_segments.worker_main,
+                                           args=(path, pool.tasks, pool.out, pool.stop), name="polar-segments",
+                                           daemon=True)
+            pool.thread.start()
         except BaseException:
             pool.close()
             raise
@@ -1351,7 +1365,7 @@ class _SegmentPool:
             try:
                 return self.out.get(timeout=poll_s)
             except queue.Empty:
-                if all(p.is_alive() for p in self.procs):
+                if all(p.is_alive() for p in self.procs) and self.thread.is_alive():
                     continue
                 try:  # (what a dying worker put last may still be on its way)
                     return self.out.get(timeout=poll_s)
@@ -1361,8 +1375,10 @@ class _SegmentPool:
     def close(self) -> None:
         import shutil
 
+        if self.stop is not None:
+            self.stop.set()
         if self.tasks is not None:
-            for _ in self.procs:
+            for _ in range(self.workers):
                 self.tasks.put(None)
         for p in self.procs:
             p.join(timeout=0.5)
@@ -1370,6 +1386,9 @@ class _SegmentPool:
                 p.terminate()
                 p.join(timeout=2.0)
         self.procs = []
+        if self.thread is not None:
+            self.thread.join(timeout=10.0)  # (it stops at its next frame)
+            self.thread = None
         for q in (self.tasks, self.out):
             if q is not None:
                 q.cancel_join_thread()
@@ -1408,7 +1427,7 @@ def _track_segments(path: str, meas: _Measure, crop, n_total: int, pool: _Segmen
     read in order stops). Otherwise :class:`_ParallelFailed`. A worker's error is
     raised when its segment is reached (a read in order meets it there).
     """
-    bounds = _segment_bounds(n_total, len(pool.procs))
+    bounds = _segment_bounds(n_total, pool.workers)
     probe_radii = meas.sampler.radii.copy()
     split = BLOCK_FRAMES if meas.probing else 0
     base = dict(crop=(crop.x0, crop.y0, crop.size), center=tuple(meas.sampler.center), n_bins=meas.n_bins,
@@ -1449,7 +1468,7 @@ def _track_segments(path: str, meas: _Measure, crop, n_total: int, pool: _Segmen
         elif kind == "error":
             st["error"] = msg[2]
 
-    for _ in range(min(len(bounds), len(pool.procs) + SEGMENTS_AHEAD)):
+    for _ in range(min(len(bounds), pool.workers + SEGMENTS_AHEAD)):
         dispatch()
     done = 0
     prev_last = None

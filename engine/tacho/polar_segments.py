@@ -58,13 +58,13 @@ def _unwrap(sampler: AnnulusSampler, weighted: bool, gray: np.ndarray) -> np.nda
     return cv2.remap(gray, sampler.map_x, sampler.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
-def run_segment(path: str, task: dict, timestamps, out) -> None:
+def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
     """Decode and unwrap frames ``[task["start"], task["stop"])`` into ``task["file"]`` (see the module's doc).
 
     ``task``: ``seg``, ``start``, ``stop``, ``file``, ``crop`` (x0, y0, size),
     ``center`` (crop px), ``n_bins``, ``block_frames``, ``split`` (the first
     frame sampled with ``after`` instead of ``before``) and ``before`` /
-    ``after`` (``(radii, weighted)`` each).
+    ``after`` (``(radii, weighted)`` each). ``halt``: an event that ends it early (silently).
     """
     seg, start, stop = task["seg"], int(task["start"]), int(task["stop"])
     block = int(task["block_frames"])
@@ -85,6 +85,8 @@ def run_segment(path: str, task: dict, timestamps, out) -> None:
     try:
         for fr in iter_frames(path, Crop(*task["crop"]), start=first, stop=stop, luma_plane=True, decode_threads=1,
                               timestamps=timestamps):
+            if halt is not None and halt.is_set():
+                return
             if fr.index < start:
                 out.put(("seam", seg, frame_check(fr.index, fr.t_s, fr.image)))
                 seam_sent = True
@@ -117,19 +119,24 @@ def run_segment(path: str, task: dict, timestamps, out) -> None:
     out.put(("end", seg, n_done, None if last is None else frame_check(*last)))
 
 
-def worker_main(path: str, tasks, out) -> None:
-    """A worker process: segments from ``tasks`` until a None (see :func:`run_segment`)."""
-    cv2.setNumThreads(1)  # the processes are the parallelism (remap's threads only contend)
+def worker_main(path: str, tasks, out, stop=None) -> None:
+    """A worker process: segments from ``tasks`` until a None (see :func:`run_segment`).
+
+    ``stop`` (a :class:`threading.Event`): this is a thread of the parent's instead, which
+    leaves the process' OpenCV threads as they are and ends at the next frame once it is set.
+    """
+    if stop is None:
+        cv2.setNumThreads(1)  # the processes are the parallelism (remap's threads only contend)
     seg = None
     try:
         timestamps = packet_timestamps(path)  # once: every segment's seek checks against them
         out.put(("ready", os.getpid()))
         while True:
             task = tasks.get()
-            if task is None:
+            if task is None or (stop is not None and stop.is_set()):
                 return
             seg = task["seg"]
-            run_segment(path, task, timestamps, out)
+            run_segment(path, task, timestamps, out, stop)
     except BaseException as exc:  # handed to the parent, which raises it
         try:
             pickle.loads(pickle.dumps(exc))  # (the queue pickles in a thread of its own, which would drop it)
