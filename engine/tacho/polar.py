@@ -1165,7 +1165,11 @@ def track_polar(
     pool = None
     if int(workers) >= 2 and n_total >= BLOCK_FRAMES + SEGMENT_FRAMES:
         # started now: the workers import and read the file's timestamps while the centre is found here
-        pool = _SegmentPool.start(path, int(workers))
+        try:
+            pool = _SegmentPool.start(path, int(workers))
+        except (AssertionError, OSError) as exc:  # (e.g. a daemonic process may not start children)
+            _log.info("%s: no polar worker processes (%s): one decoder", path, exc)
+            pool = None
     try:
         return _track_polar(path, info, n_total, center_x, center_y, radii, symmetry, rpm_range, either_direction,
                             ranges, readout_s, lowpass_order, lowpass_cutoff, progress, pool, t0)
@@ -1413,7 +1417,7 @@ def _track_segments(path: str, meas: _Measure, crop, n_total: int, pool: _Segmen
                     progress: Callable[[int, int], None] | None) -> int:
     """Feed ``meas`` the frames ``[0, n_total)`` that ``pool``'s workers decode and unwrap; returns their number.
 
-    The frames are cut into segments of ``SEGMENT_FRAMES``; each worker takes the
+    The frames are cut into segments (:func:`_segment_bounds`); each worker takes the
     next one, seeks to it (one frame early) and appends its polar images to the
     segment's file. Here the blocks are put together in frame order and measured
     (:meth:`_Measure.add_block`) as soon as their frames are in, while the workers
