@@ -107,7 +107,7 @@ from .quality import (
     smoothing_bias, unbiased, without_short_runs,
 )
 from .roi import rotation_center
-from .video import crop_for, iter_frames, probe
+from .video import crop_for, iter_frames, prefetched, probe
 
 __all__ = ["track_polar", "PolarResult"]
 
@@ -1214,7 +1214,7 @@ def _track_polar(path, info, n_total, center_x, center_y, radii, symmetry, rpm_r
                 meas = measure()
         if done is None:
             done = 0
-            for fr in _prefetched(iter_frames(path, crop, stop=n_total, luma_plane=True)):
+            for fr in prefetched(iter_frames(path, crop, stop=n_total, luma_plane=True)):
                 meas.add(fr.index, fr.t_s, fr.image)
                 done += 1
                 if progress is not None:
@@ -1229,56 +1229,6 @@ def _track_polar(path, info, n_total, center_x, center_y, radii, symmetry, rpm_r
     result.rpm_range, result.rpm_either_direction = rpm_range, bool(either_direction) and rpm_range is not None
     result.elapsed_s = time.perf_counter() - t0
     return result
-
-
-def _prefetched(frames, depth: int = 6):
-    """The frames of an iterator, decoded ahead in a thread (decoding and the polar work overlap).
-
-    OpenCV's decoder and numpy release the GIL, so the two run side by side; the
-    queue is bounded, so only ``depth`` frames are held. Errors are re-raised here.
-    """
-    import queue
-    import threading
-
-    q: queue.Queue = queue.Queue(maxsize=depth)
-    stop = threading.Event()
-    end = object()
-
-    def run():
-        try:
-            for fr in frames:
-                while not stop.is_set():
-                    try:
-                        q.put(fr, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
-                    break
-            q.put((end, None))
-        except BaseException as exc:  # handed to the consumer
-            q.put((end, exc))
-
-    th = threading.Thread(target=run, name="polar-decode", daemon=True)
-    th.start()
-    try:
-        while True:
-            item = q.get()
-            if isinstance(item, tuple) and item and item[0] is end:
-                if item[1] is not None:
-                    raise item[1]
-                return
-            yield item
-    finally:
-        stop.set()
-        while th.is_alive():
-            try:
-                q.get_nowait()
-            except queue.Empty:
-                th.join(0.05)
-        close = getattr(frames, "close", None)
-        if close is not None:
-            close()
 
 
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from ..errors import BadParameter, NoRotation
 from .preprocess import luminance
-from .video import iter_frames, probe
+from .video import iter_frames, prefetched, probe
 
 DEFAULT_SIZE_AT_1080 = 191  # the paper's crop
 
@@ -128,7 +128,8 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     count = 0
     # one decoding pass: the small std map finds the axis roughly, the
     # full-resolution mean (kept as a running sum) then refines it
-    for fr in iter_frames(path, stop=n_use, step=step, gray=False):
+    # (decoded ahead in a thread: the shrinking and summing below overlap the decoding)
+    for fr in prefetched(iter_frames(path, stop=n_use, step=step, gray=False)):
         # shrink first: only the small copy is converted to luminance; the
         # colour sum is converted once, and only in the refinement window
         small = luminance(cv2.resize(fr.image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA))

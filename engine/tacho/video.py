@@ -196,6 +196,56 @@ def iter_frames(
         cap.release()
 
 
+def prefetched(frames, depth: int = 6):
+    """The frames of an iterator, decoded ahead in a thread (decoding and the work on them overlap).
+
+    OpenCV's decoder and numpy release the GIL, so the two run side by side; the
+    queue is bounded, so only ``depth`` frames are held. Errors are re-raised here.
+    """
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    end = object()
+
+    def run():
+        try:
+            for fr in frames:
+                while not stop.is_set():
+                    try:
+                        q.put(fr, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    break
+            q.put((end, None))
+        except BaseException as exc:  # handed to the consumer
+            q.put((end, exc))
+
+    th = threading.Thread(target=run, name="polar-decode", daemon=True)
+    th.start()
+    try:
+        while True:
+            item = q.get()
+            if isinstance(item, tuple) and item and item[0] is end:
+                if item[1] is not None:
+                    raise item[1]
+                return
+            yield item
+    finally:
+        stop.set()
+        while th.is_alive():
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                th.join(0.05)
+        close = getattr(frames, "close", None)
+        if close is not None:
+            close()
+
+
 #: planar (or NV12) 8-bit pixel formats whose first plane is the full-size luma (FFmpeg names)
 _LUMA_FORMATS = frozenset({"yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p", "yuvj444p", "yuv440p",
                            "yuvj440p", "yuv411p", "yuv410p", "nv12", "nv21", "gray"})
