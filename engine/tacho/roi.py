@@ -128,8 +128,9 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     count = 0
     # one decoding pass: the small std map finds the axis roughly, the
     # full-resolution mean (kept as a running sum) then refines it
-    # (decoded ahead in a thread: the shrinking and summing below overlap the decoding)
-    for fr in prefetched(iter_frames(path, stop=n_use, step=step, gray=False)):
+    # (decoded ahead in a thread: the shrinking and summing below overlap the decoding; two full
+    # colour frames ahead at most, 50 MB at 4K)
+    for fr in prefetched(iter_frames(path, stop=n_use, step=step, gray=False), depth=2):
         # shrink first: only the small copy is converted to luminance; the
         # colour sum is converted once, and only in the refinement window
         small = luminance(cv2.resize(fr.image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA))
