@@ -12,14 +12,16 @@ from __future__ import annotations
 import functools
 import os
 from dataclasses import dataclass
-from typing import Iterator
+from typing import TYPE_CHECKING, Iterator
 
 import cv2
 import numpy as np
 
 from ..errors import InputError
-from .models import VideoInfo
 from .preprocess import luminance
+
+if TYPE_CHECKING:
+    from .models import VideoInfo
 
 VIDEO_EXTENSIONS = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm", ".3gp")
 
@@ -68,6 +70,9 @@ def probe(path: str) -> VideoInfo:
         Missing, empty, non-video, undecodable or frameless files, with the
         file name and the reason.
     """
+    # (imported here: pydantic is not needed by a worker process that only reads frames)
+    from .models import VideoInfo
+
     cap = _open(path)
     try:
         ok, frame = cap.read()
@@ -126,6 +131,7 @@ def iter_frames(
     step: int = 1,
     decode_threads: int = 0,
     luma_plane: bool = False,
+    timestamps: np.ndarray | None = None,
 ) -> Iterator[Frame]:
     """Stream frames ``start <= index < stop`` (every ``step``-th) in order.
 
@@ -139,13 +145,16 @@ def iter_frames(
     full frame (about 1.3-1.7x the decode rate at 1080p); where the stream's
     pixel format has no 8-bit luma plane (:func:`has_luma_plane`), the
     colour path as without it.
+
+    ``timestamps``: the file's :func:`packet_timestamps`, if known (the seek
+    to ``start`` checks against them; a caller seeking often reads them once).
     """
     # The hexagon path keeps the colour round trip: the Y plane measured worse
     # on faint logos there (the BGR conversion's rounding dithers the
     # 219-level luma, which the threshold and the logo match profit from).
     # The polar path correlates grey levels and is indifferent to that.
     luma_plane = bool(luma_plane and gray and has_luma_plane(path))
-    cap, index = open_at(path, start, threads=decode_threads)
+    cap, index = open_at(path, start, timestamps, threads=decode_threads)
     if luma_plane:
         cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
     try:
@@ -178,12 +187,63 @@ def iter_frames(
                     if img.ndim != 2 or img.dtype != np.uint8:
                         raise InputError(f"{path}: the decoder gave no 8-bit luma plane (shape {img.shape}, "
                                          f"{img.dtype}) for frame {index}")
-                    yield Frame(index, t_s, img.astype(np.float32) * np.float32(1.0 / 255.0))
+                    # (one pass, no uint8 -> float32 temporary: the same float32 product)
+                    yield Frame(index, t_s, np.multiply(img, np.float32(1.0 / 255.0), dtype=np.float32))
                 else:
                     yield Frame(index, t_s, luminance(img) if gray else img)
             index += 1
     finally:
         cap.release()
+
+
+def prefetched(frames, depth: int = 6):
+    """The frames of an iterator, decoded ahead in a thread (decoding and the work on them overlap).
+
+    OpenCV's decoder and numpy release the GIL, so the two run side by side; the
+    queue is bounded, so only ``depth`` frames are held. Errors are re-raised here.
+    """
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    end = object()
+
+    def run():
+        try:
+            for fr in frames:
+                while not stop.is_set():
+                    try:
+                        q.put(fr, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    break
+            q.put((end, None))
+        except BaseException as exc:  # handed to the consumer
+            q.put((end, exc))
+
+    th = threading.Thread(target=run, name="polar-decode", daemon=True)
+    th.start()
+    try:
+        while True:
+            item = q.get()
+            if isinstance(item, tuple) and item and item[0] is end:
+                if item[1] is not None:
+                    raise item[1]
+                return
+            yield item
+    finally:
+        stop.set()
+        while th.is_alive():
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                th.join(0.05)
+        close = getattr(frames, "close", None)
+        if close is not None:
+            close()
 
 
 #: planar (or NV12) 8-bit pixel formats whose first plane is the full-size luma (FFmpeg names)
