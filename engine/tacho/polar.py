@@ -1586,6 +1586,16 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
         # 0.7 deg/frame, 2.3 % slow, valid)
         slow = fin & (np.abs(v) * 360.0 / fps < MIN_DEG_PER_FRAME)
         floor_ok &= ~slow
+        # what the image measures is the rotation modulo the pattern's repeat: a rotor turning within
+        # MIN_DEG_PER_FRAME of a whole number of repeats per frame looks nearly still, and the same
+        # static-scene residue makes the same absolute error in it, whatever alias is added back
+        # (seen: an 11-blade rotor at 5.23 rev/s, 1.3 deg/frame from a strobe at 60 fps, read 0.06:
+        # 4 % fast, valid, resolved by its once-per-turn mark)
+        apparent = (inc + 0.5 * period) % period - 0.5 * period
+        apparent[0] = 0.0
+        v_app = ias_lowpassed(t, np.cumsum(apparent), order, cutoff) if n >= 4 else np.full(n, np.nan)
+        near_strobe = fin & ~slow & (np.abs(v_app) * 360.0 / fps < MIN_DEG_PER_FRAME)
+        floor_ok &= ~near_strobe
     edge = settled_mask(n, order)
     # near a standstill the rotor at rest is part of the block's static scene, and the split of the
     # two is least sure: the speed into and out of a stop is not confirmed (seen: 2.2 % slow, valid,
@@ -1662,7 +1672,8 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     reason = f"{sym_txt}; {why}"
     # --- the verdict
     quality = _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin,
-                      slow=slow if fin.sum() > 0 else None, split_doubt=~split_ok)
+                      slow=slow if fin.sum() > 0 else None, split_doubt=~split_ok,
+                      near_strobe=near_strobe if fin.sum() > 0 else None, n_sym=n_sym)
     if quality.verdict == "unusable":
         valid[:] = False
     if not quality.rotating:
@@ -1710,7 +1721,7 @@ def _pct(x: float) -> str:
 
 
 def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin,
-            slow=None, split_doubt=None) -> Assessment:
+            slow=None, split_doubt=None, near_strobe=None, n_sym: int = 1) -> Assessment:
     n = valid.size
     reasons: list[str] = list(unusable_because)
     stats: dict = {}
@@ -1738,6 +1749,13 @@ def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segme
                            "those are marked invalid")
         slow_frac = float(np.mean(slow[edge & fin])) if slow is not None and (edge & fin).any() else 0.0
         stats["too_slow_fraction"] = slow_frac
+        strobe_frac = float(np.mean(near_strobe[edge & fin])) if near_strobe is not None and (edge & fin).any() \
+            else 0.0
+        stats["near_strobe_fraction"] = strobe_frac
+        if strobe_frac > 1.0 - GOOD_VALID:
+            reasons.append(f"the {n_sym}-fold pattern turns within {MIN_DEG_PER_FRAME:g} deg of a whole number of its "
+                           f"repeats per frame in {_pct(strobe_frac)} of samples (it looks nearly still, as in a "
+                           "strobe): too little rotation to be measured to 2 %, those are marked invalid")
         if slow_frac > 1.0 - GOOD_VALID:
             reasons.append(f"the rotor turns less than {MIN_DEG_PER_FRAME:g} deg per frame in {_pct(slow_frac)} of "
                            "samples, too little to be measured to 2 %: those are marked invalid")

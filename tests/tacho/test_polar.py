@@ -29,12 +29,12 @@ _CLIPS: dict = {}
 
 
 def _rotor(tmp_path_factory, name, n_blades, profile, rev_per_s, seconds=4.0, seed=1, direction=1, scene="round_hub",
-           wobble_px=None, size=(1280, 720), shake_px=0.0, **look):
+           wobble_px=None, size=(1280, 720), shake_px=0.0, fps=30.0, **look):
     """A rendered rotor clip, 720p unless told (cached per test session), and its config."""
     if name not in _CLIPS:
-        cfg = preset("phone", width=size[0], height=size[1], seconds=seconds, profile=profile, max_rev_per_s=rev_per_s,
-                     seed=seed, direction=direction, scene=scene, appearance=Appearance(n_blades=n_blades, **look),
-                     wobble_px=wobble_px, shake_px=shake_px)
+        cfg = preset("phone", width=size[0], height=size[1], fps=fps, seconds=seconds, profile=profile,
+                     max_rev_per_s=rev_per_s, seed=seed, direction=direction, scene=scene,
+                     appearance=Appearance(n_blades=n_blades, **look), wobble_px=wobble_px, shake_px=shake_px)
         path = str(tmp_path_factory.mktemp("polar") / f"{name}.mp4")
         render_video(path, cfg)
         _CLIPS[name] = (path, cfg)
@@ -364,6 +364,25 @@ def test_a_rotor_creeping_under_3_deg_per_frame_is_not_confirmed(tmp_path_factor
     assert not r.valid.any()
     assert any("less than 3 deg per frame" in x for x in r.quality.reasons), r.quality.reasons
 
+
+def test_a_rotor_near_a_strobe_is_not_confirmed_whatever_settles_its_alias(tmp_path_factory):
+    """An 11-blade rotor with a hub mark running down from 5.3 rev/s at 60 fps: it starts 1 deg/frame
+    short of one blade pitch per frame, so the image sees the blades creep back, and the static
+    scene's residue makes the same absolute error in that creep as in a slow rotor (seen: 4 % fast,
+    valid, resolved by the mark). The mark settles the alias; the creep is still not confirmed."""
+    path, cfg = _rotor(tmp_path_factory, "nearstrobe11", 11, "rundown", 5.3, seconds=4.0, seed=3, hub_mark_lum=0.9,
+                       fps=60.0)
+    r = _track(path, cfg)
+    assert not r.ambiguous and r.resolved_by == "once-per-revolution feature", r.reason
+    truth = scene_params(cfg).profile.rev_per_s(r.t_s)
+    pitch_deg = 360.0 / 11
+    creep = np.abs((truth * 360.0 / 60.0 + 0.5 * pitch_deg) % pitch_deg - 0.5 * pitch_deg)
+    near = (creep < 2.5) & (np.abs(truth) * 360.0 / 60.0 > 3.0)
+    assert near.sum() > 20
+    assert not (r.valid & near).any()
+    assert any("whole number of its repeats" in x for x in r.quality.reasons), r.quality.reasons
+    rms, worst = _errors(r, cfg)
+    assert worst <= 0.02, worst
 
 def test_a_rotor_with_only_a_paint_mark_stays_one_fold(tmp_path_factory):
     """Blades as grey as the wall behind them and one dark mark on the hub: no symmetry. The shake
