@@ -58,6 +58,8 @@ def tracker_config(params: TrackParams) -> TrackerConfig:
     )
 
 
+#: auto: a hex track that confirms fewer of its samples than this is compared with the annulus' rotation
+AUTO_FALLBACK_VALID = 0.25
 CALIBRATION_SECONDS = 5.0  # the calibration frames are spread over the first seconds
 
 
@@ -321,15 +323,19 @@ def track_video(
     if params.method == "auto":
         result.meta.method_reason = "a hexagonal screw head was seen in the first seconds"
         q = result.meta.quality
-        if q.verdict == "unusable" and not unusable_because:
-            # the head was seen, but its track could not be confirmed (seen: a hand-held camera, whose
-            # shake the image's own rotation about the axis does not survive): the annulus' rotation,
-            # which takes the shake out, where it does better; else the hex result and its reasons
+        if not unusable_because and (q.verdict == "unusable" or q.valid_fraction < AUTO_FALLBACK_VALID):
+            # the head was seen, but its track could not be confirmed, or hardly (seen: a hand-held camera,
+            # whose shake the image's own rotation about the axis does not survive; a slow run-down whose
+            # logo is never read): the annulus' rotation, which takes the shake out and needs no logo,
+            # where it confirms more; else the hex result and its reasons
             alt = _polar(executor, path, params, max_frames, None, center=(cx, cy), workers=workers)
-            if alt.meta.quality.verdict != "unusable":
+            aq = alt.meta.quality
+            if aq.verdict != "unusable" and (q.verdict == "unusable" or aq.valid_fraction > q.valid_fraction):
+                why = (f"unusable ({q.reasons[0] if q.reasons else 'no sample confirmed'})" if q.verdict == "unusable"
+                       else f"confirmed in only {100 * q.valid_fraction:.0f} % of its samples "
+                            f"(the annulus' in {100 * aq.valid_fraction:.0f} %)")
                 alt.meta.method_reason = ("a hexagonal screw head was seen in the first seconds, but its track was "
-                                          f"unusable ({q.reasons[0] if q.reasons else 'no sample confirmed'}): "
-                                          "the annulus' rotation")
+                                          f"{why}: the annulus' rotation")
                 alt.meta.elapsed_s = time.perf_counter() - t0
                 return alt
     if calibration is not None:

@@ -27,6 +27,26 @@ def test_auto_picks_hex_on_a_screw_head_and_matches_it_exactly(phone_clip):
     assert auto.ias == hexed.ias and auto.frames == hexed.frames
 
 
+def test_auto_keeps_whichever_of_a_poorly_confirmed_hex_track_and_the_annulus_confirms_more(phone_clip, monkeypatch):
+    """Where the hex track confirms fewer samples than AUTO_FALLBACK_VALID, auto measures the annulus too
+    and returns the one with more valid samples. With the bar above 100 %, every hex track is compared."""
+    import engine.tacho.pipeline as pipeline
+
+    path, cfg, _ = phone_clip
+    params = dict(readout_s=0.02)
+    hexed = track_video(path, TrackParams(method="hex", **params))
+    polar = track_video(path, TrackParams(method="polar", **params), workers=2)
+    monkeypatch.setattr(pipeline, "AUTO_FALLBACK_VALID", 1.01)
+    auto = track_video(path, TrackParams(method="auto", **params), workers=2)
+    hv, pv = hexed.meta.quality.valid_fraction, polar.meta.quality.valid_fraction
+    if pv > hv:
+        assert auto.meta.method == "polar" and "confirmed in only" in auto.meta.method_reason
+        assert auto.ias == polar.ias
+    else:
+        assert auto.meta.method == "hex" and auto.ias == hexed.ias
+    assert auto.meta.quality.valid_fraction == max(hv, pv)
+
+
 def test_auto_falls_back_to_polar_on_a_rotor_without_a_screw(tmp_path):
     path = str(tmp_path / "rotor.mp4")
     look = Appearance(n_blades=5, hub_mark_lum=0.9)
