@@ -30,7 +30,7 @@ class TrackParams(_Model):
         "auto", description="hex: the hexagonal screw head and its logo (the paper's method); polar: the rotation of "
                             "an annulus around the axis (any rotating part; blade symmetry stated); auto (default): hex "
                             "where a hexagonal screw head is seen in the first seconds, else polar (polar too where the "
-                            "head's track comes out unusable and polar does better); meta.method and "
+                            "head's track comes out unusable, or confirms under a quarter of its samples, and polar confirms more); meta.method and "
                             "meta.method_reason say which")
     symmetry: int | None = Field(None, ge=1, le=360, description="polar: the pattern repeats this many times per "
                                                                   "turn (blades); default detected")

@@ -95,7 +95,7 @@ def add_parser(sub) -> None:
                         "polar = the rotation of an annulus around the axis (fan blades, a hub, a shaft mark: any "
                         "rotating part; an N-fold pattern is only known modulo 360/N deg per frame); auto = hex "
                         "where a hexagonal screw head is seen in the first seconds, else polar (polar too where the head's "
-                        "track comes out unusable and polar does better)")
+                        "track comes out unusable, or confirms under a quarter of its samples, and polar confirms more)")
     g.add_argument("--symmetry", type=int, metavar="N", default=None,
                    help="polar: the pattern repeats N times per turn (blades) (default: detected)")
     g.add_argument("--rpm-range", type=_rpm_range, metavar="LO,HI", default=None,
