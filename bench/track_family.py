@@ -122,6 +122,16 @@ def must_be_unusable(out_dir: str, workers: int, method: str = "hex") -> list[tu
     return out
 
 
+def _summary(rows, scored, base) -> None:
+    print(f"fast     IAS RMS (valid samples): median {np.median(scored):.3f} %, p90 {np.percentile(scored, 90):.3f} %, "
+          f"worst {np.max(scored):.3f} %, <= 0.3 %: {np.mean(scored <= 0.3) * 100:.0f} % of draws; "
+          f"median valid fraction {np.median([r['valid'] for r in rows]):.2f}")
+    print(f"baseline IAS RMS: median {np.nanmedian(base):.3f} %, p90 {np.nanpercentile(base, 90):.3f} %")
+    print(f"lies (valid samples > 2 % off): of the true speed (floor 5 % of top) {sum(r['lies_rel'] for r in rows)}, "
+          f"of the top speed {sum(r['lies_top'] for r in rows)}; draws with lies "
+          f"{sum(1 for r in rows if r['lies_rel'])}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--appearance", default="random", help="random, or an appearance preset name")
@@ -160,13 +170,8 @@ def main(argv=None) -> int:
           f"{f' shake {args.shake_px:g} px' if args.shake_px else ''}")
     verdicts = {v: sum(r["verdict"] == v for r in rows) for v in ("good", "degraded", "unusable", "ERROR")}
     print("verdicts: " + ", ".join(f"{k} {v}" for k, v in verdicts.items()))
-    print(f"fast     IAS RMS (valid samples): median {np.median(scored):.3f} %, p90 {np.percentile(scored, 90):.3f} %, "
-          f"worst {np.max(scored):.3f} %, <= 0.3 %: {np.mean(scored <= 0.3) * 100:.0f} % of draws; "
-          f"median valid fraction {np.median([r['valid'] for r in rows]):.2f}")
-    print(f"baseline IAS RMS: median {np.nanmedian(base):.3f} %, p90 {np.nanpercentile(base, 90):.3f} %")
-    print(f"lies (valid samples > 2 % off): of the true speed (floor 5 % of top) {sum(r['lies_rel'] for r in rows)}, "
-          f"of the top speed {sum(r['lies_top'] for r in rows)}; draws with lies "
-          f"{sum(1 for r in rows if r['lies_rel'])}")
+    if rows:  # (--draws 0: only the must-be-unusable cases)
+        _summary(rows, scored, base)
     if unusable:
         print("must be unusable:")
         for name, line in unusable:
