@@ -615,8 +615,9 @@ SHEAR_STEPS = 25
 SHEAR_FRAMES = 32
 
 
-def _without_translation(moving: np.ndarray, mean: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """Moving angular spectra less what a translation of the whole image puts in their first harmonic.
+def _power_without_translation(moving: np.ndarray, mean: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Harmonic power of moving angular spectra less what a translation of the whole image puts in their
+    first harmonic.
 
     A hand-held camera shifts the image by ``d`` each frame: the annulus then samples
     ``I - d . grad I``, whose radially symmetric part gives a first harmonic
@@ -625,27 +626,8 @@ def _without_translation(moving: np.ndarray, mean: np.ndarray, radii: np.ndarray
     symmetry). Per frame, the part of the first harmonic along ``dI0/dr`` is removed.
 
     ``moving``: (n, R, K) spectra less their mean; ``mean``: (R, K) the mean spectrum;
-    ``radii``: (R,) px. Returns a copy.
-    """
-    out = moving.copy()
-    if moving.shape[2] < 2 or moving.shape[1] < 3:
-        return out
-    g = np.gradient(mean[:, 0].real.astype(np.float64), np.asarray(radii, dtype=np.float64))
-    gg = float(g @ g)
-    if not gg > 0:
-        return out
-    c1 = out[:, :, 1]
-    a = (c1 @ g) / gg  # (n,) complex: the frame's shift, in these units
-    out[:, :, 1] = c1 - a[:, None] * g[None, :].astype(c1.real.dtype)
-    return out
-
-
-def _power_without_translation(moving: np.ndarray, mean: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """``harmonic_power(_without_translation(moving, mean, radii))``, without copying ``moving``.
-
-    The first harmonic is replaced in place for the sum and put back after it
-    (``moving`` is unchanged on return): the same numbers as the copy gives, the
-    sum taken over an array of the same shape and strides.
+    ``radii``: (R,) px. The first harmonic is replaced in place for the sum and put
+    back after it (``moving`` is unchanged on return): no copy of the spectra.
     """
     if moving.shape[2] < 2 or moving.shape[1] < 3:
         return harmonic_power(moving)

@@ -224,7 +224,7 @@ def prefetched(frames, depth: int = 6):
         except BaseException as exc:  # handed to the consumer
             q.put((end, exc))
 
-    th = threading.Thread(target=run, name="polar-decode", daemon=True)
+    th = threading.Thread(target=run, name="prefetch-decode", daemon=True)
     th.start()
     try:
         while True:
