@@ -10,8 +10,8 @@ cross process boundaries.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
+import threading
 import time
 from dataclasses import dataclass
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -22,6 +22,7 @@ import numpy as np
 from .. import __version__
 from ..errors import InputError, TrackingError
 from .ias import angle_from_speed, ias_hilbert, ias_lowpassed, lowpass, resolve_angles
+from ._processes import pool_context
 from .chunks import FrameRecord, Progress, chunk_task, init_worker, track_range, warm_task
 from .models import (
     FrameResult, Fitness, Hexagon, Ias, IasMethods, Logo, MethodSeries, Quality, Roi, TrackMeta, TrackParams,
@@ -81,20 +82,33 @@ def calibrated_config(path: str, crop: Crop, cfg: TrackerConfig, n_frames: int, 
 
 
 class WorkerPool:
-    """A started ``spawn`` pool with its shared progress counter (see :func:`start_pool`)."""
+    """A started pool with its shared progress counter (see :func:`start_pool`).
+
+    Its workers are forked from a server that has loaded the engine once
+    (:func:`engine.tacho._processes.pool_context`). They start from a thread:
+    the server's start-up does not hold up the caller, who places the ROI meanwhile.
+    """
 
     def __init__(self, workers: int, path: str | None = None):
-        ctx = mp.get_context("spawn")
+        ctx = pool_context()
         self.counter = ctx.Value("q", 0)
         self.workers = int(workers)
         self.executor = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
                                             initializer=init_worker, initargs=(self.counter,))
+        self._starting = None
         if path is not None:
-            for _ in range(self.workers):
-                self.executor.submit(warm_task, path)
+            def warm_all():
+                for _ in range(self.workers):
+                    self.executor.submit(warm_task, path)
+
+            self._starting = threading.Thread(target=warm_all, name="ordertrack-pool-start", daemon=True)
+            self._starting.start()
 
     def shutdown(self) -> None:
+        if self._starting is not None:
+            self._starting.join()
         self.executor.shutdown(wait=True, cancel_futures=True)
+
 
 
 def _config_dict(cfg: TrackerConfig) -> dict:

@@ -1273,7 +1273,10 @@ class _SegmentPool:
         from . import polar_segments
 
         pool = cls()
-        ctx = mp.get_context("spawn")  # (a fork would copy this process' threads and memory)
+        # (a fork would copy this process' threads and memory; the hex pool's fork server
+        # (engine.tacho._processes) preloads the hex engine, which cost these light workers more
+        # than their own imports: measured, no gain)
+        ctx = mp.get_context("spawn")
         try:
             pool.dir = tempfile.mkdtemp(prefix="ordertrack-polar-")
             pool.tasks, pool.out = ctx.Queue(), ctx.Queue()

@@ -279,7 +279,18 @@ def packet_timestamps(path: str) -> np.ndarray | None:
 
     Reads only packet headers (PyAV demuxer), so it costs a fraction of a
     decode pass. Returns None when the container gives no usable pts.
+    The array is read-only: a process reads a file's times once (every chunk
+    a pool worker tracks seeks with them) while the file stays as it was.
     """
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return _packet_timestamps(path, st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=8)
+def _packet_timestamps(path: str, mtime_ns: int, size: int) -> np.ndarray | None:
     try:
         import av
     except ImportError:  # pragma: no cover - av is a base dependency
@@ -294,7 +305,9 @@ def packet_timestamps(path: str) -> np.ndarray | None:
         return None
     if not pts:
         return None
-    return (np.sort(np.asarray(pts, dtype=np.float64)) - start) * tb
+    ts = (np.sort(np.asarray(pts, dtype=np.float64)) - start) * tb
+    ts.flags.writeable = False  # (shared by every caller in this process)
+    return ts
 
 
 def open_at(path: str, index: int, timestamps: np.ndarray | None = None,

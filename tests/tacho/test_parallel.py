@@ -51,6 +51,22 @@ def test_seek_lands_on_the_same_frame_as_a_linear_read(tmp_path, vfr):
         np.testing.assert_array_equal(first.image, linear[k].image)
 
 
+def test_a_file_rewritten_in_place_gets_its_new_timestamps(tmp_path):
+    # the times are read once per process (every chunk seeks with them): a new file at the same path
+    # must not get the old file's
+    from engine.synth.video import preset, render_video
+
+    path = str(tmp_path / "again.mp4")
+    render_video(path, preset("phone", width=160, height=120, seconds=1.0, fps=30.0, seed=1))
+    first = packet_timestamps(path)
+    assert first.size == 30 and not first.flags.writeable  # (shared: nobody may change them)
+    assert packet_timestamps(path) is first
+    render_video(path, preset("phone", width=160, height=120, seconds=1.5, fps=20.0, seed=1))
+    again = packet_timestamps(path)
+    np.testing.assert_allclose(again, read_timestamps(path), atol=1e-6)
+    assert again.size == 30 and np.median(np.diff(again)) == pytest.approx(0.05, abs=1e-3)
+
+
 def test_a_failed_seek_falls_back_to_decoding(tmp_path, phone_clip):
     # timestamps that do not match what the seek lands on force the exact path
     path = phone_clip[0]
