@@ -38,6 +38,20 @@ def decode_fps(path: str) -> float:
     return n / (time.perf_counter() - t0)
 
 
+def cold_pool() -> None:
+    """Stop the engine's fork server, so that the next run starts its workers from nothing, as one CLI run does.
+
+    (Within one process the server outlives a run, and a later run would fork warm workers from it:
+    the service's warm case, not a user's first run. A private hook of multiprocessing; without it,
+    the figures are the warm case's.)
+    """
+    import multiprocessing.forkserver as fs
+
+    stop = getattr(getattr(fs, "_forkserver", None), "_stop", None)
+    if stop is not None:
+        stop()
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("video", nargs="?")
@@ -66,6 +80,7 @@ def main() -> int:
     rows = {}
     for stages in (1, 3):
         for workers in (1, 2):
+            cold_pool()
             t0 = time.perf_counter()
             res = track_video(path, TrackParams(method="hex", stages=stages, profile="fast", readout_s=0.02),
                               workers=workers)
