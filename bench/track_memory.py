@@ -22,9 +22,11 @@ _PROBE = r"""
 import resource, sys, runpy
 sys.argv = ["ordertrack"] + sys.argv[1:]
 from service.cli.main import main
-rc = main()
+from bench._procs import DescendantPeak
+with DescendantPeak() as peak:  # (the workers are the fork server's children: see bench/_procs.py)
+    rc = main()
 me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+kids = peak.largest_mb
 print(f"RSS {me:.1f} {kids:.1f}", file=sys.stderr)
 sys.exit(rc)
 """

@@ -78,6 +78,9 @@ def main() -> int:
     dec = decode_fps(path)
     print(f"{'decode only (OpenCV read loop)':44s} {dec:8.1f} frames/s")
     rows = {}
+    from _procs import DescendantPeak  # (bench/_procs.py: the workers are the fork server's children)
+
+    peak = DescendantPeak(interval_s=0.5).__enter__()  # (sparse: a high-water mark needs no fine sampling)
     for stages in (1, 3):
         for workers in (1, 2):
             cold_pool()
@@ -115,7 +118,8 @@ def main() -> int:
           f"paper's MATLAB reference 14 s/frame = {best * 14:.0f}x slower than fast")
     print(f"polar 2 workers / decode = {rows[('polar', 2)] / dec:.2f}")
     rss_self = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    rss_kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    peak.__exit__(None, None, None)
+    rss_kids = peak.largest_mb
     print(f"peak RSS: main process {rss_self:.0f} MB, largest worker {rss_kids:.0f} MB")
     if tmp is not None:
         tmp.cleanup()
