@@ -123,7 +123,9 @@ def must_be_unusable(out_dir: str, workers: int, method: str = "hex") -> list[tu
 
 
 def _summary(rows, scored, base) -> None:
-    print(f"fast     IAS RMS (valid samples): median {np.median(scored):.3f} %, p90 {np.percentile(scored, 90):.3f} %, "
+    # (a draw without a speed scores inf: the 90th percentile is a draw's own figure, not a blend of two
+    # that would read nan between two infs)
+    print(f"fast     IAS RMS (valid samples): median {np.median(scored):.3f} %, p90 {np.percentile(scored, 90, method='higher'):.3f} %, "
           f"worst {np.max(scored):.3f} %, <= 0.3 %: {np.mean(scored <= 0.3) * 100:.0f} % of draws; "
           f"median valid fraction {np.median([r['valid'] for r in rows]):.2f}")
     print(f"baseline IAS RMS: median {np.nanmedian(base):.3f} %, p90 {np.nanpercentile(base, 90):.3f} %")
