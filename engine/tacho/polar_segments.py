@@ -5,7 +5,7 @@ shares the decoding out: each worker process takes the next segment of frames
 from a queue, decodes it with a single-threaded decoder (two such decoders do
 more frames per CPU second than one multi-threaded one), unwraps each frame's
 annulus into its polar image and appends the images to the segment's own file.
-The parent reads them back block by block, in frame order, and measures them
+The parent (:mod:`engine.tacho._polar_parallel`) reads them back block by block, in frame order, and measures them
 exactly as it measures the frames it decodes itself.
 
 Kept apart from :mod:`engine.tacho.polar` so that a spawned worker imports only

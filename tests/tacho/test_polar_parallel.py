@@ -18,7 +18,7 @@ import pytest
 from engine.errors import InputError
 from engine.synth.appearance import Appearance
 from engine.synth.video import preset, render_video, scene_params
-from engine.tacho import polar
+from engine.tacho import _polar_parallel, polar
 from engine.tacho.polar import track_polar
 
 
@@ -36,16 +36,16 @@ def marked_rotor(tmp_path_factory):
 @pytest.fixture
 def short_blocks(monkeypatch):
     monkeypatch.setattr(polar, "BLOCK_FRAMES", 40)
-    monkeypatch.setattr(polar, "SEGMENT_FRAMES", 20)
+    monkeypatch.setattr(_polar_parallel, "SEGMENT_FRAMES", 20)
     segments = []
-    real = polar._track_segments
+    real = _polar_parallel.track_segments
 
     def spy(*args, **kwargs):  # (records that the workers' frames were used: no fall-back)
         done = real(*args, **kwargs)
         segments.append(done)
         return done
 
-    monkeypatch.setattr(polar, "_track_segments", spy)
+    monkeypatch.setattr(_polar_parallel, "track_segments", spy)
     return segments
 
 
@@ -78,13 +78,13 @@ def test_two_workers_give_the_one_decoder_result(marked_rotor, short_blocks, rad
 def test_a_parallel_decode_that_cannot_be_trusted_falls_back_to_the_same_result(marked_rotor, monkeypatch):
     path, readout_s = marked_rotor
     monkeypatch.setattr(polar, "BLOCK_FRAMES", 40)
-    monkeypatch.setattr(polar, "SEGMENT_FRAMES", 20)
+    monkeypatch.setattr(_polar_parallel, "SEGMENT_FRAMES", 20)
 
     def fails(*args, **kwargs):
-        raise polar._ParallelFailed("a seam differs")
+        raise _polar_parallel.ParallelFailed("a seam differs")
 
     one = track_polar(path, readout_s=readout_s, workers=1)
-    monkeypatch.setattr(polar, "_track_segments", fails)
+    monkeypatch.setattr(_polar_parallel, "track_segments", fails)
     _same(one, track_polar(path, readout_s=readout_s, workers=2))
     assert multiprocessing.active_children() == []
 

@@ -1,0 +1,295 @@
+"""The polar method's parallel decode, this process' side: the workers, their segments, the blocks put together.
+
+:func:`engine.tacho.polar.track_polar` with ``workers >= 2`` hands the decoding
+and unwrapping to :class:`SegmentPool` (the worker side is
+:mod:`engine.tacho.polar_segments`) and measures the blocks that
+:func:`track_segments` puts together, in frame order, exactly as it measures the
+frames it decodes itself. Anything a read in order would give otherwise raises
+:class:`ParallelFailed`, and the caller reads in order.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import TYPE_CHECKING, Callable
+
+import numpy as np
+
+from . import polar  # (its BLOCK_FRAMES read at call time: the block measurement's own)
+
+if TYPE_CHECKING:
+    from .polar import _Measure
+
+#: frames a polar worker decodes after one seek (about: see segment_bounds): a seek decodes from the
+#: key frame before the frame 16 ahead of it (OpenCV's), some 20-60 frames, so a segment is long beside
+#: that; the polar images of at most workers + SEGMENTS_AHEAD segments wait on disk
+SEGMENT_FRAMES = 240
+#: segments handed out beyond one per worker: what the workers may decode ahead of the block measured
+#: here (their polar images wait on disk: at most workers + SEGMENTS_AHEAD segments' worth)
+SEGMENTS_AHEAD = 1
+
+
+def segment_bounds(n_total: int, workers: int) -> list[tuple[int, int]]:
+    """The segments ``[a, b)`` the workers decode, in frame order, covering ``[0, n_total)``.
+
+    The first block (the probe that chooses the annulus' rows, which the blocks after it wait
+    for) is shared by all the workers; the rest is cut into a multiple of ``workers`` equal
+    segments of about ``SEGMENT_FRAMES`` (each costs a seek, and the last ``workers`` of them
+    then end together).
+    """
+    first = min(polar.BLOCK_FRAMES, n_total)
+    edges = list(np.linspace(0, first, workers + 1).round().astype(int))
+    rest = n_total - first
+    if rest > 0:
+        m = max(1, int(round(rest / SEGMENT_FRAMES)))
+        m = workers * int(np.ceil(m / workers))
+        edges += list((first + np.linspace(0, rest, m + 1).round().astype(int))[1:])
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
+
+
+class ParallelFailed(Exception):
+    """The workers cannot give the frames a read in order gives (a seek that decodes otherwise, a lost
+    worker): the caller reads them in order instead."""
+
+
+class SegmentPool:
+    """The polar workers (:func:`engine.tacho.polar_segments.worker_main`), their queues and the
+    temporary directory of their segments' files; :meth:`close` stops them and removes it.
+
+    Of ``workers``, one is a thread of this process (the decoder and remap release the GIL, and it
+    spares a process' start-up, about a quarter of a CPU second), the others spawned processes.
+    """
+
+    def __init__(self):
+        self.procs: list = []
+        self.thread = None
+        self.stop = None
+        self.workers = 0
+        self.dir: str | None = None
+        self.tasks = self.out = None
+
+    @classmethod
+    def start(cls, path: str, workers: int) -> "SegmentPool":
+        import multiprocessing as mp
+        import tempfile
+        import threading
+
+        from . import polar_segments
+
+        pool = cls()
+        # (a fork would copy this process' threads and memory; the hex pool's fork server
+        # (engine.tacho._processes) preloads the hex engine, which cost these light workers more
+        # than their own imports: measured, no gain)
+        ctx = mp.get_context("spawn")
+        try:
+            pool.dir = tempfile.mkdtemp(prefix="ordertrack-polar-")
+            pool.tasks, pool.out = ctx.Queue(), ctx.Queue()
+            pool.workers = int(workers)
+            for _ in range(workers - 1):
+                proc = ctx.Process(target=polar_segments.worker_main, args=(path, pool.tasks, pool.out),
+                                   name="ordertrack-polar", daemon=True)
+                proc.start()
+                pool.procs.append(proc)
+            pool.stop = threading.Event()
+            pool.thread = threading.Thread(target=polar_segments.worker_main,
+                                           args=(path, pool.tasks, pool.out, pool.stop), name="polar-segments",
+                                           daemon=True)
+            pool.thread.start()
+        except BaseException:
+            pool.close()
+            raise
+        return pool
+
+    def get(self, poll_s: float = 0.5):
+        """The next message from the workers; :class:`ParallelFailed` when one died without one."""
+        import queue
+
+        while True:
+            try:
+                return self.out.get(timeout=poll_s)
+            except queue.Empty:
+                if all(p.is_alive() for p in self.procs) and self.thread.is_alive():
+                    continue
+                try:  # (what a dying worker put last may still be on its way)
+                    return self.out.get(timeout=poll_s)
+                except queue.Empty:
+                    raise ParallelFailed("a polar worker process died") from None
+
+    def close(self) -> None:
+        import shutil
+
+        if self.stop is not None:
+            self.stop.set()
+        if self.tasks is not None:
+            for _ in range(self.workers):
+                self.tasks.put(None)
+        for p in self.procs:
+            p.join(timeout=0.5)
+            if p.is_alive():  # (busy with a segment nobody waits for any more)
+                p.terminate()
+                p.join(timeout=2.0)
+        self.procs = []
+        if self.thread is not None:
+            self.thread.join(timeout=10.0)  # (it stops at its next frame)
+            self.thread = None
+        for q in (self.tasks, self.out):
+            if q is not None:
+                q.cancel_join_thread()
+                q.close()
+        self.tasks = self.out = None
+        if self.dir is not None:
+            shutil.rmtree(self.dir, ignore_errors=True)
+            self.dir = None
+
+
+def read_into(fd: int, dst: np.ndarray, offset: int) -> None:
+    """Fill the C-contiguous ``dst`` with the bytes at ``offset`` of ``fd``."""
+    view = memoryview(dst).cast("B")
+    while view:
+        got = os.preadv(fd, [view], offset)
+        if got <= 0:
+            raise OSError(f"polar segment file: {view.nbytes} bytes short at offset {offset}")
+        view, offset = view[got:], offset + got
+
+
+def track_segments(path: str, meas: "_Measure", crop, n_total: int, pool: SegmentPool,
+                    progress: Callable[[int, int], None] | None) -> int:
+    """Feed ``meas`` the frames ``[0, n_total)`` that ``pool``'s workers decode and unwrap; returns their number.
+
+    The frames are cut into segments (:func:`segment_bounds`); each worker takes the
+    next one, seeks to it (one frame early) and appends its polar images to the
+    segment's file. Here the blocks are put together in frame order and measured
+    (:meth:`_Measure.add_block`) as soon as their frames are in, while the workers
+    decode on. Before the first block has chosen the annulus' rows, a worker past
+    that block samples all the probe's radii, unweighted; its images are cut to the
+    rows and weighted here exactly as :meth:`AnnulusSampler.sample` weights them.
+
+    The result is the in-order read's: each segment's first decoded frame, the one
+    before it, must be the previous segment's last (index, timestamp and pixels),
+    its frames must follow on, and a segment that ends early ends the video (as a
+    read in order stops). Otherwise :class:`ParallelFailed`. A worker's error is
+    raised when its segment is reached (a read in order meets it there).
+    """
+    bounds = segment_bounds(n_total, pool.workers)
+    probe_radii = meas.sampler.radii.copy()
+    split = polar.BLOCK_FRAMES if meas.probing else 0
+    base = dict(crop=(crop.x0, crop.y0, crop.size), center=tuple(meas.sampler.center), n_bins=meas.n_bins,
+                block_frames=polar.BLOCK_FRAMES)
+    segs: dict[int, dict] = {}
+    n_sent = 0
+
+    def dispatch() -> None:
+        nonlocal n_sent
+        k = n_sent
+        a, b = bounds[k]
+        if meas.probing:  # the rows are not chosen yet: the probe block as sampled, the rest bare
+            before, after = (probe_radii, True), (probe_radii, False)
+        else:
+            before = after = (meas.sampler.radii.copy(), True)
+        task = dict(base, seg=k, start=a, stop=b, split=split, before=before, after=after,
+                    file=os.path.join(pool.dir, f"segment-{k}.f32"))
+        segs[k] = dict(task=task, seam=False, pieces=[], end=None, error=None)
+        pool.tasks.put(task)
+        n_sent += 1
+
+    def pump() -> None:
+        msg = pool.get()
+        kind, k = msg[0], msg[1]
+        if kind == "ready":
+            return
+        if k not in segs:  # (an error before any segment: reading the file's timestamps)
+            if kind == "error":
+                raise msg[2]
+            return
+        st = segs[k]
+        if kind == "seam":
+            st["seam"] = (msg[2],)
+        elif kind == "piece":
+            st["pieces"].append(msg[2:])
+        elif kind == "end":
+            st["end"] = msg[2:]
+        elif kind == "error":
+            st["error"] = msg[2]
+
+    for _ in range(min(len(bounds), pool.workers + SEGMENTS_AHEAD)):
+        dispatch()
+    done = 0
+    prev_last = None
+    block: dict | None = None  # the block being put together: its frames' index, t_s and images
+
+    def finish_block() -> None:
+        nonlocal block
+        n, lead = block["n"], block["lead"]
+        stack = block["stack"][:lead + n]
+        led = bool(lead) and meas.leads(block["first"])
+        if lead and not led:
+            stack = stack[1:]
+        elif led:
+            stack[0] = meas.before[1]  # (the slot kept in front: the block is not copied to put it there)
+        meas.add_block(np.concatenate(block["index"]), np.concatenate(block["t"]), stack, led=led)
+        block = None
+
+    for k, (a, b) in enumerate(bounds):
+        st = segs[k]
+        while st["seam"] is False and st["error"] is None:
+            pump()
+        if st["error"] is not None:
+            raise st["error"]
+        if k > 0 and st["seam"][0] != prev_last:
+            raise ParallelFailed(f"frame {a - 1} decoded after a seek differs from the one read on to it")
+        expect = a
+        fd = os.open(st["task"]["file"], os.O_RDONLY)
+        try:
+            while True:
+                while not st["pieces"] and st["end"] is None and st["error"] is None:
+                    pump()
+                if st["error"] is not None and not st["pieces"]:
+                    raise st["error"]
+                if not st["pieces"]:
+                    break  # the segment's end
+                index, t_s, offset = st["pieces"].pop(0)
+                n = index.size
+                if not (index[0] == expect and np.all(np.diff(index) == 1)):
+                    raise ParallelFailed(f"segment from frame {a}: frames {index[0]}.. where {expect} was next")
+                expect += n
+                spec = st["task"]["before"] if index[0] < st["task"]["split"] else st["task"]["after"]
+                rows_here, n_bins = len(spec[0]), meas.n_bins
+                if block is None:
+                    b0 = int(index[0]) // polar.BLOCK_FRAMES * polar.BLOCK_FRAMES
+                    size = min(b0 + polar.BLOCK_FRAMES, n_total) - b0
+                    lead = int(b0 > 0 and not meas.probing)  # a slot in front for the frame before the block
+                    block = dict(first=b0, n=0, lead=lead, index=[], t=[],
+                                 stack=np.empty((lead + size, meas.sampler.radii.size, n_bins), np.float32))
+                at = block["lead"] + block["n"]
+                dst = block["stack"][at:at + n]
+                if spec[1]:
+                    if rows_here != dst.shape[1]:
+                        raise ParallelFailed("a segment was unwrapped at other radii than its block's")
+                    read_into(fd, dst, offset)
+                else:
+                    # bare probe samples: this block's rows of them, weighted as the chosen sampler weighs
+                    raw = np.empty((n, rows_here, n_bins), np.float32)
+                    read_into(fd, raw, offset)
+                    np.multiply(raw[:, meas.rows], meas.sampler.row_weight, out=dst)
+                    del raw
+                block["index"].append(index)
+                block["t"].append(t_s)
+                block["n"] += n
+                if progress is not None:
+                    for j in range(n):
+                        progress(done + j + 1, n_total)
+                done += n
+                if block["lead"] + block["n"] == block["stack"].shape[0]:
+                    finish_block()
+        finally:
+            os.close(fd)
+        n_frames, prev_last = st["end"]
+        os.unlink(st["task"]["file"])
+        del segs[k]
+        if n_frames < b - a:
+            break  # the stream ended inside this segment: so does a read in order
+        if n_sent < len(bounds):
+            dispatch()
+    if block is not None and block["n"]:
+        finish_block()
+    return done
