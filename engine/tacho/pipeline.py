@@ -98,8 +98,11 @@ class WorkerPool:
         self._starting = None
         if path is not None:
             def warm_all():
-                for _ in range(self.workers):
-                    self.executor.submit(warm_task, path)
+                try:
+                    for _ in range(self.workers):
+                        self.executor.submit(warm_task, path)
+                except Exception:  # (a pool that cannot start: the caller's own first submit raises it)
+                    pass
 
             self._starting = threading.Thread(target=warm_all, name="ordertrack-pool-start", daemon=True)
             self._starting.start()
@@ -108,7 +111,6 @@ class WorkerPool:
         if self._starting is not None:
             self._starting.join()
         self.executor.shutdown(wait=True, cancel_futures=True)
-
 
 
 def _config_dict(cfg: TrackerConfig) -> dict:
