@@ -6,6 +6,7 @@ whose appearance (``engine.synth.appearance.random_appearance(seed)``) and
 motion (profile, speed, direction, frame rate) are drawn from its seed; the
 fast tracker and the angular-correlation baseline run on the same file.
 ``--shake-px PX`` films every draw hand-held (the renderer's camera shake, RMS px).
+``--no-readout`` tracks without the rolling-shutter readout time (as a user who does not know it).
 
 Tune on seeds 0-99, report on seeds 1000+ (``--seed-base``): a parameter
 changed for one draw does not show up as a better report.
@@ -76,14 +77,14 @@ def judge(t: np.ndarray, v: np.ndarray, valid: np.ndarray, truth_v: np.ndarray) 
 
 
 def run_draw(seed: int, appearance: str, out_dir: str, workers: int, method: str = "hex",
-             shake_px: float = 0.0) -> dict:
+             shake_px: float = 0.0, readout: bool = True) -> dict:
     cfg = draw_config(seed, appearance)
     if shake_px:
         cfg = cfg.model_copy(update=dict(shake_px=shake_px))
     path = os.path.join(out_dir, f"draw{seed}.mp4")
     synth.render_video(path, cfg)
     sp = synth.scene_params(cfg)
-    res = track_video(path, TrackParams(readout_s=sp.readout_s, method=method), workers=workers)
+    res = track_video(path, TrackParams(readout_s=sp.readout_s if readout else 0.0, method=method), workers=workers)
     t = np.asarray(res.ias.t_s, float)
     row = judge(t, _arr(res.ias.rev_per_s), np.asarray(res.ias.valid, bool), sp.profile.rev_per_s(t))
     row.update(seed=seed, profile=cfg.profile, fps=cfg.fps, height=cfg.height, top=row["top"],
@@ -143,6 +144,7 @@ def main(argv=None) -> int:
     ap.add_argument("--method", default="hex", choices=("hex", "polar", "auto"))
     ap.add_argument("--no-unusable", action="store_true", help="skip the must-be-unusable cases")
     ap.add_argument("--shake-px", type=float, default=0.0, help="hand-held camera shake on every draw (RMS px)")
+    ap.add_argument("--no-readout", action="store_true", help="track without the readout time (the user does not know it)")
     args = ap.parse_args(argv)
     out_dir = tempfile.mkdtemp(prefix="track_family_")
     t0 = time.perf_counter()
@@ -151,7 +153,8 @@ def main(argv=None) -> int:
         for k in range(args.draws):
             seed = args.seed_base + k
             try:
-                row = run_draw(seed, args.appearance, out_dir, args.workers, args.method, args.shake_px)
+                row = run_draw(seed, args.appearance, out_dir, args.workers, args.method, args.shake_px,
+                               readout=not args.no_readout)
             except Exception as exc:
                 row = dict(seed=seed, verdict="ERROR", reasons=[f"{type(exc).__name__}: {exc}"], rms=np.nan,
                            lies_rel=0, lies_top=0, valid=0.0, baseline_rms=np.nan, profile="?", fps=0, height=0)
@@ -169,7 +172,7 @@ def main(argv=None) -> int:
     scored = np.where(np.isfinite(rms), rms, np.inf)  # no valid sample: counts as a miss, not as a lie
     print()
     print(f"appearance={args.appearance} draws={args.draws} seeds {args.seed_base}..{args.seed_base + args.draws - 1}"
-          f"{f' shake {args.shake_px:g} px' if args.shake_px else ''}")
+          f"{f' shake {args.shake_px:g} px' if args.shake_px else ''}{' without readout_s' if args.no_readout else ''}")
     verdicts = {v: sum(r["verdict"] == v for r in rows) for v in ("good", "degraded", "unusable", "ERROR")}
     print("verdicts: " + ", ".join(f"{k} {v}" for k, v in verdicts.items()))
     if rows:  # (--draws 0: only the must-be-unusable cases)
