@@ -40,7 +40,9 @@ class TrackParams(_Model):
     stages: Literal[1, 2, 3] = Field(3, description="1: outer hexagon only, 2: + inner hexagon, 3: + logo")
     profile: Literal["fast", "paper"] = Field("fast", description="GA profile")
     seed: int = Field(0, ge=0, le=2**32 - 1, description="seed of every stochastic step")
-    readout_s: float = Field(0.0, ge=0.0, le=1.0, description="rolling-shutter readout time of one frame, s")
+    readout_s: float = Field(0.0, ge=0.0, le=1.0, description="rolling-shutter readout time of one frame, s; 0: "
+                                                                "unknown (half the frame period is taken, see "
+                                                                "meta.readout_s_assumed); a global shutter: 1e-6")
     lowpass_order: int = Field(50, ge=2, le=500, description="FIR low-pass order (taps - 1)")
     lowpass_cutoff: float = Field(0.1, gt=0.0, lt=1.0, description="FIR cutoff as a fraction of fs/2")
     threshold: Literal["auto", "adaptive", "otsu", "sobel"] = Field(
@@ -161,6 +163,10 @@ class TrackMeta(_Model):
     elapsed_s: float
     video: str | None = None
     readout_s: float = 0.0
+    readout_s_assumed: float | None = Field(
+        None, description="where readout_s was not given: the readout time (s) taken for the rows' delay after "
+                          "each frame's timestamp, half the frame period (the middle of what a rolling shutter can "
+                          "take); samples that its uncertainty could move by more than 1 % are invalid")
     lowpass_order: int = 50
     lowpass_cutoff: float = 0.1
     n_flagged: int = 0

@@ -42,6 +42,17 @@ from .video import Crop, crop_for, probe
 
 TWO_PI = 2.0 * np.pi
 UNKNOWN_READOUT_FRAMES = 0.3  # delay of mid-frame rows after the timestamp, frames, when readout_s is not given
+#: the readout time taken where readout_s is not given, in frame periods: the middle of what a rolling shutter
+#: can take (0, a global shutter, to one frame period); the unknown part (timing_ok) is then at most half of it
+ASSUMED_READOUT_PERIODS = 0.5
+
+
+def assumed_readout_s(params: TrackParams, fps: float) -> float:
+    """The readout time a track takes for the rows' delay: ``params.readout_s``, or, where it is not
+    given, :data:`ASSUMED_READOUT_PERIODS` of the frame period (``fps``, frames/s)."""
+    if params.readout_s > 0:
+        return float(params.readout_s)
+    return ASSUMED_READOUT_PERIODS / fps if fps > 0 else 0.0
 LOGO_CONFIDENT_MARGIN = 0.002  # the tracker's own threshold for trusting the logo's sector
 HILBERT_MAX_TURN_PER_FRAME = 0.25  # beyond it the wobble is not demodulated reliably
 WARMUP_FRAMES = 24  # frames a chunk tracks before its first kept frame (enough for warm-start boxes to coincide)
@@ -382,9 +393,11 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
     margin = np.array([nan if r.fitness[3] is None else r.fitness[3] for r in records])
     if params.stages == 2:
         margin = np.ones(n)  # no logo: the angle is the predicted sector, no votes to weigh
-    # the angle of a row is seen at that row's readout time
+    # the angle of a row is seen at that row's readout time (an assumed one where none is given)
     row_y = np.where(np.isfinite(inner_y), inner_y, oy)
-    t_angle = t + params.readout_s * np.nan_to_num(row_y, nan=info.height / 2) / info.height
+    period_s = float(np.median(np.diff(t))) if n > 1 else 1.0 / max(info.fps_nominal, 1e-9)
+    readout_s = assumed_readout_s(params, 1.0 / period_s if period_s > 0 else info.fps_nominal)
+    t_angle = t + readout_s * np.nan_to_num(row_y, nan=info.height / 2) / info.height
     flags: list[list[str]] = [[] for _ in range(n)]
     angle = np.full(n, nan)
     fs = 1.0 / float(np.median(np.diff(t))) if n > 1 else info.fps_nominal
@@ -473,7 +486,8 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
     if params.stages >= 2 and np.isfinite(angle).sum() > 3:
         # the low-pass itself bends the speed off where it changes fast (a run-up from standstill)
         bias_ok = unbiased(diff, smoothing_bias(t_angle, angle, order, cutoff), top)
-        # without the readout time, the screw rows' delay after the timestamp is unknown (up to ~0.3 frame)
+        # without the readout time, the screw rows' delay after the timestamp is unknown: taken in the
+        # middle of what it can be, it is off by up to ~0.3 frame for rows in the upper 60 % of the frame
         if params.readout_s <= 0:
             bias_ok &= timing_ok(t_angle, diff, UNKNOWN_READOUT_FRAMES / fs, top)
         # the track must be steady itself: the image's speed can carry a bias of
@@ -554,7 +568,8 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         n_frames=n, fps_nominal=info.fps_nominal, width=info.width, height=info.height,
         roi=Roi(center_x=crop.center[0], center_y=crop.center[1], size=crop.size),
         stages=params.stages, profile=params.profile, seed=params.seed, elapsed_s=0.0,
-        readout_s=params.readout_s, lowpass_order=order, lowpass_cutoff=cutoff,
+        readout_s=params.readout_s, readout_s_assumed=None if params.readout_s > 0 else readout_s,
+        lowpass_order=order, lowpass_cutoff=cutoff,
         n_flagged=sum(1 for f in flags if f), engine_version=__version__, fs_hz=fs,
         hilbert_wobble_px=float(np.nanmedian(hil.amplitude_px)) if np.isfinite(hil.amplitude_px).any() else None,
         hilbert_noise_px=hil.noise_px if np.isfinite(hil.noise_px) else None,
@@ -694,6 +709,10 @@ def track_polar_result(path: str, params: TrackParams, max_frames: int | None = 
                      lowpass_order=params.lowpass_order, lowpass_cutoff=params.lowpass_cutoff,
                      max_frames=max_frames, progress=progress, workers=workers)
     n = len(pr.t_s)
+    # the annulus' centre rows are seen at their readout time: an assumed one where none is given (as
+    # for hex; the shear correction inside track_polar stays for a given readout time only)
+    extra_s = (assumed_readout_s(params, float(pr.fps)) - params.readout_s) * pr.center_y / max(info.height, 1)
+    pr.t_s = np.asarray(pr.t_s, float) + extra_s
     valid = np.asarray(pr.valid, bool).copy()
     if params.readout_s <= 0 and valid.any():
         # as for hex: without the readout time the rows' delay is unknown while the speed changes
@@ -705,7 +724,7 @@ def track_polar_result(path: str, params: TrackParams, max_frames: int | None = 
     def num(v):
         return None if v is None or not np.isfinite(v) else float(v)
 
-    t_frames = pr.t_s - params.readout_s * pr.center_y / max(info.height, 1)
+    t_frames = pr.t_s - assumed_readout_s(params, float(pr.fps)) * pr.center_y / max(info.height, 1)
     frames = [FrameResult(index=int(pr.frame[k]), t_s=float(t_frames[k]), angle_rad=num(pr.angle_rad[k]),
                           t_angle_s=float(pr.t_s[k])) for k in range(n)]
     v = np.where(pr.valid, pr.rev_per_s, np.nan)
@@ -727,7 +746,9 @@ def track_polar_result(path: str, params: TrackParams, max_frames: int | None = 
         n_frames=n, fps_nominal=info.fps_nominal, width=info.width, height=info.height,
         roi=Roi(center_x=float(pr.center_x), center_y=float(pr.center_y), size=int(2 * round(r2) + 1)),
         stages=params.stages, profile=params.profile, seed=params.seed, elapsed_s=float(pr.elapsed_s),
-        video=os.path.basename(path), readout_s=params.readout_s, lowpass_order=params.lowpass_order,
+        video=os.path.basename(path), readout_s=params.readout_s,
+        readout_s_assumed=None if params.readout_s > 0 else assumed_readout_s(params, float(pr.fps)),
+        lowpass_order=params.lowpass_order,
         lowpass_cutoff=params.lowpass_cutoff, engine_version=__version__, fs_hz=float(pr.fps),
         method="polar", quality=Quality(**q.as_dict()),
         ambiguity={"symmetry": int(pr.symmetry), "candidates_rpm": [float(c) for c in pr.candidates_rpm],

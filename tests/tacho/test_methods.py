@@ -55,6 +55,12 @@ def test_auto_falls_back_to_polar_on_a_rotor_without_a_screw(tmp_path):
     render_video(path, cfg)
     res = track_video(path, TrackParams(method="auto"))
     assert res.meta.method == "polar" and res.meta.method_reason
+    # no readout time given: the annulus' centre rows are timed half a frame period's share late
+    assumed = res.meta.readout_s_assumed
+    assert res.meta.readout_s == 0 and abs(assumed - 0.5 / cfg.fps) < 1e-6
+    late = np.array([f.t_angle_s - f.t_s for f in res.frames])
+    np.testing.assert_allclose(late, assumed * res.meta.roi.center_y / cfg.height, atol=1e-9)
+    np.testing.assert_allclose(res.ias.t_s, [f.t_angle_s for f in res.frames], atol=1e-9)
     t = np.asarray(res.ias.t_s)
     v, ok = _arr(res.ias.rev_per_s), np.asarray(res.ias.valid)
     true_v = scene_params(cfg).profile.rev_per_s(t)

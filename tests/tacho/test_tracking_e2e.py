@@ -43,6 +43,33 @@ def test_phone_runup_ias_matches_truth(phone_clip):
     assert abs(np.median(d)) < 3.0  # the logo fixes the absolute zero too
 
 
+def test_without_the_readout_time_half_the_frame_period_is_taken(phone_clip):
+    # the clip's rolling shutter reads out in 0.6 frame periods; not told, the track takes 0.5: the very
+    # times and speeds of a track told 0.5, less the samples the unknown rest could move by over 1 %
+    path, cfg, truth = phone_clip
+    told = track_video(path, TrackParams(readout_s=0.5 / cfg.fps), workers=1)
+    unknown = track_video(path, TrackParams(), workers=1)
+    assert told.meta.readout_s_assumed is None
+    assert unknown.meta.readout_s == 0 and abs(unknown.meta.readout_s_assumed - 0.5 / cfg.fps) < 1e-6
+    np.testing.assert_allclose(unknown.ias.t_s, told.ias.t_s, rtol=0, atol=1e-6)
+    diff = lambda r: np.array(r.ias.methods.differencing.rev_per_s, dtype=float)  # noqa: E731
+    np.testing.assert_allclose(diff(unknown), diff(told), rtol=1e-4, atol=1e-6)
+    ok_u, ok_t = np.asarray(unknown.ias.valid), np.asarray(told.ias.valid)
+    assert not (ok_u & ~ok_t).any() and 0 < ok_u.sum() < ok_t.sum()
+    # each row's angle is timed at its readout: the head's rows about half a period's share late
+    ta = np.array([f.t_angle_s for f in unknown.frames])
+    t0 = np.array([f.t_s for f in unknown.frames])
+    rows = np.array([f.inner.y if f.inner is not None else np.nan for f in unknown.frames])
+    np.testing.assert_allclose((ta - t0)[np.isfinite(rows)], (0.5 / cfg.fps * rows / cfg.height)[np.isfinite(rows)],
+                               atol=1e-6)
+    # and no confirmed sample is more than 2 % off the rendered truth
+    t = np.asarray(unknown.ias.t_s)
+    v = np.array([np.nan if x is None else x for x in unknown.ias.rev_per_s])
+    true_v = np.interp(t, truth.t_s, truth.rev_per_s)
+    top = np.abs(truth.rev_per_s).max()
+    assert not (ok_u & (np.abs(v - true_v) > 0.02 * np.maximum(np.abs(true_v), 0.05 * top))).any()
+
+
 def test_auto_roi_lands_on_the_screw(phone_clip):
     path, cfg, truth = phone_clip
     cx, cy = auto_center(path)
