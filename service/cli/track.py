@@ -123,7 +123,7 @@ def add_parser(sub) -> None:
     g = p.add_argument_group("speed")
     g.add_argument("--readout-s", type=float, default=_default("readout_s"), metavar="S",
                    help="rolling-shutter readout time of one frame, seconds, 0..1 (a phone at 30 fps is typically "
-                        "0.01-0.03 s; 0, the default: unknown, half the frame period is taken and the samples its "
+                        "0.01-0.03 s; 0: unknown, half the frame period is taken and the samples its "
                         "uncertainty could move by more than 1 %% are invalid; a global shutter: 1e-6)")
     g.add_argument("--lowpass-order", type=int, default=_default("lowpass_order"), metavar="N",
                    help="order of the zero-phase FIR low-pass on the speed, taps - 1, 2..500")
