@@ -11,14 +11,11 @@ frames it decodes itself. Anything a read in order would give otherwise raises
 from __future__ import annotations
 
 import os
-from typing import TYPE_CHECKING, Callable
+from typing import Callable
 
 import numpy as np
 
 from . import polar  # (its BLOCK_FRAMES read at call time: the block measurement's own)
-
-if TYPE_CHECKING:
-    from .polar import _Measure
 
 #: frames a polar worker decodes after one seek (about: see segment_bounds): a seek decodes from the
 #: key frame before the frame 16 ahead of it (OpenCV's), some 20-60 frames, so a segment is long beside
@@ -152,9 +149,10 @@ def read_into(fd: int, dst: np.ndarray, offset: int) -> None:
         view, offset = view[got:], offset + got
 
 
-def track_segments(path: str, meas: "_Measure", crop, n_total: int, pool: SegmentPool,
+def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
                     progress: Callable[[int, int], None] | None) -> int:
-    """Feed ``meas`` the frames ``[0, n_total)`` that ``pool``'s workers decode and unwrap; returns their number.
+    """Feed ``meas`` (polar's block measurement) the frames ``[0, n_total)`` that ``pool``'s workers decode and unwrap;
+    returns their number.
 
     The frames are cut into segments (:func:`segment_bounds`); each worker takes the
     next one, seeks to it (one frame early) and appends its polar images to the
