@@ -14,7 +14,8 @@ speed, with a floor of 5 % of the top speed). An ambiguous draw (a blade alias
 left open) must have no valid sample and the true speed among its
 candidates: one candidate within 3 % of the true median speed over the
 stretch the candidates describe (``meta.ambiguity.candidates_t_s``): "truth
-listed". ``--shake-px`` adds a hand-held camera's shake to every draw.
+listed". ``--shake-px`` adds a hand-held camera's shake to every draw;
+``--no-readout`` tracks without the readout time (as a user who does not know it).
 
 Tune on seeds 0-99, report on seeds 1000+.
 """
@@ -73,14 +74,14 @@ def _arr(v) -> np.ndarray:
     return np.array([np.nan if x is None else x for x in v], dtype=float)
 
 
-def run_draw(seed: int, out_dir: str, method: str, shake_px: float = 0.0) -> dict:
+def run_draw(seed: int, out_dir: str, method: str, shake_px: float = 0.0, readout: bool = True) -> dict:
     cfg, marker = draw_config(seed)
     if shake_px:
         cfg = cfg.model_copy(update=dict(shake_px=shake_px))
     path = os.path.join(out_dir, f"rotor{seed}.mp4")
     synth.render_video(path, cfg)
     sp = synth.scene_params(cfg)
-    res = track_video(path, TrackParams(readout_s=sp.readout_s, method=method), workers=1)
+    res = track_video(path, TrackParams(readout_s=sp.readout_s if readout else 0.0, method=method), workers=1)
     t = np.asarray(res.ias.t_s, float)
     truth = sp.profile.rev_per_s(t)
     top = float(np.max(np.abs(truth)))
@@ -122,12 +123,13 @@ def main(argv=None) -> int:
     ap.add_argument("--seed-base", type=int, default=1000, help="first seed (tune on 0-99, report on 1000+)")
     ap.add_argument("--method", default="polar", choices=("polar", "auto"))
     ap.add_argument("--shake-px", type=float, default=0.0, help="hand-held camera shake on every draw (RMS px)")
+    ap.add_argument("--no-readout", action="store_true", help="track without the readout time (the user does not know it)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     rows = []
     with tempfile.TemporaryDirectory() as d:
         for seed in range(args.seed_base, args.seed_base + args.draws):
-            r = run_draw(seed, d, args.method, args.shake_px)
+            r = run_draw(seed, d, args.method, args.shake_px, readout=not args.no_readout)
             rows.append(r)
             amb = f"ambiguous, truth {'listed' if r['listed'] else 'NOT listed'}" if r["ambiguous"] else \
                 f"resolved by {r['resolved_by']}"
