@@ -370,7 +370,8 @@ def run_case(case: Case, out_dir: str, keep: bool, paper_frames: int | None,
         judge(base, None)
         log(f"[{case.name}] baseline {bl.elapsed_s:.1f} s")
 
-        res = track_video(path, TrackParams(profile="fast", readout_s=truth.readout_s), workers=workers)
+        # (the camera is known: a global shutter is told as such, 0 would mean an unknown readout)
+        res = track_video(path, TrackParams(profile="fast", readout_s=max(truth.readout_s, 1e-6)), workers=workers)
         fast = product_row(case, truth, res, "fast")
         judge(fast, base)
         log(f"[{case.name}] fast {res.meta.elapsed_s:.1f} s")
@@ -378,7 +379,7 @@ def run_case(case: Case, out_dir: str, keep: bool, paper_frames: int | None,
 
         if case.paper:
             n = truth.csv.t_s.size if not paper_frames else min(paper_frames, truth.csv.t_s.size)
-            res_p = track_video(path, TrackParams(profile="paper", readout_s=truth.readout_s), workers=workers,
+            res_p = track_video(path, TrackParams(profile="paper", readout_s=max(truth.readout_s, 1e-6)), workers=workers,
                                 max_frames=n)
             label = "paper" if n == truth.csv.t_s.size else f"paper[:{n}]"
             paper = product_row(case, truth, res_p, label)
