@@ -148,6 +148,8 @@ def resolve_angles(
         if fb is not None and np.isfinite(fb[idx[1]]):
             cost = cost + fbw[idx[1]] * ((w - fb[idx[1]]) / fb_scale) ** 2
         back: list[np.ndarray] = []
+        ii, jj = np.indices((6, 6))  # (the chosen a per (b, c) picked out by indexing: take_along_axis, cheaper)
+        obs_costs = np.where(obs[:, None] < 0, 0.0, np.where(S[None, :] == obs[:, None], 0.0, logo_cost))
         for j in range(2, m):
             # speeds of the previous step for each pair (a, b), expanded to (a, b, c)
             # increments(j, w[a]) for every a at once (the same arithmetic, elementwise)
@@ -155,12 +157,12 @@ def resolve_angles(
             d = d0[None] + TWO_PI * np.round((w[:, :, None] * dt[j - 1] - d0[None]) / TWO_PI)  # (a, b, c)
             w_new = d / dt[j - 1]
             accel = (w_new - w[:, :, None]) / sig
-            total = cost[:, :, None] + accel**2 + obs_cost(j)[None, None, :]
+            total = cost[:, :, None] + accel**2 + obs_costs[j][None, None, :]
             if fb is not None and np.isfinite(fb[idx[j]]):
                 total = total + fbw[idx[j]] * ((w_new - fb[idx[j]]) / fb_scale) ** 2
             best_a = np.argmin(total, axis=0)  # (b, c)
-            cost = np.take_along_axis(total, best_a[None], axis=0)[0]
-            w = np.take_along_axis(w_new, best_a[None], axis=0)[0]
+            cost = total[best_a, ii, jj]
+            w = w_new[best_a, ii, jj]
             back.append(best_a)
         b_last, c_last = np.unravel_index(int(np.argmin(cost)), cost.shape)
         s_best = np.empty(m, int)
