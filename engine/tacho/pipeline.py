@@ -41,9 +41,9 @@ from .video import Crop, crop_for, probe
 
 
 TWO_PI = 2.0 * np.pi
-UNKNOWN_READOUT_FRAMES = 0.3  # delay of mid-frame rows after the timestamp, frames, when readout_s is not given
 #: the readout time taken where readout_s is not given, in frame periods: the middle of what a rolling shutter
-#: can take (0, a global shutter, to one frame period); the unknown part (timing_ok) is then at most half of it
+#: can take (0, a global shutter, to one frame period); a row ``y`` down is then off by at most that much of
+#: ``y / height`` of a period, the uncertainty its sample is checked with (timing_ok)
 ASSUMED_READOUT_PERIODS = 0.5
 
 
@@ -487,9 +487,10 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         # the low-pass itself bends the speed off where it changes fast (a run-up from standstill)
         bias_ok = unbiased(diff, smoothing_bias(t_angle, angle, order, cutoff), top)
         # without the readout time, the screw rows' delay after the timestamp is unknown: taken in the
-        # middle of what it can be, it is off by up to ~0.3 frame for rows in the upper 60 % of the frame
+        # middle of what it can be, it is off by up to half a period's share of the rows' depth
         if params.readout_s <= 0:
-            bias_ok &= timing_ok(t_angle, diff, UNKNOWN_READOUT_FRAMES / fs, top)
+            depth = np.nan_to_num(row_y, nan=info.height / 2) / info.height
+            bias_ok &= timing_ok(t_angle, diff, ASSUMED_READOUT_PERIODS / fs * depth, top)
         # the track must be steady itself: the image's speed can carry a bias of
         # its own (an axis off, the static scene), so agreeing with it within
         # its noise does not make a noisy track right (seen: an image 2.3 % off
@@ -717,7 +718,8 @@ def track_polar_result(path: str, params: TrackParams, max_frames: int | None = 
     if params.readout_s <= 0 and valid.any():
         # as for hex: without the readout time the rows' delay is unknown while the speed changes
         top = float(np.nanpercentile(np.abs(pr.rev_per_s[valid]), 95))
-        valid &= timing_ok(pr.t_s, pr.rev_per_s, UNKNOWN_READOUT_FRAMES / max(float(pr.fps), 1e-9), top)
+        depth = float(pr.center_y) / max(info.height, 1)
+        valid &= timing_ok(pr.t_s, pr.rev_per_s, ASSUMED_READOUT_PERIODS / max(float(pr.fps), 1e-9) * depth, top)
         valid = without_short_runs(valid, MIN_VALID_RUN)
     pr.valid = valid
 

@@ -292,23 +292,25 @@ def precise(v: np.ndarray, noise: np.ndarray, top_rev_per_s: float) -> np.ndarra
         return np.isfinite(noise) & (2.0 * noise <= tol)
 
 
-def timing_ok(t_s: np.ndarray, v: np.ndarray, delay_uncertainty_s: float, top: float) -> np.ndarray:
+def timing_ok(t_s: np.ndarray, v: np.ndarray, delay_uncertainty_s, top: float) -> np.ndarray:
     """Samples whose speed would stay within ``AGREE_REL`` if their time were off by the uncertainty.
 
     A rolling shutter exposes the screw's rows later than the frame's
     timestamp; unless the readout time is given, that delay is unknown, and
     while the speed changes a sample at the wrong time is a wrong speed
-    (``acceleration x delay``).
+    (``acceleration x delay``). ``delay_uncertainty_s``: s, one for all
+    samples or one per sample.
     """
     t = np.asarray(t_s, float)
     vv = np.asarray(v, float)
     out = np.ones(t.size, bool)
-    if delay_uncertainty_s <= 0 or t.size < 3:
+    u = np.broadcast_to(np.nan_to_num(np.asarray(delay_uncertainty_s, float), nan=0.0), t.shape)
+    if t.size < 3 or not (u > 0).any():
         return out
     with np.errstate(invalid="ignore", divide="ignore"):
         acc = np.gradient(vv, t)
         tol = AGREE_REL * np.maximum(np.abs(vv), SPEED_FLOOR_REL * top)
-        return ~(np.abs(acc) * delay_uncertainty_s > tol)
+        return ~(np.abs(acc) * u > tol)
 
 
 #: the shortest run of valid samples kept (shorter ones are marginal passes)

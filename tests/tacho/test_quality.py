@@ -14,7 +14,7 @@ from engine.synth.video import preset, render_video, scene_params
 from engine.tacho.evidence import PolarSampler, hexagon_shape, rotation_peaks
 from engine.tacho.models import TrackParams
 from engine.tacho.pipeline import track_video
-from engine.tacho.quality import agreement, image_speed
+from engine.tacho.quality import agreement, image_speed, timing_ok
 from engine.tacho.templates import render_hexagon
 
 from ..conftest import ROOT
@@ -205,3 +205,18 @@ def test_a_hand_held_screw_head_is_confirmed_by_its_rotation_about_the_seen_cent
     truth = scene_params(cfg).profile.rev_per_s(t)
     assert r.meta.quality.verdict != "unusable" and r.meta.quality.valid_fraction >= 0.4, r.meta.quality
     assert np.all(np.abs(v[ok] - truth[ok]) <= 0.02 * np.abs(truth[ok]))
+
+
+def test_a_sample_is_timed_right_only_where_its_delay_uncertainty_cannot_move_it_by_one_percent():
+    # a run-up at 6 rev/s^2 from 1 to 7 rev/s: a sample's speed moves by 6 * u for a time u off; each
+    # sample has its own uncertainty (its rows' depth in the frame): it is kept while 6 u <= 1 % of its speed
+    t = np.linspace(0.0, 1.0, 101)
+    v = 1.0 + 6.0 * t
+    u = np.linspace(0.0, 0.02, t.size)
+    ok = timing_ok(t, v, u, top=7.0)
+    expect = 6.0 * u <= 0.01 * v
+    assert ok[1:-1].tolist() == expect[1:-1].tolist() and 0 < ok.sum() < ok.size
+    # one uncertainty for all samples, and none at all
+    assert timing_ok(t, v, 0.005, top=7.0)[1:-1].tolist() == (6.0 * 0.005 <= 0.01 * v)[1:-1].tolist()
+    assert timing_ok(t, v, 0.0, top=7.0).all() and timing_ok(t, v, np.zeros(t.size), top=7.0).all()
+
