@@ -395,12 +395,12 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         margin = np.ones(n)  # no logo: the angle is the predicted sector, no votes to weigh
     # the angle of a row is seen at that row's readout time (an assumed one where none is given)
     row_y = np.where(np.isfinite(inner_y), inner_y, oy)
-    period_s = float(np.median(np.diff(t))) if n > 1 else 1.0 / max(info.fps_nominal, 1e-9)
-    readout_s = assumed_readout_s(params, 1.0 / period_s if period_s > 0 else info.fps_nominal)
-    t_angle = t + readout_s * np.nan_to_num(row_y, nan=info.height / 2) / info.height
+    rows_px = np.nan_to_num(row_y, nan=info.height / 2)
+    fs = 1.0 / float(np.median(np.diff(t))) if n > 1 else info.fps_nominal
+    readout_s = assumed_readout_s(params, fs)
+    t_angle = t + readout_s * rows_px / info.height
     flags: list[list[str]] = [[] for _ in range(n)]
     angle = np.full(n, nan)
-    fs = 1.0 / float(np.median(np.diff(t))) if n > 1 else info.fps_nominal
     order, cutoff = params.lowpass_order, params.lowpass_cutoff
     hil = ias_hilbert(t, ox, oy)
     hil_f = lowpass(hil.rev_per_s, order, cutoff)
@@ -489,8 +489,7 @@ def assemble_result(records: list[FrameRecord], info, crop: Crop, params: TrackP
         # without the readout time, the screw rows' delay after the timestamp is unknown: taken in the
         # middle of what it can be, it is off by up to half a period's share of the rows' depth
         if params.readout_s <= 0:
-            depth = np.nan_to_num(row_y, nan=info.height / 2) / info.height
-            bias_ok &= timing_ok(t_angle, diff, ASSUMED_READOUT_PERIODS / fs * depth, top)
+            bias_ok &= timing_ok(t_angle, diff, ASSUMED_READOUT_PERIODS / fs * (rows_px / info.height), top)
         # the track must be steady itself: the image's speed can carry a bias of
         # its own (an axis off, the static scene), so agreeing with it within
         # its noise does not make a noisy track right (seen: an image 2.3 % off
