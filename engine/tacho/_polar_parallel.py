@@ -10,7 +10,6 @@ frames it decodes itself. Anything a read in order would give otherwise raises
 
 from __future__ import annotations
 
-import os
 from typing import Callable
 
 import numpy as np
@@ -19,10 +18,11 @@ from . import polar  # (its BLOCK_FRAMES read at call time: the block measuremen
 
 #: frames a polar worker decodes after one seek (about: see segment_bounds): a seek decodes from the
 #: key frame before the frame 16 ahead of it (OpenCV's), some 20-60 frames, so a segment is long beside
-#: that; the polar images of at most workers + SEGMENTS_AHEAD segments wait on disk
+#: that; the polar images of at most workers + SEGMENTS_AHEAD segments wait in memory (at 24 radii
+#: and 1440 bins, 33 MB a segment)
 SEGMENT_FRAMES = 240
 #: segments handed out beyond one per worker: what the workers may decode ahead of the block measured
-#: here (their polar images wait on disk: at most workers + SEGMENTS_AHEAD segments' worth)
+#: here
 SEGMENTS_AHEAD = 1
 
 
@@ -50,103 +50,63 @@ class ParallelFailed(Exception):
 
 
 class SegmentPool:
-    """The polar workers (:func:`engine.tacho.polar_segments.worker_main`), their queues and the
-    temporary directory of their segments' files; :meth:`close` stops them and removes it.
-
-    Of ``workers``, one is a thread of this process (the decoder and remap release the GIL, and it
-    spares a process' start-up, about a quarter of a CPU second), the others spawned processes.
-    """
+    """The polar workers (threads running :func:`engine.tacho.polar_segments.worker_main`) and their
+    queues; :meth:`close` stops them."""
 
     def __init__(self):
-        self.procs: list = []
-        self.thread = None
+        self.threads: list = []
         self.stop = None
         self.workers = 0
-        self.dir: str | None = None
         self.tasks = self.out = None
 
     @classmethod
     def start(cls, path: str, workers: int) -> "SegmentPool":
-        import multiprocessing as mp
-        import tempfile
+        import queue
         import threading
 
         from . import polar_segments
 
         pool = cls()
-        # (a fork would copy this process' threads and memory; the hex pool's fork server
-        # (engine.tacho._processes) preloads the hex engine, which cost these light workers more
-        # than their own imports: measured, no gain)
-        ctx = mp.get_context("spawn")
         try:
-            pool.dir = tempfile.mkdtemp(prefix="ordertrack-polar-")
-            pool.tasks, pool.out = ctx.Queue(), ctx.Queue()
+            pool.tasks, pool.out = queue.Queue(), queue.Queue()
             pool.workers = int(workers)
-            for _ in range(workers - 1):
-                proc = ctx.Process(target=polar_segments.worker_main, args=(path, pool.tasks, pool.out),
-                                   name="ordertrack-polar", daemon=True)
-                proc.start()
-                pool.procs.append(proc)
             pool.stop = threading.Event()
-            pool.thread = threading.Thread(target=polar_segments.worker_main,
-                                           args=(path, pool.tasks, pool.out, pool.stop), name="polar-segments",
-                                           daemon=True)
-            pool.thread.start()
+            for _ in range(pool.workers):
+                thread = threading.Thread(target=polar_segments.worker_main,
+                                          args=(path, pool.tasks, pool.out, pool.stop), name="polar-segments",
+                                          daemon=True)
+                thread.start()
+                pool.threads.append(thread)
         except BaseException:
             pool.close()
             raise
         return pool
 
     def get(self, poll_s: float = 0.5):
-        """The next message from the workers; :class:`ParallelFailed` when one died without one."""
+        """The next message from the workers; :class:`ParallelFailed` when one ended without one."""
         import queue
 
         while True:
             try:
                 return self.out.get(timeout=poll_s)
             except queue.Empty:
-                if all(p.is_alive() for p in self.procs) and self.thread.is_alive():
+                if all(t.is_alive() for t in self.threads):
                     continue
-                try:  # (what a dying worker put last may still be on its way)
+                try:  # (what an ending worker put last may still be on its way)
                     return self.out.get(timeout=poll_s)
                 except queue.Empty:
-                    raise ParallelFailed("a polar worker process died") from None
+                    raise ParallelFailed("a polar worker thread ended") from None
 
     def close(self) -> None:
-        import shutil
-
         if self.stop is not None:
             self.stop.set()
         if self.tasks is not None:
             for _ in range(self.workers):
                 self.tasks.put(None)
-        for p in self.procs:
-            p.join(timeout=0.5)
-            if p.is_alive():  # (busy with a segment nobody waits for any more)
-                p.terminate()
-                p.join(timeout=2.0)
-        self.procs = []
-        if self.thread is not None:
-            self.thread.join(timeout=10.0)  # (it stops at its next frame)
-            self.thread = None
-        for q in (self.tasks, self.out):
-            if q is not None:
-                q.cancel_join_thread()
-                q.close()
+        for thread in self.threads:
+            thread.join(timeout=10.0)  # (it stops at its next frame)
+        self.threads = []
         self.tasks = self.out = None
-        if self.dir is not None:
-            shutil.rmtree(self.dir, ignore_errors=True)
-            self.dir = None
-
-
-def read_into(fd: int, dst: np.ndarray, offset: int) -> None:
-    """Fill the C-contiguous ``dst`` with the bytes at ``offset`` of ``fd``."""
-    view = memoryview(dst).cast("B")
-    while view:
-        got = os.preadv(fd, [view], offset)
-        if got <= 0:
-            raise OSError(f"polar segment file: {view.nbytes} bytes short at offset {offset}")
-        view, offset = view[got:], offset + got
 
 
 def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
@@ -155,8 +115,7 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
     returns their number.
 
     The frames are cut into segments (:func:`segment_bounds`); each worker takes the
-    next one, seeks to it (one frame early) and appends its polar images to the
-    segment's file. Here the blocks are put together in frame order and measured
+    next one, seeks to it (one frame early) and hands its polar images over. Here the blocks are put together in frame order and measured
     (:meth:`_Measure.add_block`) as soon as their frames are in, while the workers
     decode on. Before the first block has chosen the annulus' rows, a worker past
     that block samples all the probe's radii, unweighted; its images are cut to the
@@ -184,8 +143,7 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
             before, after = (probe_radii, True), (probe_radii, False)
         else:
             before = after = (meas.sampler.radii.copy(), True)
-        task = dict(base, seg=k, start=a, stop=b, split=split, before=before, after=after,
-                    file=os.path.join(pool.dir, f"segment-{k}.f32"))
+        task = dict(base, seg=k, start=a, stop=b, split=split, before=before, after=after)
         segs[k] = dict(task=task, seam=False, pieces=[], end=None, error=None)
         pool.tasks.put(task)
         n_sent += 1
@@ -236,53 +194,46 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
         if k > 0 and st["seam"][0] != prev_last:
             raise ParallelFailed(f"frame {a - 1} decoded after a seek differs from the one read on to it")
         expect = a
-        fd = os.open(st["task"]["file"], os.O_RDONLY)
-        try:
-            while True:
-                while not st["pieces"] and st["end"] is None and st["error"] is None:
-                    pump()
-                if st["error"] is not None and not st["pieces"]:
-                    raise st["error"]
-                if not st["pieces"]:
-                    break  # the segment's end
-                index, t_s, offset = st["pieces"].pop(0)
-                n = index.size
-                if not (index[0] == expect and np.all(np.diff(index) == 1)):
-                    raise ParallelFailed(f"segment from frame {a}: frames {index[0]}.. where {expect} was next")
-                expect += n
-                spec = st["task"]["before"] if index[0] < st["task"]["split"] else st["task"]["after"]
-                rows_here, n_bins = len(spec[0]), meas.n_bins
-                if block is None:
-                    b0 = int(index[0]) // polar.BLOCK_FRAMES * polar.BLOCK_FRAMES
-                    size = min(b0 + polar.BLOCK_FRAMES, n_total) - b0
-                    lead = int(b0 > 0 and not meas.probing)  # a slot in front for the frame before the block
-                    block = dict(first=b0, n=0, lead=lead, index=[], t=[],
-                                 stack=np.empty((lead + size, meas.sampler.radii.size, n_bins), np.float32))
-                at = block["lead"] + block["n"]
-                dst = block["stack"][at:at + n]
-                if spec[1]:
-                    if rows_here != dst.shape[1]:
-                        raise ParallelFailed("a segment was unwrapped at other radii than its block's")
-                    read_into(fd, dst, offset)
-                else:
-                    # bare probe samples: this block's rows of them, weighted as the chosen sampler weighs
-                    raw = np.empty((n, rows_here, n_bins), np.float32)
-                    read_into(fd, raw, offset)
-                    np.multiply(raw[:, meas.rows], meas.sampler.row_weight, out=dst)
-                    del raw
-                block["index"].append(index)
-                block["t"].append(t_s)
-                block["n"] += n
-                if progress is not None:
-                    for j in range(n):
-                        progress(done + j + 1, n_total)
-                done += n
-                if block["lead"] + block["n"] == block["stack"].shape[0]:
-                    finish_block()
-        finally:
-            os.close(fd)
+        while True:
+            while not st["pieces"] and st["end"] is None and st["error"] is None:
+                pump()
+            if st["error"] is not None and not st["pieces"]:
+                raise st["error"]
+            if not st["pieces"]:
+                break  # the segment's end
+            index, t_s, images = st["pieces"].pop(0)
+            n = index.size
+            if not (index[0] == expect and np.all(np.diff(index) == 1)):
+                raise ParallelFailed(f"segment from frame {a}: frames {index[0]}.. where {expect} was next")
+            expect += n
+            spec = st["task"]["before"] if index[0] < st["task"]["split"] else st["task"]["after"]
+            rows_here, n_bins = len(spec[0]), meas.n_bins
+            if block is None:
+                b0 = int(index[0]) // polar.BLOCK_FRAMES * polar.BLOCK_FRAMES
+                size = min(b0 + polar.BLOCK_FRAMES, n_total) - b0
+                lead = int(b0 > 0 and not meas.probing)  # a slot in front for the frame before the block
+                block = dict(first=b0, n=0, lead=lead, index=[], t=[],
+                             stack=np.empty((lead + size, meas.sampler.radii.size, n_bins), np.float32))
+            at = block["lead"] + block["n"]
+            dst = block["stack"][at:at + n]
+            if spec[1]:
+                if rows_here != dst.shape[1]:
+                    raise ParallelFailed("a segment was unwrapped at other radii than its block's")
+                dst[...] = images
+            else:
+                # bare probe samples: this block's rows of them, weighted as the chosen sampler weighs
+                np.multiply(images[:, meas.rows], meas.sampler.row_weight, out=dst)
+            del images
+            block["index"].append(index)
+            block["t"].append(t_s)
+            block["n"] += n
+            if progress is not None:
+                for j in range(n):
+                    progress(done + j + 1, n_total)
+            done += n
+            if block["lead"] + block["n"] == block["stack"].shape[0]:
+                finish_block()
         n_frames, prev_last = st["end"]
-        os.unlink(st["task"]["file"])
         del segs[k]
         if n_frames < b - a:
             break  # the stream ended inside this segment: so does a read in order

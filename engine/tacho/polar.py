@@ -1100,10 +1100,10 @@ def track_polar(
     progress : callable, optional
         ``progress(done, total)`` after each frame.
     workers : int
-        Processes that decode and unwrap the frames: with 2 or more, spawned
-        worker processes (single-threaded decoders, see
+        Decoders that decode and unwrap the frames: with 2 or more, worker
+        threads (single-threaded decoders, see
         :mod:`engine.tacho.polar_segments`) take contiguous segments of the
-        video while this process measures the blocks in frame order. The
+        video while this thread measures the blocks in frame order. The
         result does not depend on it: the same frames, timestamps and polar
         images, measured in the same order (where a seek would decode a frame
         otherwise than reading on, the video is read in order here instead).
@@ -1148,11 +1148,11 @@ def track_polar(
 
     pool = None
     if int(workers) >= 2 and n_total >= BLOCK_FRAMES + _polar_parallel.SEGMENT_FRAMES:
-        # started now: the workers import and read the file's timestamps while the centre is found here
+        # started now: the workers read the file's timestamps while the centre is found here
         try:
             pool = _polar_parallel.SegmentPool.start(path, int(workers))
-        except (AssertionError, OSError) as exc:  # (e.g. a daemonic process may not start children)
-            _log.info("%s: no polar worker processes (%s): one decoder", path, exc)
+        except RuntimeError as exc:  # (no thread to be had: "can't start new thread")
+            _log.info("%s: no polar worker threads (%s): one decoder", path, exc)
             pool = None
     try:
         return _track_polar(path, info, n_total, center_x, center_y, radii, symmetry, rpm_range, either_direction,

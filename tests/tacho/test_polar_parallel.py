@@ -1,4 +1,4 @@
-"""The polar method with worker processes: the same frames, timestamps and polar images as one decoder,
+"""The polar method with worker threads: the same frames, timestamps and polar images as one decoder,
 so the same result; progress, clean-up and errors as without them.
 
 Blocks and segments are made short (monkeypatched in this process, where they are decided) so that a
@@ -11,6 +11,7 @@ import glob
 import multiprocessing
 import os
 import tempfile
+import threading
 
 import numpy as np
 import pytest
@@ -49,6 +50,11 @@ def short_blocks(monkeypatch):
     return segments
 
 
+def _no_worker_left():
+    return [t.name for t in threading.enumerate() if t.name == "polar-segments"] == [] \
+        and multiprocessing.active_children() == []
+
+
 def _same(a, b):
     for name in ("frame", "t_s", "angle_rad", "increment_rad", "rev_per_s", "valid", "peak"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
@@ -71,7 +77,7 @@ def test_two_workers_give_the_one_decoder_result(marked_rotor, short_blocks, rad
         assert one.stats["rolling_shutter_corrected_pairs"] > 0
     # progress after each frame, to the end; no worker left, no temporary file
     assert [d for d, _ in calls] == list(range(1, one.frame.size + 1))
-    assert multiprocessing.active_children() == []
+    assert _no_worker_left()
     assert set(glob.glob(os.path.join(tempfile.gettempdir(), "ordertrack-polar-*"))) <= before
 
 
@@ -86,7 +92,7 @@ def test_a_parallel_decode_that_cannot_be_trusted_falls_back_to_the_same_result(
     one = track_polar(path, readout_s=readout_s, workers=1)
     monkeypatch.setattr(_polar_parallel, "track_segments", fails)
     _same(one, track_polar(path, readout_s=readout_s, workers=2))
-    assert multiprocessing.active_children() == []
+    assert _no_worker_left()
 
 
 def test_an_error_stops_the_workers(marked_rotor, short_blocks, tmp_path):
@@ -98,7 +104,7 @@ def test_an_error_stops_the_workers(marked_rotor, short_blocks, tmp_path):
 
     with pytest.raises(KeyboardInterrupt):
         track_polar(path, readout_s=readout_s, workers=2, progress=cancel)
-    assert multiprocessing.active_children() == []
+    assert _no_worker_left()
     bad = tmp_path / "not-a-video.mp4"
     bad.write_bytes(b"\x00" * 4096)
     with pytest.raises(InputError):
