@@ -384,12 +384,16 @@ class _Measure:
         own = slice(1 if lead else 0, None)
         spec = scipy.fft.rfft(stack, axis=2)  # (scipy's pocketfft keeps float32: ~3x numpy's here)
         k_top = spec.shape[2] - 1
-        mean = spec.mean(axis=0)
-        moving = spec - mean
-        # (for the symmetry test: without what a shaking camera's translation puts in the first harmonic)
-        p = _power_without_translation(moving[own], mean, self.sampler.radii)
-        self.power = p if self.power is None else self.power + p
         if self.symmetry is None:
+            mean = spec.mean(axis=0)
+            moving = spec - mean
+
+            def moving_at(cols):
+                return moving[:, :, cols]
+
+            # (for the symmetry test: without what a shaking camera's translation puts in the first harmonic)
+            p = _power_without_translation(moving[own], mean, self.sampler.radii)
+            self.power = p if self.power is None else self.power + p
             # the rolling shutter's shear spreads an N-fold pattern's power to N +- 1 (seen: a fast
             # 10-blade rotor whose 9th harmonic outweighed its 10th): the symmetry is judged unsheared
             unsheared = _sheared_out_power(stack[own], self.sampler.radii)
@@ -399,11 +403,18 @@ class _Measure:
             lag_all, h_all = pair_rotation(moving[:, :, every], every, self.n_bins)
             if _moves(h_all[own], lag_all[own]):
                 self.symmetry = symmetry_order(self.power_unsheared, MAX_SYMMETRY)
+        else:
+            # the symmetry known: only its harmonics and the marks' move on from here (the same numbers as
+            # the whole spectrum's less its mean, taken at them: the mean is a sum over frames per harmonic)
+            def moving_at(cols):
+                sub = spec[:, :, cols]
+                return sub - sub.mean(axis=0)
+
         n_sym = self.symmetry or 1
         harm = np.arange(n_sym, k_top + 1, n_sym)
         # first pass: the mean as the static scene; its angle track then splits the
         # static scene from the rotor (a slow or still rotor is part of the mean)
-        lag1, _ = pair_rotation(moving[:, :, harm], harm, self.n_bins)
+        lag1, _ = pair_rotation(moving_at(harm), harm, self.n_bins)
         full = spec[:, :, harm]
         sub = full - static_spectrum(full, _local_track(lag1, n_sym), harm)
         lag, height = pair_rotation(sub, harm, self.n_bins)
@@ -436,8 +447,7 @@ class _Measure:
         first = len(self.index) - len(self.frames)
         if self.symmetry is not None:
             marks = np.array([m for m in range(1, min(MARK_ORDERS, k_top) + 1) if m % n_sym], dtype=np.int64)
-            self._track(moving[own][:, :, marks] if marks.size else None, marks, first)
-            del moving
+            self._track(moving_at(marks)[own] if marks.size else None, marks, first)
             if self.readout_per_px > 0:
                 self._keep_for_unshear(stack, harm, first, bool(lead))
         self.frames, self.polar = [], []
