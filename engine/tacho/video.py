@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import os
+import threading
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Iterator
 
@@ -22,6 +23,9 @@ from .preprocess import luminance
 
 if TYPE_CHECKING:
     from .models import VideoInfo
+
+#: held while the process' OpenCV log level is lowered around a retrieve (see iter_frames)
+_QUIET = threading.Lock()
 
 VIDEO_EXTENSIONS = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm", ".3gp")
 
@@ -167,13 +171,16 @@ def iter_frames(
             if want:
                 if luma_plane:
                     # OpenCV warns once per process that it hands out the Y plane as
-                    # 8UC1: that is what is asked for here, not worth a stderr line
-                    level = cv2.utils.logging.getLogLevel()
-                    cv2.utils.logging.setLogLevel(min(level, cv2.utils.logging.LOG_LEVEL_ERROR))
-                    try:
-                        ok, img = cap.retrieve()
-                    finally:
-                        cv2.utils.logging.setLogLevel(level)
+                    # 8UC1: that is what is asked for here, not worth a stderr line (a warning
+                    # it drops does not count as given, so every retrieve is quietened; the level
+                    # is the process', hence the lock: decoders in threads of their own)
+                    with _QUIET:
+                        level = cv2.utils.logging.getLogLevel()
+                        cv2.utils.logging.setLogLevel(min(level, cv2.utils.logging.LOG_LEVEL_ERROR))
+                        try:
+                            ok, img = cap.retrieve()
+                        finally:
+                            cv2.utils.logging.setLogLevel(level)
                 else:
                     ok, img = cap.retrieve()
                 if not ok or img is None:

@@ -64,7 +64,7 @@ def _same(a, b):
 
 
 @pytest.mark.parametrize("radii", [None, (40.0, 120.0)])
-def test_two_workers_give_the_one_decoder_result(marked_rotor, short_blocks, radii):
+def test_two_workers_give_the_one_decoder_result(marked_rotor, short_blocks, radii, capfd):
     path, readout_s = marked_rotor
     one = track_polar(path, readout_s=readout_s, radii=radii, workers=1)
     before = set(glob.glob(os.path.join(tempfile.gettempdir(), "ordertrack-polar-*")))
@@ -79,6 +79,8 @@ def test_two_workers_give_the_one_decoder_result(marked_rotor, short_blocks, rad
     assert [d for d, _ in calls] == list(range(1, one.frame.size + 1))
     assert _no_worker_left()
     assert set(glob.glob(os.path.join(tempfile.gettempdir(), "ordertrack-polar-*"))) <= before
+    # the decoders' threads quieten OpenCV's warning about the Y plane each time (its log level is the process')
+    assert "unsupported picture format" not in capfd.readouterr().err
 
 
 def test_a_parallel_decode_that_cannot_be_trusted_falls_back_to_the_same_result(marked_rotor, monkeypatch):
