@@ -87,6 +87,7 @@ Public API: :func:`track_polar`, :class:`PolarResult`.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import time
@@ -1057,6 +1058,22 @@ def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEviden
 
 # --- the public function -----------------------------------------------------------
 
+@contextlib.contextmanager
+def _opencv_single_threaded():
+    """OpenCV's own threads off while polar tracks (the process' setting, put back after).
+
+    Its decoders and this thread's measurement already keep the cores busy; a remap of
+    24 x 1440 samples split over OpenCV's pool cost more CPU in waking and spinning its
+    threads than the split saved (1200 frames at 1080p: about 0.5 CPU s more).
+    """
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
+
+
 def _auto_radii_probe(cx: float, cy: float, width: int, height: int) -> tuple[float, float]:
     r_max = min(cx, width - 1 - cx, cy, height - 1 - cy) - 2.0
     r_max = min(r_max, 0.5 * min(width, height))
@@ -1165,8 +1182,9 @@ def track_polar(
             _log.info("%s: no polar worker threads (%s): one decoder", path, exc)
             pool = None
     try:
-        return _track_polar(path, info, n_total, center_x, center_y, radii, symmetry, rpm_range, either_direction,
-                            ranges, readout_s, lowpass_order, lowpass_cutoff, progress, pool, t0)
+        with _opencv_single_threaded():
+            return _track_polar(path, info, n_total, center_x, center_y, radii, symmetry, rpm_range,
+                                either_direction, ranges, readout_s, lowpass_order, lowpass_cutoff, progress, pool, t0)
     finally:
         if pool is not None:
             pool.close()
@@ -1175,7 +1193,8 @@ def track_polar(
 def _track_polar(path, info, n_total, center_x, center_y, radii, symmetry, rpm_range, either_direction, ranges,
                  readout_s, lowpass_order, lowpass_cutoff, progress, pool, t0) -> PolarResult:
     """:func:`track_polar` past its checks of the parameters (``pool``: the started workers, or None)."""
-    cx, cy, why = rotation_center(path, info, center_x, center_y)
+    # (from the Y plane, as the frames are unwrapped from: the centre is found while the decoders wait for it)
+    cx, cy, why = rotation_center(path, info, center_x, center_y, luma_plane=True)
     unusable_because: list[str] = [why] if why else []
     if radii is None:
         r_lo, r_hi = _auto_radii_probe(cx, cy, info.width, info.height)

@@ -113,8 +113,14 @@ def _symmetric_center(img: np.ndarray, cx: float, cy: float, reach: float, r_max
     return (x, y) if v < ASYMMETRY_GAIN * here else (cx, cy)
 
 
-def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: float = 0.25) -> tuple[float, float]:
+def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: float = 0.25,
+                luma_plane: bool = False) -> tuple[float, float]:
     """Rotation centre (full-frame px) from the first ``seconds`` of video.
+
+    ``luma_plane``: from the decoder's Y plane (:func:`~engine.tacho.video.iter_frames`'
+    ``luma_plane``) instead of the colour frames' luminance, which spares the colour
+    conversion and works on one channel instead of three (about half the CPU time at
+    1080p); the centre found moves by a fraction of a pixel. The polar method's.
 
     Raises
     ------
@@ -130,11 +136,11 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     # full-resolution mean (kept as a running sum) then refines it
     # (decoded ahead in a thread: the shrinking and summing below overlap the decoding; two full
     # colour frames ahead at most, 50 MB at 4K)
-    for fr in prefetched(iter_frames(path, stop=n_use, step=step, gray=False), depth=2):
+    for fr in prefetched(iter_frames(path, stop=n_use, step=step, gray=luma_plane, luma_plane=luma_plane), depth=2):
         # shrink first: only the small copy is converted to luminance; the
         # colour sum is converted once, and only in the refinement window
-        small = luminance(cv2.resize(fr.image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA))
-        small = small.astype(np.float64)
+        small = cv2.resize(fr.image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        small = (small if small.ndim == 2 else luminance(small)).astype(np.float64)
         if acc is None:
             acc, acc2 = np.zeros_like(small), np.zeros_like(small)
             # float32 holds the sum of up to 65 793 frames of 8-bit values exactly, at half the memory traffic
@@ -163,7 +169,9 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     y0 = int(round(cy)) - half
     x0 = min(max(x0, 0), info.width - size)
     y0 = min(max(y0, 0), info.height - size)
-    mean_roi = luminance(full[y0 : y0 + size, x0 : x0 + size].astype(np.float64) / count)
+    mean_roi = full[y0 : y0 + size, x0 : x0 + size].astype(np.float64) / count
+    if mean_roi.ndim == 3:
+        mean_roi = luminance(mean_roi)
     fx, fy, _ = symmetry_center(mean_roi.astype(np.float64))
     # the refinement keeps the coarse centre where it makes the mean less symmetric
     # about itself (a window it cannot match with its reflection: seen, 24 px off)
@@ -179,18 +187,19 @@ NO_ROTATION_REASON = "nothing turns in the first seconds: no rotation centre fou
 
 
 def rotation_center(path: str, info, center_x: float | None = None,
-                    center_y: float | None = None) -> tuple[float, float, str | None]:
+                    center_y: float | None = None, luma_plane: bool = False) -> tuple[float, float, str | None]:
     """The rotation centre to track about, full-frame px, and why the result is unusable if it is.
 
     A given centre is checked against the frame (:class:`BadParameter`
     ``center`` outside it). Without one, :func:`auto_center`; where nothing
     turns (a black or still video) the frame's middle is returned with
     :data:`NO_ROTATION_REASON`, so that the caller still gives a result with
-    a verdict that says why. ``info`` is the file's :func:`probe`.
+    a verdict that says why. ``info`` is the file's :func:`probe`; ``luma_plane``
+    as :func:`auto_center`'s.
     """
     if center_x is None:
         try:
-            cx, cy = auto_center(path)
+            cx, cy = auto_center(path, luma_plane=luma_plane)
         except NoRotation:
             if info.n_frames < 2:
                 raise

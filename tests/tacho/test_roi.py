@@ -45,6 +45,10 @@ def test_a_three_blade_rotor_that_stops_is_centred_to_a_pixel(tmp_path, monkeypa
     axis = np.mean(truth.inner_x), np.mean(truth.inner_y)
     cx, cy = auto_center(path)
     assert np.hypot(cx - axis[0], cy - axis[1]) < 1.0
+    # from the Y plane (the polar method's): as close, and within a fraction of a pixel of the colour frames'
+    lx, ly = auto_center(path, luma_plane=True)
+    assert np.hypot(lx - axis[0], ly - axis[1]) < 1.0
+    assert np.hypot(lx - cx, ly - cy) < 0.3
     # the case is a hard one: the 180-degree reflection alone (the circles' check off) is pixels away
     monkeypatch.setattr(roi, "ASYMMETRY_GAIN", 0.0)
     monkeypatch.setattr(roi, "REFINE_SLACK", np.inf)
