@@ -120,6 +120,7 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
     decode on. Before the first block has chosen the annulus' rows, a worker past
     that block samples all the probe's radii, unweighted; its images are cut to the
     rows and weighted here exactly as :meth:`AnnulusSampler.sample` weights them.
+    Once they are chosen, the workers' next runs of frames are unwrapped at them.
 
     The result is the in-order read's: each segment's first decoded frame, the one
     before it, must be the previous segment's last (index, timestamp and pixels),
@@ -127,11 +128,15 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
     read in order stops). Otherwise :class:`ParallelFailed`. A worker's error is
     raised when its segment is reached (a read in order meets it there).
     """
+    from .polar_segments import ChosenRows
+
     bounds = segment_bounds(n_total, pool.workers)
-    probe_radii = meas.sampler.radii.copy()
     split = polar.BLOCK_FRAMES if meas.probing else 0
+    # the rows, once the first block has chosen them (given radii: chosen already); each worker's runs
+    # of frames after that are unwrapped at them
+    chosen = ChosenRows(None if meas.probing else meas.sampler.radii)
     base = dict(crop=(crop.x0, crop.y0, crop.size), center=tuple(meas.sampler.center), n_bins=meas.n_bins,
-                block_frames=polar.BLOCK_FRAMES)
+                block_frames=polar.BLOCK_FRAMES, probe=meas.sampler.radii.copy(), split=split, chosen=chosen)
     segs: dict[int, dict] = {}
     n_sent = 0
 
@@ -139,11 +144,7 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
         nonlocal n_sent
         k = n_sent
         a, b = bounds[k]
-        if meas.probing:  # the rows are not chosen yet: the probe block as sampled, the rest bare
-            before, after = (probe_radii, True), (probe_radii, False)
-        else:
-            before = after = (meas.sampler.radii.copy(), True)
-        task = dict(base, seg=k, start=a, stop=b, split=split, before=before, after=after)
+        task = dict(base, seg=k, start=a, stop=b)
         segs[k] = dict(task=task, seam=False, pieces=[], end=None, error=None)
         pool.tasks.put(task)
         n_sent += 1
@@ -184,6 +185,8 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
             stack[0] = meas.before[1]  # (the slot kept in front: the block is not copied to put it there)
         meas.add_block(np.concatenate(block["index"]), np.concatenate(block["t"]), stack, led=led)
         block = None
+        if chosen.radii is None and not meas.probing:
+            chosen.radii = meas.sampler.radii.copy()
 
     for k, (a, b) in enumerate(bounds):
         st = segs[k]
@@ -201,13 +204,12 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
                 raise st["error"]
             if not st["pieces"]:
                 break  # the segment's end
-            index, t_s, images = st["pieces"].pop(0)
+            index, t_s, images, kind = st["pieces"].pop(0)
             n = index.size
             if not (index[0] == expect and np.all(np.diff(index) == 1)):
                 raise ParallelFailed(f"segment from frame {a}: frames {index[0]}.. where {expect} was next")
             expect += n
-            spec = st["task"]["before"] if index[0] < st["task"]["split"] else st["task"]["after"]
-            rows_here, n_bins = len(spec[0]), meas.n_bins
+            n_bins = meas.n_bins
             if block is None:
                 b0 = int(index[0]) // polar.BLOCK_FRAMES * polar.BLOCK_FRAMES
                 size = min(b0 + polar.BLOCK_FRAMES, n_total) - b0
@@ -216,8 +218,8 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
                              stack=np.empty((lead + size, meas.sampler.radii.size, n_bins), np.float32))
             at = block["lead"] + block["n"]
             dst = block["stack"][at:at + n]
-            if spec[1]:
-                if rows_here != dst.shape[1]:
+            if kind != "bare":
+                if images.shape[1] != dst.shape[1]:
                     raise ParallelFailed("a segment was unwrapped at other radii than its block's")
                 dst[...] = images
             else:

@@ -18,9 +18,9 @@ Messages to the parent, on the ``out`` queue (``seg`` is the segment's number):
 * ``("seam", seg, check)``: the frame before the segment (:func:`frame_check`, None
   for a segment starting at 0 or one that got no frame at all), decoded after the
   seek: it must equal the previous segment's last frame;
-* ``("piece", seg, index, t_s, images)`` for each run of the segment's frames
+* ``("piece", seg, index, t_s, images, kind)`` for each run of the segment's frames
   within one block (``index`` int64, ``t_s`` float64, ``images`` float32
-  ``(n, n_radii, n_bins)``);
+  ``(n, n_radii, n_bins)``, ``kind`` how they were unwrapped: see :func:`run_segment`);
 * ``("end", seg, n_frames, check)``: the segment is done (``n_frames`` fewer than
   asked: the stream ended), ``check`` of its last frame (None without any);
 * ``("error", seg, exc)``: the exception that stopped the worker.
@@ -43,10 +43,13 @@ def frame_check(index: int, t_s: float, image: np.ndarray) -> tuple[int, float, 
     return int(index), float(t_s), zlib.crc32(np.ascontiguousarray(image).data)
 
 
-def _sampler(spec, n_bins: int, center: tuple[float, float]):
-    """``spec`` ``(radii, weighted)``: the sampler, and whether its row weights are applied."""
-    radii, weighted = spec
-    return AnnulusSampler(np.asarray(radii, dtype=np.float64), n_bins, center), bool(weighted)
+class ChosenRows:
+    """The annulus' radii once the parent has chosen them from the first block (``radii`` None until
+    then): a worker unwraps each run of frames it starts after that at them, weighted; before, bare
+    at the probe's radii."""
+
+    def __init__(self, radii=None):
+        self.radii = None if radii is None else np.asarray(radii, dtype=np.float64).copy()
 
 
 def _unwrap(sampler: AnnulusSampler, weighted: bool, gray: np.ndarray) -> np.ndarray:
@@ -61,19 +64,32 @@ def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
     """Decode and unwrap frames ``[task["start"], task["stop"])`` (see the module's doc).
 
     ``task``: ``seg``, ``start``, ``stop``, ``crop`` (x0, y0, size),
-    ``center`` (crop px), ``n_bins``, ``block_frames``, ``split`` (the first
-    frame sampled with ``after`` instead of ``before``) and ``before`` /
-    ``after`` (``(radii, weighted)`` each). ``halt``: an event that ends it early (silently).
+    ``center`` (crop px), ``n_bins``, ``block_frames``, ``probe`` (the probe's
+    radii), ``split`` (the frames before it are the probe block: sampled at the
+    probe's radii, weighted) and ``chosen`` (a :class:`ChosenRows`). A run of
+    frames (those of one block) is unwrapped as one of three kinds, which its
+    piece names: ``"probe"`` (before ``split``), ``"chosen"`` (at the chosen
+    radii, weighted, once they are known) or ``"bare"`` (at the probe's radii,
+    unweighted). ``halt``: an event that ends it early (silently).
     """
     seg, start, stop = task["seg"], int(task["start"]), int(task["stop"])
     block = int(task["block_frames"])
     split = int(task["split"])
     center, n_bins = tuple(task["center"]), int(task["n_bins"])
-    samplers = {}
+    chosen: ChosenRows = task["chosen"]
+    samplers: dict[str, tuple[AnnulusSampler, bool]] = {}
+
+    def sampler_of(kind: str) -> tuple[AnnulusSampler, bool]:
+        if kind not in samplers:
+            radii = chosen.radii if kind == "chosen" else task["probe"]
+            samplers[kind] = (AnnulusSampler(np.asarray(radii, dtype=np.float64), n_bins, center), kind != "bare")
+        return samplers[kind]
+
     first = max(0, start - 1)  # one frame early: the parent checks the seam with it
     index: list[int] = []
     times: list[float] = []
     images: np.ndarray | None = None  # the run's images, filled in place
+    kind = "probe"
     last = None
     n_done = 0
     seam_sent = start == 0
@@ -81,7 +97,8 @@ def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
         out.put(("seam", seg, None))
 
     def hand_over():
-        out.put(("piece", seg, np.asarray(index, np.int64), np.asarray(times, np.float64), images[:len(index)]))
+        out.put(("piece", seg, np.asarray(index, np.int64), np.asarray(times, np.float64), images[:len(index)],
+                 kind))
 
     for fr in iter_frames(path, Crop(*task["crop"]), start=first, stop=stop, luma_plane=True, decode_threads=1,
                           timestamps=timestamps):
@@ -94,22 +111,22 @@ def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
         if not seam_sent:  # (the seek landed past the frame before: the parent falls back)
             out.put(("seam", seg, None))
             seam_sent = True
-        which = "after" if fr.index >= split else "before"
-        if which not in samplers:
-            samplers[which] = _sampler(task[which], n_bins, center)
-        p = _unwrap(*samplers[which], fr.image)
-        if not index:  # a run starts: room for its frames up to the block's (or the sampler's) end
+        if not index:  # a run starts: its kind, and room for its frames up to the block's (or the probe's) end
+            kind = "probe" if fr.index < split else "chosen" if chosen.radii is not None else "bare"
             end = min(stop, (fr.index // block + 1) * block)
             if fr.index < split:
                 end = min(end, split)
+            p = _unwrap(*sampler_of(kind), fr.image)
             images = np.empty((end - fr.index,) + p.shape, np.float32)
-        images[len(index)] = p
+            images[0] = p
+        else:
+            images[len(index)] = _unwrap(*sampler_of(kind), fr.image)
         index.append(fr.index)
         times.append(fr.t_s)
         last = (fr.index, fr.t_s, fr.image)
         n_done += 1
         if len(index) == images.shape[0]:
-            # a block (or the sampler) ends here: hand the run over
+            # a block (or the probe) ends here: hand the run over
             hand_over()
             index, times, images = [], [], None
     if not seam_sent:

@@ -19,7 +19,7 @@ import pytest
 from engine.errors import InputError
 from engine.synth.appearance import Appearance
 from engine.synth.video import preset, render_video, scene_params
-from engine.tacho import _polar_parallel, polar
+from engine.tacho import _polar_parallel, polar, polar_segments
 from engine.tacho.polar import track_polar
 
 
@@ -63,15 +63,37 @@ def _same(a, b):
         assert getattr(a, name) == getattr(b, name), name
 
 
-@pytest.mark.parametrize("radii", [None, (40.0, 120.0)])
-def test_two_workers_give_the_one_decoder_result(marked_rotor, short_blocks, radii, capfd):
+@pytest.mark.parametrize("radii, rows_late", [(None, False), (None, True), ((40.0, 120.0), False)])
+def test_two_workers_give_the_one_decoder_result(marked_rotor, short_blocks, radii, rows_late, capfd, monkeypatch):
     path, readout_s = marked_rotor
     one = track_polar(path, readout_s=readout_s, radii=radii, workers=1)
+    kinds = set()
+    real_run = polar_segments.run_segment
+
+    class Out:  # (what the workers hand over, seen on its way)
+        def __init__(self, out):
+            self.out = out
+
+        def put(self, msg):
+            if msg[0] == "piece":
+                kinds.add(msg[-1])
+            self.out.put(msg)
+
+    monkeypatch.setattr(polar_segments, "run_segment", lambda p, task, ts, out, halt=None:
+                        real_run(p, task, ts, Out(out), halt))
+    if rows_late:  # the rows never reach the workers: every frame past the probe block is unwrapped bare
+        class Late(polar_segments.ChosenRows):
+            radii = property(lambda self: None, lambda self, v: None)
+
+        monkeypatch.setattr(polar_segments, "ChosenRows", Late)
     before = set(glob.glob(os.path.join(tempfile.gettempdir(), "ordertrack-polar-*")))
     calls = []
     two = track_polar(path, readout_s=readout_s, radii=radii, workers=2, progress=lambda d, t: calls.append((d, t)))
     assert short_blocks == [one.frame.size]  # the workers decoded every frame
     _same(one, two)
+    # the probe block at the probe's radii; after it bare until the rows are chosen, at them from then on
+    assert kinds == ({"chosen"} if radii is not None else {"probe", "bare"} if rows_late else {"probe", "chosen"}
+                     | (kinds & {"bare"}))
     if radii is None:  # (the given annulus leaves the mark out: ambiguous, its candidates the same)
         assert one.valid.any() and not one.ambiguous, one.reason
         assert one.stats["rolling_shutter_corrected_pairs"] > 0
