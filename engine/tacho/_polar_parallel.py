@@ -26,21 +26,38 @@ SEGMENT_FRAMES = 240
 SEGMENTS_AHEAD = 1
 
 
-def segment_bounds(n_total: int, workers: int) -> list[tuple[int, int]]:
+#: frames OpenCV's seek to frame ``i`` steps back before it looks for a key frame: it decodes from the key
+#: frame at or before ``i - SEEK_BACK`` (cap_ffmpeg_impl's first ``delta``); a worker seeks to the frame before
+#: its segment, so a segment that starts ``SEEK_BACK + 1`` frames after a key frame decodes the fewest in vain
+SEEK_BACK = 16
+
+
+def segment_bounds(n_total: int, workers: int, keyframes: np.ndarray | None = None) -> list[tuple[int, int]]:
     """The segments ``[a, b)`` the workers decode, in frame order, covering ``[0, n_total)``.
 
     The first block (the probe that chooses the annulus' rows, which the blocks after it wait
     for) is shared by all the workers; the rest is cut into a multiple of ``workers`` equal
     segments of about ``SEGMENT_FRAMES`` (each costs a seek, and the last ``workers`` of them
-    then end together).
+    then end together). With ``keyframes`` (:func:`~engine.tacho.video.keyframe_indices`), each
+    start moves by at most an eighth of a segment to where its seek decodes the fewest frames
+    before it (seen: 15-57 frames at the equal cuts of a 1080p run-up, 17 moved).
     """
     first = min(polar.BLOCK_FRAMES, n_total)
     edges = list(np.linspace(0, first, workers + 1).round().astype(int))
+    reach = [max(1, first // (4 * workers))] * (len(edges) - 1)
     rest = n_total - first
     if rest > 0:
         m = max(1, int(round(rest / SEGMENT_FRAMES)))
         m = workers * int(np.ceil(m / workers))
         edges += list((first + np.linspace(0, rest, m + 1).round().astype(int))[1:])
+        reach += [max(1, int(rest / m) // 8)] * m
+    if keyframes is not None and len(keyframes):
+        starts = np.asarray(keyframes, dtype=np.int64) + SEEK_BACK + 1  # the cheapest starts
+        for i in range(1, len(edges) - 1):
+            e, lo, hi = edges[i], edges[i - 1] + 1, edges[i + 1] - 1
+            near = starts[(np.abs(starts - e) <= reach[i]) & (starts >= lo) & (starts <= hi)]
+            if near.size:
+                edges[i] = int(near[np.argmin(np.abs(near - e))])
     return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
 
 
@@ -129,8 +146,9 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
     raised when its segment is reached (a read in order meets it there).
     """
     from .polar_segments import ChosenRows
+    from .video import keyframe_indices
 
-    bounds = segment_bounds(n_total, pool.workers)
+    bounds = segment_bounds(n_total, pool.workers, keyframe_indices(path))
     split = polar.BLOCK_FRAMES if meas.probing else 0
     # the rows, once the first block has chosen them (given radii: chosen already); each worker's runs
     # of frames after that are unwrapped at them

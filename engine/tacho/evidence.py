@@ -447,6 +447,7 @@ class AnnulusSampler(PolarSampler):
         self.row_weight = np.sqrt(r[:, 0] / r.max()).astype(np.float32)[:, None]
         self.n_bins = int(n_bins)
         self.center = None
+        self._taps = None  # (image shape and row stride, tap indices, tap weights) of the last image sampled
         self._move(float(center[0]), float(center[1]))
 
     def _move(self, cx: float, cy: float) -> None:
@@ -454,11 +455,62 @@ class AnnulusSampler(PolarSampler):
             self.center = (cx, cy)
             self.map_x = self._dx + np.float32(cx)
             self.map_y = self._dy + np.float32(cy)
+            self._taps = None
 
     def sample_at(self, gray: np.ndarray, cx: float, cy: float) -> np.ndarray:
         """Polar image about ``(cx, cy)``, shape ``(n_radii, n_bins)``, float32."""
         self._move(float(cx), float(cy))
         return self.sample(gray)
+
+    def sample(self, gray: np.ndarray, center=None, weighted: bool = True) -> np.ndarray:
+        """Polar image, shape ``(n_radii, n_bins)``, float32: the image bilinearly interpolated at
+        the samples (a sample past its edge takes the edge's pixels, as ``BORDER_REPLICATE``),
+        times the row weights unless ``weighted`` is False. A ``uint8`` image (a decoder's Y
+        plane) is read as ``value / 255``, as :func:`~engine.tacho.video.iter_frames` scales it.
+
+        Only the pixels the samples touch are read and converted (at 24 radii about a tenth of
+        the annulus' bounding square), not the whole image: converting a 1080p crop to float and
+        remapping it cost about 0.9 CPU ms a frame while decoders ran beside it. ``center`` is not
+        taken here (:meth:`sample_at` moves the centre).
+        """
+        if center is not None:
+            raise TypeError("AnnulusSampler.sample takes no center: use sample_at")
+        img = gray if gray.ndim == 2 and gray.strides[1] == gray.itemsize and gray.strides[0] > 0 \
+            else np.ascontiguousarray(gray)
+        h, w = img.shape
+        row = img.strides[0] // img.itemsize
+        if img.strides[0] % img.itemsize:  # (rows not a whole number of elements apart)
+            img = np.ascontiguousarray(img)
+            row = w
+        key = (h, w, row)
+        if self._taps is None or self._taps[0] != key:
+            self._taps = (key,) + self._make_taps(h, w, row)
+        _, index, weight = self._taps
+        # the image's pixels from its first on, one row ``row`` elements after the other (a crop's view of
+        # its frame included): the taps index into it directly
+        flat = np.lib.stride_tricks.as_strided(img, shape=((h - 1) * row + w,), strides=(img.itemsize,))
+        v = flat.take(index).astype(np.float32)
+        v *= weight
+        out = (v[0] + v[1]) + (v[2] + v[3])
+        if img.dtype == np.uint8:
+            out *= np.float32(1.0 / 255.0)
+        if weighted:
+            out *= self.row_weight
+        return out
+
+    def _make_taps(self, h: int, w: int, row: int) -> tuple[np.ndarray, np.ndarray]:
+        """The four pixels each sample interpolates, as indices ``(4, n_radii, n_bins)`` into rows
+        ``row`` apart, and their bilinear weights (float32, same shape)."""
+        mx = self.map_x.astype(np.float64)
+        my = self.map_y.astype(np.float64)
+        x0, y0 = np.floor(mx), np.floor(my)
+        fx, fy = mx - x0, my - y0
+        x0, y0 = x0.astype(np.intp), y0.astype(np.intp)
+        xs = np.clip(x0, 0, w - 1), np.clip(x0 + 1, 0, w - 1)
+        ys = np.clip(y0, 0, h - 1), np.clip(y0 + 1, 0, h - 1)
+        index = np.stack([ys[0] * row + xs[0], ys[0] * row + xs[1], ys[1] * row + xs[0], ys[1] * row + xs[1]])
+        weight = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy]).astype(np.float32)
+        return index, weight
 
 
 def static_spectrum(spec: np.ndarray, angle_rad: np.ndarray | None = None, harmonics: np.ndarray | None = None,

@@ -1229,7 +1229,7 @@ def _track_polar(path, info, n_total, center_x, center_y, radii, symmetry, rpm_r
                 meas = measure()
         if done is None:
             done = 0
-            for fr in prefetched(iter_frames(path, crop, stop=n_total, luma_plane=True)):
+            for fr in prefetched(iter_frames(path, crop, stop=n_total, luma_plane="uint8")):
                 meas.add(fr.index, fr.t_s, fr.image)
                 done += 1
                 if progress is not None:

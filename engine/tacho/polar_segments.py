@@ -31,7 +31,6 @@ from __future__ import annotations
 import threading
 import zlib
 
-import cv2
 import numpy as np
 
 from .evidence import AnnulusSampler
@@ -53,11 +52,9 @@ class ChosenRows:
 
 
 def _unwrap(sampler: AnnulusSampler, weighted: bool, gray: np.ndarray) -> np.ndarray:
-    if weighted:
-        return sampler.sample(gray)
-    # the rows are chosen later (by the parent, from the first block): the bare samples, which
-    # the parent then takes its rows of and weights exactly as AnnulusSampler.sample would
-    return cv2.remap(gray, sampler.map_x, sampler.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    # unweighted: the rows are chosen later (by the parent, from the first block): the bare samples,
+    # which the parent then takes its rows of and weights exactly as AnnulusSampler.sample would
+    return sampler.sample(gray, weighted=weighted)
 
 
 def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
@@ -100,7 +97,7 @@ def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
         out.put(("piece", seg, np.asarray(index, np.int64), np.asarray(times, np.float64), images[:len(index)],
                  kind))
 
-    for fr in iter_frames(path, Crop(*task["crop"]), start=first, stop=stop, luma_plane=True, decode_threads=1,
+    for fr in iter_frames(path, Crop(*task["crop"]), start=first, stop=stop, luma_plane="uint8", decode_threads=1,
                           timestamps=timestamps):
         if halt is not None and halt.is_set():
             return

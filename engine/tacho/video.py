@@ -134,7 +134,7 @@ def iter_frames(
     gray: bool = True,
     step: int = 1,
     decode_threads: int = 0,
-    luma_plane: bool = False,
+    luma_plane: bool | str = False,
     timestamps: np.ndarray | None = None,
 ) -> Iterator[Frame]:
     """Stream frames ``start <= index < stop`` (every ``step``-th) in order.
@@ -148,7 +148,8 @@ def iter_frames(
     (``Y / 255``, video range), which spares the colour conversion of every
     full frame (about 1.3-1.7x the decode rate at 1080p); where the stream's
     pixel format has no 8-bit luma plane (:func:`has_luma_plane`), the
-    colour path as without it.
+    colour path as without it. ``luma_plane="uint8"``: the Y plane's own bytes, not scaled
+    (a view of the decoded frame; the colour path's frames stay float luminance).
 
     ``timestamps``: the file's :func:`packet_timestamps`, if known (the seek
     to ``start`` checks against them; a caller seeking often reads them once).
@@ -157,6 +158,7 @@ def iter_frames(
     # on faint logos there (the BGR conversion's rounding dithers the
     # 219-level luma, which the threshold and the logo match profit from).
     # The polar path correlates grey levels and is indifferent to that.
+    raw_luma = luma_plane == "uint8"
     luma_plane = bool(luma_plane and gray and has_luma_plane(path))
     cap, index = open_at(path, start, timestamps, threads=decode_threads)
     if luma_plane:
@@ -195,7 +197,8 @@ def iter_frames(
                         raise InputError(f"{path}: the decoder gave no 8-bit luma plane (shape {img.shape}, "
                                          f"{img.dtype}) for frame {index}")
                     # (one pass, no uint8 -> float32 temporary: the same float32 product)
-                    yield Frame(index, t_s, np.multiply(img, np.float32(1.0 / 255.0), dtype=np.float32))
+                    yield Frame(index, t_s, img if raw_luma else np.multiply(img, np.float32(1.0 / 255.0),
+                                                                            dtype=np.float32))
                 else:
                     yield Frame(index, t_s, luminance(img) if gray else img)
             index += 1
@@ -293,28 +296,47 @@ def packet_timestamps(path: str) -> np.ndarray | None:
         st = os.stat(path)
     except OSError:
         return None
-    return _packet_timestamps(path, st.st_mtime_ns, st.st_size)
+    return _packet_index(path, st.st_mtime_ns, st.st_size)[0]
+
+
+def keyframe_indices(path: str) -> np.ndarray | None:
+    """Indices (in presentation order, as :func:`packet_timestamps`) of the frames the container
+    marks as key frames, where a decoder can start; None where unknown. Read with the timestamps,
+    in the same pass over the packet headers."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return _packet_index(path, st.st_mtime_ns, st.st_size)[1]
 
 
 @functools.lru_cache(maxsize=8)
-def _packet_timestamps(path: str, mtime_ns: int, size: int) -> np.ndarray | None:
+def _packet_index(path: str, mtime_ns: int, size: int) -> tuple[np.ndarray | None, np.ndarray | None]:
     try:
         import av
     except ImportError:  # pragma: no cover - av is a base dependency
-        return None
+        return None, None
     try:
         with av.open(path) as container:
             stream = container.streams.video[0]
-            pts = [p.pts for p in container.demux(stream) if p.pts is not None and p.size > 0]
+            pts, keys = [], []
+            for p in container.demux(stream):
+                if p.pts is not None and p.size > 0:
+                    pts.append(p.pts)
+                    if p.is_keyframe:
+                        keys.append(p.pts)
             tb = float(stream.time_base)
             start = stream.start_time if stream.start_time is not None else (min(pts) if pts else 0)
     except Exception:
-        return None
+        return None, None
     if not pts:
-        return None
-    ts = (np.sort(np.asarray(pts, dtype=np.float64)) - start) * tb
+        return None, None
+    raw = np.sort(np.asarray(pts, dtype=np.float64))
+    ts = (raw - start) * tb
     ts.flags.writeable = False  # (shared by every caller in this process)
-    return ts
+    key_index = np.searchsorted(raw, np.asarray(keys, dtype=np.float64)).astype(np.int64)
+    key_index.flags.writeable = False
+    return ts, key_index
 
 
 def open_at(path: str, index: int, timestamps: np.ndarray | None = None,

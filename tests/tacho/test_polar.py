@@ -62,6 +62,23 @@ def _median_rpm(cfg, result):
 # --- the building blocks ------------------------------------------------------------
 
 
+def test_the_annulus_is_sampled_as_a_bilinear_remap_of_the_frame_would_sample_it():
+    # (it gathers only the pixels its samples touch: the same numbers as OpenCV's remap of the whole
+    # image in float, for a decoder's bytes, a float image, a crop's view of its frame and past its edges)
+    rng = np.random.default_rng(3)
+    frame = (rng.random((120, 200)) * 255).astype(np.uint8)
+    crop = frame[10:110, 40:140]  # a view: rows 200 px apart
+    sampler = AnnulusSampler(np.array([5.0, 20.0, 37.5, 49.9, 60.0]), 720, (49.3, 50.8))  # the last past the edge
+    as_float = crop.astype(np.float32) / np.float32(255.0)
+    ref = cv2.remap(as_float, sampler.map_x, sampler.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    for image in (crop, np.ascontiguousarray(crop), as_float):
+        np.testing.assert_allclose(sampler.sample(image), ref * sampler.row_weight, atol=1e-6, rtol=0)
+        np.testing.assert_allclose(sampler.sample(image, weighted=False), ref, atol=1e-6, rtol=0)
+    sampler.sample_at(crop, 30.0, 31.0)  # the taps follow a moved centre
+    moved = cv2.remap(as_float, sampler.map_x, sampler.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    np.testing.assert_allclose(sampler.sample(crop, weighted=False), moved, atol=1e-6, rtol=0)
+
+
 def test_pair_rotation_is_sub_degree_with_the_static_scene_removed():
     n, rng = 241, np.random.default_rng(4)
     base = cv2.GaussianBlur(rng.random((n, n)).astype(np.float32), (0, 0), 2.0)

@@ -105,6 +105,22 @@ def test_two_workers_give_the_one_decoder_result(marked_rotor, short_blocks, rad
     assert "unsupported picture format" not in capfd.readouterr().err
 
 
+def test_segments_start_where_a_seek_decodes_least_and_still_cover_every_frame():
+    keyframes = np.arange(0, 1200, 30)  # a phone's 1 s groups of pictures at 30 fps
+    plain = _polar_parallel.segment_bounds(1200, 2)
+    moved = _polar_parallel.segment_bounds(1200, 2, keyframes)
+    for bounds in (plain, moved):
+        assert bounds[0][0] == 0 and bounds[-1][1] == 1200
+        assert all(b == a2 for (_, b), (a2, _) in zip(bounds[:-1], bounds[1:]))
+    assert len(moved) == len(plain)
+    for (a, _), (p, _) in zip(moved[1:], plain[1:]):
+        # OpenCV's seek to the frame before a start decodes from the key frame SEEK_BACK frames before that
+        assert (a - 1 - _polar_parallel.SEEK_BACK) % 30 == 0, (a, p)
+        assert abs(a - p) <= 30
+    # a file whose only key frame is the first: nowhere cheaper, the equal cuts
+    assert _polar_parallel.segment_bounds(1200, 2, np.array([0])) == plain
+
+
 def test_a_parallel_decode_that_cannot_be_trusted_falls_back_to_the_same_result(marked_rotor, monkeypatch):
     path, readout_s = marked_rotor
     monkeypatch.setattr(polar, "BLOCK_FRAMES", 40)
