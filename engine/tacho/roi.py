@@ -68,13 +68,28 @@ def radial_asymmetry(img: np.ndarray, cx: float, cy: float, r_max: float,
     The mean over radii ``1..r_max`` px of the variance along each circle,
     over the variance of the whole disc (so about 1 for no symmetry about it).
     """
+    return float(_radial_asymmetries(img.astype(np.float32), np.array([cx]), np.array([cy]), r_max,
+                                     n_angles, n_radii)[0])
+
+
+def _radial_asymmetries(img32: np.ndarray, cx: np.ndarray, cy: np.ndarray, r_max: float,
+                        n_angles: int = 96, n_radii: int = 48) -> np.ndarray:
+    """:func:`radial_asymmetry` about each of the centres ``(cx[k], cy[k])`` of the float32 image, in one remap."""
     r = np.linspace(1.0, max(float(r_max), 2.0), n_radii, dtype=np.float32)
     a = np.linspace(0.0, 2.0 * np.pi, n_angles, endpoint=False, dtype=np.float32)
-    xs = (np.float32(cx) + r[:, None] * np.cos(a)[None]).astype(np.float32)
-    ys = (np.float32(cy) + r[:, None] * np.sin(a)[None]).astype(np.float32)
-    ring = cv2.remap(img.astype(np.float32), xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-    total = float(ring.var())
-    return float(np.mean(ring.var(axis=1)) / total) if total > 0 else 1.0
+    cx32 = np.asarray(cx, dtype=np.float64).astype(np.float32)[:, None, None]
+    cy32 = np.asarray(cy, dtype=np.float64).astype(np.float32)[:, None, None]
+    xs = (cx32 + (r[:, None] * np.cos(a)[None])[None]).astype(np.float32)
+    ys = (cy32 + (r[:, None] * np.sin(a)[None])[None]).astype(np.float32)
+    k = cx32.shape[0]
+    ring = cv2.remap(img32, xs.reshape(k * n_radii, n_angles), ys.reshape(k * n_radii, n_angles), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REFLECT).reshape(k, n_radii, n_angles)
+    out = np.ones(k)
+    for i in range(k):  # (per centre as one call computes it: the same sums in the same order)
+        total = float(ring[i].var())
+        if total > 0:
+            out[i] = float(np.mean(ring[i].var(axis=1)) / total)
+    return out
 
 
 #: an estimate is replaced by a nearby point this much less radially asymmetric (a clear improvement)
@@ -92,16 +107,19 @@ def _least_asymmetric(img: np.ndarray, cx: float, cy: float, reach: float, r_max
     ``(x, y, asymmetry)``.
     """
     best = (radial_asymmetry(img, cx, cy, r_max) if here is None else here, cx, cy)
+    img32 = img.astype(np.float32)
     step = max(reach / 9.0, 0.25)
     span = reach
     for _ in range(3):
         x_c, y_c = best[1], best[2]
         offsets = np.arange(-span, span + 1e-9, step)
-        for dy in offsets:
-            for dx in offsets:
-                v = radial_asymmetry(img, x_c + dx, y_c + dy, r_max)
-                if v < best[0]:
-                    best = (v, x_c + dx, y_c + dy)
+        # the level's grid (rows dy, columns dx) sampled at once; its first least value, as a scan in that order
+        xs = np.array([x_c + dx for dy in offsets for dx in offsets])
+        ys = np.array([y_c + dy for dy in offsets for dx in offsets])
+        v = _radial_asymmetries(img32, xs, ys, r_max)
+        i = int(np.argmin(v))
+        if v[i] < best[0]:
+            best = (float(v[i]), float(xs[i]), float(ys[i]))
         span, step = 2.0 * step, step / 4.0
     return best[1], best[2], best[0]
 
