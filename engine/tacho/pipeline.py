@@ -284,7 +284,7 @@ def track_video(
     workers : int
         Processes (or, with ``executor``, the executor's parallelism); 1 tracks in this process.
         The result does not depend on it: every value tracks the same chunks. For the polar
-        method, the processes that decode and unwrap its frames (the same frames, the same
+        method, the threads that decode and unwrap its frames (the same frames, the same
         result; with ``executor`` it stays one task).
     progress : callable(done, total), optional
     max_frames : int, optional
@@ -672,7 +672,7 @@ def polar_task(path: str, params: TrackParams, max_frames: int | None = None,
 
 def _polar(executor, path: str, params: TrackParams, max_frames: int | None, progress: Progress | None,
            center: tuple[float, float] | None = None, workers: int = 1) -> TrackResult:
-    """The polar method here (its frames decoded by ``workers`` processes), or (with ``executor``) as one
+    """The polar method here (its frames decoded by ``workers`` threads), or (with ``executor``) as one
     task there: the same function, the same result."""
     if executor is None:
         return track_polar_result(path, params, max_frames=max_frames, progress=progress, center=center,
@@ -692,7 +692,7 @@ def track_polar_result(path: str, params: TrackParams, max_frames: int | None = 
                        workers: int = 1) -> TrackResult:
     """The ``polar`` method (:func:`engine.tacho.polar.track_polar`) as a :class:`TrackResult`.
 
-    ``workers``: processes that decode the frames (:func:`~engine.tacho.polar.track_polar`'s
+    ``workers``: threads that decode the frames (:func:`~engine.tacho.polar.track_polar`'s
     ``workers``; the result does not depend on it).
     """
     from .polar import track_polar

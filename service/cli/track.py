@@ -116,7 +116,7 @@ def add_parser(sub) -> None:
                    help="sensitivity of the adaptive threshold, 0..1, unitless (higher: more pixels count as "
                         "foreground; MATLAB imbinarize's meaning)")
     g.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N",
-                   help="tracking processes; 1 and N give the same result "
+                   help="tracking processes (for --method polar, decoding threads); 1 and N give the same result "
                         f"(default: the number of cores, {os.cpu_count() or 1} here)")
     g.add_argument("--max-frames", type=int, default=None, metavar="N",
                    help="track only the first N frames, at least 3 (default: every frame)")
