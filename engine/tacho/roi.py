@@ -136,9 +136,9 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     """Rotation centre (full-frame px) from the first ``seconds`` of video.
 
     ``luma_plane``: from the decoder's Y plane (:func:`~engine.tacho.video.iter_frames`'
-    ``luma_plane``) instead of the colour frames' luminance, which spares the colour
-    conversion and works on one channel instead of three (about half the CPU time at
-    1080p); the centre found moves by a fraction of a pixel. The polar method's.
+    ``luma_plane``, its bytes) instead of the colour frames' luminance, which spares the
+    colour conversion and works on one channel instead of three (about a third of the CPU
+    time at 1080p); the centre found moves by a fraction of a pixel. The polar method's.
 
     Raises
     ------
@@ -154,11 +154,14 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     # full-resolution mean (kept as a running sum) then refines it
     # (decoded ahead in a thread: the shrinking and summing below overlap the decoding; two full
     # colour frames ahead at most, 50 MB at 4K)
-    for fr in prefetched(iter_frames(path, stop=n_use, step=step, gray=luma_plane, luma_plane=luma_plane), depth=2):
+    bytes_in = True  # the frames are 8-bit (colour, or the Y plane's own bytes); else luminance already
+    frames = iter_frames(path, stop=n_use, step=step, gray=luma_plane, luma_plane="uint8" if luma_plane else False)
+    for fr in prefetched(frames, depth=2):
         # shrink first: only the small copy is converted to luminance; the
         # colour sum is converted once, and only in the refinement window
+        bytes_in = fr.image.dtype == np.uint8
         small = cv2.resize(fr.image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-        small = (small if small.ndim == 2 else luminance(small)).astype(np.float64)
+        small = (luminance(small) if bytes_in else small).astype(np.float64)
         if acc is None:
             acc, acc2 = np.zeros_like(small), np.zeros_like(small)
             # float32 holds the sum of up to 65 793 frames of 8-bit values exactly, at half the memory traffic
@@ -188,7 +191,7 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     x0 = min(max(x0, 0), info.width - size)
     y0 = min(max(y0, 0), info.height - size)
     mean_roi = full[y0 : y0 + size, x0 : x0 + size].astype(np.float64) / count
-    if mean_roi.ndim == 3:
+    if bytes_in:  # (a sum of 8-bit values: luminance's own scale, as for one frame)
         mean_roi = luminance(mean_roi)
     fx, fy, _ = symmetry_center(mean_roi.astype(np.float64))
     # the refinement keeps the coarse centre where it makes the mean less symmetric
