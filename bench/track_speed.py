@@ -3,7 +3,7 @@
     python bench/track_speed.py [VIDEO] [--seconds 40] [--paper-frames 30]
 
 Without VIDEO a 1080p 30 fps run-up is rendered first (``--seconds`` long).
-Prints frames/s for: the OpenCV decode loop (the physical limit here), the
+Prints frames/s for: the OpenCV decode loop (the physical limit here: the fastest of three reads), the
 ``fast`` profile with 1 and 2 workers for stages 1 and 3, the ``paper``
 profile on the first frames, the non-GA comparison baseline, their ratios,
 and the peak RSS of this process tree.
@@ -75,8 +75,10 @@ def main() -> int:
     info = probe(path)
     print(f"video: {info.width}x{info.height} {info.fps_nominal:g} fps, {info.n_frames} frames, codec {info.codec}; "
           f"machine: {os.cpu_count()} cores")
-    dec = decode_fps(path)
-    print(f"{'decode only (OpenCV read loop)':44s} {dec:8.1f} frames/s")
+    # the physical limit, read three times over the run (before, between and after the tracking runs)
+    # and the fastest taken: one read alone was seen 25 % slow on a busy moment, which flatters every ratio
+    decs = [decode_fps(path)]
+    print(f"{'decode only (OpenCV read loop)':44s} {decs[0]:8.1f} frames/s")
     rows = {}
     from _procs import DescendantPeak  # (bench/_procs.py: the workers are the fork server's children)
 
@@ -89,15 +91,15 @@ def main() -> int:
                               workers=workers)
             fps = res.meta.n_frames / (time.perf_counter() - t0)
             rows[(stages, workers)] = fps
-            print(f"{f'fast, stages {stages}, {workers} worker(s)':44s} {fps:8.1f} frames/s   "
-                  f"{fps / dec:5.2f} x decode")
+            print(f"{f'fast, stages {stages}, {workers} worker(s)':44s} {fps:8.1f} frames/s")
+    decs.append(decode_fps(path))
     for workers in (1, 2):
         # the method for any rotating part (issue 14's target: >= 1.0 x decode at 1080p with 2 workers)
         t0 = time.perf_counter()
         res = track_video(path, TrackParams(method="polar", readout_s=0.02), workers=workers)
         fps = res.meta.n_frames / (time.perf_counter() - t0)
         rows[("polar", workers)] = fps
-        print(f"{f'polar, {workers} worker(s)':44s} {fps:8.1f} frames/s   {fps / dec:5.2f} x decode")
+        print(f"{f'polar, {workers} worker(s)':44s} {fps:8.1f} frames/s")
     t0 = time.perf_counter()
     res = track_video(path, TrackParams(method="hex", profile="paper", readout_s=0.02), workers=1,
                       max_frames=args.paper_frames)
@@ -113,6 +115,14 @@ def main() -> int:
         print(f"{'non-GA baseline (angular profile xcorr)':44s} {n_base / (time.perf_counter() - t0):8.1f} frames/s")
     except Exception as exc:  # the comparison must not hide the product's figures
         print(f"baseline not timed: {exc}")
+    decs.append(decode_fps(path))
+    dec = max(decs)
+    print(f"{'decode only, the fastest of three reads':44s} {dec:8.1f} frames/s   "
+          f"({', '.join(f'{d:.0f}' for d in decs)}); the ratios below are against it")
+    for key, name in (((1, 1), "fast, stages 1, 1 worker(s)"), ((1, 2), "fast, stages 1, 2 worker(s)"),
+                      ((3, 1), "fast, stages 3, 1 worker(s)"), ((3, 2), "fast, stages 3, 2 worker(s)"),
+                      (("polar", 1), "polar, 1 worker(s)"), (("polar", 2), "polar, 2 worker(s)")):
+        print(f"{name:44s} {rows[key]:8.1f} frames/s   {rows[key] / dec:5.2f} x decode")
     best = rows[(3, 2)]
     print(f"fast stage-3 2 workers / decode = {best / dec:.2f}   fast / paper = {best / paper:.0f}x   "
           f"paper's MATLAB reference 14 s/frame = {best * 14:.0f}x slower than fast")
