@@ -172,6 +172,9 @@ STOP_GUARD_S = 0.5
 MIN_DEG_PER_FRAME = 3.0
 #: splits of each block into the static scene and the rotor, each along the track the last one gave,
 #: at most; they stop once no pair's rotation changes by more than STATIC_SETTLED_RAD
+#: the speeds of the annulus' inner and outer half of rows may differ by this much of the speed (see
+#: _assemble's halves check: a rigid rotor turns both alike)
+HALVES_REL = 0.01
 STATIC_PASSES = 6
 STATIC_SETTLED_RAD = 1e-4
 
@@ -307,6 +310,9 @@ class _Measure:
         self.t: list[float] = []
         self.lag: list[float] = []
         self.lag_alt: list[float] = []  # with the static scene fitted on the turning frames alone
+        # the rotation seen on the inner and on the outer half of the rows, each on its own (NaN: one row)
+        self.lag_in: list[float] = []
+        self.lag_out: list[float] = []
         self.height: list[float] = []
         # per frame, the annulus' power at harmonics 1..MARK_ORDERS (summed over radii): how sharp the
         # pattern is (motion blur and the rolling shutter's shear take it from the high harmonics)
@@ -432,6 +438,16 @@ class _Measure:
             sure = np.isfinite(d) & (np.nan_to_num(height, nan=0.0) >= MIN_PEAK)
             if not (sure.any() and float(np.max(np.abs(d[sure]))) > STATIC_SETTLED_RAD):
                 break
+        # the same rotation on the inner and on the outer half of the rows: a rigid rotor turns both alike,
+        # a bias of the measurement (compression at low motion, a static residue, an axis off centre) mostly not
+        r_rows = sub.shape[1]
+        if r_rows >= 2:
+            l_in, _ = pair_rotation(sub[:, :r_rows // 2], harm, self.n_bins)
+            l_out, _ = pair_rotation(sub[:, r_rows // 2:], harm, self.n_bins)
+        else:
+            l_in = l_out = np.full(sub.shape[0], np.nan)
+        self.lag_in.extend(l_in[own].tolist())
+        self.lag_out.extend(l_out[own].tolist())
         track, turning = _split_frames(lag, n_sym)
         if turning is not None:
             lag_alt, _ = pair_rotation(full - static_spectrum(full, track, harm, frames=turning), harm, self.n_bins)
@@ -1356,7 +1372,24 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
             v_alt = ias_lowpassed(t, np.cumsum(inc + d), order, cutoff)
             with np.errstate(invalid="ignore"):
                 split_ok = ~(fin & (np.abs(v_alt - v) > SPLIT_REL * np.maximum(np.abs(v), SPEED_FLOOR_REL * top)))
-    valid = fin & edge & ~bad & ~amb & bias_ok & floor_ok & stop_ok & split_ok
+    # the speed seen on the inner and on the outer half of the annulus' rows, each the alias of its own rotation
+    # nearest the track's: where they differ by more than HALVES_REL the measurement has a bias that turns
+    # the two unalike, and the speed is not confirmed (seen: a blurred hub mark at crf 31 running down,
+    # 2-3 % slow and valid below 1 rev/s, its two halves 1-4 % apart; no other rotor of 40 held-out draws
+    # had a valid sample whose halves differed so)
+    halves_ok = np.ones(n, bool)
+    lag_in = np.asarray(meas.lag_in, dtype=np.float64)
+    lag_out = np.asarray(meas.lag_out, dtype=np.float64)
+    if lag_in.size == n and lag_out.size == n and n >= 4 and np.isfinite(lag_in).any():
+        def along(lag_half):
+            d = np.nan_to_num((lag_half - inc + 0.5 * period) % period - 0.5 * period)
+            d[0] = 0.0
+            return ias_lowpassed(t, np.cumsum(inc + d), order, cutoff)
+
+        with np.errstate(invalid="ignore"):
+            halves_ok = ~(fin & (np.abs(along(lag_in) - along(lag_out))
+                                 > HALVES_REL * np.maximum(np.abs(v), SPEED_FLOOR_REL * top)))
+    valid = fin & edge & ~bad & ~amb & bias_ok & floor_ok & stop_ok & split_ok & halves_ok
     # as on the hex path: a sample that passes every check only for an instant, between failing ones,
     # passed at the margin of the checks' noise (seen: 4 samples 11 % slow, coasting to a stop)
     valid = without_short_runs(valid, MIN_VALID_RUN)
@@ -1413,7 +1446,7 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     reason = f"{sym_txt}; {why}"
     # --- the verdict
     quality = _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin,
-                      slow=slow if fin.sum() > 0 else None, split_doubt=~split_ok,
+                      slow=slow if fin.sum() > 0 else None, split_doubt=~split_ok, halves_differ=~halves_ok,
                       near_strobe=near_strobe if fin.sum() > 0 else None, n_sym=n_sym)
     if quality.verdict == "unusable":
         valid[:] = False
@@ -1462,7 +1495,7 @@ def _pct(x: float) -> str:
 
 
 def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin,
-            slow=None, split_doubt=None, near_strobe=None, n_sym: int = 1) -> Assessment:
+            slow=None, split_doubt=None, near_strobe=None, n_sym: int = 1, halves_differ=None) -> Assessment:
     n = valid.size
     reasons: list[str] = list(unusable_because)
     stats: dict = {}
@@ -1506,6 +1539,13 @@ def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segme
             reasons.append(f"around a stop the speed depends on which frames the static scene is taken from by more "
                            f"than {100 * SPLIT_REL:g} % (the rotor at rest looks sharper than turning): "
                            f"{_pct(doubt)} of samples are not confirmed")
+        differ = float(np.mean(halves_differ[edge & fin])) \
+            if halves_differ is not None and (edge & fin).any() else 0.0
+        stats["halves_differ_fraction"] = differ
+        if differ > 1.0 - GOOD_VALID:
+            reasons.append(f"the inner and the outer half of the annulus turn at speeds more than {100 * HALVES_REL:g} % "
+                           f"apart in {_pct(differ)} of samples (a bias of the measurement: heavy compression, "
+                           "blur, an axis off centre): those are not confirmed")
         part = [sg for sg in segments if sg.ambiguous]
         if part:
             reasons.append("part of the video stays ambiguous (its samples are invalid)")

@@ -401,6 +401,29 @@ def test_a_rotor_near_a_strobe_is_not_confirmed_whatever_settles_its_alias(tmp_p
     rms, worst = _errors(r, cfg)
     assert worst <= 0.02, worst
 
+def test_a_measurement_bias_is_not_confirmed_where_the_annulus_halves_disagree(tmp_path):
+    """A 10-blade rotor whose hub mark alone moves enough to be tracked (a small annulus, no symmetry),
+    running down at 60 fps under a long exposure and heavy compression (crf 31): below 1 rev/s its
+    rotation read 2-3 % slow and valid (held-out rotor draw 2712). The inner and the outer half of the
+    annulus' rows read speeds 1-4 % apart there: those samples are not confirmed."""
+    look = Appearance(n_blades=10, blade_lum=0.3202, background_lum=0.2634, hub_lum=0.6594, blade_texture=0.0704,
+                      blade_shade=-0.3129, hub_mark_lum=0.9939)
+    cfg = preset("phone", width=1920, height=1080, fps=60.0, seconds=5.0, profile="rundown", max_rev_per_s=10.37,
+                 direction=-1, seed=2712, scene="round_hub", appearance=look, quality=31, exposure_s=0.00946,
+                 wobble_px=0.0)
+    path = str(tmp_path / "hubmark_crf31.mp4")
+    render_video(path, cfg)
+    r = _track(path, cfg)
+    assert r.symmetry == 1, r.reason
+    truth = scene_params(cfg).profile.rev_per_s(r.t_s)
+    top = float(np.abs(truth).max())
+    ok = r.valid & np.isfinite(r.rev_per_s)
+    assert ok.mean() > 0.5
+    err = np.abs(r.rev_per_s[ok] - truth[ok]) / np.maximum(np.abs(truth[ok]), 0.05 * top)
+    assert err.max() <= 0.02, err.max()
+    assert r.quality.stats["halves_differ_fraction"] > 0
+
+
 def test_a_rotor_with_only_a_paint_mark_stays_one_fold(tmp_path_factory):
     """Blades as grey as the wall behind them and one dark mark on the hub: no symmetry. The shake
     removal of the symmetry test takes out only the first harmonic's part along the mean image's
