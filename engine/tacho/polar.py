@@ -72,7 +72,10 @@ Validity and verdict
 A valid sample is meant to be right to within 2 %: samples are invalid at the
 low-pass' ends, near a weak correlation peak (< 0.3) or a jump, where the
 low-pass bends the speed off (a fast run-up), below 5 % of the top speed or
-``MIN_DEG_PER_FRAME`` per frame, and where the alias is unresolved. The verdict is an
+``MIN_DEG_PER_FRAME`` per frame, where the alias is unresolved, and where the
+inner and the outer half of the annulus' rows, measured each on its own, read
+speeds more than ``HALVES_REL`` apart (a rigid rotor turns both alike; a bias of
+the measurement, such as heavy compression of a blurred mark, mostly does not). The verdict is an
 :class:`~engine.tacho.quality.Assessment` (``good``, ``degraded``,
 ``unusable`` with reasons; ``hexagon_found`` is always False here): no
 consistent rotation (noise, black) or nothing turning is ``unusable``.
