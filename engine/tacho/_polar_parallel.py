@@ -1,4 +1,4 @@
-"""The polar method's parallel decode, this process' side: the workers, their segments, the blocks put together.
+"""The polar method's parallel decode, the measuring thread's side: the workers, their segments, the blocks put together.
 
 :func:`engine.tacho.polar.track_polar` with ``workers >= 2`` hands the decoding
 and unwrapping to :class:`SegmentPool` (the worker side is

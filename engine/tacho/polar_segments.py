@@ -5,7 +5,7 @@ shares the decoding out: each worker thread takes the next segment of frames
 from a queue, decodes it with a single-threaded decoder (two such decoders do
 more frames per CPU second than one multi-threaded one), unwraps each frame's
 annulus into its polar image and hands the images over run by run. The decoder
-and the remap release the GIL, so threads of one process do this in parallel,
+and the sampling release the GIL, so threads of one process do this in parallel,
 without a process' start-up (its imports: about 0.4 CPU s each, on 2 cores as
 much as the measurement of 300 frames) and without copying the images through
 files. The parent (:mod:`engine.tacho._polar_parallel`) puts them together block
@@ -38,7 +38,7 @@ from .video import Crop, iter_frames, packet_timestamps
 
 
 def frame_check(index: int, t_s: float, image: np.ndarray) -> tuple[int, float, int]:
-    """What identifies a decoded frame across processes: its index, timestamp and a CRC-32 of its pixels."""
+    """What identifies a decoded frame across decoders: its index, timestamp and a CRC-32 of its pixels."""
     return int(index), float(t_s), zlib.crc32(np.ascontiguousarray(image).data)
 
 
