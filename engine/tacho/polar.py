@@ -1366,15 +1366,22 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     # and the blurred one turning are not one pattern), a speed that moves by more than SPLIT_REL is not
     # sure to 2 % (seen: a blurred rotor coasting to a stop, about 14 % slow over the block up to 2 s
     # before the stop, 4 samples valid; the refit alone made 17 others 2.3 % slow valid)
+    def wrapped(x):  # (per pair: the alias of a rotation difference nearest zero)
+        return np.nan_to_num((x + 0.5 * period) % period - 0.5 * period)
+
+    def speed_moved_by(d):  # the track's speed with each pair's rotation moved by d (not the first's)
+        d = d.copy()
+        d[0] = 0.0
+        return ias_lowpassed(t, np.cumsum(inc + d), order, cutoff)
+
+    scale = np.maximum(np.abs(v), SPEED_FLOOR_REL * top)
     split_ok = np.ones(n, bool)
     lag_alt = np.asarray(meas.lag_alt, dtype=np.float64)
     if lag_alt.size == n and n >= 4:
-        d = np.nan_to_num((lag_alt - np.asarray(meas.lag, dtype=np.float64) + 0.5 * period) % period - 0.5 * period)
-        d[0] = 0.0
-        if np.any(d != 0.0):
-            v_alt = ias_lowpassed(t, np.cumsum(inc + d), order, cutoff)
+        d = wrapped(lag_alt - np.asarray(meas.lag, dtype=np.float64))
+        if np.any(d[1:] != 0.0):
             with np.errstate(invalid="ignore"):
-                split_ok = ~(fin & (np.abs(v_alt - v) > SPLIT_REL * np.maximum(np.abs(v), SPEED_FLOOR_REL * top)))
+                split_ok = ~(fin & (np.abs(speed_moved_by(d) - v) > SPLIT_REL * scale))
     # the speed seen on the inner and on the outer half of the annulus' rows, each the alias of its own rotation
     # nearest the track's: where they differ by more than HALVES_REL the measurement has a bias that turns
     # the two unalike, and the speed is not confirmed (seen: a blurred hub mark at crf 31 running down,
@@ -1384,14 +1391,9 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     lag_in = np.asarray(meas.lag_in, dtype=np.float64)
     lag_out = np.asarray(meas.lag_out, dtype=np.float64)
     if lag_in.size == n and lag_out.size == n and n >= 4 and np.isfinite(lag_in).any():
-        def along(lag_half):
-            d = np.nan_to_num((lag_half - inc + 0.5 * period) % period - 0.5 * period)
-            d[0] = 0.0
-            return ias_lowpassed(t, np.cumsum(inc + d), order, cutoff)
-
         with np.errstate(invalid="ignore"):
-            halves_ok = ~(fin & (np.abs(along(lag_in) - along(lag_out))
-                                 > HALVES_REL * np.maximum(np.abs(v), SPEED_FLOOR_REL * top)))
+            halves_ok = ~(fin & (np.abs(speed_moved_by(wrapped(lag_in - inc)) - speed_moved_by(wrapped(lag_out - inc)))
+                                 > HALVES_REL * scale))
     valid = fin & edge & ~bad & ~amb & bias_ok & floor_ok & stop_ok & split_ok & halves_ok
     # as on the hex path: a sample that passes every check only for an instant, between failing ones,
     # passed at the margin of the checks' noise (seen: 4 samples 11 % slow, coasting to a stop)

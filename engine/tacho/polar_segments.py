@@ -51,12 +51,6 @@ class ChosenRows:
         self.radii = None if radii is None else np.asarray(radii, dtype=np.float64).copy()
 
 
-def _unwrap(sampler: AnnulusSampler, weighted: bool, gray: np.ndarray) -> np.ndarray:
-    # unweighted: the rows are chosen later (by the parent, from the first block): the bare samples,
-    # which the parent then takes its rows of and weights exactly as AnnulusSampler.sample would
-    return sampler.sample(gray, weighted=weighted)
-
-
 def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
     """Decode and unwrap frames ``[task["start"], task["stop"])`` (see the module's doc).
 
@@ -74,13 +68,16 @@ def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
     split = int(task["split"])
     center, n_bins = tuple(task["center"]), int(task["n_bins"])
     chosen: ChosenRows = task["chosen"]
-    samplers: dict[str, tuple[AnnulusSampler, bool]] = {}
+    samplers: dict[str, tuple[AnnulusSampler, bool]] = {}  # per kind: the sampler, and whether it weights
 
-    def sampler_of(kind: str) -> tuple[AnnulusSampler, bool]:
+    def unwrap(kind: str, gray: np.ndarray) -> np.ndarray:
         if kind not in samplers:
             radii = chosen.radii if kind == "chosen" else task["probe"]
             samplers[kind] = (AnnulusSampler(np.asarray(radii, dtype=np.float64), n_bins, center), kind != "bare")
-        return samplers[kind]
+        sampler, weighted = samplers[kind]
+        # unweighted ("bare"): the rows are chosen later (by the parent, from the first block), which
+        # takes its rows of these samples and weights them exactly as AnnulusSampler.sample would
+        return sampler.sample(gray, weighted=weighted)
 
     first = max(0, start - 1)  # one frame early: the parent checks the seam with it
     index: list[int] = []
@@ -108,16 +105,15 @@ def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
         if not seam_sent:  # (the seek landed past the frame before: the parent falls back)
             out.put(("seam", seg, None))
             seam_sent = True
-        if not index:  # a run starts: its kind, and room for its frames up to the block's (or the probe's) end
+        if not index:  # a run starts: its kind, and its frames up to the block's (or the probe's) end
             kind = "probe" if fr.index < split else "chosen" if chosen.radii is not None else "bare"
             end = min(stop, (fr.index // block + 1) * block)
             if fr.index < split:
                 end = min(end, split)
-            p = _unwrap(*sampler_of(kind), fr.image)
+        p = unwrap(kind, fr.image)
+        if not index:
             images = np.empty((end - fr.index,) + p.shape, np.float32)
-            images[0] = p
-        else:
-            images[len(index)] = _unwrap(*sampler_of(kind), fr.image)
+        images[len(index)] = p
         index.append(fr.index)
         times.append(fr.t_s)
         last = (fr.index, fr.t_s, fr.image)
