@@ -75,7 +75,12 @@ low-pass bends the speed off (a fast run-up), below 5 % of the top speed or
 ``MIN_DEG_PER_FRAME`` per frame, where the alias is unresolved, and where the
 inner and the outer half of the annulus' rows, measured each on its own, read
 speeds more than ``HALVES_REL`` apart (a rigid rotor turns both alike; a bias of
-the measurement, such as heavy compression of a blurred mark, mostly does not). The verdict is an
+the measurement, such as heavy compression of a blurred mark, mostly does not).
+A frame pair is not trusted at all (the continuity does not follow it) where
+the rotation read from consecutive frame *differences*, which hold nothing
+fixed on screen, is off the one measured with the static scene split off by more
+than ``DIFF_AGREE_DEG`` and ``DIFF_AGREE_REL`` of it: the split has failed there (a sharp rotor at rest in
+the block outweighs the same rotor turning blurred). The verdict is an
 :class:`~engine.tacho.quality.Assessment` (``good``, ``degraded``,
 ``unusable`` with reasons; ``hexagon_found`` is always False here): no
 consistent rotation (noise, black) or nothing turning is ``unusable``.
@@ -180,6 +185,12 @@ MIN_DEG_PER_FRAME = 3.0
 HALVES_REL = 0.01
 STATIC_PASSES = 6
 STATIC_SETTLED_RAD = 1e-4
+#: a pair is not trusted where the rotation read from frame differences (DIFF_PEAK or higher) is off the
+#: static split's by more than DIFF_AGREE_DEG and DIFF_AGREE_REL of it (as the continuity's jump guard: a
+#: failed split, not the few tenths of a degree two good readings differ by)
+DIFF_PEAK = 0.5
+DIFF_AGREE_DEG = 4.0
+DIFF_AGREE_REL = 0.1
 
 
 @dataclass
@@ -317,6 +328,8 @@ class _Measure:
         self.lag_in: list[float] = []
         self.lag_out: list[float] = []
         self.height: list[float] = []
+        # per frame, the pair's rotation disagrees with the one read from frame differences (not trusted)
+        self.diff_doubt: list[bool] = []
         # per frame, the annulus' power at harmonics 1..MARK_ORDERS (summed over radii): how sharp the
         # pattern is (motion blur and the rolling shutter's shear take it from the high harmonics)
         self.sharp: list[np.ndarray] = []
@@ -441,6 +454,12 @@ class _Measure:
             sure = np.isfinite(d) & (np.nan_to_num(height, nan=0.0) >= MIN_PEAK)
             if not (sure.any() and float(np.max(np.abs(d[sure]))) > STATIC_SETTLED_RAD):
                 break
+        # frame differences hold nothing fixed on screen, so they read the rotation without any static split:
+        # where they clearly disagree with it, the split has failed and the pair is not trusted (seen: a
+        # 12-blade stop-start whose rotor at rest, sharp, outweighed it turning, blurred, in every frame of
+        # the block: 0 mod 30 deg read at peaks of 0.98 for 1.7 s turning 51 deg per frame)
+        doubt = _differences_disagree(full, lag, harm, n_sym, self.n_bins)
+        self.diff_doubt.extend(doubt[own].tolist())
         # the same rotation on the inner and on the outer half of the rows: a rigid rotor turns both alike,
         # a bias of the measurement (compression at low motion, a static residue, an axis off centre) mostly not
         r_rows = sub.shape[1]
@@ -574,7 +593,8 @@ class _Measure:
         n_sym = self.symmetry
         t = self.t
         for i in range(self.cont.n, len(self.lag)):
-            self.cont.step(self.lag[i], self.height[i], t[i] - t[i - 1] if i else 0.0, n_sym)
+            height = 0.0 if self.diff_doubt[i] else self.height[i]  # (a pair not trusted is no peak to follow)
+            self.cont.step(self.lag[i], height, t[i] - t[i - 1] if i else 0.0, n_sym)
         if spec is not None and n_sym > 1:
             self.marks.add(spec, harmonics, first, self.cont, n_sym)
 
@@ -745,6 +765,33 @@ def _in_ranges(rpm: float, ranges: list[tuple[float, float]]) -> bool:
 def _range_text(ranges: list[tuple[float, float]]) -> str:
     lo, hi = ranges[0]
     return f"[{lo:g}, {hi:g}] rpm" + (" (either direction)" if len(ranges) > 1 else "")
+
+
+def _differences_disagree(full: np.ndarray, lag: np.ndarray, harm: np.ndarray, n_sym: int, n_bins: int
+                          ) -> np.ndarray:
+    """Pairs of a block whose rotation ``lag`` disagrees with the one read from frame differences.
+
+    The difference of frames ``i`` and ``i + 1`` is that of ``i - 1`` and ``i`` turned by about the
+    mean rotation of pairs ``i`` and ``i + 1``, whatever is fixed on screen: where that reading is
+    strong (DIFF_PEAK) and off the mean of ``lag`` over the two pairs (modulo the symmetry angle) by
+    more than DIFF_AGREE_DEG and DIFF_AGREE_REL of that mean, both pairs are flagged. Shape ``(n,)``, bool.
+    """
+    n = full.shape[0]
+    doubt = np.zeros(n, bool)
+    if n < 4:
+        return doubt
+    lag_d, h_d = pair_rotation(np.diff(full, axis=0), harm, n_bins)  # row j: differences j - 1 and j
+    per = TWO_PI / n_sym
+    a, b = lag[1:-1], lag[2:]  # pairs j and j + 1, for rows j = 1 .. n - 2
+    mean = a + 0.5 * ((b - a + 0.5 * per) % per - 0.5 * per)
+    off = np.abs((lag_d[1:] - mean + 0.5 * per) % per - 0.5 * per)
+    seen = np.abs((mean + 0.5 * per) % per - 0.5 * per)  # the rotation as the pattern shows it
+    with np.errstate(invalid="ignore"):
+        bad = (np.nan_to_num(h_d[1:], nan=0.0) >= DIFF_PEAK) & (off > np.maximum(np.radians(DIFF_AGREE_DEG),
+                                                                                 DIFF_AGREE_REL * seen))
+    doubt[1:-1] |= bad
+    doubt[2:] |= bad
+    return doubt
 
 
 def _local_track(lag: np.ndarray, n_sym: int) -> np.ndarray:
@@ -1452,7 +1499,8 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     # --- the verdict
     quality = _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin,
                       slow=slow if fin.sum() > 0 else None, split_doubt=~split_ok, halves_differ=~halves_ok,
-                      near_strobe=near_strobe if fin.sum() > 0 else None, n_sym=n_sym)
+                      near_strobe=near_strobe if fin.sum() > 0 else None, n_sym=n_sym,
+                      diff_doubt=np.asarray(meas.diff_doubt, bool) if len(meas.diff_doubt) == n else None)
     if quality.verdict == "unusable":
         valid[:] = False
     if not quality.rotating:
@@ -1500,7 +1548,8 @@ def _pct(x: float) -> str:
 
 
 def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin,
-            slow=None, split_doubt=None, near_strobe=None, n_sym: int = 1, halves_differ=None) -> Assessment:
+            slow=None, split_doubt=None, near_strobe=None, n_sym: int = 1, halves_differ=None,
+            diff_doubt=None) -> Assessment:
     n = valid.size
     reasons: list[str] = list(unusable_because)
     stats: dict = {}
@@ -1514,6 +1563,15 @@ def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segme
         rotating = False
         reasons.append("nothing turns in the annulus (or it turns by exactly a multiple of the pattern's "
                        "symmetry angle per frame)")
+    # (per frame pair, so over the pairs, not the settled samples: it decides what the continuity follows)
+    untrusted = float(np.mean(diff_doubt[1:])) if diff_doubt is not None and n > 1 else 0.0
+    stats["differences_disagree_fraction"] = untrusted
+    if rotating and untrusted > 1.0 - GOOD_VALID:
+        reasons.append(f"in {_pct(untrusted)} of frame pairs the rotation read from the frames' differences is "
+                       f"more than {DIFF_AGREE_DEG:g} deg and {100 * DIFF_AGREE_REL:g} % off the one measured with "
+                       "the static scene removed (the rotor "
+                       "turning blurred behind its sharper self at rest, a rolling shutter's shear at speed): "
+                       "those pairs are not trusted")
     if rotating and ambiguous and reason.split("; ", 1)[-1] not in reasons:
         reasons.append(reason.split("; ", 1)[-1])
     settled = int(edge.sum())

@@ -101,6 +101,44 @@ def test_pair_rotation_is_sub_degree_with_the_static_scene_removed():
         assert np.all(height[1:] > 0.9)
 
 
+def test_a_failed_static_split_is_caught_by_the_frame_differences():
+    """A block in which a 12-blade rotor turns 8.4 deg per frame blurred (6 % of its contrast) for 72
+    frames, then stands still sharp for 48: the sharp rotor at rest is in the block's mean and, less
+    that mean, outweighs the blurred one in every frame, and the static split reads it still (0 mod
+    30 deg). Frame differences hold nothing fixed on screen and read 8.4 deg: those pairs are not
+    trusted. A block turning sharp throughout, speeding up, is read right and trusted."""
+    from engine.tacho.polar import _Measure
+
+    n_bins, rows = 720, 8
+    rng = np.random.default_rng(11)
+    phi = 2 * np.pi * np.arange(n_bins) / n_bins
+    phase = {m: rng.uniform(0, 2 * np.pi, rows)[:, None] for m in (12, 24, 36)}
+    static = np.repeat(0.3 * np.exp(-((phi - 1.0) / 0.2) ** 2)[None], rows, axis=0)  # a highlight
+
+    def frame(theta, contrast):
+        blades = sum(contrast * a * np.cos(m * (phi[None] - theta) + phase[m]) for m, a in ((12, 1.0), (24, 0.5),
+                                                                                          (36, 0.3)))
+        return static + blades + 0.002 * rng.standard_normal((rows, n_bins))
+
+    def measured(angles, contrasts):
+        meas = _Measure(np.linspace(20.0, 40.0, rows), n_bins, (50.0, 50.0), probing=False, symmetry=12)
+        stack = np.stack([frame(a, c) for a, c in zip(angles, contrasts)]).astype(np.float32)
+        meas.add_block(np.arange(stack.shape[0]), np.arange(stack.shape[0]) / 60.0, stack)
+        lag = np.degrees(np.asarray(meas.lag))
+        return (lag + 15.0) % 30.0 - 15.0, np.asarray(meas.diff_doubt)
+
+    step = np.radians(8.4)
+    lag, doubt = measured([step * i if i < 72 else 0.0 for i in range(120)], [0.06] * 72 + [1.0] * 48)
+    assert np.abs(lag[2:70]).max() < 1.0  # the failure: read still
+    assert doubt[2:70].all()  # and caught
+    assert not doubt[75:].any() and np.abs(lag[75:]).max() < 0.1  # at rest: still, and trusted
+    angles = np.cumsum(np.radians(np.linspace(2.0, 13.0, 120)))  # speeding up, sharp
+    lag, doubt = measured(angles, [1.0] * 120)
+    true = np.degrees(np.diff(angles))
+    assert np.abs(lag[1:] - ((true + 15.0) % 30.0 - 15.0)).max() < 0.05
+    assert not doubt.any()
+
+
 def test_symmetry_order_is_the_blade_count():
     p = np.zeros(100)
     p[[3, 6, 9]] = [5.0, 7.0, 1.0]  # the second harmonic of a 3-blade pattern is the strongest
