@@ -188,7 +188,7 @@ STATIC_SETTLED_RAD = 1e-4
 #: a pair is not trusted where the rotation read from frame differences (DIFF_PEAK or higher) is off the
 #: static split's by more than DIFF_AGREE_DEG and DIFF_AGREE_REL of it (as the continuity's jump guard: a
 #: failed split, not the few tenths of a degree two good readings differ by)
-DIFF_PEAK = 0.5
+DIFF_PEAK = 0.7
 DIFF_AGREE_DEG = 4.0
 DIFF_AGREE_REL = 0.1
 
