@@ -414,8 +414,10 @@ class _Measure:
             def moving_at(cols):
                 return moving[:, :, cols]
 
-            # (for the symmetry test: without what a shaking camera's translation puts in the first harmonic)
-            p = _power_without_translation(moving[own], mean, self.sampler.radii)
+            # (for the symmetry test: without what a shaking camera's translation puts in the first harmonic;
+            # only the orders it looks at, 0..MAX_SYMMETRY)
+            low = slice(0, min(MAX_SYMMETRY, k_top) + 1)
+            p = _power_without_translation(moving[own][:, :, low], mean[:, low], self.sampler.radii)
             self.power = p if self.power is None else self.power + p
             # the rolling shutter's shear spreads an N-fold pattern's power to N +- 1 (seen: a fast
             # 10-blade rotor whose 9th harmonic outweighed its 10th): the symmetry is judged unsheared
@@ -423,7 +425,7 @@ class _Measure:
             u = p if unsheared is None else unsheared
             self.power_unsheared = u if self.power_unsheared is None else self.power_unsheared + u
             every = np.arange(1, k_top + 1)
-            lag_all, h_all = pair_rotation(moving[:, :, every], every, self.n_bins)
+            lag_all, h_all = pair_rotation(moving[:, :, 1:], every, self.n_bins)  # (a view: every is 1..k_top)
             if _moves(h_all[own], lag_all[own]):
                 self.symmetry = symmetry_order(self.power_unsheared, MAX_SYMMETRY)
         else:
@@ -707,6 +709,7 @@ def _sheared_out_power(stack: np.ndarray, radii: np.ndarray) -> np.ndarray | Non
     +-``SHEAR_MAX_RAD``, and the warp whose power has the strongest single
     harmonic (of orders 1..MAX_SYMMETRY) is kept; None where no warp beats
     ``beta`` = 0. Uses up to ``SHEAR_FRAMES`` frames spread over the block.
+    Returns the power of orders 0..MAX_SYMMETRY (all the symmetry test looks at).
     """
     n = stack.shape[0]
     pick = np.unique(np.round(np.linspace(0, n - 1, min(n, SHEAR_FRAMES))).astype(int))
@@ -728,7 +731,7 @@ def _sheared_out_power(stack: np.ndarray, radii: np.ndarray) -> np.ndarray | Non
                 src = phi - beta * np.sin(src)
             mx, my = src * scale, rows
             warped = np.stack([cv2.remap(f, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP) for f in sub])
-        spec = scipy.fft.rfft(warped, axis=2)
+        spec = scipy.fft.rfft(warped, axis=2)[:, :, :top + 1]  # (the orders looked at: see symmetry_order)
         mean = spec.mean(axis=0)
         return _power_without_translation(spec - mean, mean, radii)
 
