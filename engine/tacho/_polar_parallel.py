@@ -36,21 +36,31 @@ def segment_bounds(n_total: int, workers: int, keyframes: np.ndarray | None = No
     """The segments ``[a, b)`` the workers decode, in frame order, covering ``[0, n_total)``.
 
     The first block (the probe that chooses the annulus' rows, which the blocks after it wait
-    for) is shared by all the workers; the rest is cut into a multiple of ``workers`` equal
-    segments of about ``SEGMENT_FRAMES`` (each costs a seek, and the last ``workers`` of them
-    then end together). With ``keyframes`` (:func:`~engine.tacho.video.keyframe_indices`), each
-    start moves by at most an eighth of a segment to where its seek decodes the fewest frames
-    before it (seen: 15-57 frames at the equal cuts of a 1080p run-up, 17 moved).
+    for) is shared by all the workers, and so is the last (it is measured only once its last
+    frame is in, while no decoder has anything left: shared, it comes in soonest, and the block
+    before it is measured while it is decoded; seen: the two blocks of the last two equal
+    segments measured one after the other on one core at the end, a tenth of the run; a last
+    block shorter than half is measured in no time and is not shared). The rest is cut into equal
+    segments of about ``SEGMENT_FRAMES`` (each costs a seek; the workers take them as they come
+    free). With ``keyframes`` (:func:`~engine.tacho.video.keyframe_indices`), each start moves by
+    at most an eighth of a segment (a quarter of a shared block's share) to where its seek decodes
+    the fewest frames before it (seen: 15-57 frames at the equal cuts of a 1080p run-up, 17 moved).
     """
-    first = min(polar.BLOCK_FRAMES, n_total)
+    block = polar.BLOCK_FRAMES
+    first = min(block, n_total)
     edges = list(np.linspace(0, first, workers + 1).round().astype(int))
     reach = [max(1, first // (4 * workers))] * (len(edges) - 1)
-    rest = n_total - first
+    last = max(first, (n_total - 1) // block * block)  # the last block's first frame
+    if n_total - last < block // 2:
+        last = n_total  # (a short last block is measured in no time: it goes with the rest)
+    rest = last - first
     if rest > 0:
         m = max(1, int(round(rest / SEGMENT_FRAMES)))
-        m = workers * int(np.ceil(m / workers))
         edges += list((first + np.linspace(0, rest, m + 1).round().astype(int))[1:])
         reach += [max(1, int(rest / m) // 8)] * m
+    if n_total > last:
+        edges += list((last + np.linspace(0, n_total - last, workers + 1).round().astype(int))[1:])
+        reach += [max(1, (n_total - last) // (4 * workers))] * workers
     if keyframes is not None and len(keyframes):
         starts = np.asarray(keyframes, dtype=np.int64) + SEEK_BACK + 1  # the cheapest starts
         for i in range(1, len(edges) - 1):

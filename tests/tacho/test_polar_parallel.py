@@ -121,6 +121,24 @@ def test_segments_start_where_a_seek_decodes_least_and_still_cover_every_frame()
     assert _polar_parallel.segment_bounds(1200, 2, np.array([0])) == plain
 
 
+@pytest.mark.parametrize("workers", [2, 3])
+def test_the_first_and_the_last_block_are_shared_by_the_workers(workers):
+    # (the first is the probe every later block waits for; the last is measured once its last frame is
+    # in, when no decoder has anything left to do: shared, each comes in soonest)
+    block = polar.BLOCK_FRAMES
+    for n_total in (5 * block, 5 * block - 100, 3 * block + 7):
+        bounds = _polar_parallel.segment_bounds(n_total, workers)
+        assert bounds[0][0] == 0 and bounds[-1][1] == n_total
+        assert all(b == a2 for (_, b), (a2, _) in zip(bounds[:-1], bounds[1:]))
+        assert [b for _, b in bounds[:workers]][-1] == block and all(b - a < block for a, b in bounds[:workers])
+        last = (n_total - 1) // block * block
+        if n_total - last >= block // 2:
+            assert [a for a, _ in bounds[-workers:]][0] == last
+            assert all(b - a <= (n_total - last) // workers + 1 for a, b in bounds[-workers:])
+        else:  # a short last block is measured in no time: not worth the seeks
+            assert bounds[-1][0] < last
+
+
 def test_a_parallel_decode_that_cannot_be_trusted_falls_back_to_the_same_result(marked_rotor, monkeypatch):
     path, readout_s = marked_rotor
     monkeypatch.setattr(polar, "BLOCK_FRAMES", 40)
