@@ -71,6 +71,29 @@ def segment_bounds(n_total: int, workers: int, keyframes: np.ndarray | None = No
     return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
 
 
+#: a running segment is cut for a worker with nothing left only where that ends the decoding this many
+#: frames sooner (the new segment's seek decodes from a key frame before it)
+MIN_GAIN_FRAMES = 24
+
+
+def _cut_at(first: int, stop: int, keyframes: np.ndarray | None) -> int | None:
+    """Where to end a segment whose worker takes frame ``first`` next and would go on to ``stop``, so that it
+    and a free worker that seeks to the rest (from the key frame its seek decodes from, see SEEK_BACK)
+    finish together; None where that gains less than MIN_GAIN_FRAMES."""
+    cand = np.arange(first + 2, stop - 1)
+    if cand.size == 0:
+        return None
+    kf = np.asarray(keyframes if keyframes is not None and len(keyframes) else [0], dtype=np.int64)
+    # the free worker seeks to the frame before the cut: it decodes from the key frame at or before
+    # SEEK_BACK frames before that, on to the end
+    from_kf = kf[np.maximum(np.searchsorted(kf, cand - 1 - SEEK_BACK, side="right") - 1, 0)]
+    finish = np.maximum(cand - first, stop - from_kf)
+    j = int(np.argmin(finish))
+    if finish[j] > (stop - first) - MIN_GAIN_FRAMES:
+        return None
+    return int(cand[j])
+
+
 class ParallelFailed(Exception):
     """The workers cannot give the frames a read in order gives (a seek that decodes otherwise, a lost
     worker): the caller reads them in order instead."""
@@ -149,16 +172,26 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
     rows and weighted here exactly as :meth:`AnnulusSampler.sample` weights them.
     Once they are chosen, the workers' next runs of frames are unwrapped at them.
 
+    When a worker has nothing left to take, the running segment with the most frames left
+    is cut where the two then finish together (:func:`_cut_at`: the new segment's seek
+    decodes from a key frame before it), and its rest is handed to that worker (seen:
+    one decoder alone for the last 0.8 s of the 1080p run-up, the other done).
+
     The result is the in-order read's: each segment's first decoded frame, the one
     before it, must be the previous segment's last (index, timestamp and pixels),
     its frames must follow on, and a segment that ends early ends the video (as a
     read in order stops). Otherwise :class:`ParallelFailed`. A worker's error is
     raised when its segment is reached (a read in order meets it there).
     """
-    from .polar_segments import ChosenRows
+    from .polar_segments import ChosenRows, Limit
     from .video import keyframe_indices
 
-    bounds = segment_bounds(n_total, pool.workers, keyframe_indices(path))
+    keyframes = keyframe_indices(path)
+    # segments by number (a segment cut short hands its rest to a new one), in frame order, and those
+    # not handed out yet
+    bounds: dict[int, tuple[int, int]] = dict(enumerate(segment_bounds(n_total, pool.workers, keyframes)))
+    order = sorted(bounds)
+    pending = list(order)
     split = polar.BLOCK_FRAMES if meas.probing else 0
     # the rows, once the first block has chosen them (given radii: chosen already); each worker's runs
     # of frames after that are unwrapped at them
@@ -166,16 +199,35 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
     base = dict(crop=(crop.x0, crop.y0, crop.size), center=tuple(meas.sampler.center), n_bins=meas.n_bins,
                 block_frames=polar.BLOCK_FRAMES, probe=meas.sampler.radii.copy(), split=split, chosen=chosen)
     segs: dict[int, dict] = {}
-    n_sent = 0
+    n_held = 0  # segments handed out and not yet measured here (their images may wait in memory)
 
     def dispatch() -> None:
-        nonlocal n_sent
-        k = n_sent
-        a, b = bounds[k]
-        task = dict(base, seg=k, start=a, stop=b)
-        segs[k] = dict(task=task, seam=False, pieces=[], end=None, error=None)
-        pool.tasks.put(task)
-        n_sent += 1
+        nonlocal n_held
+        while pending and n_held < pool.workers + SEGMENTS_AHEAD:
+            k = pending.pop(0)
+            a, b = bounds[k]
+            task = dict(base, seg=k, start=a, stop=b, limit=Limit(b))
+            segs[k] = dict(task=task, seam=False, pieces=[], end=None, error=None)
+            pool.tasks.put(task)
+            n_held += 1
+
+    def share_out() -> None:
+        """A worker has nothing left to do: the rest of the longest running segment goes to it."""
+        running = [k for k in segs if segs[k]["end"] is None and segs[k]["error"] is None]
+        if pending or len(running) >= pool.workers or not running or n_held >= pool.workers + SEGMENTS_AHEAD:
+            return  # (something left to take, nobody free, or the rest could not be handed out now)
+        for k in sorted(running, key=lambda k: bounds[k][0] - bounds[k][1]):  # most frames first
+            a, b = bounds[k]
+            got = segs[k]["task"]["limit"].cut(lambda at: _cut_at(a if at is None else at + 1, b, keyframes))
+            if got is not None:
+                s_new = got[0]
+                bounds[k] = (a, s_new)
+                new = max(bounds) + 1
+                bounds[new] = (s_new, b)
+                order.insert(order.index(k) + 1, new)
+                pending.append(new)
+                dispatch()
+                return
 
     def pump() -> None:
         msg = pool.get()
@@ -193,11 +245,11 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
             st["pieces"].append(msg[2:])
         elif kind == "end":
             st["end"] = msg[2:]
+            share_out()
         elif kind == "error":
             st["error"] = msg[2]
 
-    for _ in range(min(len(bounds), pool.workers + SEGMENTS_AHEAD)):
-        dispatch()
+    dispatch()
     done = 0
     prev_last = None
     block: dict | None = None  # the block being put together: its frames' index, t_s and images
@@ -216,7 +268,11 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
         if chosen.radii is None and not meas.probing:
             chosen.radii = meas.sampler.radii.copy()
 
-    for k, (a, b) in enumerate(bounds):
+    i = 0
+    while i < len(order):
+        k = order[i]
+        i += 1
+        a = bounds[k][0]
         st = segs[k]
         while st["seam"] is False and st["error"] is None:
             pump()
@@ -264,11 +320,12 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
             if block["lead"] + block["n"] == block["stack"].shape[0]:
                 finish_block()
         n_frames, prev_last = st["end"]
+        b = bounds[k][1]  # (where it was cut, if it was: the end has come, so it stays there)
         del segs[k]
+        n_held -= 1
         if n_frames < b - a:
             break  # the stream ended inside this segment: so does a read in order
-        if n_sent < len(bounds):
-            dispatch()
+        dispatch()
     if block is not None and block["n"]:
         finish_block()
     return done

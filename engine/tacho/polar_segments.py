@@ -22,7 +22,8 @@ Messages to the parent, on the ``out`` queue (``seg`` is the segment's number):
   within one block (``index`` int64, ``t_s`` float64, ``images`` float32
   ``(n, n_radii, n_bins)``, ``kind`` how they were unwrapped: see :func:`run_segment`);
 * ``("end", seg, n_frames, check)``: the segment is done (``n_frames`` fewer than
-  asked: the stream ended), ``check`` of its last frame (None without any);
+  asked: the stream ended, or the parent cut it short with its :class:`Limit`),
+  ``check`` of its last frame (None without any);
 * ``("error", seg, exc)``: the exception that stopped the worker.
 """
 
@@ -51,13 +52,42 @@ class ChosenRows:
         self.radii = None if radii is None else np.asarray(radii, dtype=np.float64).copy()
 
 
+class Limit:
+    """Where a running segment ends, which the parent may bring forward to hand the rest of it to a
+    worker that has nothing left to do (:meth:`cut`); the worker asks before each frame (:meth:`take`)."""
+
+    def __init__(self, stop: int):
+        self._lock = threading.Lock()
+        self.stop = int(stop)
+        self.at: int | None = None  # the last frame the worker took
+
+    def take(self, index: int) -> bool:
+        """The worker: whether frame ``index`` is still its segment's (and note that it took it)."""
+        with self._lock:
+            if index >= self.stop:
+                return False
+            self.at = int(index)
+            return True
+
+    def cut(self, choose) -> tuple[int, int] | None:
+        """The parent: end the segment at ``choose(at)`` (given the last frame taken, or None before the
+        first) where that lies past it; returns ``(new stop, old stop)``, or None (left as it was)."""
+        with self._lock:
+            new = choose(self.at)
+            if new is None or not (self.at if self.at is not None else -1) < new - 1 < self.stop - 1:
+                return None
+            old, self.stop = self.stop, int(new)
+            return self.stop, old
+
+
 def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
     """Decode and unwrap frames ``[task["start"], task["stop"])`` (see the module's doc).
 
     ``task``: ``seg``, ``start``, ``stop``, ``crop`` (x0, y0, size),
     ``center`` (crop px), ``n_bins``, ``block_frames``, ``probe`` (the probe's
     radii), ``split`` (the frames before it are the probe block: sampled at the
-    probe's radii, weighted) and ``chosen`` (a :class:`ChosenRows`). A run of
+    probe's radii, weighted), ``chosen`` (a :class:`ChosenRows`) and, optionally,
+    ``limit`` (a :class:`Limit`: the segment then ends where it says). A run of
     frames (those of one block) is unwrapped as one of three kinds, which its
     piece names: ``"probe"`` (before ``split``), ``"chosen"`` (at the chosen
     radii, weighted, once they are known) or ``"bare"`` (at the probe's radii,
@@ -94,10 +124,13 @@ def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
         out.put(("piece", seg, np.asarray(index, np.int64), np.asarray(times, np.float64), images[:len(index)],
                  kind))
 
+    limit: Limit | None = task.get("limit")
     for fr in iter_frames(path, Crop(*task["crop"]), start=first, stop=stop, luma_plane="uint8", decode_threads=1,
                           timestamps=timestamps):
         if halt is not None and halt.is_set():
             return
+        if limit is not None and fr.index >= start and not limit.take(fr.index):
+            break  # the parent handed the rest to another worker
         if fr.index < start:
             out.put(("seam", seg, frame_check(fr.index, fr.t_s, fr.image)))
             seam_sent = True
@@ -107,7 +140,7 @@ def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
             seam_sent = True
         if not index:  # a run starts: its kind, and its frames up to the block's (or the probe's) end
             kind = "probe" if fr.index < split else "chosen" if chosen.radii is not None else "bare"
-            end = min(stop, (fr.index // block + 1) * block)
+            end = min(stop, (fr.index // block + 1) * block)  # (a cut may end it sooner: see hand_over)
             if fr.index < split:
                 end = min(end, split)
         p = unwrap(kind, fr.image)

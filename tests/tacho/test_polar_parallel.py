@@ -12,6 +12,7 @@ import multiprocessing
 import os
 import tempfile
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -119,6 +120,61 @@ def test_segments_start_where_a_seek_decodes_least_and_still_cover_every_frame()
         assert abs(a - p) <= 30
     # a file whose only key frame is the first: nowhere cheaper, the equal cuts
     assert _polar_parallel.segment_bounds(1200, 2, np.array([0])) == plain
+
+
+def test_a_running_segment_is_cut_where_it_and_a_free_worker_finish_together():
+    keyframes = np.arange(0, 2000, 30)
+    first, stop = 500, 740  # the worker takes frame 500 next, and would go on to 740
+    cut = _polar_parallel._cut_at(first, stop, keyframes)
+    # the free worker seeks to the frame before the cut: it decodes from the key frame at or before
+    # SEEK_BACK frames before that
+    kf = keyframes[keyframes <= cut - 1 - _polar_parallel.SEEK_BACK].max()
+    mine, theirs = cut - first, stop - kf
+    assert abs(mine - theirs) <= 30 and max(mine, theirs) < (stop - first) - _polar_parallel.MIN_GAIN_FRAMES
+    # nothing worth cutting: a short rest, or a file whose only key frame is the first
+    assert _polar_parallel._cut_at(700, 740, keyframes) is None
+    assert _polar_parallel._cut_at(first, stop, np.array([0])) is None
+
+
+def test_a_limit_is_cut_only_ahead_of_the_frame_its_worker_took():
+    limit = polar_segments.Limit(100)
+    assert limit.take(10) and limit.at == 10
+    assert limit.cut(lambda at: 50) == (50, 100)
+    assert limit.take(49) and not limit.take(50)  # the worker stops at the cut
+    assert limit.cut(lambda at: 40) is None  # behind the frame it took: left as it was
+    assert limit.cut(lambda at: None) is None and limit.stop == 50
+
+
+def test_a_free_worker_takes_the_rest_of_a_slow_one_and_the_result_stays(marked_rotor, short_blocks, monkeypatch):
+    path, readout_s = marked_rotor
+    one = track_polar(path, readout_s=readout_s, workers=1)
+    n = one.frame.size
+    real_run, real_cut = polar_segments.run_segment, _polar_parallel._cut_at
+    cuts = []
+
+    def run(p, task, ts, out, halt=None):
+        if task["start"] == _polar_parallel.segment_bounds(n, 2)[-1][0]:  # the last segment crawls
+            limit, take = task["limit"], task["limit"].take  # (the parent's own limit: it cuts this one)
+            limit.take = lambda index: time.sleep(0.02) or take(index)
+        return real_run(p, task, ts, out, halt)
+
+    def recording_cut(*a):
+        c = real_cut(*a)
+        cuts.append(c)
+        return c
+
+    monkeypatch.setattr(polar_segments, "run_segment", run)
+    monkeypatch.setattr(_polar_parallel, "_cut_at", recording_cut)
+    # every frame a key frame that a seek starts at, as far as the planning knows: a cut pays even in these
+    # short segments (the frames after a seek are checked all the same)
+    monkeypatch.setattr("engine.tacho.video.keyframe_indices", lambda path: np.arange(n))
+    monkeypatch.setattr(_polar_parallel, "SEEK_BACK", 0)
+    monkeypatch.setattr(_polar_parallel, "MIN_GAIN_FRAMES", 2)
+    two = track_polar(path, readout_s=readout_s, workers=2)
+    assert short_blocks == [n]
+    assert any(c is not None for c in cuts), cuts
+    _same(one, two)
+    assert _no_worker_left()
 
 
 @pytest.mark.parametrize("workers", [2, 3])
