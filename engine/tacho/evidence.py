@@ -640,22 +640,39 @@ def harmonic_power(spec: np.ndarray, per_frame: bool = False) -> np.ndarray:
     return np.einsum(f"ijk,ijk->{out}", spec.real, spec.real) + np.einsum(f"ijk,ijk->{out}", spec.imag, spec.imag)
 
 
-def symmetry_order(power: np.ndarray, max_order: int = 32, fundamental: float = 0.25) -> int:
+def symmetry_order(power: np.ndarray, max_order: int = 32, fundamental: float = 0.25, contrast: float = 2.0) -> int:
     """How many times per turn a rotor's pattern repeats, from the power of its angular harmonics.
 
     The strongest harmonic of orders ``1..max_order`` is taken, then reduced to
     its smallest divisor that is itself strong (at least ``fundamental`` times
-    its power): an N-bladed pattern whose second harmonic outweighs the first
-    is still N-fold. Returns 1 for a pattern without symmetry.
+    its power) and whose own multiples stand out: an N-bladed pattern whose
+    second harmonic outweighs the first is still N-fold. An order ``N`` is only
+    taken where the mean power at its multiples is at least ``contrast`` times
+    that at the other orders: a once-per-revolution feature (a hub mark, a
+    taped blade) has power at every order, and where it outweighs the blades,
+    its even orders made 10- and 7-blade rotors (and a 3-blade one with tape)
+    look 2-fold; such a pattern does not repeat, and is 1-fold. Returns 1 for a
+    pattern without symmetry.
     """
     p = np.asarray(power, dtype=np.float64)
     top = min(max_order, p.size - 1)
     if top < 1 or not np.isfinite(p[1:top + 1]).all() or not p[1:top + 1].max() > 0:
         return 1
+    orders = np.arange(1, top + 1)
+
+    def stands_out(d: int, but: int | None = None) -> bool:
+        # the multiples of d (not those of ``but``) against the orders that are not multiples of d
+        inside = orders[(orders % d == 0) & ((orders % but != 0) if but else True)]
+        outside = orders[orders % d != 0]
+        return inside.size == 0 or outside.size == 0 or p[inside].mean() >= contrast * p[outside].mean()
+
     m = 1 + int(np.argmax(p[1:top + 1]))
     for d in range(2, m):
-        if m % d == 0 and p[d] >= fundamental * p[m]:
-            return d
+        if m % d == 0 and p[d] >= fundamental * p[m] and stands_out(d, m):
+            m = d
+            break
+    if m > 1 and not stands_out(m):
+        return 1
     return m
 
 

@@ -147,6 +147,24 @@ def test_symmetry_order_is_the_blade_count():
     p[[12, 24, 1, 5]] = [9.0, 3.0, 0.5, 0.4]  # 12-fold with a weak once-per-rev part
     assert symmetry_order(p) == 12
     assert symmetry_order(np.zeros(50)) == 1
+    # a once-per-revolution feature (a hub mark): power at every order, more at the first few. Its
+    # second order, strong beside a 10-blade rotor's tenth, is no 2-fold symmetry (seen: tuning draw 12,
+    # its orders 1..6 at 0.1-0.43 of the tenth, taken for 2-fold); and where the feature outweighs the
+    # blades at every order the pattern does not repeat (seen: a 3-blade rotor with a taped blade whose
+    # second order was the strongest, held-out draw 2809, taken for 2-fold)
+    mark = 0.9 / (1.0 + np.arange(100) / 4.0) ** 2
+    p = mark.copy()
+    p[1] *= 0.1  # (the first order: mostly taken out with a shaking camera's translation)
+    p[[10, 20]] += [1.0, 0.18]
+    assert p[2] >= 0.25 * p[10] and symmetry_order(p) == 10
+    p = mark.copy()
+    p[1] *= 0.1
+    p[[3, 6, 9]] += [0.1, 0.06, 0.02]
+    p[2] = 1.5 * p[3]
+    assert np.argmax(p[1:33]) == 1 and symmetry_order(p) == 1
+    p = np.full(100, 0.01)
+    p[[2, 4, 6]] = [3.0, 2.0, 1.0]  # a clean 2-fold pattern
+    assert symmetry_order(p) == 2
 
 
 @pytest.mark.parametrize("n_blades", [7, 10, 12])
