@@ -191,6 +191,11 @@ STATIC_SETTLED_RAD = 1e-4
 DIFF_PEAK = 0.7
 DIFF_AGREE_DEG = 4.0
 DIFF_AGREE_REL = 0.1
+#: and only in runs of at least this many consecutive readings that disagree: a failed split spoils a
+#: stretch, while near a strobe (the pattern nearly still, its differences mostly noise) one reading
+#: alone can be off at a high peak (seen: 15.8 deg against a true 0.1, peak 0.85, on a 10-fold hub
+#: that its standstill then no longer resolved)
+DIFF_RUN = 3
 
 
 @dataclass
@@ -777,7 +782,8 @@ def _differences_disagree(full: np.ndarray, lag: np.ndarray, harm: np.ndarray, n
     The difference of frames ``i`` and ``i + 1`` is that of ``i - 1`` and ``i`` turned by about the
     mean rotation of pairs ``i`` and ``i + 1``, whatever is fixed on screen: where that reading is
     strong (DIFF_PEAK) and off the mean of ``lag`` over the two pairs (modulo the symmetry angle) by
-    more than DIFF_AGREE_DEG and DIFF_AGREE_REL of that mean, both pairs are flagged. Shape ``(n,)``, bool.
+    more than DIFF_AGREE_DEG and DIFF_AGREE_REL of that mean, for DIFF_RUN readings in a row or
+    more, both pairs of each are flagged. Shape ``(n,)``, bool.
     """
     n = full.shape[0]
     doubt = np.zeros(n, bool)
@@ -792,6 +798,7 @@ def _differences_disagree(full: np.ndarray, lag: np.ndarray, harm: np.ndarray, n
     with np.errstate(invalid="ignore"):
         bad = (np.nan_to_num(h_d[1:], nan=0.0) >= DIFF_PEAK) & (off > np.maximum(np.radians(DIFF_AGREE_DEG),
                                                                                  DIFF_AGREE_REL * seen))
+    bad = without_short_runs(bad, DIFF_RUN)
     doubt[1:-1] |= bad
     doubt[2:] |= bad
     return doubt
