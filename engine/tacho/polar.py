@@ -457,7 +457,7 @@ class _Measure:
             lag, height = pair_rotation(sub, harm, self.n_bins)
             # (lags are in [0, 2 pi) and known modulo the symmetry angle: compare them so, on strong pairs)
             per = TWO_PI / n_sym
-            d = (lag - before + 0.5 * per) % per - 0.5 * per
+            d = _nearest_zero(lag - before, per)
             sure = np.isfinite(d) & (np.nan_to_num(height, nan=0.0) >= MIN_PEAK)
             if not (sure.any() and float(np.max(np.abs(d[sure]))) > STATIC_SETTLED_RAD):
                 break
@@ -775,6 +775,12 @@ def _range_text(ranges: list[tuple[float, float]]) -> str:
     return f"[{lo:g}, {hi:g}] rpm" + (" (either direction)" if len(ranges) > 1 else "")
 
 
+def _nearest_zero(x, period: float):
+    """``x`` (rad) moved by whole ``period``s into ``[-period / 2, period / 2)``: of a rotation known
+    modulo the symmetry angle, the alias nearest zero."""
+    return (x + 0.5 * period) % period - 0.5 * period
+
+
 def _differences_disagree(full: np.ndarray, lag: np.ndarray, harm: np.ndarray, n_sym: int, n_bins: int
                           ) -> np.ndarray:
     """Pairs of a block whose rotation ``lag`` disagrees with the one read from frame differences.
@@ -792,9 +798,9 @@ def _differences_disagree(full: np.ndarray, lag: np.ndarray, harm: np.ndarray, n
     lag_d, h_d = pair_rotation(np.diff(full, axis=0), harm, n_bins)  # row j: differences j - 1 and j
     per = TWO_PI / n_sym
     a, b = lag[1:-1], lag[2:]  # pairs j and j + 1, for rows j = 1 .. n - 2
-    mean = a + 0.5 * ((b - a + 0.5 * per) % per - 0.5 * per)
-    off = np.abs((lag_d[1:] - mean + 0.5 * per) % per - 0.5 * per)
-    seen = np.abs((mean + 0.5 * per) % per - 0.5 * per)  # the rotation as the pattern shows it
+    mean = a + 0.5 * _nearest_zero(b - a, per)
+    off = np.abs(_nearest_zero(lag_d[1:] - mean, per))
+    seen = np.abs(_nearest_zero(mean, per))  # the rotation as the pattern shows it
     with np.errstate(invalid="ignore"):
         bad = (np.nan_to_num(h_d[1:], nan=0.0) >= DIFF_PEAK) & (off > np.maximum(np.radians(DIFF_AGREE_DEG),
                                                                                  DIFF_AGREE_REL * seen))
@@ -807,7 +813,7 @@ def _differences_disagree(full: np.ndarray, lag: np.ndarray, harm: np.ndarray, n
 def _local_track(lag: np.ndarray, n_sym: int) -> np.ndarray:
     """Angle of each frame in a block (modulo the symmetry angle it is right), from its pair rotations."""
     period = TWO_PI / n_sym
-    d = (np.nan_to_num(lag, nan=0.0) + 0.5 * period) % period - 0.5 * period
+    d = _nearest_zero(np.nan_to_num(lag, nan=0.0), period)
     inc = np.zeros(lag.size)
     for i in range(1, lag.size):
         inc[i] = d[i] + period * np.round((inc[i - 1] - d[i]) / period) if np.isfinite(lag[i]) else inc[i - 1]
@@ -872,7 +878,7 @@ class _Continuity:
         pred = float(np.median(self.rates[-3:])) * dt if self.rates else None
         ok = np.isfinite(lag) and np.isfinite(height) and height >= MIN_PEAK and dt > 0
         if ok:
-            d = (lag + 0.5 * period) % period - 0.5 * period  # nearest zero
+            d = _nearest_zero(lag, period)
             new_segment = self.gap_s > GAP_S
             if new_segment:
                 self.segment += 1
@@ -1372,7 +1378,7 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
                 got = alt.get(int(i))
                 if got is None or not np.isfinite(got[0]) or not strong[i] or jump[i]:
                     continue
-                d = (got[0] + 0.5 * period) % period - 0.5 * period
+                d = _nearest_zero(got[0], period)
                 d += period * np.round((inc[i] - d) / period)
                 if abs(d - inc[i]) < 0.25 * period:
                     inc[i], height[i] = d, got[1]
@@ -1408,7 +1414,7 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
         # static-scene residue makes the same absolute error in it, whatever alias is added back
         # (seen: an 11-blade rotor at 5.23 rev/s, 1.3 deg/frame from a strobe at 60 fps, read 0.06:
         # 4 % fast, valid, resolved by its once-per-turn mark)
-        apparent = (inc + 0.5 * period) % period - 0.5 * period
+        apparent = _nearest_zero(inc, period)
         apparent[0] = 0.0
         v_app = ias_lowpassed(t, np.cumsum(apparent), order, cutoff) if n >= 4 else np.full(n, np.nan)
         near_strobe = fin & ~slow & (np.abs(v_app) * 360.0 / fps < MIN_DEG_PER_FRAME)
@@ -1424,7 +1430,7 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     # sure to 2 % (seen: a blurred rotor coasting to a stop, about 14 % slow over the block up to 2 s
     # before the stop, 4 samples valid; the refit alone made 17 others 2.3 % slow valid)
     def wrapped(x):  # (per pair: the alias of a rotation difference nearest zero)
-        return np.nan_to_num((x + 0.5 * period) % period - 0.5 * period)
+        return np.nan_to_num(_nearest_zero(x, period))
 
     def speed_moved_by(d):  # the track's speed with each pair's rotation moved by d (not the first's)
         d = d.copy()
