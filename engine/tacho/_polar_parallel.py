@@ -32,7 +32,17 @@ SEGMENTS_AHEAD = 1
 SEEK_BACK = 16
 
 
-def segment_bounds(n_total: int, workers: int, keyframes: np.ndarray | None = None) -> list[tuple[int, int]]:
+def _decoded_from(start: np.ndarray, keyframes: np.ndarray | None, keyed: bool) -> np.ndarray:
+    """The frame a worker's decoder starts from to give a segment that starts at ``start`` (an array):
+    keyed (:func:`~engine.tacho.video.iter_luma_keyed`), the key frame at or before it; with OpenCV's
+    seek to the frame before it, the key frame at or before ``SEEK_BACK`` frames before that."""
+    kf = np.asarray(keyframes if keyframes is not None and len(keyframes) else [0], dtype=np.int64)
+    target = np.asarray(start, dtype=np.int64) - (0 if keyed else 1 + SEEK_BACK)
+    return kf[np.maximum(np.searchsorted(kf, target, side="right") - 1, 0)]
+
+
+def segment_bounds(n_total: int, workers: int, keyframes: np.ndarray | None = None,
+                   keyed: bool = False) -> list[tuple[int, int]]:
     """The segments ``[a, b)`` the workers decode, in frame order, covering ``[0, n_total)``.
 
     The first block (the probe that chooses the annulus' rows, which the blocks after it wait
@@ -44,7 +54,8 @@ def segment_bounds(n_total: int, workers: int, keyframes: np.ndarray | None = No
     segments of about ``SEGMENT_FRAMES`` (each costs a seek; the workers take them as they come
     free). With ``keyframes`` (:func:`~engine.tacho.video.keyframe_indices`), each start moves by
     at most an eighth of a segment (a quarter of a shared block's share) to where its seek decodes
-    the fewest frames before it (seen: 15-57 frames at the equal cuts of a 1080p run-up, 17 moved).
+    the fewest frames before it (seen: 15-57 frames at the equal cuts of a 1080p run-up, 17 moved;
+    ``keyed``: the decoders start at key frames, see :func:`_decoded_from`).
     """
     block = polar.BLOCK_FRAMES
     first = min(block, n_total)
@@ -62,7 +73,7 @@ def segment_bounds(n_total: int, workers: int, keyframes: np.ndarray | None = No
         edges += list((last + np.linspace(0, n_total - last, workers + 1).round().astype(int))[1:])
         reach += [max(1, (n_total - last) // (4 * workers))] * workers
     if keyframes is not None and len(keyframes):
-        starts = np.asarray(keyframes, dtype=np.int64) + SEEK_BACK + 1  # the cheapest starts
+        starts = np.asarray(keyframes, dtype=np.int64) + (0 if keyed else SEEK_BACK + 1)  # the cheapest starts
         for i in range(1, len(edges) - 1):
             e, lo, hi = edges[i], edges[i - 1] + 1, edges[i + 1] - 1
             near = starts[(np.abs(starts - e) <= reach[i]) & (starts >= lo) & (starts <= hi)]
@@ -76,18 +87,14 @@ def segment_bounds(n_total: int, workers: int, keyframes: np.ndarray | None = No
 MIN_GAIN_FRAMES = 24
 
 
-def _cut_at(first: int, stop: int, keyframes: np.ndarray | None) -> int | None:
+def _cut_at(first: int, stop: int, keyframes: np.ndarray | None, keyed: bool = False) -> int | None:
     """Where to end a segment whose worker takes frame ``first`` next and would go on to ``stop``, so that it
-    and a free worker that seeks to the rest (from the key frame its seek decodes from, see SEEK_BACK)
+    and a free worker that seeks to the rest (from the frame its decoder starts from, :func:`_decoded_from`)
     finish together; None where that gains less than MIN_GAIN_FRAMES."""
     cand = np.arange(first + 2, stop - 1)
     if cand.size == 0:
         return None
-    kf = np.asarray(keyframes if keyframes is not None and len(keyframes) else [0], dtype=np.int64)
-    # the free worker seeks to the frame before the cut: it decodes from the key frame at or before
-    # SEEK_BACK frames before that, on to the end
-    from_kf = kf[np.maximum(np.searchsorted(kf, cand - 1 - SEEK_BACK, side="right") - 1, 0)]
-    finish = np.maximum(cand - first, stop - from_kf)
+    finish = np.maximum(cand - first, stop - _decoded_from(cand, keyframes, keyed))
     j = int(np.argmin(finish))
     if finish[j] > (stop - first) - MIN_GAIN_FRAMES:
         return None
@@ -97,6 +104,16 @@ def _cut_at(first: int, stop: int, keyframes: np.ndarray | None) -> int | None:
 class ParallelFailed(Exception):
     """The workers cannot give the frames a read in order gives (a seek that decodes otherwise, a lost
     worker): the caller reads them in order instead."""
+
+
+def _raise(exc: BaseException):
+    """A worker's error, where its segment is reached: a keyed decode that cannot go on is the parallel
+    decode's failure (the caller reads in order), anything else the error a read in order meets there."""
+    from .video import KeyedSeekFailed
+
+    if isinstance(exc, KeyedSeekFailed):
+        raise ParallelFailed(str(exc)) from exc
+    raise exc
 
 
 class SegmentPool:
@@ -184,12 +201,15 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
     raised when its segment is reached (a read in order meets it there).
     """
     from .polar_segments import ChosenRows, Limit
-    from .video import keyframe_indices
+    from .video import keyed_luma_agrees, keyframe_indices
 
     keyframes = keyframe_indices(path)
+    # the workers decode from key frames where that gives the frames OpenCV's read gives (seen: every
+    # file tried), else with OpenCV's seek (at least SEEK_BACK + 1 frames in vain each)
+    keyed = keyframes is not None and keyed_luma_agrees(path)
     # segments by number (a segment cut short hands its rest to a new one), in frame order, and those
     # not handed out yet
-    bounds: dict[int, tuple[int, int]] = dict(enumerate(segment_bounds(n_total, pool.workers, keyframes)))
+    bounds: dict[int, tuple[int, int]] = dict(enumerate(segment_bounds(n_total, pool.workers, keyframes, keyed)))
     order = sorted(bounds)
     pending = list(order)
     split = polar.BLOCK_FRAMES if meas.probing else 0
@@ -197,7 +217,8 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
     # of frames after that are unwrapped at them
     chosen = ChosenRows(None if meas.probing else meas.sampler.radii)
     base = dict(crop=(crop.x0, crop.y0, crop.size), center=tuple(meas.sampler.center), n_bins=meas.n_bins,
-                block_frames=polar.BLOCK_FRAMES, probe=meas.sampler.radii.copy(), split=split, chosen=chosen)
+                block_frames=polar.BLOCK_FRAMES, probe=meas.sampler.radii.copy(), split=split, chosen=chosen,
+                keyed=keyed)
     segs: dict[int, dict] = {}
     n_held = 0  # segments handed out and not yet measured here (their images may wait in memory)
 
@@ -218,7 +239,7 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
             return  # (something left to take, nobody free, or the rest could not be handed out now)
         for k in sorted(running, key=lambda k: bounds[k][0] - bounds[k][1]):  # most frames first
             a, b = bounds[k]
-            got = segs[k]["task"]["limit"].cut(lambda at: _cut_at(a if at is None else at + 1, b, keyframes))
+            got = segs[k]["task"]["limit"].cut(lambda at: _cut_at(a if at is None else at + 1, b, keyframes, keyed))
             if got is not None:
                 s_new = got[0]
                 bounds[k] = (a, s_new)
@@ -277,15 +298,15 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
         while st["seam"] is False and st["error"] is None:
             pump()
         if st["error"] is not None:
-            raise st["error"]
+            _raise(st["error"])
         if k > 0 and st["seam"][0] != prev_last:
-            raise ParallelFailed(f"frame {a - 1} decoded after a seek differs from the one read on to it")
+            raise ParallelFailed(f"frame {a if keyed else a - 1} decoded after a seek differs from the one read on to it")
         expect = a
         while True:
             while not st["pieces"] and st["end"] is None and st["error"] is None:
                 pump()
             if st["error"] is not None and not st["pieces"]:
-                raise st["error"]
+                _raise(st["error"])
             if not st["pieces"]:
                 break  # the segment's end
             index, t_s, images, kind = st["pieces"].pop(0)

@@ -35,7 +35,7 @@ import zlib
 import numpy as np
 
 from .evidence import AnnulusSampler
-from .video import Crop, iter_frames, packet_timestamps
+from .video import Crop, iter_frames, iter_luma_keyed, keyed_luma_agrees, packet_timestamps
 
 
 def frame_check(index: int, t_s: float, image: np.ndarray) -> tuple[int, float, int]:
@@ -109,7 +109,10 @@ def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
         # takes its rows of these samples and weights them exactly as AnnulusSampler.sample would
         return sampler.sample(gray, weighted=weighted)
 
-    first = max(0, start - 1)  # one frame early: the parent checks the seam with it
+    keyed = bool(task.get("keyed"))
+    # OpenCV's seek: one frame early, the parent checks the seam with it; a keyed decode starts at the
+    # segment's first frame, which the previous segment decoded one past its end for that check
+    first = start if keyed else max(0, start - 1)
     index: list[int] = []
     times: list[float] = []
     images: np.ndarray | None = None  # the run's images, filled in place
@@ -125,16 +128,27 @@ def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
                  kind))
 
     limit: Limit | None = task.get("limit")
-    for fr in iter_frames(path, Crop(*task["crop"]), start=first, stop=stop, luma_plane="uint8", decode_threads=1,
-                          timestamps=timestamps):
+    past = None  # (keyed) the frame one past the segment's end: the next segment's seam
+    if keyed:
+        frames = iter_luma_keyed(path, Crop(*task["crop"]), start, stop + 1)
+    else:
+        frames = iter_frames(path, Crop(*task["crop"]), start=first, stop=stop, luma_plane="uint8", decode_threads=1,
+                             timestamps=timestamps)
+    for fr in frames:
         if halt is not None and halt.is_set():
             return
-        if limit is not None and fr.index >= start and not limit.take(fr.index):
+        if keyed and (fr.index >= stop or (limit is not None and not limit.take(fr.index))):
+            past = frame_check(fr.index, fr.t_s, fr.image)
+            break  # (past the end, or the parent handed the rest to another worker)
+        if not keyed and limit is not None and fr.index >= start and not limit.take(fr.index):
             break  # the parent handed the rest to another worker
         if fr.index < start:
             out.put(("seam", seg, frame_check(fr.index, fr.t_s, fr.image)))
             seam_sent = True
             continue
+        if keyed and not seam_sent:
+            out.put(("seam", seg, frame_check(fr.index, fr.t_s, fr.image)))
+            seam_sent = True
         if not seam_sent:  # (the seek landed past the frame before: the parent falls back)
             out.put(("seam", seg, None))
             seam_sent = True
@@ -159,7 +173,10 @@ def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
         out.put(("seam", seg, None))
     if index:
         hand_over()
-    out.put(("end", seg, n_done, None if last is None else frame_check(*last)))
+    if keyed:
+        out.put(("end", seg, n_done, past))
+    else:
+        out.put(("end", seg, n_done, None if last is None else frame_check(*last)))
 
 
 def worker_main(path: str, tasks, out, stop: threading.Event) -> None:
@@ -168,6 +185,7 @@ def worker_main(path: str, tasks, out, stop: threading.Event) -> None:
     seg = None
     try:
         timestamps = packet_timestamps(path)  # once: every segment's seek checks against them
+        keyed_luma_agrees(path)  # (cached: the parent asks it when it plans the segments)
         out.put(("ready", threading.get_ident()))
         while True:
             task = tasks.get()

@@ -311,11 +311,13 @@ def keyframe_indices(path: str) -> np.ndarray | None:
 
 
 @functools.lru_cache(maxsize=8)
-def _packet_index(path: str, mtime_ns: int, size: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _packet_index(path: str, mtime_ns: int, size: int) -> tuple[np.ndarray | None, np.ndarray | None,
+                                                                 np.ndarray | None]:
+    """(times s, key frame indices, pts in the stream's time base), all in presentation order."""
     try:
         import av
     except ImportError:  # pragma: no cover - av is a base dependency
-        return None, None
+        return None, None, None
     try:
         with av.open(path) as container:
             stream = container.streams.video[0]
@@ -328,15 +330,117 @@ def _packet_index(path: str, mtime_ns: int, size: int) -> tuple[np.ndarray | Non
             tb = float(stream.time_base)
             start = stream.start_time if stream.start_time is not None else (min(pts) if pts else 0)
     except Exception:
-        return None, None
+        return None, None, None
     if not pts:
-        return None, None
-    raw = np.sort(np.asarray(pts, dtype=np.float64))
+        return None, None, None
+    whole = np.sort(np.asarray(pts, dtype=np.int64))
+    raw = whole.astype(np.float64)
     ts = (raw - start) * tb
-    ts.flags.writeable = False  # (shared by every caller in this process)
     key_index = np.searchsorted(raw, np.asarray(keys, dtype=np.float64)).astype(np.int64)
-    key_index.flags.writeable = False
-    return ts, key_index
+    for a in (ts, key_index, whole):
+        a.flags.writeable = False  # (shared by every caller in this process)
+    return ts, key_index, whole
+
+
+def packet_pts(path: str) -> np.ndarray | None:
+    """Every video frame's presentation timestamp in the stream's time base (int64, sorted: frame
+    ``i``'s is element ``i``), read with :func:`packet_timestamps`; None where unknown."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return _packet_index(path, st.st_mtime_ns, st.st_size)[2]
+
+
+class KeyedSeekFailed(Exception):
+    """:func:`iter_luma_keyed` cannot give the frames a read in order gives (a frame without a known
+    presentation time, one missing, or a decoder that starts elsewhere): read them otherwise."""
+
+
+def iter_luma_keyed(path: str, crop: Crop | None, start: int, stop: int) -> Iterator[Frame]:
+    """Frames ``start <= index < stop`` as the decoder's 8-bit Y plane (uint8 views, cropped to
+    ``crop``), decoded (PyAV, one thread) from the key frame at or before ``start``.
+
+    What :func:`iter_frames` gives with ``luma_plane="uint8"``, without its seek's cost:
+    OpenCV's seek decodes from a key frame at least 16 frames before the one asked for, a
+    fifteenth of a 240-frame segment in vain. Each frame's index is its presentation time's
+    place among the file's (:func:`packet_pts`), its ``t_s`` OpenCV's ``CAP_PROP_POS_MSEC``
+    formula, ``(pts - start_time) * time_base``; that the two decoders agree on a file is
+    :func:`keyed_luma_agrees`' question. Raises :class:`KeyedSeekFailed` where a frame's index
+    is not the next one's, or the pixel format has no 8-bit luma plane first.
+    """
+    import av
+
+    pts = packet_pts(path)
+    keys = keyframe_indices(path)
+    if pts is None or keys is None or not len(keys):
+        raise KeyedSeekFailed(f"{path}: no packet index to seek by")
+    start = int(start)
+    k = int(np.searchsorted(keys, start, side="right")) - 1
+    key = int(keys[k]) if k >= 0 else 0
+    with av.open(path) as container:
+        stream = container.streams.video[0]
+        stream.thread_count = 1  # (the workers are the parallelism: see polar_segments)
+        if stream.start_time is None:
+            raise KeyedSeekFailed(f"{path}: the stream has no start time")
+        t0 = int(stream.start_time)
+        sec_per_tick = stream.time_base.numerator / float(stream.time_base.denominator)  # (OpenCV's r2d)
+        if key > 0:
+            container.seek(int(pts[key]), stream=stream, backward=True, any_frame=False)
+        expect = None
+        for f in container.decode(stream):
+            if f.pts is None:
+                raise KeyedSeekFailed(f"{path}: a decoded frame without a presentation time")
+            i = int(np.searchsorted(pts, f.pts))
+            if i >= pts.size or pts[i] != f.pts:
+                raise KeyedSeekFailed(f"{path}: a decoded frame's time {f.pts} is no packet's")
+            if expect is None:
+                if i < start:
+                    continue  # (the key frame's group, before the first frame asked for)
+                expect = start
+            if i != expect:
+                raise KeyedSeekFailed(f"{path}: frame {i} decoded where {expect} was next")
+            if i >= stop:
+                return
+            if f.format.name not in _LUMA_FORMATS:
+                raise KeyedSeekFailed(f"{path}: pixel format {f.format.name} has no 8-bit luma plane first")
+            plane = f.planes[0]
+            y = np.frombuffer(plane, np.uint8).reshape(plane.height, plane.line_size)[:, :plane.width]
+            if crop is not None:
+                y = y[crop.y0 : crop.y0 + crop.size, crop.x0 : crop.x0 + crop.size]
+            # (OpenCV's POS_MSEC, and iter_frames' / 1000, in the same double operations: the same number)
+            yield Frame(i, float(f.pts - t0) * sec_per_tick * 1000.0 / 1000.0, y)
+            expect += 1
+
+
+#: frames compared by keyed_luma_agrees
+AGREE_FRAMES = 3
+
+
+def keyed_luma_agrees(path: str) -> bool:
+    """Whether :func:`iter_luma_keyed` gives this file's first frames exactly as :func:`iter_frames`
+    (``luma_plane="uint8"``) does: the same indices, timestamps and pixels (two builds of FFmpeg; a
+    decoder that rotates, converts or times frames otherwise shows here). Cached per file."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return False
+    return _keyed_luma_agrees(path, st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=8)
+def _keyed_luma_agrees(path: str, mtime_ns: int, size: int) -> bool:
+    if not has_luma_plane(path):
+        return False
+    try:
+        ref = [(f.index, f.t_s, f.image.copy()) for f in
+               iter_frames(path, stop=AGREE_FRAMES, luma_plane="uint8", decode_threads=1)]
+        got = [(f.index, f.t_s, f.image.copy()) for f in iter_luma_keyed(path, None, 0, AGREE_FRAMES)]
+    except Exception:
+        return False
+    return len(ref) == len(got) > 0 and all(
+        a[0] == b[0] and a[1] == b[1] and a[2].shape == b[2].shape and np.array_equal(a[2], b[2])
+        for a, b in zip(ref, got))
 
 
 def open_at(path: str, index: int, timestamps: np.ndarray | None = None,

@@ -64,11 +64,16 @@ def _same(a, b):
         assert getattr(a, name) == getattr(b, name), name
 
 
-@pytest.mark.parametrize("radii, rows_late", [(None, False), (None, True), ((40.0, 120.0), False)])
-def test_two_workers_give_the_one_decoder_result(marked_rotor, short_blocks, radii, rows_late, capfd, monkeypatch):
+@pytest.mark.parametrize("radii, rows_late, keyed", [(None, False, True), (None, True, True),
+                                                    ((40.0, 120.0), False, True), (None, False, False)])
+def test_two_workers_give_the_one_decoder_result(marked_rotor, short_blocks, radii, rows_late, keyed, capfd,
+                                                 monkeypatch):
     path, readout_s = marked_rotor
     one = track_polar(path, readout_s=readout_s, radii=radii, workers=1)
+    if not keyed:  # (the workers seek as OpenCV does: what a file whose decoders disagree gets)
+        monkeypatch.setattr("engine.tacho.video.keyed_luma_agrees", lambda path: False)
     kinds = set()
+    keyed_tasks = []
     real_run = polar_segments.run_segment
 
     class Out:  # (what the workers hand over, seen on its way)
@@ -76,12 +81,19 @@ def test_two_workers_give_the_one_decoder_result(marked_rotor, short_blocks, rad
             self.out = out
 
         def put(self, msg):
+            if msg[0] == "seam" and msg[2] is not None:
+                keyed_tasks.append(seams[msg[1]])
             if msg[0] == "piece":
                 kinds.add(msg[-1])
             self.out.put(msg)
 
-    monkeypatch.setattr(polar_segments, "run_segment", lambda p, task, ts, out, halt=None:
-                        real_run(p, task, ts, Out(out), halt))
+    seams = {}
+
+    def run(p, task, ts, out, halt=None):
+        seams[task["seg"]] = task["keyed"]
+        return real_run(p, task, ts, Out(out), halt)
+
+    monkeypatch.setattr(polar_segments, "run_segment", run)
     if rows_late:  # the rows never reach the workers: every frame past the probe block is unwrapped bare
         class Late(polar_segments.ChosenRows):
             radii = property(lambda self: None, lambda self, v: None)
@@ -92,6 +104,7 @@ def test_two_workers_give_the_one_decoder_result(marked_rotor, short_blocks, rad
     two = track_polar(path, readout_s=readout_s, radii=radii, workers=2, progress=lambda d, t: calls.append((d, t)))
     assert short_blocks == [one.frame.size]  # the workers decoded every frame
     _same(one, two)
+    assert keyed_tasks and set(keyed_tasks) == {keyed}  # (every seam checked, by the decoder asked for)
     # the probe block at the probe's radii; after it bare until the rows are chosen, at them from then on
     assert kinds == ({"chosen"} if radii is not None else {"probe", "bare"} if rows_late else {"probe", "chosen"}
                      | (kinds & {"bare"}))
@@ -120,6 +133,60 @@ def test_segments_start_where_a_seek_decodes_least_and_still_cover_every_frame()
         assert abs(a - p) <= 30
     # a file whose only key frame is the first: nowhere cheaper, the equal cuts
     assert _polar_parallel.segment_bounds(1200, 2, np.array([0])) == plain
+
+
+def test_keyed_segments_start_at_key_frames():
+    keyframes = np.arange(0, 1200, 30)
+    plain = _polar_parallel.segment_bounds(1200, 2)
+    keyed = _polar_parallel.segment_bounds(1200, 2, keyframes, keyed=True)
+    assert keyed[0][0] == 0 and keyed[-1][1] == 1200 and len(keyed) == len(plain)
+    assert all(b == a2 for (_, b), (a2, _) in zip(keyed[:-1], keyed[1:]))
+    assert all(a % 30 == 0 for a, _ in keyed)  # (a keyed decode starts at its key frame: nothing in vain)
+    # and a cut for a free worker lands on one, where the two then finish together
+    cut = _polar_parallel._cut_at(500, 740, keyframes, keyed=True)
+    assert cut % 30 == 0 and abs((cut - 500) - (740 - cut)) <= 30
+    assert _polar_parallel._decoded_from(np.array([517, 540]), keyframes, True).tolist() == [510, 540]
+    assert _polar_parallel._decoded_from(np.array([517, 540]), keyframes, False).tolist() == [480, 510]
+
+
+def test_a_keyed_decode_that_fails_midway_falls_back_to_the_same_result(marked_rotor, short_blocks, monkeypatch):
+    path, readout_s = marked_rotor
+    one = track_polar(path, readout_s=readout_s, workers=1)
+    from engine.tacho import video
+
+    real = video.iter_luma_keyed
+
+    def loses_a_frame(p, crop, start, stop):  # (a decoder that skips one, as a damaged file's may)
+        for f in real(p, crop, start, stop):
+            if f.index == 70:
+                raise video.KeyedSeekFailed("frame 71 decoded where 70 was next")
+            yield f
+
+    monkeypatch.setattr(polar_segments, "iter_luma_keyed", loses_a_frame)
+    _same(one, track_polar(path, readout_s=readout_s, workers=2))
+    assert short_blocks == []  # (the workers' frames were not used: read in order instead)
+    assert _no_worker_left()
+
+
+def test_a_keyed_seek_that_decodes_a_frame_otherwise_is_caught_at_the_seam(marked_rotor, short_blocks, monkeypatch):
+    path, readout_s = marked_rotor
+    one = track_polar(path, readout_s=readout_s, workers=1)
+    from engine.tacho import video
+
+    real = video.iter_luma_keyed
+
+    def first_frame_off(p, crop, start, stop):  # (the frame a seek lands on, one grey level off somewhere)
+        for f in real(p, crop, start, stop):
+            if start > 0 and f.index == start:
+                img = f.image.copy()
+                img[5, 5] ^= 1
+                f = video.Frame(f.index, f.t_s, img)
+            yield f
+
+    monkeypatch.setattr(polar_segments, "iter_luma_keyed", first_frame_off)
+    _same(one, track_polar(path, readout_s=readout_s, workers=2))
+    assert short_blocks == []
+    assert _no_worker_left()
 
 
 def test_a_running_segment_is_cut_where_it_and_a_free_worker_finish_together():

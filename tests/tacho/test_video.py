@@ -98,3 +98,53 @@ def test_the_luma_plane_is_the_luminance_without_the_colour_round_trip(tmp_path,
         assert np.abs(b.image - (16 + 219 * a.image) / 255).max() < 6 / 255  # chroma rounding only
     assert "8UC1" not in capfd.readouterr().err
     assert not has_luma_plane(str(tmp_path / "missing.mp4"))
+
+
+@pytest.mark.parametrize("name, codec, vfr", [("gop.mp4", "h264", False), ("gop.avi", "mpeg4", False),
+                                              ("vfr.mp4", "h264", True), ("gop.mkv", "hevc", False)])
+def test_a_keyed_decode_gives_the_frames_an_opencv_read_gives_from_any_start(tmp_path, name, codec, vfr):
+    """iter_luma_keyed starts at the key frame at or before ``start`` (no frame decoded in vain before
+    it, where OpenCV's seek decodes at least 16): from a key frame, from inside a group and at the end,
+    the same indices, timestamps and Y-plane bytes as iter_frames(luma_plane="uint8") read on from 0."""
+    from engine.synth.video import preset, render_video
+    from engine.tacho.video import iter_luma_keyed, keyed_luma_agrees, keyframe_indices
+
+    path = str(tmp_path / name)
+    render_video(path, preset("phone", width=320, height=240, seconds=3.0, seed=5, codec=codec,
+                              vfr_jitter=0.3 if vfr else 0.0, drop_fraction=0.05 if vfr else 0.0))
+    crop = crop_for(150, 110, 96, 320, 240)
+    linear = list(iter_frames(path, crop, luma_plane="uint8", decode_threads=1))
+    n = len(linear)
+    keys = keyframe_indices(path)
+    assert keyed_luma_agrees(path)
+    starts = sorted({0, 1, n - 3} | {int(k) for k in keys[1:3]} | {int(k) + 5 for k in keys[:2] if k + 5 < n})
+    for start in starts:
+        got = list(iter_luma_keyed(path, crop, start, start + 12))
+        want = linear[start:start + 12]
+        assert [f.index for f in got] == [f.index for f in want], start
+        assert [f.t_s for f in got] == [f.t_s for f in want], start
+        for a, b in zip(got, want):
+            assert a.image.dtype == np.uint8 and np.array_equal(a.image, b.image), (start, a.index)
+
+
+def test_keyed_decoding_is_used_only_where_it_agrees_with_opencv(tmp_path, monkeypatch):
+    from engine.synth.video import preset, render_video
+    from engine.tacho import video
+
+    path = str(tmp_path / "clip.mp4")
+    render_video(path, preset("phone", width=320, height=240, seconds=1.0, seed=3))
+    assert video.keyed_luma_agrees(path)
+    real = video.iter_luma_keyed
+
+    def one_level_off(*args):  # (a build that decoded otherwise, by one grey level somewhere)
+        for f in real(*args):
+            img = f.image.copy()
+            img[0, 0] ^= 1
+            yield video.Frame(f.index, f.t_s, img)
+
+    monkeypatch.setattr(video, "iter_luma_keyed", one_level_off)
+    video._keyed_luma_agrees.cache_clear()
+    assert not video.keyed_luma_agrees(path)
+    monkeypatch.setattr(video, "iter_luma_keyed", real)
+    video._keyed_luma_agrees.cache_clear()
+    assert video.keyed_luma_agrees(path) and not video.keyed_luma_agrees(str(tmp_path / "missing.mp4"))
