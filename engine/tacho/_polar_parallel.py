@@ -125,6 +125,7 @@ class SegmentPool:
         self.stop = None
         self.workers = 0
         self.tasks = self.out = None
+        self.board = None
 
     @classmethod
     def start(cls, path: str, workers: int) -> "SegmentPool":
@@ -138,10 +139,11 @@ class SegmentPool:
             pool.tasks, pool.out = queue.Queue(), queue.Queue()
             pool.workers = int(workers)
             pool.stop = threading.Event()
+            pool.board = polar_segments.Board()
             for _ in range(pool.workers):
                 thread = threading.Thread(target=polar_segments.worker_main,
-                                          args=(path, pool.tasks, pool.out, pool.stop), name="polar-segments",
-                                          daemon=True)
+                                          args=(path, pool.tasks, pool.out, pool.stop, pool.board),
+                                          name="polar-segments", daemon=True)
                 thread.start()
                 pool.threads.append(thread)
         except BaseException:
@@ -189,16 +191,19 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
     rows and weighted here exactly as :meth:`AnnulusSampler.sample` weights them.
     Once they are chosen, the workers' next runs of frames are unwrapped at them.
 
-    When a worker has nothing left to take, the running segment with the most frames left
-    is cut where the two then finish together (:func:`_cut_at`: the new segment's seek
-    decodes from a key frame before it), and its rest is handed to that worker (seen:
-    one decoder alone for the last 0.8 s of the 1080p run-up, the other done).
+    Once every segment is handed out, a worker with nothing left to take cuts the running
+    segment with the most frames left where the two then finish together (:func:`_cut_at`:
+    the new segment's seek decodes from a key frame at or before it) and decodes its rest
+    itself (:class:`~engine.tacho.polar_segments.Board`); a ``split`` message tells this
+    side, before the cut segment ends.
 
     The result is the in-order read's: each segment's first decoded frame, the one
-    before it, must be the previous segment's last (index, timestamp and pixels),
-    its frames must follow on, and a segment that ends early ends the video (as a
-    read in order stops). Otherwise :class:`ParallelFailed`. A worker's error is
-    raised when its segment is reached (a read in order meets it there).
+    before it, must be the previous segment's last (index, timestamp and pixels; keyed,
+    :func:`~engine.tacho.video.iter_luma_keyed`: its own first frame, which the previous
+    segment decodes one past its end), its frames must follow on, and a segment that
+    ends early ends the video (as a read in order stops). Otherwise :class:`ParallelFailed`
+    (and where a keyed decode cannot go on). A worker's error is raised when its segment
+    is reached (a read in order meets it there).
     """
     from .polar_segments import ChosenRows, Limit
     from .video import keyed_luma_agrees, keyframe_indices
@@ -228,29 +233,18 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
             k = pending.pop(0)
             a, b = bounds[k]
             task = dict(base, seg=k, start=a, stop=b, limit=Limit(b))
-            segs[k] = dict(task=task, seam=False, pieces=[], end=None, error=None)
+            segs[k] = dict(seam=False, pieces=[], end=None, error=None)
             pool.tasks.put(task)
             n_held += 1
+            if not pending:
+                pool.board.open(pool.tasks, pool.workers)
 
-    def share_out() -> None:
-        """A worker has nothing left to do: the rest of the longest running segment goes to it."""
-        running = [k for k in segs if segs[k]["end"] is None and segs[k]["error"] is None]
-        if pending or len(running) >= pool.workers or not running or n_held >= pool.workers + SEGMENTS_AHEAD:
-            return  # (something left to take, nobody free, or the rest could not be handed out now)
-        for k in sorted(running, key=lambda k: bounds[k][0] - bounds[k][1]):  # most frames first
-            a, b = bounds[k]
-            got = segs[k]["task"]["limit"].cut(lambda at: _cut_at(a if at is None else at + 1, b, keyframes, keyed))
-            if got is not None:
-                s_new = got[0]
-                bounds[k] = (a, s_new)
-                new = max(bounds) + 1
-                bounds[new] = (s_new, b)
-                order.insert(order.index(k) + 1, new)
-                pending.append(new)
-                dispatch()
-                return
+    # (looked up at each cut, so that a test can watch it)
+    pool.board.cut_at = lambda first, stop: _cut_at(first, stop, keyframes, keyed)
+    pool.board.next_id = len(bounds)
 
     def pump() -> None:
+        nonlocal n_held
         msg = pool.get()
         kind, k = msg[0], msg[1]
         if kind == "ready":
@@ -266,7 +260,13 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
             st["pieces"].append(msg[2:])
         elif kind == "end":
             st["end"] = msg[2:]
-            share_out()
+        elif kind == "split":  # (a free worker took the rest of segment k: before k's end, see Board)
+            new, s_new, b = msg[2:]
+            bounds[k] = (bounds[k][0], s_new)
+            bounds[new] = (s_new, b)
+            order.insert(order.index(k) + 1, new)
+            segs[new] = dict(seam=False, pieces=[], end=None, error=None)
+            n_held += 1
         elif kind == "error":
             st["error"] = msg[2]
 

@@ -24,11 +24,15 @@ Messages to the parent, on the ``out`` queue (``seg`` is the segment's number):
 * ``("end", seg, n_frames, check)``: the segment is done (``n_frames`` fewer than
   asked: the stream ended, or the parent cut it short with its :class:`Limit`),
   ``check`` of its last frame (None without any);
+* ``("split", seg, new, start, stop)``: a worker with nothing left to take cut running segment
+  ``seg`` to end at ``start`` and decodes ``[start, stop)`` itself as segment ``new``
+  (:class:`Board`; put before ``seg``'s worker can end, so the parent knows of the cut first);
 * ``("error", seg, exc)``: the exception that stopped the worker.
 """
 
 from __future__ import annotations
 
+import queue
 import threading
 import zlib
 
@@ -69,15 +73,77 @@ class Limit:
             self.at = int(index)
             return True
 
-    def cut(self, choose) -> tuple[int, int] | None:
-        """The parent: end the segment at ``choose(at)`` (given the last frame taken, or None before the
-        first) where that lies past it; returns ``(new stop, old stop)``, or None (left as it was)."""
+    def cut(self, choose, on_cut=None) -> tuple[int, int] | None:
+        """End the segment at ``choose(at)`` (given the last frame taken, or None before the first) where
+        that lies past it; returns ``(new stop, old stop)``, or None (left as it was). ``on_cut(new, old)``
+        runs before the worker can see the cut (its next :meth:`take` waits for it)."""
         with self._lock:
             new = choose(self.at)
             if new is None or not (self.at if self.at is not None else -1) < new - 1 < self.stop - 1:
                 return None
             old, self.stop = self.stop, int(new)
+            if on_cut is not None:
+                on_cut(self.stop, old)
             return self.stop, old
+
+    def left(self, start: int) -> int:
+        """About how many frames the worker has still to decode (of a segment from ``start``)."""
+        at = self.at
+        return self.stop - (start if at is None else at + 1)
+
+
+#: what a worker gets from the task queue when the parent has handed every segment out: look for one to cut
+STEAL = "steal"
+
+
+class Board:
+    """The segments the workers are decoding, so that one with nothing left to take can take the rest of
+    another's (seen: one decoder alone for the last 0.8 s of a 1080p run-up, the other done).
+
+    The parent sets :attr:`cut_at` (``(first, stop) -> cut frame or None``: where the two would finish
+    together) and :attr:`next_id` (the first free segment number) before handing segments out, and
+    :meth:`open` once it has handed the last one out. From then on a free worker cuts the running segment
+    with the most frames left itself, at once (a cut decided by the parent waited for it to finish
+    measuring a block: seen, one block's measurement late, often too late to be worth it).
+    """
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self.running: dict[int, dict] = {}
+        self.cut_at = None
+        self.next_id = 0
+        self.is_open = False
+
+    def open(self, tasks, workers: int) -> None:
+        """The parent: every segment is handed out; wake the workers waiting for a task."""
+        self.is_open = True
+        for _ in range(workers):
+            tasks.put(STEAL)
+
+    def begin(self, task: dict) -> None:
+        with self._lock:
+            self.running[task["seg"]] = task
+
+    def end(self, task: dict) -> None:
+        with self._lock:
+            self.running.pop(task["seg"], None)
+
+    def steal(self, out) -> dict | None:
+        """A free worker: the rest of the running segment with the most frames left, as a new task
+        (registered, and announced on ``out``), or None."""
+        if not self.is_open or self.cut_at is None:
+            return None
+        with self._lock:
+            for task in sorted(self.running.values(), key=lambda t: -t["limit"].left(t["start"])):
+                limit, seg, new_id = task["limit"], task["seg"], self.next_id
+                got = limit.cut(lambda at: self.cut_at(task["start"] if at is None else at + 1, limit.stop),
+                                lambda new, old: out.put(("split", seg, new_id, new, old)))
+                if got is not None:
+                    self.next_id += 1
+                    rest = dict(task, seg=new_id, start=got[0], stop=got[1], limit=Limit(got[1]))
+                    self.running[new_id] = rest
+                    return rest
+        return None
 
 
 def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
@@ -179,19 +245,38 @@ def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
         out.put(("end", seg, n_done, None if last is None else frame_check(*last)))
 
 
-def worker_main(path: str, tasks, out, stop: threading.Event) -> None:
+def worker_main(path: str, tasks, out, stop: threading.Event, board: Board | None = None) -> None:
     """A worker thread: segments from ``tasks`` until a None, or until ``stop`` is set (at the next frame;
-    see :func:`run_segment`)."""
+    see :func:`run_segment`); with ``board``, once the queue is empty and the board open, the rests of the
+    others' (:meth:`Board.steal`)."""
     seg = None
     try:
         timestamps = packet_timestamps(path)  # once: every segment's seek checks against them
         keyed_luma_agrees(path)  # (cached: the parent asks it when it plans the segments)
         out.put(("ready", threading.get_ident()))
+
+        def steal_or_wait():
+            rest = board.steal(out) if board is not None else None
+            return tasks.get() if rest is None else rest
+
+        task = tasks.get()
         while True:
-            task = tasks.get()
             if task is None or stop.is_set():
                 return
+            if isinstance(task, str):  # (STEAL)
+                task = steal_or_wait()
+                continue
             seg = task["seg"]
-            run_segment(path, task, timestamps, out, stop)
+            if board is not None:
+                board.begin(task)  # (a stolen task is on the board already)
+            try:
+                run_segment(path, task, timestamps, out, stop)
+            finally:
+                if board is not None:
+                    board.end(task)
+            try:
+                task = tasks.get_nowait()
+            except queue.Empty:
+                task = steal_or_wait()
     except BaseException as exc:  # handed to the parent, which raises it
         out.put(("error", seg, exc))

@@ -212,6 +212,33 @@ def test_a_limit_is_cut_only_ahead_of_the_frame_its_worker_took():
     assert limit.cut(lambda at: None) is None and limit.stop == 50
 
 
+def test_a_cut_is_announced_before_its_worker_can_see_it():
+    # (a free worker announces its steal from within the cut, so the parent learns of it before the cut
+    # segment's end; else that end, short of its old stop, would read as the stream's)
+    limit = polar_segments.Limit(10_000)
+    events = []
+    started = threading.Event()
+
+    def worker():
+        i = 0
+        while limit.take(i):
+            started.set()
+            i += 1
+        events.append(("stopped", i))
+
+    th = threading.Thread(target=worker)
+    th.start()
+    started.wait()
+
+    def announce(new, old):
+        time.sleep(0.05)  # (the worker, racing on, would stop meanwhile if it could see the cut)
+        events.append(("announced", new, old))
+
+    got = limit.cut(lambda at: at + 3, announce)
+    th.join()
+    assert got is not None and events == [("announced", got[0], 10_000), ("stopped", got[0])]
+
+
 def test_a_free_worker_takes_the_rest_of_a_slow_one_and_the_result_stays(marked_rotor, short_blocks, monkeypatch):
     path, readout_s = marked_rotor
     one = track_polar(path, readout_s=readout_s, workers=1)
