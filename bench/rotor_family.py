@@ -94,7 +94,7 @@ def run_draw(seed: int, out_dir: str, method: str, shake_px: float = 0.0, readou
     with np.errstate(invalid="ignore"):
         lies = int((ok & (np.abs(err) > LIE_REL * np.maximum(np.abs(truth), 0.05 * top))).sum())
     amb = res.meta.ambiguity
-    listed = None
+    listed = nearest = None
     if amb and amb["candidates_rpm"]:
         # the candidates are the median speeds of the longest stretch followed without a break
         # (candidates_t_s): the truth is listed when one is within 3 % of the true median speed there
@@ -103,8 +103,9 @@ def run_draw(seed: int, out_dir: str, method: str, shake_px: float = 0.0, readou
         span = amb.get("candidates_t_s") or (float(t[0]), float(t[-1]))
         within = (t >= span[0]) & (t <= span[1])
         true_rpm = 60.0 * float(np.median(truth[within])) if within.any() else np.nan
-        listed = bool(np.isfinite(true_rpm)) and min(
-            abs(c - true_rpm) for c in amb["candidates_rpm"]) <= 0.03 * max(abs(true_rpm), 1e-9)
+        # (and how far the nearest is, % of the true speed)
+        nearest = 100.0 * min(abs(c - true_rpm) for c in amb["candidates_rpm"]) / max(abs(true_rpm), 1e-9)
+        listed = bool(np.isfinite(true_rpm)) and nearest <= 3.0
     os.remove(path)
     for extra in (path + ".truth.csv", path[:-4] + ".appearance.json", path + ".appearance.json"):
         if os.path.exists(extra):
@@ -112,7 +113,7 @@ def run_draw(seed: int, out_dir: str, method: str, shake_px: float = 0.0, readou
     limit = cfg.fps / (2.0 * cfg.appearance.n_blades)
     return dict(seed=seed, blades=cfg.appearance.n_blades, marker=marker, profile=cfg.profile, fps=cfg.fps,
                 height=cfg.height, top=top, above=top > limit, verdict=res.meta.quality.verdict,
-                valid=float(valid.mean()), rms=rms, lies=lies, ambiguous=bool(amb), listed=listed,
+                valid=float(valid.mean()), rms=rms, lies=lies, ambiguous=bool(amb), listed=listed, nearest=nearest,
                 method=res.meta.method, resolved_by=(res.meta.polar or {}).get("resolved_by"),
                 reasons=res.meta.quality.reasons)
 
@@ -131,7 +132,8 @@ def main(argv=None) -> int:
         for seed in range(args.seed_base, args.seed_base + args.draws):
             r = run_draw(seed, d, args.method, args.shake_px, readout=not args.no_readout)
             rows.append(r)
-            amb = f"ambiguous, truth {'listed' if r['listed'] else 'NOT listed'}" if r["ambiguous"] else \
+            near = "" if r["nearest"] is None else f" (nearest {r['nearest']:.2f} %)"
+            amb = f"ambiguous, truth {'listed' if r['listed'] else 'NOT listed'}{near}" if r["ambiguous"] else \
                 f"resolved by {r['resolved_by']}"
             print(f"seed {r['seed']:5d} {r['blades']:2d} blades {r['marker']:8s} {r['profile']:9s} "
                   f"{r['height']:4d}p {r['fps']:.0f} top {r['top']:5.2f} rev/s {'above' if r['above'] else 'below'} "
@@ -147,8 +149,10 @@ def main(argv=None) -> int:
     if rms.size:
         print(f"unambiguous with valid samples: {rms.size}; IAS RMS median {np.median(rms):.3f} %, "
               f"p90 {np.percentile(rms, 90):.3f} %, worst {rms.max():.3f} %")
+    near = np.array([r["nearest"] for r in amb if r["nearest"] is not None])
     print(f"ambiguous: {len(amb)}, true speed among the candidates in {sum(bool(r['listed']) for r in amb)}, "
-          f"valid samples in them {sum(r['valid'] > 0 for r in amb)}")
+          f"valid samples in them {sum(r['valid'] > 0 for r in amb)}"
+          + (f"; nearest candidate median {np.median(near):.2f} %, worst {near.max():.2f} % off" if near.size else ""))
     print(f"lies (valid samples > 2 % off): {sum(r['lies'] for r in rows)} in {sum(r['lies'] > 0 for r in rows)} draws")
     print(f"wall time {time.perf_counter() - t0:.0f} s")
     return 0

@@ -312,6 +312,7 @@ class _Measure:
         # rolling shutter: per alias offset k, the pairs' rotation measured with the shear of that speed
         # undone (:meth:`unsheared`), from the blocks kept in ``spill`` until the alias is known
         self.alt: dict[int, dict[int, tuple[float, float]]] = {}
+        self.alt_blocks: dict[int, set[int]] = {}  # per alias, the kept blocks measured for it so far
         self.spill = _Spill()
         self.sampler = AnnulusSampler(radii, n_bins, center)
         self.n_bins = n_bins
@@ -549,17 +550,21 @@ class _Measure:
         self.spill.put(stack, dict(ks=frozenset(int(k) for k in ks), idx=idx, rate=rate, step=step, angle=angle,
                                    harm=harm, lead=lead, radii=self.sampler.radii.astype(np.float32)))
 
-    def unsheared(self, k: int) -> dict[int, tuple[float, float]]:
+    def unsheared(self, k: int, blocks=None) -> dict[int, tuple[float, float]]:
         """Per frame index, the pair rotation and peak height with alias ``k``'s shear undone.
 
         Only blocks that had ``k`` among their aliases in question (as they went by) are
-        measured; the result is kept for the next segment with the same alias.
+        measured (``blocks``: only these of the kept blocks, indices into ``spill.blocks``);
+        the result is kept for the next segment with the same alias.
         """
         k = int(k)
-        if k in self.alt or self.readout_per_px <= 0:
-            return self.alt.get(k, {})
         store = self.alt.setdefault(k, {})
-        todo = [b for b, info in enumerate(self.spill.blocks) if k in info["ks"]]
+        if self.readout_per_px <= 0:
+            return store
+        done = self.alt_blocks.setdefault(k, set())
+        todo = [b for b, info in enumerate(self.spill.blocks) if k in info["ks"] and b not in done
+                and (blocks is None or b in blocks)]
+        done.update(todo)
         if not todo:
             return store
         # blocks are independent and remap/FFT release the GIL: the decoder is done, so use every core
@@ -987,6 +992,89 @@ def _median_rpm(rate0: np.ndarray, step: np.ndarray, k: int) -> float:
     return float(np.median(rate0 + k * step) * 60.0 / TWO_PI)
 
 
+#: kept blocks an ambiguous stretch's candidate is measured on with its own shear undone (see _stated_candidates)
+CANDIDATE_BLOCKS = 2
+#: a candidate's shear (rad at the annulus' outer radius) below which it is not undone for it: a bias of
+#: about 0.15 % at most (seen: 0.73 rad, 5 %)
+SHEAR_NEGLIGIBLE_RAD = 0.02
+
+
+def _stated_candidates(seg: _Segment, meas: "_Measure", cont: _Continuity, t: np.ndarray, n_sym: int) -> None:
+    """An ambiguous stretch's candidates as stated: each alias' median speed over the whole stretch, each
+    measured with its own rolling-shutter shear undone.
+
+    The medians :func:`_resolve` weighs the aliases by are over the stretch's strong pairs
+    only; where the speed changes, that is not the median over the stretch the candidates
+    are stated for (seen: a 3-blade rotor running down, its strong pairs mostly the first
+    and faster ones: 3 % above the true median). Here the other pairs take the speed of the
+    strong ones about them (interpolated in time).
+
+    And each alias is a different true speed, and so a different shear: the rotation
+    measured without undoing any is biased by the one the true speed puts in (seen: a
+    3-blade rotor at 14 rev/s, 30 fps, 20 ms readout, its rotation read 57 deg a frame for
+    the true 47.5: every candidate 5 % off; with the true alias' shear undone, 47.6). So the
+    first ``N_CANDIDATES`` candidates (nearest zero) are measured with their own shear
+    undone (:meth:`_Measure.unsheared`), as the resolved alias' is, where that shear is
+    ``SHEAR_NEGLIGIBLE_RAD`` or more. Each block costs about
+    0.3 CPU-ms a frame per candidate, so at most ``CANDIDATE_BLOCKS`` are: those whose
+    speeds lie nearest the stretch's median, and the pairs of the others move by the median
+    change measured (seen: blocks spread over a 40 s run-up, the slowest and the fastest,
+    put the candidates 17 % off its median speed).
+    """
+    if not seg.candidates:
+        return
+    period = TWO_PI / n_sym
+    idx = seg.pairs
+    inc = np.asarray(cont.inc, dtype=np.float64)[idx]
+    per = np.asarray(cont.periods)[idx]
+    dt = t[idx] - t[idx - 1]
+    timed = dt > 0
+    use = np.asarray(cont.strong)[idx] & timed  # (the pairs _resolve takes its medians over)
+    if use.sum() < 2:
+        return
+    mid_t = 0.5 * (t[idx] + t[idx - 1])
+    safe_dt = np.where(timed, dt, 1.0)
+    rate = np.where(timed, inc / safe_dt, np.nan)
+    step = per * period / safe_dt  # rad/s that one alias adds
+    chosen: list[int] = []
+    if meas.readout_per_px > 0:
+        mid = float(np.median(rate[use]))
+        # the kept blocks holding the stretch's pairs, nearest its median speed first
+        near = []
+        for b, info in enumerate(meas.spill.blocks):
+            inside = use & (idx >= info["idx"][0] + 1) & (idx <= info["idx"][-1])
+            if inside.any():
+                near.append((float(np.median(np.abs(rate[inside] - mid))), b))
+        chosen = [b for _, b in sorted(near)[:CANDIDATE_BLOCKS]]
+    out = []
+    r_outer = float(np.max(meas.sampler.radii))
+    for j, (k, rpm) in enumerate(seg.candidates):
+        # (a candidate is worth its shear's measurement only where that shear is more than negligible: its
+        # value matters where it is the true speed, and then the raw rotation has only its shear's bias)
+        sheared = abs(rpm) * TWO_PI / 60.0 * meas.readout_per_px * r_outer >= SHEAR_NEGLIGIBLE_RAD
+        alt = meas.unsheared(k, blocks=chosen) if j < N_CANDIDATES and chosen and sheared else None
+        rates = rate
+        if alt:
+            d = np.full(idx.size, np.nan)
+            for m, i in enumerate(idx):
+                got = alt.get(int(i))
+                if got is None or not np.isfinite(got[0]) or not use[m]:
+                    continue
+                a = _nearest_zero(got[0], period)
+                a += period * np.round((inc[m] - a) / period)  # (the alias the track followed there)
+                if abs(a - inc[m]) < 0.25 * period:
+                    d[m] = a
+            have = np.isfinite(d)
+            if have.sum() >= 2:
+                moved = float(np.median((d[have] - inc[have]) / dt[have]))  # (rad/s: the pairs not measured)
+                rates = np.where(have, d / safe_dt, rate + moved)
+        speed = rates[use] + k * step[use]
+        # (every timed pair of the stretch: the strong ones' speeds, and between them interpolated)
+        whole = np.interp(mid_t[timed], mid_t[use], speed)
+        out.append((k, float(np.median(whole)) * 60.0 / TWO_PI))
+    seg.candidates = sorted(out, key=lambda c: abs(c[1]))
+
+
 def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEvidence, n_sym: int, fps: float,
              rpm_range: list[tuple[float, float]] | None, seg_id: int, sharp: np.ndarray | None = None) -> None:
     period = TWO_PI / n_sym
@@ -1363,6 +1451,8 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
             continue
         sg = _Segment(pairs)
         _resolve(sg, cont, t, meas.marks, n_sym, fps, rpm_range, int(s), sharp)
+        if sg.ambiguous:
+            _stated_candidates(sg, meas, cont, t, n_sym)
         segments.append(sg)
     inc = np.asarray(cont.inc, dtype=np.float64).copy()
     ambiguous_pair = np.zeros(n, bool)

@@ -3,7 +3,9 @@
 The ``polar`` method with ``workers >= 2`` (:func:`engine.tacho.polar.track_polar`)
 shares the decoding out: each worker thread takes the next segment of frames
 from a queue, decodes it with a single-threaded decoder (two such decoders do
-more frames per CPU second than one multi-threaded one), unwraps each frame's
+more frames per CPU second than one multi-threaded one; from the key frame at or
+before the segment, :func:`~engine.tacho.video.iter_luma_keyed`, where that gives
+OpenCV's frames, else with OpenCV's seek), unwraps each frame's
 annulus into its polar image and hands the images over run by run. The decoder
 and the sampling release the GIL, so threads of one process do this in parallel,
 without a process' start-up (its imports: about 0.4 CPU s each, on 2 cores as
@@ -17,13 +19,15 @@ Messages to the parent, on the ``out`` queue (``seg`` is the segment's number):
 * ``("ready", ident)`` once, when the worker has read the file's timestamps;
 * ``("seam", seg, check)``: the frame before the segment (:func:`frame_check`, None
   for a segment starting at 0 or one that got no frame at all), decoded after the
-  seek: it must equal the previous segment's last frame;
+  seek: it must equal the previous segment's last frame (keyed: the segment's first
+  frame, which must equal the one the previous segment decoded past its end);
 * ``("piece", seg, index, t_s, images, kind)`` for each run of the segment's frames
   within one block (``index`` int64, ``t_s`` float64, ``images`` float32
   ``(n, n_radii, n_bins)``, ``kind`` how they were unwrapped: see :func:`run_segment`);
 * ``("end", seg, n_frames, check)``: the segment is done (``n_frames`` fewer than
-  asked: the stream ended, or the parent cut it short with its :class:`Limit`),
-  ``check`` of its last frame (None without any);
+  asked: the stream ended, or a free worker cut it short with its :class:`Limit`),
+  ``check`` of its last frame (None without any; keyed: of the frame past its end,
+  None where the stream ended first);
 * ``("split", seg, new, start, stop)``: a worker with nothing left to take cut running segment
   ``seg`` to end at ``start`` and decodes ``[start, stop)`` itself as segment ``new``
   (:class:`Board`; put before ``seg``'s worker can end, so the parent knows of the cut first);
@@ -57,8 +61,9 @@ class ChosenRows:
 
 
 class Limit:
-    """Where a running segment ends, which the parent may bring forward to hand the rest of it to a
-    worker that has nothing left to do (:meth:`cut`); the worker asks before each frame (:meth:`take`)."""
+    """Where a running segment ends, which a worker that has nothing left to do may bring forward to
+    take the rest of it (:meth:`cut`, see :class:`Board`); the segment's worker asks before each frame
+    (:meth:`take`)."""
 
     def __init__(self, stop: int):
         self._lock = threading.Lock()

@@ -310,6 +310,24 @@ def test_symmetric_rotor_without_evidence_is_ambiguous(tmp_path_factory, name, n
     assert r.t_s[0] <= t0 < t1 <= r.t_s[-1] and t1 - t0 >= 0.8 * (r.t_s[-1] - r.t_s[0])
 
 
+@pytest.mark.parametrize("name, profile, tol", [("shear3", "constant", 0.005), ("rundown3", "rundown", 0.01)])
+def test_each_candidate_is_the_stretch_median_with_its_own_rolling_shutter_shear(tmp_path_factory, name, profile,
+                                                                                 tol):
+    # 3 blades at 13 rev/s, 30 fps, the phone's 20 ms readout: 156 deg a frame, and 94 deg turned while a frame
+    # is read out. That shear biases the rotation read by several degrees a frame unless it is undone, and how
+    # much shear to undo depends on the true speed, which here is left open: the candidate of the true alias
+    # was 2.4 % off (and a 14 rev/s 3-blade draw's 5 %: not listed). Running down, the strong pairs are mostly
+    # the first and faster ones: their median alone was 3 % above the stretch's
+    path, cfg = _rotor(tmp_path_factory, name, 3, profile, 13.0, seconds=3.0 if profile == "constant" else 4.0,
+                       seed=3, size=(640, 360), wobble_px=None if profile == "constant" else 0.0)
+    r = _track(path, cfg)
+    assert r.symmetry == 3 and r.ambiguous and not r.valid.any(), r.reason
+    t0, t1 = r.candidates_t_s
+    within = (r.t_s >= t0) & (r.t_s <= t1)
+    true_rpm = float(np.median(scene_params(cfg).profile.rev_per_s(r.t_s[within])) * 60.0)
+    assert min(abs(c - true_rpm) for c in r.candidates_rpm) <= tol * abs(true_rpm), (true_rpm, r.candidates_rpm)
+
+
 def test_rpm_range_resolves_an_ambiguous_rotor(tmp_path_factory):
     path, cfg = _rotor(tmp_path_factory, "plain4", 4, "steady", 5.0, seconds=3.0, wobble_px=0.0)
     true_rpm = 5.0 * 60.0
