@@ -1006,8 +1006,10 @@ def _stated_candidates(seg: _Segment, meas: "_Measure", cont: _Continuity, t: np
     The medians :func:`_resolve` weighs the aliases by are over the stretch's strong pairs
     only; where the speed changes, that is not the median over the stretch the candidates
     are stated for (seen: a 3-blade rotor running down, its strong pairs mostly the first
-    and faster ones: 3 % above the true median). Here the other pairs take the speed of the
-    strong ones about them (interpolated in time).
+    and faster ones: 3 % above the true median). Here every timed pair of the stretch
+    counts (on the tuning draws 0-99 that put the nearest candidate within 0.81 % of the
+    truth in all 27 ambiguous ones; the strong pairs alone, or the others interpolated
+    between them, did as well or worse in each).
 
     And each alias is a different true speed, and so a different shear: the rotation
     measured without undoing any is biased by the one the true speed puts in (seen: a
@@ -1032,7 +1034,6 @@ def _stated_candidates(seg: _Segment, meas: "_Measure", cont: _Continuity, t: np
     use = np.asarray(cont.strong)[idx] & timed  # (the pairs _resolve takes its medians over)
     if use.sum() < 2:
         return
-    mid_t = 0.5 * (t[idx] + t[idx - 1])
     safe_dt = np.where(timed, dt, 1.0)
     rate = np.where(timed, inc / safe_dt, np.nan)
     step = per * period / safe_dt  # rad/s that one alias adds
@@ -1068,10 +1069,9 @@ def _stated_candidates(seg: _Segment, meas: "_Measure", cont: _Continuity, t: np
             if have.sum() >= 2:
                 moved = float(np.median((d[have] - inc[have]) / dt[have]))  # (rad/s: the pairs not measured)
                 rates = np.where(have, d / safe_dt, rate + moved)
-        speed = rates[use] + k * step[use]
-        # (every timed pair of the stretch: the strong ones' speeds, and between them interpolated)
-        whole = np.interp(mid_t[timed], mid_t[use], speed)
-        out.append((k, float(np.median(whole)) * 60.0 / TWO_PI))
+        # (every timed pair of the stretch, each with its own rotation: the weak ones are noisier, not
+        # wrong, and the stretch was followed through them without a break)
+        out.append((k, float(np.median((rates + k * step)[timed])) * 60.0 / TWO_PI))
     seg.candidates = sorted(out, key=lambda c: abs(c[1]))
 
 
