@@ -1364,7 +1364,8 @@ def _track_polar(path, info, n_total, center_x, center_y, radii, symmetry, rpm_r
                  readout_s, lowpass_order, lowpass_cutoff, progress, pool, t0) -> PolarResult:
     """:func:`track_polar` past its checks of the parameters (``pool``: the started workers, or None)."""
     # (from the Y plane, as the frames are unwrapped from: the centre is found while the decoders wait for it)
-    cx, cy, why = rotation_center(path, info, center_x, center_y, luma_plane=True)
+    # (with the workers started, the centre's frames are decoded in two threads too: they would wait idle)
+    cx, cy, why = rotation_center(path, info, center_x, center_y, luma_plane=True, threads=2 if pool else 1)
     unusable_because: list[str] = [why] if why else []
     if radii is None:
         r_lo, r_hi = _auto_radii_probe(cx, cy, info.width, info.height)

@@ -132,13 +132,15 @@ def _symmetric_center(img: np.ndarray, cx: float, cy: float, reach: float, r_max
 
 
 def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: float = 0.25,
-                luma_plane: bool = False) -> tuple[float, float]:
+                luma_plane: bool = False, threads: int = 1) -> tuple[float, float]:
     """Rotation centre (full-frame px) from the first ``seconds`` of video.
 
     ``luma_plane``: from the decoder's Y plane (:func:`~engine.tacho.video.iter_frames`'
     ``luma_plane``, its bytes) instead of the colour frames' luminance, which spares the
     colour conversion and works on one channel instead of three (about a third of the CPU
     time at 1080p); the centre found moves by a fraction of a pixel. The polar method's.
+    With it, ``threads >= 2`` decodes the two halves of those seconds side by side, split
+    at a key frame (:func:`_luma_sums_split`): the same centre, sooner.
 
     Raises
     ------
@@ -148,28 +150,9 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     info = probe(path)
     n_use = int(min(info.n_frames, max(8, round(seconds * info.fps_nominal))))
     step = max(1, n_use // max_frames)
-    acc = acc2 = full = None
-    count = 0
-    # one decoding pass: the small std map finds the axis roughly, the
-    # full-resolution mean (kept as a running sum) then refines it
-    # (decoded ahead in a thread: the shrinking and summing below overlap the decoding; two full
-    # colour frames ahead at most, 50 MB at 4K)
-    bytes_in = True  # the frames are 8-bit (colour, or the Y plane's own bytes); else luminance already
-    frames = iter_frames(path, stop=n_use, step=step, gray=luma_plane, luma_plane="uint8" if luma_plane else False)
-    for fr in prefetched(frames, depth=2):
-        # shrink first: only the small copy is converted to luminance; the
-        # colour sum is converted once, and only in the refinement window
-        bytes_in = fr.image.dtype == np.uint8
-        small = cv2.resize(fr.image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-        small = (luminance(small) if bytes_in else small).astype(np.float64)
-        if acc is None:
-            acc, acc2 = np.zeros_like(small), np.zeros_like(small)
-            # float32 holds the sum of up to 65 793 frames of 8-bit values exactly, at half the memory traffic
-            full = np.zeros(fr.image.shape, np.float32)
-        acc += small
-        acc2 += small * small
-        cv2.accumulate(fr.image, full)
-        count += 1
+    sums = _luma_sums_split(path, n_use, step, scale) if luma_plane and threads >= 2 else None
+    acc, acc2, full, count, bytes_in = sums if sums is not None else _sums_in_order(path, n_use, step, scale,
+                                                                                   luma_plane)
     if count < 2:
         raise NoRotation(f"{path}: too few frames to locate the rotating screw automatically")
     mean = acc / count
@@ -203,24 +186,109 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     return x0 + fx, y0 + fy
 
 
+def _small(image: np.ndarray, scale: float) -> tuple[np.ndarray, bool]:
+    """A frame shrunk by ``scale`` as luminance (float64), and whether the frame was 8-bit.
+
+    Shrunk first: only the small copy is converted to luminance; the full frame's sum is
+    converted once, and only in the refinement window."""
+    bytes_in = image.dtype == np.uint8
+    small = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    return (luminance(small) if bytes_in else small).astype(np.float64), bytes_in
+
+
+def _sums_in_order(path: str, n_use: int, step: int, scale: float, luma_plane: bool):
+    """The sums the centre is found from, over every ``step``-th of the first ``n_use`` frames read in
+    order: ``(sum, sum of squares)`` of the shrunk luminance, the full frames' sum, their number and
+    whether they were 8-bit."""
+    acc = acc2 = full = None
+    count = 0
+    # one decoding pass: the small std map finds the axis roughly, the
+    # full-resolution mean (kept as a running sum) then refines it
+    # (decoded ahead in a thread: the shrinking and summing below overlap the decoding; two full
+    # colour frames ahead at most, 50 MB at 4K)
+    bytes_in = True  # the frames are 8-bit (colour, or the Y plane's own bytes); else luminance already
+    frames = iter_frames(path, stop=n_use, step=step, gray=luma_plane, luma_plane="uint8" if luma_plane else False)
+    for fr in prefetched(frames, depth=2):
+        small, bytes_in = _small(fr.image, scale)
+        if acc is None:
+            acc, acc2 = np.zeros_like(small), np.zeros_like(small)
+            # float32 holds the sum of up to 65 793 frames of 8-bit values exactly, at half the memory traffic
+            full = np.zeros(fr.image.shape, np.float32)
+        acc += small
+        acc2 += small * small
+        cv2.accumulate(fr.image, full)
+        count += 1
+    return acc, acc2, full, count, bytes_in
+
+
+def _luma_sums_split(path: str, n_use: int, step: int, scale: float):
+    """:func:`_sums_in_order`'s sums from the Y plane, its two halves decoded side by side; None where no
+    key frame splits the frames near their middle or the keyed decode is not OpenCV's
+    (:func:`~engine.tacho.video.keyed_luma_agrees`).
+
+    Each half is decoded from its key frame (:func:`~engine.tacho.video.iter_luma_keyed`): no frame
+    twice. The shrunk frames are summed here in frame order, as a read in order sums them, and the
+    full frames' sums are whole numbers held exactly: the same sums, to the bit. (Seen: the polar
+    workers waiting 0.3-0.4 s for the centre of a 1080p run-up, 1.5 of the 2 cores busy.)
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .video import KeyedSeekFailed, iter_luma_keyed, keyed_luma_agrees, keyframe_indices
+
+    keys = keyframe_indices(path)
+    if keys is None or not keyed_luma_agrees(path):
+        return None
+    inside = keys[(keys > 0) & (keys < n_use)]
+    if not inside.size:
+        return None
+    cut = int(inside[np.argmin(np.abs(inside - n_use / 2.0))])
+    if not n_use / 4.0 <= cut <= 3.0 * n_use / 4.0:
+        return None  # (a split this uneven gains little)
+
+    def half(a: int, b: int):
+        smalls, full = [], None
+        for fr in iter_luma_keyed(path, None, a, b):
+            if fr.index % step:
+                continue
+            smalls.append(_small(fr.image, scale)[0])
+            if full is None:
+                full = np.zeros(fr.image.shape, np.float32)
+            cv2.accumulate(fr.image, full)
+        return smalls, full
+
+    try:
+        with ThreadPoolExecutor(max_workers=2) as ex:
+            (first, full_a), (second, full_b) = ex.map(lambda ab: half(*ab), [(0, cut), (cut, n_use)])
+    except KeyedSeekFailed:
+        return None
+    smalls = first + second
+    if full_a is None or full_b is None or full_a.shape != full_b.shape:
+        return None
+    acc, acc2 = np.zeros_like(smalls[0]), np.zeros_like(smalls[0])
+    for small in smalls:  # (in frame order: the float64 sums of a read in order)
+        acc += small
+        acc2 += small * small
+    return acc, acc2, full_a + full_b, len(smalls), True
+
+
 #: the reason a result gets when nothing turns and no centre was given
 NO_ROTATION_REASON = "nothing turns in the first seconds: no rotation centre found (give the centre of the rotating part)"
 
 
-def rotation_center(path: str, info, center_x: float | None = None,
-                    center_y: float | None = None, luma_plane: bool = False) -> tuple[float, float, str | None]:
+def rotation_center(path: str, info, center_x: float | None = None, center_y: float | None = None,
+                    luma_plane: bool = False, threads: int = 1) -> tuple[float, float, str | None]:
     """The rotation centre to track about, full-frame px, and why the result is unusable if it is.
 
     A given centre is checked against the frame (:class:`BadParameter`
     ``center`` outside it). Without one, :func:`auto_center`; where nothing
     turns (a black or still video) the frame's middle is returned with
     :data:`NO_ROTATION_REASON`, so that the caller still gives a result with
-    a verdict that says why. ``info`` is the file's :func:`probe`; ``luma_plane``
-    as :func:`auto_center`'s.
+    a verdict that says why. ``info`` is the file's :func:`probe`; ``luma_plane`` and
+    ``threads`` as :func:`auto_center`'s.
     """
     if center_x is None:
         try:
-            cx, cy = auto_center(path, luma_plane=luma_plane)
+            cx, cy = auto_center(path, luma_plane=luma_plane, threads=threads)
         except NoRotation:
             if info.n_frames < 2:
                 raise

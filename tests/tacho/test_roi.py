@@ -54,3 +54,34 @@ def test_a_three_blade_rotor_that_stops_is_centred_to_a_pixel(tmp_path, monkeypa
     monkeypatch.setattr(roi, "REFINE_SLACK", np.inf)
     rx, ry = auto_center(path)
     assert np.hypot(rx - axis[0], ry - axis[1]) > 3.0
+
+
+@pytest.mark.parametrize("name", ["gop.avi", "runup.mp4"])
+def test_two_threads_find_the_centre_a_read_in_order_finds(tmp_path, monkeypatch, name):
+    """From the Y plane with threads=2 the first seconds are decoded in two halves side by side, split at a
+    key frame: the same sums, so the same centre to the bit (and the right one)."""
+    from engine.tacho.video import keyframe_indices
+
+    cfg = preset("phone", width=640, height=360, fps=30.0, seconds=4.0, profile="runup", max_rev_per_s=12.0,
+                 seed=6, wobble_px=0.0, scene="round_hub", appearance=Appearance(n_blades=5))
+    path = str(tmp_path / name)
+    render_video(path, cfg)
+    truth = read_truth(path + ".truth.csv")
+    one = auto_center(path, luma_plane=True)
+    split = []
+    real = roi._luma_sums_split
+
+    def spy(*args):
+        got = real(*args)
+        split.append(got is not None)
+        return got
+
+    monkeypatch.setattr(roi, "_luma_sums_split", spy)
+    two = auto_center(path, luma_plane=True, threads=2)
+    keys = keyframe_indices(path)
+    n_use = 120
+    # (mpeg4 in .avi has a key frame every 12 frames; the h264 run-up's encoder may put none in the window)
+    assert split == [bool(np.any((keys >= n_use / 4) & (keys <= 3 * n_use / 4)))]
+    assert name != "gop.avi" or split == [True]
+    assert two == one
+    assert np.hypot(two[0] - np.mean(truth.inner_x), two[1] - np.mean(truth.inner_y)) < 1.0
