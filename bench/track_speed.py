@@ -1,12 +1,16 @@
 """Tracking speed on one video: decode-only vs the tracker's profiles, and peak memory.
 
-    python bench/track_speed.py [VIDEO] [--seconds 40] [--paper-frames 30]
+    python bench/track_speed.py [VIDEO] [--seconds 40] [--paper-frames 30] [--polar-runs 3]
 
 Without VIDEO a 1080p 30 fps run-up is rendered first (``--seconds`` long).
 Prints frames/s for: the OpenCV decode loop (the physical limit here: the fastest of three reads), the
 ``fast`` profile with 1 and 2 workers for stages 1 and 3, the ``paper``
 profile on the first frames, the non-GA comparison baseline, their ratios,
-and the peak RSS of this process tree.
+and the peak RSS of this process tree. ``polar`` with 2 workers (issue 14's
+target) is also timed ``--polar-runs`` times, each between two decode-only
+reads, and its ratio to the faster of those two given per run and as their
+median: this machine's speed was seen to swing by a factor of two within an
+hour, and a ratio of runs minutes apart measures that swing too.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import time
 
 
 import cv2  # noqa: E402
+import numpy as np  # noqa: E402
 
 # The engine is imported inside main(): spawned pool workers re-run this
 # module's top level, and should import what the CLI's workers import
@@ -57,6 +62,7 @@ def main() -> int:
     ap.add_argument("video", nargs="?")
     ap.add_argument("--seconds", type=float, default=40.0)
     ap.add_argument("--paper-frames", type=int, default=30)
+    ap.add_argument("--polar-runs", type=int, default=3, help="polar 2-worker runs, each between decode-only reads")
     args = ap.parse_args()
     from engine.tacho.models import TrackParams
     from engine.tacho.pipeline import track_video
@@ -127,6 +133,20 @@ def main() -> int:
     print(f"fast stage-3 2 workers / decode = {best / dec:.2f}   fast / paper = {best / paper:.0f}x   "
           f"paper's MATLAB reference 14 s/frame = {best * 14:.0f}x slower than fast")
     print(f"polar 2 workers / decode = {rows[('polar', 2)] / dec:.2f}")
+    if args.polar_runs > 0:
+        # each run against the decode-only reads just before and after it (the faster of the two)
+        ratios = []
+        before = decode_fps(path)
+        for _ in range(args.polar_runs):
+            t0 = time.perf_counter()
+            res = track_video(path, TrackParams(method="polar", readout_s=0.02), workers=2)
+            fps = res.meta.n_frames / (time.perf_counter() - t0)
+            after = decode_fps(path)
+            ratios.append(fps / max(before, after))
+            print(f"{'polar, 2 workers, between two reads':44s} {fps:8.1f} frames/s   "
+                  f"{ratios[-1]:5.2f} x decode ({before:.0f}, {after:.0f})")
+            before = after
+        print(f"polar 2 workers / adjacent decode, median of {len(ratios)} = {float(np.median(ratios)):.2f}")
     rss_self = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     peak.__exit__(None, None, None)
     rss_kids = peak.largest_mb
