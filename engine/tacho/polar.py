@@ -557,25 +557,34 @@ class _Measure:
         measured (``blocks``: only these of the kept blocks, indices into ``spill.blocks``);
         the result is kept for the next segment with the same alias.
         """
-        k = int(k)
-        store = self.alt.setdefault(k, {})
+        self.unshear_all([int(k)], blocks)
+        return self.alt.setdefault(int(k), {})
+
+    def unshear_all(self, ks, blocks=None) -> None:
+        """:meth:`unsheared` for each alias of ``ks``, their blocks measured side by side (each a task of
+        its own: one block per alias left a core idle)."""
         if self.readout_per_px <= 0:
-            return store
-        done = self.alt_blocks.setdefault(k, set())
-        todo = [b for b, info in enumerate(self.spill.blocks) if k in info["ks"] and b not in done
-                and (blocks is None or b in blocks)]
-        done.update(todo)
+            return
+        todo = []
+        for k in ks:
+            k = int(k)
+            self.alt.setdefault(k, {})
+            done = self.alt_blocks.setdefault(k, set())
+            mine = [b for b, info in enumerate(self.spill.blocks) if k in info["ks"] and b not in done
+                    and (blocks is None or b in blocks)]
+            done.update(mine)
+            todo += [(k, b) for b in mine]
         if not todo:
-            return store
+            return
         # blocks are independent and remap/FFT release the GIL: the decoder is done, so use every core
         from concurrent.futures import ThreadPoolExecutor
 
         # (each block in flight holds about 100 MB: two at a time)
         with ThreadPoolExecutor(max_workers=max(1, min(len(todo), os.cpu_count() or 1, 2))) as ex:
-            for info, lag, height in ex.map(lambda b: self._unshear_block(b, k), todo):
+            for (k, _), (info, lag, height) in zip(todo, ex.map(lambda kb: self._unshear_block(kb[1], kb[0]), todo)):
+                store = self.alt[k]
                 for j in range(1 if info["lead"] else 0, info["idx"].size):
                     store[int(info["idx"][j])] = (float(lag[j]), float(height[j]))
-        return store
 
     def _unshear_block(self, b: int, k: int):
         """One kept block's pair rotations with alias ``k``'s shear undone."""
@@ -993,7 +1002,7 @@ def _median_rpm(rate0: np.ndarray, step: np.ndarray, k: int) -> float:
 
 
 #: kept blocks an ambiguous stretch's candidate is measured on with its own shear undone (see _stated_candidates)
-CANDIDATE_BLOCKS = 2
+CANDIDATE_BLOCKS = 1
 #: a candidate's shear (rad at the annulus' outer radius) below which it is not undone for it: a bias of
 #: about 0.15 % at most (seen: 0.73 rad, 5 %)
 SHEAR_NEGLIGIBLE_RAD = 0.02
@@ -1049,11 +1058,14 @@ def _stated_candidates(seg: _Segment, meas: "_Measure", cont: _Continuity, t: np
         chosen = [b for _, b in sorted(near)[:CANDIDATE_BLOCKS]]
     out = []
     r_outer = float(np.max(meas.sampler.radii))
+    # (a candidate is worth its shear's measurement only where that shear is more than negligible: its
+    # value matters where it is the true speed, and then the raw rotation has only its shear's bias)
+    sheared = [j < N_CANDIDATES and bool(chosen) and
+               abs(rpm) * TWO_PI / 60.0 * meas.readout_per_px * r_outer >= SHEAR_NEGLIGIBLE_RAD
+               for j, (_, rpm) in enumerate(seg.candidates)]
+    meas.unshear_all([k for (k, _), s in zip(seg.candidates, sheared) if s], blocks=chosen)
     for j, (k, rpm) in enumerate(seg.candidates):
-        # (a candidate is worth its shear's measurement only where that shear is more than negligible: its
-        # value matters where it is the true speed, and then the raw rotation has only its shear's bias)
-        sheared = abs(rpm) * TWO_PI / 60.0 * meas.readout_per_px * r_outer >= SHEAR_NEGLIGIBLE_RAD
-        alt = meas.unsheared(k, blocks=chosen) if j < N_CANDIDATES and chosen and sheared else None
+        alt = meas.unsheared(k, blocks=chosen) if sheared[j] else None
         rates = rate
         if alt:
             d = np.full(idx.size, np.nan)
