@@ -1001,6 +1001,14 @@ def _median_rpm(rate0: np.ndarray, step: np.ndarray, k: int) -> float:
     return float(np.median(rate0 + k * step) * 60.0 / TWO_PI)
 
 
+def _on_track(lag: float, inc: float, period: float) -> float | None:
+    """An unsheared pair rotation ``lag`` as the alias the track followed (its increment ``inc``), or None
+    where it lies a quarter period or more from it."""
+    d = _nearest_zero(lag, period)
+    d += period * np.round((inc - d) / period)
+    return d if abs(d - inc) < 0.25 * period else None
+
+
 #: kept blocks an ambiguous stretch's candidate is measured on with its own shear undone (see _stated_candidates)
 CANDIDATE_BLOCKS = 1
 #: a candidate's shear (rad at the annulus' outer radius) below which it is not undone for it: a bias of
@@ -1073,9 +1081,8 @@ def _stated_candidates(seg: _Segment, meas: "_Measure", cont: _Continuity, t: np
                 got = alt.get(int(i))
                 if got is None or not np.isfinite(got[0]) or not use[m]:
                     continue
-                a = _nearest_zero(got[0], period)
-                a += period * np.round((inc[m] - a) / period)  # (the alias the track followed there)
-                if abs(a - inc[m]) < 0.25 * period:
+                a = _on_track(got[0], inc[m], period)
+                if a is not None:
                     d[m] = a
             have = np.isfinite(d)
             if have.sum() >= 2:
@@ -1481,9 +1488,8 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
                 got = alt.get(int(i))
                 if got is None or not np.isfinite(got[0]) or not strong[i] or jump[i]:
                     continue
-                d = _nearest_zero(got[0], period)
-                d += period * np.round((inc[i] - d) / period)
-                if abs(d - inc[i]) < 0.25 * period:
+                d = _on_track(got[0], inc[i], period)
+                if d is not None:
                     inc[i], height[i] = d, got[1]
                     unsheared += 1
     inc[0] = 0.0
