@@ -3,7 +3,10 @@
 Modules: ``video`` (config, presets, render, truth), ``appearance`` (the family
 of looks: seeded random draws and named presets), ``scene`` (the drawing),
 ``profiles`` (speed profiles), ``writer`` (H.264/HEVC, VFR), ``signals``
-(accelerometer and tacho signals for order tracking).
+(accelerometer and tacho signals for order tracking), and ``warp``: a second
+renderer that shares none of that code (any picture's disc turned with exact
+rotational blur and rolling shutter, through the encoders' own colour
+conversion), for checking the trackers on footage the first one did not make.
 """
 
 from .._lazy import lazy_names
