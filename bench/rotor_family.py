@@ -74,16 +74,12 @@ def _arr(v) -> np.ndarray:
     return np.array([np.nan if x is None else x for x in v], dtype=float)
 
 
-def run_draw(seed: int, out_dir: str, method: str, shake_px: float = 0.0, readout: bool = True) -> dict:
-    cfg, marker = draw_config(seed)
-    if shake_px:
-        cfg = cfg.model_copy(update=dict(shake_px=shake_px))
-    path = os.path.join(out_dir, f"rotor{seed}.mp4")
-    synth.render_video(path, cfg)
-    sp = synth.scene_params(cfg)
-    res = track_video(path, TrackParams(readout_s=sp.readout_s if readout else 0.0, method=method), workers=1)
+def score(res, truth_rev_per_s) -> dict:
+    """A polar result against the truth (``truth_rev_per_s(t_s)``, signed rev/s): its verdict, valid
+    fraction, IAS RMS (% of the top speed, the first and last second left out), lies, and for an
+    ambiguous result whether the truth is listed and how far the nearest candidate is (%)."""
     t = np.asarray(res.ias.t_s, float)
-    truth = sp.profile.rev_per_s(t)
+    truth = truth_rev_per_s(t)
     top = float(np.max(np.abs(truth)))
     valid = np.asarray(res.ias.valid, bool)
     v = _arr(res.ias.rev_per_s)
@@ -103,19 +99,49 @@ def run_draw(seed: int, out_dir: str, method: str, shake_px: float = 0.0, readou
         span = amb.get("candidates_t_s") or (float(t[0]), float(t[-1]))
         within = (t >= span[0]) & (t <= span[1])
         true_rpm = 60.0 * float(np.median(truth[within])) if within.any() else np.nan
-        # (and how far the nearest is, % of the true speed)
-        nearest = 100.0 * min(abs(c - true_rpm) for c in amb["candidates_rpm"]) / max(abs(true_rpm), 1e-9)
+        # (and how far the nearest is, % of the true speed; of 5 % of the top speed at the least, as the
+        # lies' floor: a stretch that is mostly a standstill has a true median near 0 rpm)
+        nearest = 100.0 * min(abs(c - true_rpm) for c in amb["candidates_rpm"]) / max(abs(true_rpm),
+                                                                                      0.05 * 60.0 * top)
         listed = bool(np.isfinite(true_rpm)) and nearest <= 3.0
+    return dict(top=top, verdict=res.meta.quality.verdict, valid=float(valid.mean()), rms=rms, lies=lies,
+                ambiguous=bool(amb), listed=listed, nearest=nearest, method=res.meta.method,
+                resolved_by=(res.meta.polar or {}).get("resolved_by"), reasons=res.meta.quality.reasons)
+
+
+def run_draw(seed: int, out_dir: str, method: str, shake_px: float = 0.0, readout: bool = True) -> dict:
+    cfg, marker = draw_config(seed)
+    if shake_px:
+        cfg = cfg.model_copy(update=dict(shake_px=shake_px))
+    path = os.path.join(out_dir, f"rotor{seed}.mp4")
+    synth.render_video(path, cfg)
+    sp = synth.scene_params(cfg)
+    res = track_video(path, TrackParams(readout_s=sp.readout_s if readout else 0.0, method=method), workers=1)
+    scored = score(res, sp.profile.rev_per_s)
     os.remove(path)
     for extra in (path + ".truth.csv", path[:-4] + ".appearance.json", path + ".appearance.json"):
         if os.path.exists(extra):
             os.remove(extra)
     limit = cfg.fps / (2.0 * cfg.appearance.n_blades)
     return dict(seed=seed, blades=cfg.appearance.n_blades, marker=marker, profile=cfg.profile, fps=cfg.fps,
-                height=cfg.height, top=top, above=top > limit, verdict=res.meta.quality.verdict,
-                valid=float(valid.mean()), rms=rms, lies=lies, ambiguous=bool(amb), listed=listed, nearest=nearest,
-                method=res.meta.method, resolved_by=(res.meta.polar or {}).get("resolved_by"),
-                reasons=res.meta.quality.reasons)
+                height=cfg.height, above=scored["top"] > limit, **scored)
+
+
+def summary(rows) -> None:
+    """Print the family's verdicts, RMS over the unambiguous draws, the candidates' listing and the lies."""
+    clear = [r for r in rows if not r["ambiguous"] and np.isfinite(r["rms"])]
+    rms = np.array([r["rms"] for r in clear])
+    amb = [r for r in rows if r["ambiguous"]]
+    print("verdicts: " + ", ".join(f"{v} {sum(r['verdict'] == v for r in rows)}"
+                                   for v in ("good", "degraded", "unusable")))
+    if rms.size:
+        print(f"unambiguous with valid samples: {rms.size}; IAS RMS median {np.median(rms):.3f} %, "
+              f"p90 {np.percentile(rms, 90):.3f} %, worst {rms.max():.3f} %")
+    near = np.array([r["nearest"] for r in amb if r["nearest"] is not None])
+    print(f"ambiguous: {len(amb)}, true speed among the candidates in {sum(bool(r['listed']) for r in amb)}, "
+          f"valid samples in them {sum(r['valid'] > 0 for r in amb)}"
+          + (f"; nearest candidate median {np.median(near):.2f} %, worst {near.max():.2f} % off" if near.size else ""))
+    print(f"lies (valid samples > 2 % off): {sum(r['lies'] for r in rows)} in {sum(r['lies'] > 0 for r in rows)} draws")
 
 
 def main(argv=None) -> int:
@@ -139,21 +165,9 @@ def main(argv=None) -> int:
                   f"{r['height']:4d}p {r['fps']:.0f} top {r['top']:5.2f} rev/s {'above' if r['above'] else 'below'} "
                   f"{r['verdict']:9s} valid {r['valid']:.2f} rms {r['rms']:7.3f} % lies {r['lies']} {amb}",
                   flush=True)
-    clear = [r for r in rows if not r["ambiguous"] and np.isfinite(r["rms"])]
-    rms = np.array([r["rms"] for r in clear])
-    amb = [r for r in rows if r["ambiguous"]]
     print(f"\nrotors={len(rows)} seeds {args.seed_base}..{args.seed_base + args.draws - 1} method={args.method}"
           f"{f' shake {args.shake_px:g} px' if args.shake_px else ''}")
-    print("verdicts: " + ", ".join(f"{v} {sum(r['verdict'] == v for r in rows)}"
-                                   for v in ("good", "degraded", "unusable")))
-    if rms.size:
-        print(f"unambiguous with valid samples: {rms.size}; IAS RMS median {np.median(rms):.3f} %, "
-              f"p90 {np.percentile(rms, 90):.3f} %, worst {rms.max():.3f} %")
-    near = np.array([r["nearest"] for r in amb if r["nearest"] is not None])
-    print(f"ambiguous: {len(amb)}, true speed among the candidates in {sum(bool(r['listed']) for r in amb)}, "
-          f"valid samples in them {sum(r['valid'] > 0 for r in amb)}"
-          + (f"; nearest candidate median {np.median(near):.2f} %, worst {near.max():.2f} % off" if near.size else ""))
-    print(f"lies (valid samples > 2 % off): {sum(r['lies'] for r in rows)} in {sum(r['lies'] > 0 for r in rows)} draws")
+    summary(rows)
     print(f"wall time {time.perf_counter() - t0:.0f} s")
     return 0
 

@@ -1,0 +1,84 @@
+"""The polar method on rotors the scene renderer did not draw: procedural pictures warped into rotation.
+
+:mod:`engine.synth.warp` shares no code with the scene renderer the method was developed on
+(its own texture, exact rotational blur, rolling shutter, timestamp jitter, and the encoders'
+own colour conversion). "Honest" means what it means there: no valid sample more than 2 %
+off the true speed, and an alias left open stated with the true speed among the candidates.
+"""
+
+import cv2
+import numpy as np
+import pytest
+
+from engine.synth import warp
+from engine.tacho.models import TrackParams
+from engine.tacho.pipeline import track_video
+from engine.tacho.polar import track_polar
+
+
+def _background(seed, h=360, w=640):
+    rng = np.random.default_rng(seed)
+    g = cv2.GaussianBlur(rng.normal(0, 1, (h, w)).astype(np.float32), (0, 0), 4.0)
+    return np.clip(120 + 25 * g / g.std(), 0, 255)
+
+
+def _clip(tmp_path, symmetry, kind, top, *, fps=30.0, mark=False, blades=True, seconds=4.0, direction=1, seed=0,
+          **camera):
+    radius, center = 150.0, (330.0, 178.0)
+    tex = warp.noise_texture(radius, symmetry=symmetry, seed=seed, blades=blades, mark=mark)
+    motion = warp.make_motion(kind, top, seconds, direction=direction, seed=seed)
+    cam = warp.Camera(fps=fps, seconds=seconds, seed=seed, **camera)
+    path = str(tmp_path / f"warp_{symmetry}_{kind}_{seed}.mp4")
+    warp.render_warped(path, _background(seed), tex, center, radius, motion, cam)
+    return path, motion
+
+
+def _lies(result, motion):
+    truth = motion.speed(result.t_s)
+    top = float(np.abs(truth).max())
+    ok = result.valid
+    err = np.abs(result.rev_per_s[ok] - truth[ok])
+    return int((err > 0.02 * np.maximum(np.abs(truth[ok]), 0.05 * top)).sum()), truth, top
+
+
+@pytest.mark.parametrize("codec,known_readout", [("h264", True), ("mp4v", False)])
+def test_a_textured_rotor_running_up_is_right_where_valid(tmp_path, codec, known_readout):
+    # 1-fold (noise, no blades): nothing to alias; a run-up from rest to 4 rev/s, filmed with a 15 ms
+    # readout, 4 ms exposure, noise and flicker, written by libx264 (B-frames, jittered timestamps) or
+    # OpenCV's mp4v; tracked as a user would, with the readout told or not (then half a period is taken)
+    path, motion = _clip(tmp_path, 1, "runup", 4.0, blades=False, readout_s=0.015, exposure_s=0.004, noise_sigma=2.0,
+                         flicker=0.02, codec=codec, crf=23, jitter_s=0.002 if codec == "h264" else 0.0)
+    res = track_video(path, TrackParams(method="polar", readout_s=0.015 if known_readout else 0.0))
+    assert res.meta.method == "polar" and res.meta.ambiguity is None
+    t = np.asarray(res.ias.t_s)
+    v = np.array([np.nan if x is None else x for x in res.ias.rev_per_s])
+    ok = np.asarray(res.ias.valid)
+    truth = motion.speed(t)
+    top = float(np.abs(truth).max())
+    assert not (np.abs(v[ok] - truth[ok]) > 0.02 * np.maximum(np.abs(truth[ok]), 0.05 * top)).any()
+    assert ok.mean() > 0.35  # (not the start from rest, the filter's ends nor the turn into the plateau)
+    assert float(np.sqrt(np.mean((v[ok] - truth[ok]) ** 2)) / top) < 0.003
+
+
+def test_a_bladed_rotor_above_the_aliasing_limit_is_stated_ambiguous_with_the_truth_listed(tmp_path):
+    # 5 blades at 4.5 rev/s and 30 fps: 54 deg a frame, past half the 72 deg pitch; no mark, no standstill
+    path, motion = _clip(tmp_path, 5, "constant", 4.5, readout_s=0.01, exposure_s=0.003, noise_sigma=1.5, seed=4)
+    res = track_polar(path, readout_s=0.01)
+    assert res.symmetry == 5
+    assert res.ambiguous and not res.valid.any()
+    true_rpm = 60.0 * float(np.median(motion.speed(res.t_s)))
+    assert min(abs(c - true_rpm) for c in res.candidates_rpm) < 0.03 * abs(true_rpm)
+
+
+def test_a_bladed_rotor_running_up_from_rest_is_followed_through_its_aliases(tmp_path):
+    # 4 blades from rest to 6 rev/s at 30 fps (72 deg a frame, past the 45 deg limit), clockwise: the
+    # standstill settles the alias
+    path, motion = _clip(tmp_path, 4, "runup", 6.0, direction=-1, readout_s=0.012, exposure_s=0.002,
+                         noise_sigma=1.0, seed=6, seconds=5.0)
+    res = track_polar(path, readout_s=0.012)
+    assert res.symmetry == 4
+    lies, truth, _ = _lies(res, motion)
+    assert lies == 0
+    assert not res.ambiguous
+    late = res.t_s > 4.0
+    assert res.valid[late].mean() > 0.5
