@@ -69,6 +69,11 @@ class Motion:
         return TWO_PI * (self._turns[i] + v0 * dt + 0.5 * slope * dt * dt)
 
 
+def _smoothstep(x):
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
 MOTIONS = ("constant", "ripple", "runup", "rundown", "stopstart")
 
 
@@ -79,8 +84,8 @@ def make_motion(kind: str, top_rev_per_s: float, seconds: float, direction: int 
     ``constant``: the top speed with a 0.5 % drift; ``ripple``: the top speed with a
     3-8 % sinusoidal fluctuation at 0.5-2 Hz (an uneven load); ``runup``: from
     rest along a smoothstep to the top in 40-80 % of the time, then held; ``rundown``: the
-    top down to 0-20 % of it along an exponential; ``stopstart``: a stop, a
-    rest and a start again.
+    top down to 0-20 % of it along an exponential; ``stopstart``: down to rest and up again along
+    smoothsteps of 20-30 % of the time each, with a rest of 15-25 % between.
     """
     rng = np.random.default_rng([seed, 9090])
     t = np.arange(0.0, seconds + 2 * step_s, step_s)
@@ -92,18 +97,18 @@ def make_motion(kind: str, top_rev_per_s: float, seconds: float, direction: int 
         a, f, ph = rng.uniform(0.03, 0.08), rng.uniform(0.5, 2.0), rng.uniform(0, TWO_PI)
         v = top * (1.0 - a + a * np.sin(TWO_PI * f * t + ph))
     elif kind == "runup":
-        end = rng.uniform(0.4, 0.8)
-        x = np.clip(u / end, 0.0, 1.0)
-        v = top * x * x * (3.0 - 2.0 * x)
+        v = top * _smoothstep(u / rng.uniform(0.4, 0.8))
     elif kind == "rundown":
         floor, tau = rng.uniform(0.0, 0.2), rng.uniform(0.25, 0.6)
         v = top * (floor + (1.0 - floor) * np.exp(-u / tau))
     elif kind == "stopstart":
-        a, b = rng.uniform(0.25, 0.35), rng.uniform(0.5, 0.6)
-        down = np.clip((u - a + 0.2) / 0.2, 0.0, 1.0)
-        up = np.clip((u - b) / 0.2, 0.0, 1.0)
-        x = 1.0 - down + up
-        v = top * np.clip(x, 0.0, 1.0) ** 2
+        # down along a smoothstep to rest, a rest, and up again: ramps of 20-30 % of the time each
+        r1, r2 = rng.uniform(0.2, 0.3, 2)
+        a = rng.uniform(0.35, 0.45)
+        b = min(a + rng.uniform(0.15, 0.25), 1.0 - r2)
+        down = _smoothstep((a - u) / r1)
+        up = _smoothstep((u - b) / r2)
+        v = top * np.where(u < b, down, up)
     else:
         raise ValueError(f"unknown motion {kind!r}; expected one of {', '.join(MOTIONS)}")
     return Motion(t, float(np.sign(direction) or 1.0) * v)
