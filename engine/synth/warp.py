@@ -15,6 +15,7 @@ frame of a real clip), or a seeded procedural texture. It shares no code with th
 * Motion blur is exact for a rotation: the texture is box-filtered along the
   angle by the angle turned during the exposure (``|omega| * exposure_s``), by
   a periodic running integral.
+* The rotor may be seen obliquely (``tilt_deg``: its disc an ellipse, its angles foreshortened).
 * The picture outside the disc stays still. There are options for sensor noise, lighting flicker
   (a global gain), a hand-held shake (a smooth random translation of the whole
   frame) and a scale to the output size.
@@ -206,6 +207,8 @@ class Camera:
     crf: int = 23
     bframes: bool = True
     jitter_s: float = 0.0  # uniform timestamp jitter, +- s (h264 only)
+    tilt_deg: float = 0.0  # the rotor's plane tilted off the image plane (seen as an ellipse)
+    tilt_axis_deg: float = 0.0  # about this axis (from the image's x axis)
     seed: int = 0
 
 
@@ -234,6 +237,13 @@ def render_warped(path: str, background: np.ndarray, texture: np.ndarray, center
     y0, y1 = max(0, int(np.floor(cy - radius_px - 2))), min(h, int(np.ceil(cy + radius_px + 3)))
     yy, xx = np.mgrid[y0:y1, x0:x1].astype(np.float64)
     dx, dy = xx - cx, yy - cy
+    if cam.tilt_deg:
+        # seen obliquely (orthographic): the rotor's plane is foreshortened by cos(tilt) across the tilt
+        # axis (at tilt_axis_deg from the image's x axis); back into the plane, px by px
+        psi, k = np.radians(cam.tilt_axis_deg), 1.0 / np.cos(np.radians(cam.tilt_deg))
+        along = dx * np.cos(psi) + dy * np.sin(psi)
+        across = (-dx * np.sin(psi) + dy * np.cos(psi)) * k
+        dx, dy = along * np.cos(psi) - across * np.sin(psi), along * np.sin(psi) + across * np.cos(psi)
     rad = np.hypot(dx, dy)
     phi = np.arctan2(-dy, dx)
     alpha = np.clip(radius_px - rad + 0.5, 0.0, 1.0).astype(np.float32)[:, :, None]
