@@ -97,6 +97,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -933,6 +934,7 @@ class _MarkEvidence:
     def __init__(self):
         self.sums: dict[int, np.ndarray] = {}  # segment -> (N, R, M) complex
         self.incoherent: dict[int, np.ndarray] = {}  # segment -> (N,) energy of the pairs each alias counts
+        self.counted: dict[int, np.ndarray] = {}  # segment -> (N,) how many pairs each alias counts
         self.pairs: dict[int, int] = {}
 
     def add(self, spec: np.ndarray, harmonics: np.ndarray, first: int, cont: _Continuity, n_sym: int) -> None:
@@ -958,6 +960,7 @@ class _MarkEvidence:
             sel = use & (seg == s)
             acc = self.sums.setdefault(int(s), np.zeros((n_sym,) + spec.shape[1:], np.complex128))
             inco = self.incoherent.setdefault(int(s), np.zeros(n_sym))
+            counted = self.counted.setdefault(int(s), np.zeros(n_sym, np.int64))
             for k in range(n_sym):
                 # this alias' turn per frame period; its pairs that hold what is fixed on screen
                 # nearly still are left out of its own sum (and of its own normaliser)
@@ -969,6 +972,7 @@ class _MarkEvidence:
                 pick = np.flatnonzero(sel)[free]
                 acc[k] += rotor_pattern(spec[pick], angle[pick] + k * period * count[pick], harmonics)
                 inco[k] += float(energy[pick].sum())
+                counted[k] += pick.size
             self.pairs[int(s)] = self.pairs.get(int(s), 0) + int(sel.sum())
 
     def coherence(self, s: int) -> np.ndarray | None:
@@ -1160,8 +1164,20 @@ def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEviden
         rivals = [float(coh[k]) for k in free if k != b]
         best, second = float(coh[b]), max(rivals, default=0.0)
         seg.note = f"coherence {best:.1f} along the best alias, {second:.1f} along the next; 1 or less is none"
+        # an alias among the candidates whose own pairs all turn what is fixed on screen too little to be
+        # counted (MARK_FIXED_DEG_PER_FRAME) has no coherence of its own: 0 says nothing, and it may be the
+        # truth. Were it, the best alias would still be coherent in the harmonics m with (b - u) m a multiple of
+        # N (the even ones for b - u = N/2): where there are such, b's coherence does not rule it out (seen:
+        # a taped 8-blade rotor at 6.7 deg per frame, its true alias left with no pair, "resolved" 180 deg a
+        # frame faster, 27 times its speed, and valid). Where there are none, b's coherence does.
+        counted = marks.counted.get(seg_id, np.zeros(n_sym, np.int64))
+        unjudged = sorted(u for u in {int(k) % n_sym for k in ks}
+                          if u != b and counted[u] < max(3 * n_sym, 10) and math.gcd((b - u) % n_sym, n_sym) > 1)
         if len(free) < 2 or fixed[b]:
             seg.note += "; the aliases turn in step with what is fixed on screen"
+        elif unjudged:
+            seg.note += ("; " + ("one alias turns" if len(unjudged) == 1 else f"{len(unjudged)} aliases turn")
+                         + " what is fixed on screen too little to be judged by it")
         elif best >= MARK_COHERENCE and best - second >= MARK_MARGIN and best >= MARK_RATIO * second:
             k_mark = b
             mark_note = seg.note

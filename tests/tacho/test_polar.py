@@ -310,6 +310,22 @@ def test_symmetric_rotor_without_evidence_is_ambiguous(tmp_path_factory, name, n
     assert r.t_s[0] <= t0 < t1 <= r.t_s[-1] and t1 - t0 >= 0.8 * (r.t_s[-1] - r.t_s[0])
 
 
+def test_a_mark_does_not_settle_an_alias_it_cannot_judge(tmp_path_factory):
+    # 8 blades and a strip of tape at 0.56 rev/s, 30 fps: the true alias turns 6.7 deg a frame, too little
+    # for the mark's test to count its pairs (what is fixed on screen would add up along it), so it has no
+    # coherence of its own. The alias 180 deg a frame faster was taken instead (27 times the speed, valid)
+    path, cfg = _rotor(tmp_path_factory, "tape8_slow", 8, "constant", 0.56, seconds=4.0, seed=28, wobble_px=0.0,
+                       blade_lum=0.57, background_lum=0.68, hub_lum=0.13, blade_texture=0.08, blade_shade=0.13,
+                       tape_lum=0.95)
+    r = _track(path, cfg)
+    assert r.symmetry == 8
+    truth = scene_params(cfg).profile.rev_per_s(r.t_s)
+    assert not (np.abs(r.rev_per_s[r.valid] - truth[r.valid]) > 0.02 * np.abs(truth[r.valid])).any()
+    if r.ambiguous:
+        true_rpm = _median_rpm(cfg, r)
+        assert min(abs(c - true_rpm) for c in r.candidates_rpm) <= 0.01 * abs(true_rpm), r.candidates_rpm
+
+
 @pytest.mark.parametrize("name, profile, tol", [("shear3", "constant", 0.005), ("rundown3", "rundown", 0.01)])
 def test_each_candidate_is_the_stretch_median_with_its_own_rolling_shutter_shear(tmp_path_factory, name, profile,
                                                                                  tol):
