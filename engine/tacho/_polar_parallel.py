@@ -221,7 +221,8 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
     # the rows, once the first block has chosen them (given radii: chosen already); each worker's runs
     # of frames after that are unwrapped at them
     chosen = ChosenRows(None if meas.probing else meas.sampler.radii)
-    base = dict(crop=(crop.x0, crop.y0, crop.size), center=tuple(meas.sampler.center), n_bins=meas.n_bins,
+    base = dict(crop=(crop.x0, crop.y0, crop.size), center=tuple(meas.sampler.center), tilt=meas.sampler.tilt,
+                n_bins=meas.n_bins,
                 block_frames=polar.BLOCK_FRAMES, probe=meas.sampler.radii.copy(), split=split, chosen=chosen,
                 keyed=keyed)
     segs: dict[int, dict] = {}

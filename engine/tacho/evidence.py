@@ -424,6 +424,16 @@ def hexagon_seen(gray: np.ndarray, hexagon) -> float:
 # hexagons; they leave the functions above as they are.
 
 
+def plane_to_image(tilt_deg: float, axis_deg: float) -> np.ndarray:
+    """The 2 x 2 map (image x, y px) of a rotor's plane seen at ``tilt_deg`` about an axis ``axis_deg``
+    from the image's x axis (orthographic: the plane foreshortened by ``cos(tilt)`` across the axis).
+    Symmetric, and the identity for no tilt."""
+    psi = np.radians(axis_deg)
+    c, s = np.cos(psi), np.sin(psi)
+    rot = np.array([[c, -s], [s, c]])
+    return rot @ np.diag([1.0, np.cos(np.radians(tilt_deg))]) @ rot.T
+
+
 class AnnulusSampler(PolarSampler):
     """Radius x angle samples of an annulus about any (fractional, movable) centre.
 
@@ -435,14 +445,25 @@ class AnnulusSampler(PolarSampler):
         Angular bins over the full turn.
     center : tuple of float
         Centre in the sampled image's px; :meth:`sample_at` moves it.
+    tilt : tuple of float, optional
+        ``(tilt_deg, axis_deg)``: the rotor's plane seen obliquely, as :func:`~engine.tacho.roi.rotor_tilt`
+        finds it. A circle of radius ``r`` in its plane is an ellipse in the image, ``r`` along the
+        axis (``axis_deg`` from the image's x axis towards its y axis) and ``r cos(tilt)`` across it;
+        the samples lie on those ellipses, so that a turn of the rotor is a shift along ``phi``.
     """
 
-    def __init__(self, radii, n_bins: int = 720, center: tuple[float, float] = (0.0, 0.0)):
+    def __init__(self, radii, n_bins: int = 720, center: tuple[float, float] = (0.0, 0.0),
+                 tilt: tuple[float, float] | None = None):
         r = np.asarray(radii, dtype=np.float64)[:, None]
         phi = TWO_PI * np.arange(n_bins)[None, :] / n_bins
         self.radii = r[:, 0].copy()
-        self._dx = (r * np.cos(phi)).astype(np.float32)
-        self._dy = (-r * np.sin(phi)).astype(np.float32)
+        dx, dy = r * np.cos(phi), -r * np.sin(phi)
+        self.tilt = None if tilt is None or not tilt[0] else (float(tilt[0]), float(tilt[1]))
+        if self.tilt is not None:
+            m = plane_to_image(*self.tilt)
+            dx, dy = m[0, 0] * dx + m[0, 1] * dy, m[1, 0] * dx + m[1, 1] * dy
+        self._dx = dx.astype(np.float32)
+        self._dy = dy.astype(np.float32)
         # as PolarSampler: rows weighted so that every px of the annulus counts about equally
         self.row_weight = np.sqrt(r[:, 0] / r.max()).astype(np.float32)[:, None]
         self.n_bins = int(n_bins)

@@ -235,6 +235,8 @@ class PolarResult:
     rpm_either_direction: bool = False  # rpm_range bounds the magnitude: either direction
     elapsed_s: float = 0.0
     stats: dict = field(default_factory=dict)
+    #: (tilt_deg, axis_deg): the rotor seen obliquely, its annulus sampled along ellipses (None: face on)
+    tilt: tuple[float, float] | None = None
 
     @property
     def verdict(self) -> str:
@@ -265,6 +267,8 @@ class PolarResult:
             "path": self.path,
             "center": [self.center_x, self.center_y],
             "radii_px": list(self.radii_px),
+            "tilt_deg": 0.0 if self.tilt is None else self.tilt[0],
+            "tilt_axis_deg": None if self.tilt is None else self.tilt[1],
             "n_bins": self.n_bins,
             "fps": self.fps,
             "symmetry": self.symmetry,
@@ -307,7 +311,7 @@ class _Measure:
 
     def __init__(self, radii: np.ndarray, n_bins: int, center: tuple[float, float], probing: bool,
                  symmetry: int | None, readout_s: float = 0.0, frame_height: int = 1080,
-                 rpm_range: list[tuple[float, float]] | None = None):
+                 rpm_range: list[tuple[float, float]] | None = None, tilt: tuple[float, float] | None = None):
         self.readout_per_px = readout_s / frame_height  # s per image row
         self.rpm_range = rpm_range  # signed intervals (see _ranges_of)
         # rolling shutter: per alias offset k, the pairs' rotation measured with the shear of that speed
@@ -315,7 +319,8 @@ class _Measure:
         self.alt: dict[int, dict[int, tuple[float, float]]] = {}
         self.alt_blocks: dict[int, set[int]] = {}  # per alias, the kept blocks measured for it so far
         self.spill = _Spill()
-        self.sampler = AnnulusSampler(radii, n_bins, center)
+        # (seen obliquely: the annulus' circles are ellipses in the image, see AnnulusSampler)
+        self.sampler = AnnulusSampler(radii, n_bins, center, tilt=tilt)
         self.n_bins = n_bins
         self.probing = probing  # radii not chosen yet: the first block decides
         self.rows: np.ndarray | None = None  # the probe's rows it chose
@@ -405,7 +410,8 @@ class _Measure:
             rows = self._choose_rows(stack)
             self.rows = rows  # (the parallel decode unwraps the later frames at these rows only)
             stack = stack[:, rows]
-            self.sampler = AnnulusSampler(self.sampler.radii[rows], self.n_bins, self.sampler.center)
+            self.sampler = AnnulusSampler(self.sampler.radii[rows], self.n_bins, self.sampler.center,
+                                          tilt=self.sampler.tilt)
             self.probing = False
         lead = led or self.leads(self.frames[0])
         if lead and not led:
@@ -1400,7 +1406,8 @@ def _track_polar(path, info, n_total, center_x, center_y, radii, symmetry, rpm_r
     """:func:`track_polar` past its checks of the parameters (``pool``: the started workers, or None)."""
     # (from the Y plane, as the frames are unwrapped from: the centre is found while the decoders wait for it)
     # (with the workers started, the centre's frames are decoded in two threads too: they would wait idle)
-    cx, cy, why = rotation_center(path, info, center_x, center_y, luma_plane=True, threads=2 if pool else 1)
+    cx, cy, why, tilt = rotation_center(path, info, center_x, center_y, luma_plane=True, threads=2 if pool else 1,
+                                        tilt=True)
     unusable_because: list[str] = [why] if why else []
     if radii is None:
         r_lo, r_hi = _auto_radii_probe(cx, cy, info.width, info.height)
@@ -1417,7 +1424,7 @@ def _track_polar(path, info, n_total, center_x, center_y, radii, symmetry, rpm_r
 
     def measure():
         return _Measure(probe_radii, n_bins, (cx - crop.x0, cy - crop.y0), probing, symmetry,
-                        readout_s=readout_s, frame_height=info.height, rpm_range=ranges)
+                        readout_s=readout_s, frame_height=info.height, rpm_range=ranges, tilt=tilt)
 
     meas = measure()
     try:
@@ -1668,7 +1675,7 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
         candidates_t_s=(float(t[main.pairs[0] - 1]), float(t[main.pairs[-1]])) if main is not None and candidates
         else None,
         reason=reason, quality=quality, readout_s=readout_s, lowpass_order=order, lowpass_cutoff=cutoff,
-        rpm_range=rpm_range, stats=stats,
+        rpm_range=rpm_range, stats=stats, tilt=meas.sampler.tilt,
     )
 
 

@@ -155,7 +155,7 @@ def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
     """Decode and unwrap frames ``[task["start"], task["stop"])`` (see the module's doc).
 
     ``task``: ``seg``, ``start``, ``stop``, ``crop`` (x0, y0, size),
-    ``center`` (crop px), ``n_bins``, ``block_frames``, ``probe`` (the probe's
+    ``center`` (crop px), ``tilt`` (the annulus' ellipses, see :class:`AnnulusSampler`), ``n_bins``, ``block_frames``, ``probe`` (the probe's
     radii), ``split`` (the frames before it are the probe block: sampled at the
     probe's radii, weighted), ``chosen`` (a :class:`ChosenRows`) and, optionally,
     ``limit`` (a :class:`Limit`: the segment then ends where it says). A run of
@@ -174,7 +174,8 @@ def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
     def unwrap(kind: str, gray: np.ndarray) -> np.ndarray:
         if kind not in samplers:
             radii = chosen.radii if kind == "chosen" else task["probe"]
-            samplers[kind] = (AnnulusSampler(np.asarray(radii, dtype=np.float64), n_bins, center), kind != "bare")
+            samplers[kind] = (AnnulusSampler(np.asarray(radii, dtype=np.float64), n_bins, center,
+                                             tilt=task.get("tilt")), kind != "bare")
         sampler, weighted = samplers[kind]
         # unweighted ("bare"): the rows are chosen later (by the parent, from the first block), which
         # takes its rows of these samples and weights them exactly as AnnulusSampler.sample would

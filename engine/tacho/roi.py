@@ -92,6 +92,141 @@ def _radial_asymmetries(img32: np.ndarray, cx: np.ndarray, cy: np.ndarray, r_max
     return out
 
 
+def _ellipse_asymmetries(img32: np.ndarray, cx: float, cy: float, r_max: float, shapes: np.ndarray,
+                         n_angles: int = 96, n_radii: int = 48) -> np.ndarray:
+    """:func:`radial_asymmetry` along ellipses instead of circles, about ``(cx, cy)``: one per shape
+    ``(tilt_deg, axis_deg)`` of ``shapes`` (k, 2) (see :func:`~engine.tacho.evidence.plane_to_image`),
+    the ellipses' long semi-axes ``1..r_max`` px; in one remap."""
+    r = np.linspace(1.0, max(float(r_max), 2.0), n_radii)[:, None]
+    a = np.linspace(0.0, 2.0 * np.pi, n_angles, endpoint=False)[None, :]
+    u, v = r * np.cos(a), r * np.sin(a)
+    t = np.radians(shapes[:, 0])[:, None, None]
+    psi = np.radians(shapes[:, 1])[:, None, None]
+    c, s = np.cos(psi), np.sin(psi)
+    # (u, v) in the plane's axes (along, across the tilt axis), foreshortened across, into the image's
+    al, ac = u[None], v[None] * np.cos(t)
+    xs = (cx + al * c - ac * s).astype(np.float32)
+    ys = (cy + al * s + ac * c).astype(np.float32)
+    k = shapes.shape[0]
+    ring = cv2.remap(img32, xs.reshape(k * n_radii, n_angles), ys.reshape(k * n_radii, n_angles), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REFLECT).reshape(k, n_radii, n_angles)
+    # (each shape's variance along its ellipses over one scale for all: the circles' variance over the disc. A
+    # shape's own total would reward one that crosses the rotor's rings, since crossing them adds to both)
+    along = ring.var(axis=2).mean(axis=1)
+    return along / total if (total := float(ring_circle_var(img32, cx, cy, r_max, n_angles, n_radii))) > 0 \
+        else np.ones(k)
+
+
+def ring_circle_var(img32, cx, cy, r_max, n_angles=96, n_radii=48) -> float:
+    """The variance of ``img32`` over the circles :func:`_ellipse_asymmetries` samples face on."""
+    r = np.linspace(1.0, max(float(r_max), 2.0), n_radii)[:, None]
+    a = np.linspace(0.0, 2.0 * np.pi, n_angles, endpoint=False)[None, :]
+    xs = (cx + r * np.cos(a)).astype(np.float32)
+    ys = (cy + r * np.sin(a)).astype(np.float32)
+    return float(cv2.remap(img32, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT).var())
+
+
+#: a tilt is taken where the ellipses it gives are this much less asymmetric than circles, and from this tilt on
+TILT_GAIN = 0.9
+TILT_MIN_DEG = 6.0
+TILT_MAX_DEG = 60.0
+#: the std map is smoothed by this much (its px) before the ellipses are compared
+TILT_SMOOTH_PX = 2.0
+
+
+def rotor_tilt(std: np.ndarray, cx: float, cy: float, r_max: float) -> tuple[float, float]:
+    """How obliquely a rotor is seen, from the temporal standard deviation ``std`` of the frames about its
+    centre ``(cx, cy)`` (within ``r_max`` px): ``(tilt_deg, axis_deg)``, ``(0, 0)`` for face on.
+
+    A turning rotor's std is the same all around each circle of its plane; seen at a tilt, those
+    circles are ellipses (:func:`~engine.tacho.evidence.plane_to_image`). The shape whose ellipses
+    ``std`` varies least along (:func:`_ellipse_asymmetries`; a grid of tilts and axes, then a finer
+    one about the best) is taken where it is clearly (:data:`TILT_GAIN`) better than circles and at
+    least :data:`TILT_MIN_DEG`: below that, the angles it foreshortens are off by under 0.6 %.
+    """
+    # (smoothed: a rotor turning by about a fifth of a turn between the frames summed leaves its texture's
+    # speckle in the map, which varies along every ellipse alike; the rotor's outline is what tells them apart)
+    img = cv2.GaussianBlur(std.astype(np.float32), (0, 0), TILT_SMOOTH_PX)
+    circle = float(_ellipse_asymmetries(img, cx, cy, r_max, np.zeros((1, 2)))[0])
+    tilts, axes = np.arange(4.0, TILT_MAX_DEG + 1e-9, 4.0), np.arange(0.0, 180.0, 10.0)
+    grid = np.array([(t, a) for t in tilts for a in axes])
+    v = _ellipse_asymmetries(img, cx, cy, r_max, grid)
+    t0, a0 = grid[int(np.argmin(v))]
+    fine = np.array([(t, a % 180.0) for t in np.arange(max(t0 - 3.0, 1.0), min(t0 + 3.0, TILT_MAX_DEG) + 1e-9, 1.0)
+                     for a in np.arange(a0 - 8.0, a0 + 8.0 + 1e-9, 2.0)])
+    vf = _ellipse_asymmetries(img, cx, cy, r_max, fine)
+    i = int(np.argmin(vf))
+    if not (vf[i] < TILT_GAIN * circle and fine[i, 0] >= TILT_MIN_DEG):
+        return 0.0, 0.0
+    tilt, axis = float(fine[i, 0]), float(fine[i, 1])
+    # ... and only where the map's rings and rims are where those ellipses put them: how far out each ray
+    # meets the map's radial pattern must follow the ellipse too (a shaking camera leaves a rim that is
+    # brighter along the shake than across it: seen, a face-on rotor whose std matched 31 deg ellipses best)
+    h, w = std.shape
+    # (as far as the map reaches: a rotor that fills the frame's height has its rim past r_max)
+    geo = _ray_scale_tilt(std, cx, cy, max(r_max, min(cx, cy, w - 1 - cx, h - 1 - cy) - 1.0))
+    if geo is None:
+        return 0.0, 0.0
+    g_tilt, g_axis, explained = geo
+    if explained < TILT_EXPLAINED or abs(g_tilt - tilt) > TILT_AGREE_DEG or \
+            abs((g_axis - axis + 90.0) % 180.0 - 90.0) > TILT_AGREE_AXIS_DEG:
+        return 0.0, 0.0
+    return tilt, axis
+
+
+#: the ellipse fitted to the rays' scales must explain this share of their variation, and agree within these
+TILT_EXPLAINED = 0.15
+TILT_AGREE_DEG = 5.0
+TILT_AGREE_AXIS_DEG = 15.0
+
+
+def _ray_scale_tilt(std: np.ndarray, cx: float, cy: float, r_max: float, n_rays: int = 72, step: float = 0.01,
+                    inner: float = 0.15, reach: int = 40) -> tuple[float, float, float] | None:
+    """The tilt ``(tilt_deg, axis_deg, explained)`` of the ellipse that best fits how far out along each of
+    ``n_rays`` rays about ``(cx, cy)`` the ``std`` map's radial pattern lies.
+
+    Each ray is sampled at log-spaced radii (``step`` apart, from ``r_max`` in to ``inner * r_max``); its
+    scale is the shift (at most ``reach`` steps) that best correlates it with the rays' median profile,
+    so a ring at radius ``rho`` on one ray and at ``rho * s`` on another gives ``log s``. An ellipse's rays
+    scale as ``1 / sqrt(cos^2 d + sin^2 d / cos^2 tilt)`` (``d`` the ray's angle from its axis). ``explained``
+    is the share of the scales' variance that the fitted ellipse accounts for. None without a profile to
+    correlate.
+    """
+    img = cv2.GaussianBlur(std.astype(np.float32), (0, 0), 1.0)
+    n_j = int(np.log(1.0 / inner) / step)
+    if n_j <= 2 * reach + 8:
+        return None
+    rho = float(r_max) * np.exp(-step * np.arange(n_j))[None, :]
+    ang = np.linspace(0.0, 2.0 * np.pi, n_rays, endpoint=False)
+    xs = (cx + rho * np.cos(ang)[:, None]).astype(np.float32)
+    ys = (cy + rho * np.sin(ang)[:, None]).astype(np.float32)
+    prof = cv2.remap(img, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT).astype(np.float64)
+    ref = np.median(prof, axis=0)[reach:n_j - reach]
+    ref = ref - ref.mean()
+    if not np.linalg.norm(ref) > 0:
+        return None
+    ref /= np.linalg.norm(ref)
+    win = np.lib.stride_tricks.sliding_window_view(prof, ref.size, axis=1)  # (rays, 2 reach + 1, len)
+    win = win - win.mean(axis=2, keepdims=True)
+    norm = np.linalg.norm(win, axis=2)
+    cc = np.einsum("asl,l->as", win, ref) / np.where(norm > 0, norm, np.inf)
+    shift = np.argmax(cc, axis=1) - reach  # (the ray's pattern lies exp(-step * shift) times as far out)
+    log_s = -step * shift.astype(np.float64)
+    log_s -= log_s.mean()
+    total = float(log_s @ log_s)
+    if not total > 0:
+        return None
+    tilts = np.arange(1.0, TILT_MAX_DEG + 1e-9, 1.0)
+    axes = np.arange(0.0, 180.0, 3.0)
+    q = np.cos(np.radians(tilts))[:, None, None]
+    d = ang[None, None, :] - np.radians(axes)[None, :, None]
+    model = -0.5 * np.log(np.cos(d) ** 2 + np.sin(d) ** 2 / q ** 2)  # (tilts, axes, rays)
+    model -= model.mean(axis=2, keepdims=True)
+    resid = ((log_s[None, None, :] - model) ** 2).sum(axis=2)
+    i, j = np.unravel_index(int(np.argmin(resid)), resid.shape)
+    return float(tilts[i]), float(axes[j]), 1.0 - float(resid[i, j]) / total
+
+
 #: an estimate is replaced by a nearby point this much less radially asymmetric (a clear improvement)
 ASYMMETRY_GAIN = 0.7
 #: the refinement may leave the mean this much more radially asymmetric (it matches the reflection, not circles)
@@ -132,7 +267,7 @@ def _symmetric_center(img: np.ndarray, cx: float, cy: float, reach: float, r_max
 
 
 def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: float = 0.25,
-                luma_plane: bool = False, threads: int = 1) -> tuple[float, float]:
+                luma_plane: bool = False, threads: int = 1, tilt: bool = False):
     """Rotation centre (full-frame px) from the first ``seconds`` of video.
 
     ``luma_plane``: from the decoder's Y plane (:func:`~engine.tacho.video.iter_frames`'
@@ -140,7 +275,9 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     colour conversion and works on one channel instead of three (about a third of the CPU
     time at 1080p); the centre found moves by a fraction of a pixel. The polar method's.
     With it, ``threads >= 2`` decodes the two halves of those seconds side by side, split
-    at a key frame (:func:`_luma_sums_split`): the same centre, sooner.
+    at a key frame (:func:`_luma_sums_split`): the same centre, sooner. With ``tilt``, returns
+    ``(cx, cy, (tilt_deg, axis_deg))``: also how obliquely the rotor is seen (:func:`rotor_tilt`,
+    from the same std map).
 
     Raises
     ------
@@ -165,6 +302,7 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     r_max = min(cx, cy, w_s - 1 - cx, h_s - 1 - cy, 0.45 * min(h_s, w_s))
     if r_max >= 4:
         cx, cy = _symmetric_center(std, cx, cy, 0.1 * min(h_s, w_s), r_max)
+    shape = rotor_tilt(std, cx, cy, r_max) if tilt and r_max >= 8 else (0.0, 0.0)
     cx, cy = (cx + 0.5) / scale - 0.5, (cy + 0.5) / scale - 0.5
     # refine on the full-resolution mean image around the coarse centre
     size = default_size(info.height)
@@ -182,8 +320,8 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     half_r = 0.5 * size - 1.0
     coarse = radial_asymmetry(mean_roi, cx - x0, cy - y0, half_r)
     if radial_asymmetry(mean_roi, fx, fy, half_r) > coarse + REFINE_SLACK:
-        return cx, cy
-    return x0 + fx, y0 + fy
+        return (cx, cy, shape) if tilt else (cx, cy)
+    return (x0 + fx, y0 + fy, shape) if tilt else (x0 + fx, y0 + fy)
 
 
 def _small(image: np.ndarray, scale: float) -> tuple[np.ndarray, bool]:
@@ -276,7 +414,7 @@ NO_ROTATION_REASON = "nothing turns in the first seconds: no rotation centre fou
 
 
 def rotation_center(path: str, info, center_x: float | None = None, center_y: float | None = None,
-                    luma_plane: bool = False, threads: int = 1) -> tuple[float, float, str | None]:
+                    luma_plane: bool = False, threads: int = 1, tilt: bool = False):
     """The rotation centre to track about, full-frame px, and why the result is unusable if it is.
 
     A given centre is checked against the frame (:class:`BadParameter`
@@ -284,17 +422,20 @@ def rotation_center(path: str, info, center_x: float | None = None, center_y: fl
     turns (a black or still video) the frame's middle is returned with
     :data:`NO_ROTATION_REASON`, so that the caller still gives a result with
     a verdict that says why. ``info`` is the file's :func:`probe`; ``luma_plane`` and
-    ``threads`` as :func:`auto_center`'s.
+    ``threads`` as :func:`auto_center`'s. With ``tilt``, a fourth value: ``(tilt_deg, axis_deg)``
+    as :func:`auto_center` finds it, ``(0, 0)`` (face on) where the centre is given or not found.
     """
+    face_on = (0.0, 0.0)
     if center_x is None:
         try:
-            cx, cy = auto_center(path, luma_plane=luma_plane, threads=threads)
+            found = auto_center(path, luma_plane=luma_plane, threads=threads, tilt=tilt)
         except NoRotation:
             if info.n_frames < 2:
                 raise
-            return (info.width - 1) / 2.0, (info.height - 1) / 2.0, NO_ROTATION_REASON
-        return cx, cy, None
+            mid = (info.width - 1) / 2.0, (info.height - 1) / 2.0, NO_ROTATION_REASON
+            return mid + (face_on,) if tilt else mid
+        return (found[0], found[1], None, found[2]) if tilt else (found[0], found[1], None)
     cx, cy = float(center_x), float(center_y)
     if not (0 <= cx < info.width and 0 <= cy < info.height):
         raise BadParameter(f"center {cx:g},{cy:g} lies outside the {info.width}x{info.height} frame", param="center")
-    return cx, cy, None
+    return (cx, cy, None, face_on) if tilt else (cx, cy, None)

@@ -23,8 +23,8 @@ def _background(seed, h=360, w=640):
 
 
 def _clip(tmp_path, symmetry, kind, top, *, fps=30.0, mark=False, blades=True, seconds=4.0, direction=1, seed=0,
-          **camera):
-    radius, center = 150.0, (330.0, 178.0)
+          radius=150.0, **camera):
+    center = (330.0, 178.0)
     tex = warp.noise_texture(radius, symmetry=symmetry, seed=seed, blades=blades, mark=mark)
     motion = warp.make_motion(kind, top, seconds, direction=direction, seed=seed)
     cam = warp.Camera(fps=fps, seconds=seconds, seed=seed, **camera)
@@ -82,3 +82,35 @@ def test_a_bladed_rotor_running_up_from_rest_is_followed_through_its_aliases(tmp
     assert not res.ambiguous
     late = res.t_s > 4.0
     assert res.valid[late].mean() > 0.5
+
+
+@pytest.mark.parametrize("n_blades, tilt_deg, axis_deg", [(2, 30.0, 35.0), (1, 25.0, 120.0)])
+def test_a_rotor_seen_obliquely_is_unwrapped_along_its_ellipses(tmp_path, n_blades, tilt_deg, axis_deg):
+    # a marked 2-blade and a 1-blade rotor at 1.5 rev/s seen 25-30 deg off square: sampled on circles,
+    # its angles are foreshortened by up to 1/cos(tilt) - 1 (15 % at 30 deg), twice a turn. The tilt is
+    # found from the frames' std map (its rim and the blades' inner ends are ellipses) and the annulus
+    # taken along them. (Without the tilt both came out unusable.)
+    path, motion = _clip(tmp_path, n_blades, "constant", 1.5, mark=n_blades > 1, readout_s=0.01, exposure_s=0.003,
+                         noise_sigma=1.5, tilt_deg=tilt_deg, tilt_axis_deg=axis_deg, seed=7, radius=165.0)
+    res = track_polar(path, readout_s=0.01)
+    tilt, axis = res.tilt
+    assert abs(tilt - tilt_deg) <= 3.0 and abs((axis - axis_deg + 90.0) % 180.0 - 90.0) <= 6.0, res.tilt
+    lies, truth, top = _lies(res, motion)
+    assert lies == 0 and res.valid.mean() > 0.6
+    ok = res.valid
+    assert float(np.sqrt(np.mean((res.rev_per_s[ok] - truth[ok]) ** 2)) / top) < 0.003
+
+
+def test_a_rotor_seen_square_on_is_sampled_on_circles(tmp_path):
+    path, _ = _clip(tmp_path, 3, "constant", 1.5, readout_s=0.01, exposure_s=0.003, noise_sigma=1.5, seed=8)
+    assert track_polar(path, readout_s=0.01).tilt is None
+
+
+def test_two_workers_sample_a_tilted_rotor_as_one_does(tmp_path):
+    path, _ = _clip(tmp_path, 3, "ripple", 1.5, readout_s=0.01, exposure_s=0.003, noise_sigma=1.5, tilt_deg=28.0,
+                    tilt_axis_deg=60.0, seed=9, radius=165.0)
+    one = track_polar(path, readout_s=0.01, workers=1)
+    two = track_polar(path, readout_s=0.01, workers=2)
+    assert one.tilt is not None and one.tilt == two.tilt
+    for name in ("frame", "t_s", "angle_rad", "rev_per_s", "valid"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(two, name), err_msg=name)

@@ -85,3 +85,22 @@ def test_two_threads_find_the_centre_a_read_in_order_finds(tmp_path, monkeypatch
     assert name != "gop.avi" or split == [True]
     assert two == one
     assert np.hypot(two[0] - np.mean(truth.inner_x), two[1] - np.mean(truth.inner_y)) < 1.0
+
+
+def test_rotor_tilt_is_the_shape_whose_ellipses_the_std_map_is_constant_along():
+    # a synthetic std map: a disc of radially varying std seen at 24 deg about an axis at 50 deg, over noise
+    from engine.tacho.evidence import plane_to_image
+    from engine.tacho.roi import rotor_tilt
+
+    rng = np.random.default_rng(3)
+    h, w, cx, cy = 160, 220, 105.3, 77.8
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    inv = np.linalg.inv(plane_to_image(24.0, 50.0))
+    px = inv[0, 0] * (xx - cx) + inv[0, 1] * (yy - cy)
+    py = inv[1, 0] * (xx - cx) + inv[1, 1] * (yy - cy)
+    r = np.hypot(px, py)
+    std = np.where(r < 60, 0.2 + 0.1 * np.cos(r / 6.0), 0.02) + rng.normal(0, 0.01, (h, w))
+    tilt, axis = rotor_tilt(std, cx, cy, 70.0)
+    assert abs(tilt - 24.0) <= 2.0 and abs(axis - 50.0) <= 4.0
+    face_on = np.where(np.hypot(xx - cx, yy - cy) < 60, 0.2 + 0.1 * np.cos(np.hypot(xx - cx, yy - cy) / 6.0), 0.02)
+    assert rotor_tilt(face_on + rng.normal(0, 0.01, (h, w)), cx, cy, 70.0) == (0.0, 0.0)
