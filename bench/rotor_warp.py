@@ -16,8 +16,8 @@ rolling shutter, over the still picture, through other encoders. Each seeded dra
 * a motion (constant, ripple, run-up, run-down, stop-start), below or above the
   blade-pass aliasing limit, either direction;
 * a camera: 30 or 60 fps, readout 0-30 ms, exposure 0.5-10 ms, sensor noise,
-  100 Hz flicker, a little shake, a scale, libx264 (crf 18-32, B-frames, timestamp
-  jitter) or OpenCV's mp4v.
+  100 Hz flicker, a little shake, a scale, in half the draws a tilt of 5-30 deg off
+  square, libx264 (crf 18-32, B-frames, timestamp jitter) or OpenCV's mp4v.
 
 The scores are rotor_family's (:func:`rotor_family.score`): verdict, valid
 fraction, IAS RMS, **lies** (valid samples more than 2 % off), and for an
@@ -101,7 +101,10 @@ def draw(seed: int, real_dir: str | None):
         flicker=float(rng.choice([0.0, rng.uniform(0.0, 0.04)])), shake_px=float(rng.choice([0.0, 0.0, rng.uniform(0, 1.0)])),
         scale=float(rng.choice([1.0, 1.0, 1080.0 / h if h < 1080 else 0.5])), codec=codec,
         crf=int(rng.integers(18, 33)), bframes=bool(rng.random() < 0.5),
-        jitter_s=float(rng.choice([0.0, 0.002])) if codec == "h264" else 0.0, seed=seed)
+        jitter_s=float(rng.choice([0.0, 0.002])) if codec == "h264" else 0.0,
+        # (half the draws square on, half 5-30 deg off, as a phone is held)
+        tilt_deg=float(rng.uniform(5.0, 30.0)) if rng.random() < 0.5 else 0.0, tilt_axis_deg=float(rng.uniform(0, 180)),
+        seed=seed)
     return dict(bg=bg, tex=tex, center=(cx, cy), radius=radius, symmetry=n, kind=kind, mark=mark,
                 motion=motion, motion_kind=motion_kind, camera=cam, top=top, above=top > limit)
 
@@ -116,6 +119,7 @@ def run_draw(seed: int, out_dir: str, real_dir: str | None, readout: bool = True
     os.remove(path)
     scored = score(res, d["motion"].speed)
     return dict(seed=seed, kind=d["kind"], symmetry=d["symmetry"], mark=d["mark"], profile=d["motion_kind"],
+                tilt=cam.tilt_deg, tilt_found=float((res.meta.polar or {}).get("tilt_deg") or 0.0),
                 fps=cam.fps, codec=cam.codec, readout_ms=1e3 * cam.readout_s, above=d["above"], **scored)
 
 
@@ -140,6 +144,7 @@ def main(argv=None) -> int:
             amb = f"ambiguous, truth {'listed' if r['listed'] else 'NOT listed'}{near}" if r["ambiguous"] else \
                 f"resolved by {r['resolved_by']}"
             print(f"seed {r['seed']:5d} {r['kind']:7s} {r['symmetry']}-fold{'+mark' if r['mark'] else '     '} "
+                  f"tilt {r['tilt']:4.1f} (found {r['tilt_found']:4.1f}) "
                   f"{r['profile']:9s} {r['fps']:.0f} fps {r['codec']:4s} ro {r['readout_ms']:4.1f} ms "
                   f"top {r['top']:5.2f} rev/s {'above' if r['above'] else 'below'} {r['verdict']:9s} "
                   f"valid {r['valid']:.2f} rms {r['rms']:7.3f} % lies {r['lies']} {amb}", flush=True)

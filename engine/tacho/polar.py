@@ -161,6 +161,9 @@ MARK_MIN_DEG_PER_FRAME = 2.0
 MARK_FIXED_DEG_PER_FRAME = 8.0
 #: continuity survives weak stretches up to this long
 GAP_S = 0.3
+#: the speed a pair is predicted at: the line through this many last trusted speeds (an accelerating
+#: rotor's next rotation; the median of the last three lags it by two frames' change)
+TREND_PAIRS = 4
 #: a strong pair whose increment jumps off the predicted one by more than this is not trusted
 JUMP_DEG = 4.0
 JUMP_REL = 0.1
@@ -886,6 +889,22 @@ class _Continuity:
         self.gap_s = 0.0
         self.dt_med: float | None = None
         self.dts: list[float] = []
+        self.t_s = 0.0  # time since the first frame
+        self.rate_t: list[float] = []  # the mid time of each pair in ``rates``
+
+    def _predicted_rate(self, t_s: float) -> float:
+        """The speed expected at ``t_s`` (rad/s): the line through the last (up to TREND_PAIRS, at least 3)
+        trusted speeds where they are close together and recent (within GAP_S), else the median of the last
+        three."""
+        med = float(np.median(self.rates[-3:]))
+        if len(self.rates) < 3 or self.dt_med is None or self.dt_med <= 0:
+            return med
+        t = np.asarray(self.rate_t[-TREND_PAIRS:])
+        if t[-1] - t[0] > 2.0 * (t.size - 1) * self.dt_med or t_s - t[-1] > GAP_S:
+            return med  # (across a gap: no trend to extend)
+        r = np.asarray(self.rates[-TREND_PAIRS:])
+        slope, icpt = np.polyfit(t - t[-1], r, 1)
+        return float(icpt + slope * (t_s - t[-1]))
 
     def step(self, lag: float, height: float, dt: float, n_sym: int) -> None:
         period = TWO_PI / n_sym
@@ -896,7 +915,8 @@ class _Continuity:
         if self.dt_med is None or len(self.dts) % 16 == 1:
             self.dt_med = float(np.median(self.dts))
         m = max(1, int(round(dt / self.dt_med))) if self.dt_med > 0 else 1
-        pred = float(np.median(self.rates[-3:])) * dt if self.rates else None
+        pred = self._predicted_rate(self.t_s + 0.5 * dt) * dt if self.rates else None
+        self.t_s += dt
         ok = np.isfinite(lag) and np.isfinite(height) and height >= MIN_PEAK and dt > 0
         if ok:
             d = _nearest_zero(lag, period)
@@ -917,6 +937,7 @@ class _Continuity:
                     return
             self.gap_s = 0.0
             self.rates.append(d / dt)
+            self.rate_t.append(self.t_s - 0.5 * dt)
             self._push(d, True, False, m, new_segment)
         else:
             self.gap_s += dt

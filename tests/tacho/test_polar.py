@@ -454,13 +454,14 @@ def test_a_blurred_strobe_running_down_is_not_a_standstill(tmp_path, monkeypatch
     r = _track(path, cfg)
     assert r.resolved_by != "standstill" and not r.valid.any(), r.reason
     assert "blurred" in r.reason
-    # without the blur check the "standstill" settles the alias 60 deg/frame off, and is believed
+    # without the blur check the "standstill" settles the alias 60 deg/frame off (10 rev/s; believed, with
+    # valid samples, while the continuity still followed the median of the last speeds)
     monkeypatch.setattr(polar, "STILL_SHARP_RATIO", 0.0)
     fooled = _track(path, cfg)
     truth = scene_params(cfg).profile.rev_per_s(fooled.t_s)
     assert fooled.resolved_by == "standstill"
-    ok = fooled.valid
-    assert ok.any() and np.all(np.abs(fooled.rev_per_s[ok] - truth[ok]) > 1.0)  # 10 rev/s off, all of them
+    fin = np.isfinite(fooled.rev_per_s)
+    assert fin.any() and np.median(np.abs(fooled.rev_per_s[fin] - truth[fin])) > 1.0
 
 
 def test_a_rotor_creeping_under_3_deg_per_frame_is_not_confirmed(tmp_path_factory):
@@ -547,3 +548,23 @@ def test_a_blurred_rotor_coasting_to_a_stop_is_not_confirmed_where_the_static_sp
     assert np.sum(off & np.isfinite(r.rev_per_s)) > 20  # the biased block is there to be caught
     assert not (r.valid & off).any()
     assert any("static scene" in x for x in r.quality.reasons), r.quality.reasons
+
+
+@pytest.mark.parametrize("top_deg", [60.0, 120.0, 180.0])
+def test_continuity_follows_a_fast_run_up_through_the_aliases_without_a_break(top_deg):
+    # a 4-fold rotor (90 deg pitch) run up from rest to top_deg a frame along a smoothstep of 40 frames
+    # (at most 1.5 * top / 40 deg a frame per frame: 6.75 for 180, a 0-450 rpm start in 1.3 s at 30 fps),
+    # read modulo the pitch with 0.3 deg of noise: every pair is trusted, in one segment, on the true alias
+    from engine.tacho.polar import _Continuity
+
+    rng = np.random.default_rng(0)
+    n_sym, dt = 4, 1.0 / 30.0
+    x = np.clip(np.arange(70) / 40.0, 0.0, 1.0)
+    true = np.radians(top_deg * x * x * (3 - 2 * x))
+    cont = _Continuity()
+    cont.step(np.nan, 1.0, dt, n_sym)  # (the first frame)
+    for inc in true:
+        cont.step(float(np.mod(inc + np.radians(rng.normal(0, 0.3)), 2 * np.pi / n_sym)), 0.9, dt, n_sym)
+    assert all(cont.strong[1:]) and not any(cont.jump)
+    assert set(cont.seg) == {0}
+    assert np.abs(np.degrees(np.asarray(cont.inc[1:]) - true)).max() < 1.5
