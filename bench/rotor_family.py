@@ -127,6 +127,15 @@ def run_draw(seed: int, out_dir: str, method: str, shake_px: float = 0.0, readou
                 height=cfg.height, above=scored["top"] > limit, **scored)
 
 
+def outcome(r) -> str:
+    """One draw's scores (:func:`score`, with ``above``) as its line of the table ends."""
+    near = "" if r["nearest"] is None else f" (nearest {r['nearest']:.2f} %)"
+    how = f"ambiguous, truth {'listed' if r['listed'] else 'NOT listed'}{near}" if r["ambiguous"] else \
+        f"resolved by {r['resolved_by']}"
+    return (f"top {r['top']:5.2f} rev/s {'above' if r['above'] else 'below'} {r['verdict']:9s} "
+            f"valid {r['valid']:.2f} rms {r['rms']:7.3f} % lies {r['lies']} {how}")
+
+
 def summary(rows) -> None:
     """Print the family's verdicts, RMS over the unambiguous draws, the candidates' listing and the lies."""
     clear = [r for r in rows if not r["ambiguous"] and np.isfinite(r["rms"])]
@@ -158,13 +167,8 @@ def main(argv=None) -> int:
         for seed in range(args.seed_base, args.seed_base + args.draws):
             r = run_draw(seed, d, args.method, args.shake_px, readout=not args.no_readout)
             rows.append(r)
-            near = "" if r["nearest"] is None else f" (nearest {r['nearest']:.2f} %)"
-            amb = f"ambiguous, truth {'listed' if r['listed'] else 'NOT listed'}{near}" if r["ambiguous"] else \
-                f"resolved by {r['resolved_by']}"
             print(f"seed {r['seed']:5d} {r['blades']:2d} blades {r['marker']:8s} {r['profile']:9s} "
-                  f"{r['height']:4d}p {r['fps']:.0f} top {r['top']:5.2f} rev/s {'above' if r['above'] else 'below'} "
-                  f"{r['verdict']:9s} valid {r['valid']:.2f} rms {r['rms']:7.3f} % lies {r['lies']} {amb}",
-                  flush=True)
+                  f"{r['height']:4d}p {r['fps']:.0f} {outcome(r)}", flush=True)
     print(f"\nrotors={len(rows)} seeds {args.seed_base}..{args.seed_base + args.draws - 1} method={args.method}"
           f"{f' shake {args.shake_px:g} px' if args.shake_px else ''}")
     summary(rows)

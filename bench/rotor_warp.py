@@ -40,7 +40,7 @@ import numpy as np
 from engine.synth import warp
 from engine.tacho.models import TrackParams
 from engine.tacho.pipeline import track_video
-from rotor_family import score, summary
+from rotor_family import outcome, score, summary
 
 REAL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "shared", "real-videos")
 SECONDS = 5.0
@@ -140,14 +140,10 @@ def main(argv=None) -> int:
         for seed in range(args.seed_base, args.seed_base + args.draws):
             r = run_draw(seed, tmp, real, readout=not args.no_readout, workers=args.workers)
             rows.append(r)
-            near = "" if r["nearest"] is None else f" (nearest {r['nearest']:.2f} %)"
-            amb = f"ambiguous, truth {'listed' if r['listed'] else 'NOT listed'}{near}" if r["ambiguous"] else \
-                f"resolved by {r['resolved_by']}"
             print(f"seed {r['seed']:5d} {r['kind']:7s} {r['symmetry']}-fold{'+mark' if r['mark'] else '     '} "
                   f"tilt {r['tilt']:4.1f} (found {r['tilt_found']:4.1f}) "
-                  f"{r['profile']:9s} {r['fps']:.0f} fps {r['codec']:4s} ro {r['readout_ms']:4.1f} ms "
-                  f"top {r['top']:5.2f} rev/s {'above' if r['above'] else 'below'} {r['verdict']:9s} "
-                  f"valid {r['valid']:.2f} rms {r['rms']:7.3f} % lies {r['lies']} {amb}", flush=True)
+                  f"{r['profile']:9s} {r['fps']:.0f} fps {r['codec']:4s} ro {r['readout_ms']:4.1f} ms {outcome(r)}",
+                  flush=True)
     print(f"\nwarped rotors={len(rows)} seeds {args.seed_base}..{args.seed_base + args.draws - 1}"
           f"{' no readout' if args.no_readout else ''}")
     summary(rows)

@@ -92,11 +92,12 @@ def _radial_asymmetries(img32: np.ndarray, cx: np.ndarray, cy: np.ndarray, r_max
     return out
 
 
-def _ellipse_asymmetries(img32: np.ndarray, cx: float, cy: float, r_max: float, shapes: np.ndarray,
+def _ellipse_asymmetries(img32: np.ndarray, cx: float, cy: float, r_max: float, shapes: np.ndarray, total: float,
                          n_angles: int = 96, n_radii: int = 48) -> np.ndarray:
     """:func:`radial_asymmetry` along ellipses instead of circles, about ``(cx, cy)``: one per shape
     ``(tilt_deg, axis_deg)`` of ``shapes`` (k, 2) (see :func:`~engine.tacho.evidence.plane_to_image`),
-    the ellipses' long semi-axes ``1..r_max`` px; in one remap."""
+    the ellipses' long semi-axes ``1..r_max`` px; in one remap. ``total``: :func:`_circle_var`'s, the one
+    scale every shape's variance is taken over."""
     r = np.linspace(1.0, max(float(r_max), 2.0), n_radii)[:, None]
     a = np.linspace(0.0, 2.0 * np.pi, n_angles, endpoint=False)[None, :]
     u, v = r * np.cos(a), r * np.sin(a)
@@ -113,11 +114,10 @@ def _ellipse_asymmetries(img32: np.ndarray, cx: float, cy: float, r_max: float, 
     # (each shape's variance along its ellipses over one scale for all: the circles' variance over the disc. A
     # shape's own total would reward one that crosses the rotor's rings, since crossing them adds to both)
     along = ring.var(axis=2).mean(axis=1)
-    return along / total if (total := float(ring_circle_var(img32, cx, cy, r_max, n_angles, n_radii))) > 0 \
-        else np.ones(k)
+    return along / total if total > 0 else np.ones(k)
 
 
-def ring_circle_var(img32, cx, cy, r_max, n_angles=96, n_radii=48) -> float:
+def _circle_var(img32, cx, cy, r_max, n_angles=96, n_radii=48) -> float:
     """The variance of ``img32`` over the circles :func:`_ellipse_asymmetries` samples face on."""
     r = np.linspace(1.0, max(float(r_max), 2.0), n_radii)[:, None]
     a = np.linspace(0.0, 2.0 * np.pi, n_angles, endpoint=False)[None, :]
@@ -147,14 +147,15 @@ def rotor_tilt(std: np.ndarray, cx: float, cy: float, r_max: float) -> tuple[flo
     # (smoothed: a rotor turning by about a fifth of a turn between the frames summed leaves its texture's
     # speckle in the map, which varies along every ellipse alike; the rotor's outline is what tells them apart)
     img = cv2.GaussianBlur(std.astype(np.float32), (0, 0), TILT_SMOOTH_PX)
-    circle = float(_ellipse_asymmetries(img, cx, cy, r_max, np.zeros((1, 2)))[0])
+    total = _circle_var(img, cx, cy, r_max)
+    circle = float(_ellipse_asymmetries(img, cx, cy, r_max, np.zeros((1, 2)), total)[0])
     tilts, axes = np.arange(4.0, TILT_MAX_DEG + 1e-9, 4.0), np.arange(0.0, 180.0, 10.0)
     grid = np.array([(t, a) for t in tilts for a in axes])
-    v = _ellipse_asymmetries(img, cx, cy, r_max, grid)
+    v = _ellipse_asymmetries(img, cx, cy, r_max, grid, total)
     t0, a0 = grid[int(np.argmin(v))]
     fine = np.array([(t, a % 180.0) for t in np.arange(max(t0 - 3.0, 1.0), min(t0 + 3.0, TILT_MAX_DEG) + 1e-9, 1.0)
                      for a in np.arange(a0 - 8.0, a0 + 8.0 + 1e-9, 2.0)])
-    vf = _ellipse_asymmetries(img, cx, cy, r_max, fine)
+    vf = _ellipse_asymmetries(img, cx, cy, r_max, fine, total)
     i = int(np.argmin(vf))
     if not (vf[i] < TILT_GAIN * circle and fine[i, 0] >= TILT_MIN_DEG):
         return 0.0, 0.0
