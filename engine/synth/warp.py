@@ -17,7 +17,8 @@ frame of a real clip), or a seeded procedural texture. It shares no code with th
   a periodic running integral.
 * The rotor may be seen obliquely (``tilt_deg``: its disc an ellipse, its angles foreshortened).
 * The picture outside the disc stays still. There are options for sensor noise, lighting flicker
-  (a global gain), a hand-held shake (a smooth random translation of the whole
+  (a gain at ``flicker_hz`` on each row's exposure: with a rolling shutter, bands that roll
+  through the frame, as mains lighting gives), a hand-held shake (a smooth random translation of the whole
   frame) and a scale to the output size.
 * Frames are encoded as BGR and converted by the encoder's library: by PyAV
   (libx264, its default preset, B-frames allowed, optional timestamp jitter)
@@ -200,7 +201,8 @@ class Camera:
     readout_s: float = 0.0
     exposure_s: float = 0.004
     noise_sigma: float = 0.0  # 8-bit units
-    flicker: float = 0.0  # relative amplitude of a 100 Hz lighting gain
+    flicker: float = 0.0  # relative amplitude of the light's modulation at flicker_hz
+    flicker_hz: float = 100.0  # (twice the mains frequency)
     shake_px: float = 0.0  # rms of a smooth hand-held translation, source px
     scale: float = 1.0  # output size / source size
     codec: str = "h264"  # "h264" (PyAV libx264) or "mp4v" (OpenCV's writer)
@@ -286,7 +288,12 @@ def render_warped(path: str, background: np.ndarray, texture: np.ndarray, center
                 if frame.ndim == 2:
                     frame = frame[:, :, None]
             if cam.flicker > 0:
-                frame = frame * (1.0 + cam.flicker * np.sin(TWO_PI * 100.0 * t_k[k] + flick_ph))
+                # each row sees the light's mean over its own exposure (centred on its readout time):
+                # the modulation times sinc(f * exposure), and bands where the rows are read at different times
+                row_c = t_k[k] + cam.readout_s * np.arange(h) / h
+                gain = 1.0 + cam.flicker * np.sinc(cam.flicker_hz * cam.exposure_s) * np.sin(
+                    TWO_PI * cam.flicker_hz * row_c + flick_ph)
+                frame = frame * gain.astype(np.float32)[:, None, None]
             if (out_w, out_h) != (w, h):
                 frame = cv2.resize(frame, (out_w, out_h), interpolation=cv2.INTER_AREA if cam.scale < 1
                                    else cv2.INTER_LINEAR)

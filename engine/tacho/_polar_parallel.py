@@ -285,7 +285,8 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
             stack = stack[1:]
         elif led:
             stack[0] = meas.before[1]  # (the slot kept in front: the block is not copied to put it there)
-        meas.add_block(np.concatenate(block["index"]), np.concatenate(block["t"]), stack, led=led)
+        side = None if any(x is None for x in block["side"]) else np.concatenate(block["side"])
+        meas.add_block(np.concatenate(block["index"]), np.concatenate(block["t"]), stack, led=led, side=side)
         block = None
         if chosen.radii is None and not meas.probing:
             chosen.radii = meas.sampler.radii.copy()
@@ -310,7 +311,7 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
                 _raise(st["error"])
             if not st["pieces"]:
                 break  # the segment's end
-            index, t_s, images, kind = st["pieces"].pop(0)
+            index, t_s, images, kind, side = st["pieces"].pop(0)
             n = index.size
             if not (index[0] == expect and np.all(np.diff(index) == 1)):
                 raise ParallelFailed(f"segment from frame {a}: frames {index[0]}.. where {expect} was next")
@@ -320,7 +321,7 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
                 b0 = int(index[0]) // polar.BLOCK_FRAMES * polar.BLOCK_FRAMES
                 size = min(b0 + polar.BLOCK_FRAMES, n_total) - b0
                 lead = int(b0 > 0 and not meas.probing)  # a slot in front for the frame before the block
-                block = dict(first=b0, n=0, lead=lead, index=[], t=[],
+                block = dict(first=b0, n=0, lead=lead, index=[], t=[], side=[],
                              stack=np.empty((lead + size, meas.sampler.radii.size, n_bins), np.float32))
             at = block["lead"] + block["n"]
             dst = block["stack"][at:at + n]
@@ -334,6 +335,7 @@ def track_segments(path: str, meas, crop, n_total: int, pool: SegmentPool,
             del images
             block["index"].append(index)
             block["t"].append(t_s)
+            block["side"].append(side)
             block["n"] += n
             if progress is not None:
                 for j in range(n):

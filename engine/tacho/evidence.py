@@ -534,6 +534,79 @@ class AnnulusSampler(PolarSampler):
         return index, weight
 
 
+#: a lighting gain on the rows (a rolling shutter under flickering light) is undone where it varies by at
+#: least this much (the rms of its log over a block's frames and rows) ...
+BAND_MIN_RMS = 0.003
+#: ... and the two groups of columns it is read from agree on it: its rms at least this many times that of
+#: their difference (a camera's shake or a thing moving beside the rotor changes one group's rows, not both alike)
+BAND_AGREE = 3.0
+#: the rows are smoothed by a Gaussian of this fraction of their number (at least 2 rows): bands span
+#: hundreds (a period of height / (flicker frequency * readout time) rows)
+BAND_SMOOTH = 0.01
+#: rows counted: those whose median lies between these 8-bit levels in both groups (dark ones are mostly
+#: noise, bright ones clipped)
+BAND_LEVELS = (16.0, 240.0)
+
+
+def lighting_gain(side: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """The lighting's gain on each frame's rows, relative to the frames' (geometric) mean, where a rolling shutter under
+    flickering light puts bands on them; None where none is seen.
+
+    Mains lighting flickers at twice the mains frequency. A rolling shutter reads the rows one after
+    the other, so each row sees its own phase of the flicker: bright and dark bands that
+    roll through the frames. They move in the annulus as the rotor does not, and outweigh a faint
+    rotor (seen: a fan's blades under 30 % flicker, read 1-fold and unusable). A row is read whole,
+    so the gain is the same all along it. It is read here off the frame outside the annulus' crop:
+    ``side`` ``(n, 2, n_rows)``, each frame's mean of each row over two groups of columns
+    (:func:`~engine.tacho.video.side_rows`), each relative to its mean over the frames. The two
+    groups must agree on it (``BAND_AGREE``): they hold other content, in the same rows.
+
+    Returns ``(gain, rms)``: ``gain`` ``(n, n_rows)`` float32, the two groups' common gain, smoothed along
+    the rows (``BAND_SMOOTH``); ``rms`` that of its log. None where it varies by less than ``BAND_MIN_RMS``,
+    the groups disagree, or too few rows are neither dark nor clipped.
+    """
+    s = np.asarray(side, dtype=np.float64)
+    if s.ndim != 3 or s.shape[0] < 3 or s.shape[1] != 2 or not np.isfinite(s).all():
+        return None
+    lo, hi = BAND_LEVELS
+    mean = s.mean(axis=0)
+    ok = ((mean > lo) & (mean < hi)).all(axis=0)
+    # relative to the frames' geometric mean: bands that roll by a third of their period a frame (100 Hz
+    # at 30 fps) take three phases by turns, whose median row is banded and whose mean log is nearly not
+    log_s = np.log(np.maximum(s, 1.0))
+    return common_row_gain(log_s - log_s.mean(axis=0), ok)
+
+
+def common_row_gain(log_rel: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """:func:`lighting_gain` from the log of each frame's rows relative to the frames' (``log_rel``,
+    ``(n, 2, n_rows)``, two groups of columns) and the rows to count (``ok``, ``(n_rows,)`` bool)."""
+    log_rel = np.asarray(log_rel)
+    n, _, n_rows = log_rel.shape
+    ok = np.asarray(ok, dtype=bool)
+    if n < 3 or ok.sum() < max(8, n_rows // 2) or not np.isfinite(log_rel[:, :, ok]).all():
+        return None
+    w = ok.astype(np.float32)
+    log_g = np.where(ok, log_rel, 0.0).astype(np.float32)
+    sigma = max(2.0, BAND_SMOOTH * n_rows)
+    k = int(2 * np.ceil(3 * sigma) + 1)
+
+    def smooth(a: np.ndarray) -> np.ndarray:  # along the rows (the last axis), the rows not counted left out
+        flat = np.ascontiguousarray(a.reshape(-1, n_rows))
+        return cv2.GaussianBlur(flat, (k, 1), sigmaX=sigma, sigmaY=0, borderType=cv2.BORDER_REFLECT)
+
+    den = smooth(w[None, :])[0]
+    log_s = smooth(log_g * w) / np.maximum(den, 1e-6)
+    log_s = log_s.reshape(n, 2, n_rows)
+    common = 0.5 * (log_s[:, 0] + log_s[:, 1])
+    differ = 0.5 * (log_s[:, 0] - log_s[:, 1])
+    rms = float(np.sqrt(np.mean(common[:, ok] ** 2)))
+    if not rms >= BAND_MIN_RMS or rms < BAND_AGREE * float(np.sqrt(np.mean(differ[:, ok] ** 2))):
+        return None
+    # (rows far from any counted row: no gain known, none undone)
+    common = np.where(den[None, :] > 1e-3, common, 0.0)
+    return np.exp(common).astype(np.float32), rms
+
+
 def static_spectrum(spec: np.ndarray, angle_rad: np.ndarray | None = None, harmonics: np.ndarray | None = None,
                     min_turn: float = 0.1, frames: np.ndarray | None = None) -> np.ndarray:
     """Angular spectrum of what does not turn in a block of frames.

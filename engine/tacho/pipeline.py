@@ -760,6 +760,8 @@ def track_polar_result(path: str, params: TrackParams, max_frames: int | None = 
                # across the axis, axis_deg from the image's x axis towards its y axis)
                "tilt_deg": 0.0 if pr.tilt is None else float(pr.tilt[0]),
                "tilt_axis_deg": None if pr.tilt is None else float(pr.tilt[1]),
+               # (the blocks whose lighting gain on the rows, a rolling shutter's flicker bands, was undone)
+               "lighting_bands": [{"first_frame": int(f), "gain_rms": round(float(r), 4)} for f, r in pr.lighting],
                "symmetry_source": pr.symmetry_source, "resolved_by": pr.resolved_by, "reason": pr.reason},
     )
     return TrackResult(meta=meta, frames=frames, ias=ias)

@@ -109,7 +109,8 @@ import scipy.fft
 
 from ..errors import BadParameter, InputError
 from .evidence import (
-    BLOCK_FRAMES, AnnulusSampler, harmonic_power, pair_rotation, rotor_pattern, static_spectrum, symmetry_order,
+    BLOCK_FRAMES, AnnulusSampler, harmonic_power, lighting_gain, pair_rotation, rotor_pattern, static_spectrum,
+    symmetry_order,
 )
 from .ias import ias_lowpassed
 from .quality import (
@@ -240,6 +241,8 @@ class PolarResult:
     stats: dict = field(default_factory=dict)
     #: (tilt_deg, axis_deg): the rotor seen obliquely, its annulus sampled along ellipses (None: face on)
     tilt: tuple[float, float] | None = None
+    #: per block whose lighting gain on the rows (flicker bands) was undone: (first frame, the gain's rms)
+    lighting: list[tuple[int, float]] = field(default_factory=list)
 
     @property
     def verdict(self) -> str:
@@ -272,6 +275,7 @@ class PolarResult:
             "radii_px": list(self.radii_px),
             "tilt_deg": 0.0 if self.tilt is None else self.tilt[0],
             "tilt_axis_deg": None if self.tilt is None else self.tilt[1],
+            "lighting_bands": [{"first_frame": f, "gain_rms": round(r, 4)} for f, r in self.lighting],
             "n_bins": self.n_bins,
             "fps": self.fps,
             "symmetry": self.symmetry,
@@ -331,6 +335,9 @@ class _Measure:
         self.block: int | None = None
         self.polar: list[np.ndarray] = []
         self.frames: list[int] = []
+        self.side: list[np.ndarray | None] = []  # the block's frames' side_rows (None: not read)
+        # per block whose lighting gain was undone (see _undo_lighting): its first frame and the gain's rms
+        self.lighting: list[tuple[int, float]] = []
         self.before: tuple[int, np.ndarray] | None = None
         self.power: np.ndarray | None = None
         self.power_unsheared: np.ndarray | None = None  # (while the symmetry is not known: see _sheared_out_power)
@@ -352,12 +359,14 @@ class _Measure:
         self.cont = _Continuity()
         self.marks = _MarkEvidence()
 
-    def add(self, index: int, t_s: float, gray: np.ndarray) -> None:
+    def add(self, index: int, t_s: float, gray: np.ndarray, side: np.ndarray | None = None) -> None:
+        """One frame: its crop ``gray`` and, if read, its :func:`~engine.tacho.video.side_rows`."""
         b = index // BLOCK_FRAMES
         if self.block is not None and b != self.block:
             self._flush()
         self.block = b
         self.polar.append(self.sampler.sample(gray))
+        self.side.append(side)
         self.frames.append(index)
         self.index.append(index)
         self.t.append(t_s)
@@ -380,14 +389,17 @@ class _Measure:
             rows = rows[np.round(np.linspace(0, rows.size - 1, MAX_RADII)).astype(int)]
         return rows
 
-    def add_block(self, index: np.ndarray, t_s: np.ndarray, stack: np.ndarray, led: bool = False) -> None:
+    def add_block(self, index: np.ndarray, t_s: np.ndarray, stack: np.ndarray, led: bool = False,
+                  side: np.ndarray | None = None) -> None:
         """A whole block's frames at once, their polar images already unwrapped (``stack``, as
         :meth:`add` would have stacked them): what the parallel decode hands over. ``led``: ``stack[0]``
-        is the image of the frame before the block (:meth:`leads`), the block's from ``stack[1]`` on."""
+        is the image of the frame before the block (:meth:`leads`), the block's from ``stack[1]`` on.
+        ``side``: the block's frames' side rows, stacked (None: not read)."""
         if self.frames:
             self._flush()
         self.block = int(index[0]) // BLOCK_FRAMES
         self.frames = [int(i) for i in index]
+        self.side = [None] if side is None else list(side)
         self.index.extend(self.frames)
         self.t.extend(float(x) for x in t_s)
         self._measure_block(stack, led)
@@ -406,9 +418,27 @@ class _Measure:
         else:
             self._measure_block(np.stack(self.polar))
 
+    def _undo_lighting(self, own: np.ndarray) -> None:
+        """Divide the block's own polar images ``own`` (in place) by the lighting gain on their rows, where
+        :func:`~engine.tacho.evidence.lighting_gain` sees one in the block's side rows."""
+        if not self.side or any(x is None for x in self.side) or len(self.side) != own.shape[0]:
+            return
+        found = lighting_gain(np.stack(self.side))
+        if found is None:
+            return
+        gain, rms = found
+        # (each sample takes its nearest row's gain: the gain is smooth over many rows)
+        rows = np.clip(np.rint(self.sampler.map_y), 0, gain.shape[1] - 1).astype(np.intp)
+        for j in range(own.shape[0]):
+            own[j] /= gain[j][rows]
+        self.lighting.append((int(self.frames[0]), rms))
+
     def _measure_block(self, stack: np.ndarray, led: bool = False) -> None:
         """Measure the block of ``self.frames``, whose polar images are ``stack`` (``led``: after the
         image of the frame before them)."""
+        # (before anything is read off them: the frame before the block, if it leads, was its own block's)
+        self._undo_lighting(stack[1:] if led else stack)
+        self.side = []
         if self.probing:
             rows = self._choose_rows(stack)
             self.rows = rows  # (the parallel decode unwraps the later frames at these rows only)
@@ -1463,8 +1493,8 @@ def _track_polar(path, info, n_total, center_x, center_y, radii, symmetry, rpm_r
                 meas = measure()
         if done is None:
             done = 0
-            for fr in prefetched(iter_frames(path, crop, stop=n_total, luma_plane="uint8")):
-                meas.add(fr.index, fr.t_s, fr.image)
+            for fr in prefetched(iter_frames(path, crop, stop=n_total, luma_plane="uint8", side=True)):
+                meas.add(fr.index, fr.t_s, fr.image, fr.side)
                 done += 1
                 if progress is not None:
                     progress(done, n_total)
@@ -1696,7 +1726,7 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
         candidates_t_s=(float(t[main.pairs[0] - 1]), float(t[main.pairs[-1]])) if main is not None and candidates
         else None,
         reason=reason, quality=quality, readout_s=readout_s, lowpass_order=order, lowpass_cutoff=cutoff,
-        rpm_range=rpm_range, stats=stats, tilt=meas.sampler.tilt,
+        rpm_range=rpm_range, stats=stats, tilt=meas.sampler.tilt, lighting=list(meas.lighting),
     )
 
 

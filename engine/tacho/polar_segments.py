@@ -21,9 +21,11 @@ Messages to the parent, on the ``out`` queue (``seg`` is the segment's number):
   for a segment starting at 0 or one that got no frame at all), decoded after the
   seek: it must equal the previous segment's last frame (keyed: the segment's first
   frame, which must equal the one the previous segment decoded past its end);
-* ``("piece", seg, index, t_s, images, kind)`` for each run of the segment's frames
+* ``("piece", seg, index, t_s, images, kind, side)`` for each run of the segment's frames
   within one block (``index`` int64, ``t_s`` float64, ``images`` float32
-  ``(n, n_radii, n_bins)``, ``kind`` how they were unwrapped: see :func:`run_segment`);
+  ``(n, n_radii, n_bins)``, ``kind`` how they were unwrapped: see :func:`run_segment`;
+  ``side`` float32 ``(n, 2, crop size)``, their :func:`~engine.tacho.video.side_rows`, or None
+  where a frame has none);
 * ``("end", seg, n_frames, check)``: the segment is done (``n_frames`` fewer than
   asked: the stream ended, or a free worker cut it short with its :class:`Limit`),
   ``check`` of its last frame (None without any; keyed: of the frame past its end,
@@ -188,6 +190,7 @@ def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
     index: list[int] = []
     times: list[float] = []
     images: np.ndarray | None = None  # the run's images, filled in place
+    sides: list = []  # the run's frames' side rows
     kind = "probe"
     last = None
     n_done = 0
@@ -196,16 +199,17 @@ def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
         out.put(("seam", seg, None))
 
     def hand_over():
+        side = None if any(x is None for x in sides) else np.stack(sides)
         out.put(("piece", seg, np.asarray(index, np.int64), np.asarray(times, np.float64), images[:len(index)],
-                 kind))
+                 kind, side))
 
     limit: Limit | None = task.get("limit")
     past = None  # (keyed) the frame one past the segment's end: the next segment's seam
     if keyed:
-        frames = iter_luma_keyed(path, Crop(*task["crop"]), start, stop + 1)
+        frames = iter_luma_keyed(path, Crop(*task["crop"]), start, stop + 1, side=True)
     else:
         frames = iter_frames(path, Crop(*task["crop"]), start=first, stop=stop, luma_plane="uint8", decode_threads=1,
-                             timestamps=timestamps)
+                             timestamps=timestamps, side=True)
     for fr in frames:
         if halt is not None and halt.is_set():
             return
@@ -233,6 +237,7 @@ def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
         if not index:
             images = np.empty((end - fr.index,) + p.shape, np.float32)
         images[len(index)] = p
+        sides.append(fr.side)
         index.append(fr.index)
         times.append(fr.t_s)
         last = (fr.index, fr.t_s, fr.image)
@@ -240,7 +245,7 @@ def run_segment(path: str, task: dict, timestamps, out, halt=None) -> None:
         if len(index) == images.shape[0]:
             # a block (or the probe) ends here: hand the run over
             hand_over()
-            index, times, images = [], [], None
+            index, times, images, sides = [], [], None, []
     if not seam_sent:
         out.put(("seam", seg, None))
     if index:

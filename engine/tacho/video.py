@@ -124,6 +124,34 @@ class Frame:
     index: int
     t_s: float
     image: np.ndarray  # cropped luminance, float32 [0, 1], or full BGR when no crop
+    side: np.ndarray | None = None  # with ``side_rows``: :func:`side_rows` of the uncropped frame
+
+
+#: the least width, px, of a group of columns whose rows' mean :func:`side_rows` takes
+SIDE_MIN_PX = 32
+
+
+def side_rows(plane: np.ndarray, crop: Crop) -> np.ndarray:
+    """The mean of each of the crop's rows over two groups of the frame's columns outside it.
+
+    ``plane``: the whole frame's 8-bit luma, H x W. Returns ``(2, crop.size)`` float32, 8-bit
+    units: the columns left of the crop and those right of it where both are at least
+    ``SIDE_MIN_PX`` wide, else the wider side's inner and outer halves; NaN where that side too
+    is narrower than ``2 * SIDE_MIN_PX``. Two groups of other content, in the same rows: a
+    lighting gain that a rolling shutter puts on whole rows shows in both alike (see
+    :func:`~engine.tacho.evidence.lighting_gain`). About 0.1 ms a 1080p frame.
+    """
+    rows = plane[crop.y0 : crop.y0 + crop.size]
+    left, right = crop.x0, plane.shape[1] - (crop.x0 + crop.size)
+    if min(left, right) >= SIDE_MIN_PX:
+        parts = (rows[:, :left], rows[:, crop.x0 + crop.size :])
+    elif max(left, right) >= 2 * SIDE_MIN_PX:
+        a, b = (0, left) if left >= right else (crop.x0 + crop.size, plane.shape[1])
+        mid = (a + b) // 2
+        parts = (rows[:, a:mid], rows[:, mid:b])
+    else:
+        return np.full((2, crop.size), np.nan, np.float32)
+    return np.stack([cv2.reduce(p, 1, cv2.REDUCE_AVG, dtype=cv2.CV_32F)[:, 0] for p in parts])
 
 
 def iter_frames(
@@ -136,6 +164,7 @@ def iter_frames(
     decode_threads: int = 0,
     luma_plane: bool | str = False,
     timestamps: np.ndarray | None = None,
+    side: bool = False,
 ) -> Iterator[Frame]:
     """Stream frames ``start <= index < stop`` (every ``step``-th) in order.
 
@@ -153,6 +182,9 @@ def iter_frames(
 
     ``timestamps``: the file's :func:`packet_timestamps`, if known (the seek
     to ``start`` checks against them; a caller seeking often reads them once).
+
+    ``side`` (with ``crop`` and the Y plane): each frame's :func:`side_rows` too, before it is
+    cropped (None on the colour path).
     """
     # The hexagon path keeps the colour round trip: the Y plane measured worse
     # on faint logos there (the BGR conversion's rounding dithers the
@@ -190,7 +222,10 @@ def iter_frames(
                 t_s = cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
                 if not np.isfinite(t_s):
                     t_s = index / fps
+                rows = None
                 if crop is not None:
+                    if side and luma_plane and img.ndim == 2 and img.dtype == np.uint8:
+                        rows = side_rows(img, crop)
                     img = img[crop.y0 : crop.y0 + crop.size, crop.x0 : crop.x0 + crop.size]
                 if luma_plane:
                     if img.ndim != 2 or img.dtype != np.uint8:
@@ -198,7 +233,7 @@ def iter_frames(
                                          f"{img.dtype}) for frame {index}")
                     # (one pass, no uint8 -> float32 temporary: the same float32 product)
                     yield Frame(index, t_s, img if raw_luma else np.multiply(img, np.float32(1.0 / 255.0),
-                                                                            dtype=np.float32))
+                                                                            dtype=np.float32), rows)
                 else:
                     yield Frame(index, t_s, luminance(img) if gray else img)
             index += 1
@@ -357,7 +392,7 @@ class KeyedSeekFailed(Exception):
     presentation time, one missing, or a decoder that starts elsewhere): read them otherwise."""
 
 
-def iter_luma_keyed(path: str, crop: Crop | None, start: int, stop: int) -> Iterator[Frame]:
+def iter_luma_keyed(path: str, crop: Crop | None, start: int, stop: int, side: bool = False) -> Iterator[Frame]:
     """Frames ``start <= index < stop`` as the decoder's 8-bit Y plane (uint8 views, cropped to
     ``crop``), decoded (PyAV, one thread) from the key frame at or before ``start``.
 
@@ -367,7 +402,8 @@ def iter_luma_keyed(path: str, crop: Crop | None, start: int, stop: int) -> Iter
     place among the file's (:func:`packet_pts`), its ``t_s`` OpenCV's ``CAP_PROP_POS_MSEC``
     formula, ``(pts - start_time) * time_base``; that the two decoders agree on a file is
     :func:`keyed_luma_agrees`' question. Raises :class:`KeyedSeekFailed` where a frame's index
-    is not the next one's, or the pixel format has no 8-bit luma plane first.
+    is not the next one's, or the pixel format has no 8-bit luma plane first. ``side``: each
+    frame's :func:`side_rows` too (with ``crop``).
     """
     import av
 
@@ -406,10 +442,12 @@ def iter_luma_keyed(path: str, crop: Crop | None, start: int, stop: int) -> Iter
                 raise KeyedSeekFailed(f"{path}: pixel format {f.format.name} has no 8-bit luma plane first")
             plane = f.planes[0]
             y = np.frombuffer(plane, np.uint8).reshape(plane.height, plane.line_size)[:, :plane.width]
+            rows = None
             if crop is not None:
+                rows = side_rows(y, crop) if side else None
                 y = y[crop.y0 : crop.y0 + crop.size, crop.x0 : crop.x0 + crop.size]
             # (OpenCV's POS_MSEC, and iter_frames' / 1000, in the same double operations: the same number)
-            yield Frame(i, float(f.pts - t0) * sec_per_tick * 1000.0 / 1000.0, y)
+            yield Frame(i, float(f.pts - t0) * sec_per_tick * 1000.0 / 1000.0, y, rows)
             expect += 1
 
 

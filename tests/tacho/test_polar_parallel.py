@@ -84,7 +84,7 @@ def test_two_workers_give_the_one_decoder_result(marked_rotor, short_blocks, rad
             if msg[0] == "seam" and msg[2] is not None:
                 keyed_tasks.append(seams[msg[1]])
             if msg[0] == "piece":
-                kinds.add(msg[-1])
+                kinds.add(msg[5])
             self.out.put(msg)
 
     seams = {}
@@ -156,8 +156,8 @@ def test_a_keyed_decode_that_fails_midway_falls_back_to_the_same_result(marked_r
 
     real = video.iter_luma_keyed
 
-    def loses_a_frame(p, crop, start, stop):  # (a decoder that skips one, as a damaged file's may)
-        for f in real(p, crop, start, stop):
+    def loses_a_frame(p, crop, start, stop, side=False):  # (a decoder that skips one, as a damaged file's may)
+        for f in real(p, crop, start, stop, side=side):
             if f.index == 70:
                 raise video.KeyedSeekFailed("frame 71 decoded where 70 was next")
             yield f
@@ -175,12 +175,12 @@ def test_a_keyed_seek_that_decodes_a_frame_otherwise_is_caught_at_the_seam(marke
 
     real = video.iter_luma_keyed
 
-    def first_frame_off(p, crop, start, stop):  # (the frame a seek lands on, one grey level off somewhere)
-        for f in real(p, crop, start, stop):
+    def first_frame_off(p, crop, start, stop, side=False):  # (the frame a seek lands on, one grey level off somewhere)
+        for f in real(p, crop, start, stop, side=side):
             if start > 0 and f.index == start:
                 img = f.image.copy()
                 img[5, 5] ^= 1
-                f = video.Frame(f.index, f.t_s, img)
+                f = video.Frame(f.index, f.t_s, img, f.side)
             yield f
 
     monkeypatch.setattr(polar_segments, "iter_luma_keyed", first_frame_off)

@@ -45,9 +45,13 @@ def _lies(result, motion):
 def test_a_textured_rotor_running_up_is_right_where_valid(tmp_path, codec, known_readout):
     # 1-fold (noise, no blades): nothing to alias; a run-up from rest to 4 rev/s, filmed with a 15 ms
     # readout, 4 ms exposure, noise and flicker, written by libx264 (B-frames, jittered timestamps) or
-    # OpenCV's mp4v; tracked as a user would, with the readout told or not (then half a period is taken)
+    # OpenCV's mp4v; tracked as a user would, with the readout told or not (then half a period is taken).
+    # (The flicker is 120 Hz, 60 Hz mains, at 30 fps: its bands stand still. Under 100 Hz bands, which roll,
+    # this featureless rotor's auto-centre came out 7 px off and the track unusable, with no valid sample;
+    # rolling bands on bladed rotors are test_flicker_bands_are_undone_and_the_rotor_followed's.)
     path, motion = _clip(tmp_path, 1, "runup", 4.0, blades=False, readout_s=0.015, exposure_s=0.004, noise_sigma=2.0,
-                         flicker=0.02, codec=codec, crf=23, jitter_s=0.002 if codec == "h264" else 0.0)
+                         flicker=0.02, flicker_hz=120.0, codec=codec, crf=23,
+                         jitter_s=0.002 if codec == "h264" else 0.0)
     res = track_video(path, TrackParams(method="polar", readout_s=0.015 if known_readout else 0.0))
     assert res.meta.method == "polar" and res.meta.ambiguity is None
     t = np.asarray(res.ias.t_s)
@@ -106,11 +110,57 @@ def test_a_rotor_seen_square_on_is_sampled_on_circles(tmp_path):
     assert track_polar(path, readout_s=0.01).tilt is None
 
 
-def test_two_workers_sample_a_tilted_rotor_as_one_does(tmp_path):
-    path, _ = _clip(tmp_path, 3, "ripple", 1.5, readout_s=0.01, exposure_s=0.003, noise_sigma=1.5, tilt_deg=28.0,
-                    tilt_axis_deg=60.0, seed=9, radius=165.0)
+@pytest.mark.parametrize("case", ["tilted", "banded"])
+def test_two_workers_sample_a_rotor_as_one_does(tmp_path, monkeypatch, case):
+    # a tilted rotor (the workers sample along its ellipses) and one under flicker bands (the workers hand
+    # over the side rows the gain is read from); long enough for the parallel decode (two blocks and more)
+    from engine.tacho import _polar_parallel
+
+    camera = dict(tilt_deg=28.0, tilt_axis_deg=60.0) if case == "tilted" else dict(flicker=0.3)
+    path, _ = _clip(tmp_path, 3, "ripple", 1.5, readout_s=0.01, exposure_s=0.003, noise_sigma=1.5, seed=9,
+                    radius=165.0, seconds=17.0, **camera)
+    calls = []
+    real = _polar_parallel.track_segments
+    monkeypatch.setattr(_polar_parallel, "track_segments", lambda *a, **k: calls.append(1) or real(*a, **k))
     one = track_polar(path, readout_s=0.01, workers=1)
+    assert not calls
     two = track_polar(path, readout_s=0.01, workers=2)
-    assert one.tilt is not None and one.tilt == two.tilt
+    assert calls  # (the workers decoded it)
+    if case == "tilted":
+        assert one.tilt is not None and one.tilt == two.tilt
+    else:
+        assert one.lighting and one.lighting == two.lighting
     for name in ("frame", "t_s", "angle_rad", "rev_per_s", "valid"):
         np.testing.assert_array_equal(getattr(one, name), getattr(two, name), err_msg=name)
+
+
+@pytest.mark.parametrize("n_blades, kind, top, seed", [(2, "constant", 1.5, 0), (3, "runup", 3.0, 2)])
+def test_flicker_bands_are_undone_and_the_rotor_followed(tmp_path, monkeypatch, n_blades, kind, top, seed):
+    # 30 % mains flicker (100 Hz) through a 20 ms rolling shutter, 2 ms exposure: bands over the frame that roll
+    # by a third of their period a frame. Read off the columns beside the annulus and undone, the marked
+    # 2-blade rotor is resolved and the 3-blade run-up followed from rest; left in, neither gave a valid sample.
+    from engine.tacho import evidence
+
+    path, motion = _clip(tmp_path, n_blades, kind, top, mark=True, seed=seed, readout_s=0.02,
+                         exposure_s=0.002, noise_sigma=1.5, flicker=0.3)
+    res = track_polar(path, readout_s=0.02)
+    assert res.lighting and all(r > 0.1 for _, r in res.lighting)  # (0.3 sinc(0.2) / sqrt 2: 0.2)
+    lies, truth, top_rps = _lies(res, motion)
+    assert lies == 0 and res.valid.mean() > 0.35
+    ok = res.valid
+    assert float(np.sqrt(np.mean((res.rev_per_s[ok] - truth[ok]) ** 2)) / top_rps) < 0.003
+    monkeypatch.setattr(evidence, "BAND_MIN_RMS", np.inf)  # (the bands left in: what the correction is for)
+    left = track_polar(path, readout_s=0.02)
+    assert not left.lighting and not left.valid.any()
+
+
+def test_steady_light_leaves_the_frames_as_they_are(tmp_path, monkeypatch):
+    # no flicker: no gain is undone, and the result is the one without the correction at all
+    from engine.tacho import evidence
+
+    path, _ = _clip(tmp_path, 3, "constant", 1.5, readout_s=0.01, exposure_s=0.003, noise_sigma=1.5, seed=8,
+                    shake_px=1.0)
+    res = track_polar(path, readout_s=0.01)
+    assert res.lighting == []
+    monkeypatch.setattr(evidence, "BAND_MIN_RMS", np.inf)
+    np.testing.assert_array_equal(track_polar(path, readout_s=0.01).angle_rad, res.angle_rad)
