@@ -55,3 +55,35 @@ def test_a_frame_shows_the_texture_turned_by_the_motion_angle(tmp_path):
         shift = int(np.argmax(xc))
         d = (shift - want_shift + n_ang / 2) % n_ang - n_ang / 2
         assert abs(d) <= 1.0, (k, shift, want_shift)
+
+
+def test_flicker_through_a_rolling_shutter_is_a_band_on_each_rows_exposure(tmp_path):
+    # a grey scene under 30 % light modulation at 100 Hz, 20 ms readout, 2 ms exposure: each row is the
+    # light's mean over its own exposure, 1 + 0.3 sinc(100 * 0.002) sin(2 pi 100 (t + 0.02 y / h) + phase);
+    # fitted row by row, the frames' bands have that amplitude and roll by that phase a frame
+    h, w = 240, 320
+    bg = np.full((h, w), 120.0, np.float32)
+    tex = np.full((40, 256), 120.0, np.float32)  # (a flat disc: nothing but the light changes)
+    motion = warp.make_motion("constant", 1.0, 0.5, seed=0)
+    f_hz, readout, exposure = 100.0, 0.02, 0.002
+    cam = warp.Camera(fps=30.0, seconds=0.5, readout_s=readout, exposure_s=exposure, flicker=0.3, flicker_hz=f_hz,
+                      crf=10, bframes=False)
+    path = str(tmp_path / "f.mp4")
+    truth = warp.render_warped(path, bg, tex, (160.0, 120.0), 40.0, motion, cam)
+    cap = cv2.VideoCapture(path)
+    y = np.arange(h)
+    fits = []
+    for t in truth["t_s"]:
+        ok, img = cap.read()
+        assert ok
+        rel = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).mean(axis=1) / 120.0 - 1.0
+        arg = 2 * np.pi * f_hz * (t + readout * y / h)
+        a = np.stack([np.sin(arg), np.cos(arg), np.ones(h)], axis=1)  # (and the encoder's level, about 120)
+        (s, c, o), *_ = np.linalg.lstsq(a, rel, rcond=None)
+        fits.append((np.hypot(s, c), np.arctan2(c, s)))
+        # (a sinusoid over the rows, nothing else: to the encoder's rounding, a level or two of 120)
+        assert float(np.sqrt(np.mean((rel - a @ [s, c, o]) ** 2))) < 0.01
+    amp = np.array([f[0] for f in fits])
+    assert np.allclose(amp, 0.3 * np.sinc(f_hz * exposure), rtol=0.05)
+    phase = np.unwrap([f[1] for f in fits])
+    assert np.ptp(phase) < 0.05  # (the light's own phase: the same in every frame, the roll is the timestamps')
