@@ -1,6 +1,6 @@
 """Polar tracking on rotors NOT drawn by the project's scene renderer: pictures warped into rotation.
 
-``python bench/rotor_warp.py [--draws 20] [--seed-base 1000] [--real DIR] [--no-readout] [--workers 1]``
+``python bench/rotor_warp.py [--draws 20] [--seed-base 1000] [--real DIR] [--no-readout] [--workers 1] [--flicker A]``
 
 The rotor family (``bench/rotor_family.py``) comes from the scene renderer
 the tracker was developed on. This one comes from :mod:`engine.synth.warp`, a
@@ -19,6 +19,10 @@ rolling shutter, over the still picture, through other encoders. Each seeded dra
   100 Hz flicker, a little shake, a scale, in half the draws a tilt of 5-30 deg off
   square, libx264 (crf 18-32, B-frames, timestamp jitter) or OpenCV's mp4v.
 
+``--flicker A``: every draw under mains lighting modulated by ``A`` (0.3: 30 %) at 100 Hz, with
+a readout of 10-30 ms and an exposure of 0.5-4 ms (drawn apart from the rest, so the draw is otherwise
+the same): the bands a rolling shutter rolls through the frames.
+
 The scores are rotor_family's (:func:`rotor_family.score`): verdict, valid
 fraction, IAS RMS, **lies** (valid samples more than 2 % off), and for an
 ambiguous result whether the true speed is listed. The goal is zero lies.
@@ -29,6 +33,7 @@ Tune on seeds 0-99, report on seeds 1000+.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import tempfile
@@ -109,8 +114,19 @@ def draw(seed: int, real_dir: str | None):
                 motion=motion, motion_kind=motion_kind, camera=cam, top=top, above=top > limit)
 
 
-def run_draw(seed: int, out_dir: str, real_dir: str | None, readout: bool = True, workers: int = 1) -> dict:
+def banded(seed: int, cam: warp.Camera, amplitude: float) -> warp.Camera:
+    """``cam`` under 100 Hz flicker of ``amplitude``, with a readout and an exposure that show its bands."""
+    rng = np.random.default_rng([seed, 77])
+    return dataclasses.replace(cam, flicker=float(amplitude), flicker_hz=100.0,
+                               readout_s=float(rng.uniform(0.01, min(0.03, 0.9 / cam.fps))),
+                               exposure_s=float(rng.uniform(0.0005, 0.004)))
+
+
+def run_draw(seed: int, out_dir: str, real_dir: str | None, readout: bool = True, workers: int = 1,
+             flicker: float | None = None) -> dict:
     d = draw(seed, real_dir)
+    if flicker is not None:
+        d["camera"] = banded(seed, d["camera"], flicker)
     path = os.path.join(out_dir, f"warp{seed}.mp4")
     warp.render_warped(path, d["bg"], d["tex"], d["center"], d["radius"], d["motion"], d["camera"])
     cam = d["camera"]
@@ -119,6 +135,7 @@ def run_draw(seed: int, out_dir: str, real_dir: str | None, readout: bool = True
     os.remove(path)
     scored = score(res, d["motion"].speed)
     return dict(seed=seed, kind=d["kind"], symmetry=d["symmetry"], mark=d["mark"], profile=d["motion_kind"],
+                bands=len((res.meta.polar or {}).get("lighting_bands") or []),
                 tilt=cam.tilt_deg, tilt_found=float((res.meta.polar or {}).get("tilt_deg") or 0.0),
                 fps=cam.fps, codec=cam.codec, readout_ms=1e3 * cam.readout_s, above=d["above"], **scored)
 
@@ -130,6 +147,8 @@ def main(argv=None) -> int:
     ap.add_argument("--real", default=REAL, help="the real clips' folder (fanreal.mp4, ps70_stepper_rotate.mp4)")
     ap.add_argument("--no-readout", action="store_true", help="track without the readout time (the user does not know it)")
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--flicker", type=float, default=None,
+                    help="every draw under 100 Hz flicker of this amplitude, readout 10-30 ms, exposure 0.5-4 ms")
     args = ap.parse_args(argv)
     real = args.real if all(os.path.exists(os.path.join(args.real, s[0])) for s in (FAN, STEPPER)) else None
     if real is None:
@@ -138,14 +157,15 @@ def main(argv=None) -> int:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for seed in range(args.seed_base, args.seed_base + args.draws):
-            r = run_draw(seed, tmp, real, readout=not args.no_readout, workers=args.workers)
+            r = run_draw(seed, tmp, real, readout=not args.no_readout, workers=args.workers, flicker=args.flicker)
             rows.append(r)
             print(f"seed {r['seed']:5d} {r['kind']:7s} {r['symmetry']}-fold{'+mark' if r['mark'] else '     '} "
                   f"tilt {r['tilt']:4.1f} (found {r['tilt_found']:4.1f}) "
-                  f"{r['profile']:9s} {r['fps']:.0f} fps {r['codec']:4s} ro {r['readout_ms']:4.1f} ms {outcome(r)}",
+                  f"{r['profile']:9s} {r['fps']:.0f} fps {r['codec']:4s} ro {r['readout_ms']:4.1f} ms "
+                  + (f"bands {r['bands']} " if args.flicker is not None else "") + outcome(r),
                   flush=True)
     print(f"\nwarped rotors={len(rows)} seeds {args.seed_base}..{args.seed_base + args.draws - 1}"
-          f"{' no readout' if args.no_readout else ''}")
+          f"{' no readout' if args.no_readout else ''}{f' flicker {args.flicker:g}' if args.flicker is not None else ''}")
     summary(rows)
     print(f"wall time {time.perf_counter() - t0:.0f} s")
     return 0

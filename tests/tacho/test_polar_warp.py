@@ -164,3 +164,23 @@ def test_steady_light_leaves_the_frames_as_they_are(tmp_path, monkeypatch):
     assert res.lighting == []
     monkeypatch.setattr(evidence, "BAND_MIN_RMS", np.inf)
     np.testing.assert_array_equal(track_polar(path, readout_s=0.01).angle_rad, res.angle_rad)
+
+
+def test_rolling_bands_do_not_pass_for_a_mark(tmp_path, monkeypatch):
+    # an 8-blade rotor with a mark at 1.64 rev/s, 60 fps, under 30 % flicker bands (100 Hz: 1 2/3 periods a
+    # frame). The bands' low angular harmonics, moving from frame to frame as the rotor does not, are the
+    # mark's: left in, the mark test settled on a wrong alias and the result was `good`, 90 % valid, every
+    # valid sample wrong (seen on the held-out warp draw 1000 too: 101 lies). Undone, no lie.
+    from engine.tacho import evidence
+
+    path, motion = _clip(tmp_path, 8, "constant", 1.64, mark=True, fps=60.0, seed=0, readout_s=0.015,
+                         exposure_s=0.0024, noise_sigma=1.5, flicker=0.3)
+    res = track_polar(path, readout_s=0.015)
+    assert res.lighting
+    lies, truth, top = _lies(res, motion)
+    assert lies == 0 and res.valid.mean() > 0.5
+    ok = res.valid
+    assert float(np.sqrt(np.mean((res.rev_per_s[ok] - truth[ok]) ** 2)) / top) < 0.003
+    monkeypatch.setattr(evidence, "BAND_MIN_RMS", np.inf)
+    left = track_polar(path, readout_s=0.015)
+    assert _lies(left, motion)[0] > 0  # (what the bands did: the reason this test exists)
