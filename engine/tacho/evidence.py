@@ -562,7 +562,7 @@ def lighting_gain(side: np.ndarray) -> tuple[np.ndarray, float] | None:
     groups must agree on it (``BAND_AGREE``): they hold other content, in the same rows.
 
     Returns ``(gain, rms)``: ``gain`` ``(n, n_rows)`` float32, the two groups' common gain, smoothed along
-    the rows (``BAND_SMOOTH``); ``rms`` that of its log. None where it varies by less than ``BAND_MIN_RMS``,
+    the rows (``BAND_SMOOTH``), each frame's relative to its mean over the rows; ``rms`` that of its log. None where it varies by less than ``BAND_MIN_RMS``,
     the groups disagree, or too few rows are neither dark nor clipped.
     """
     s = np.asarray(side, dtype=np.float64)
@@ -597,6 +597,9 @@ def common_row_gain(log_rel: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, fl
     den = smooth(w[None, :])[0]
     log_s = smooth(log_g * w) / np.maximum(den, 1e-6)
     log_s = log_s.reshape(n, 2, n_rows)
+    # only the gain's change along the rows: a gain on the whole frame (the light's slow drift, a global
+    # flicker, an exposure's step) is left to the measurement, which took it before this was undone at all
+    log_s -= log_s[:, :, ok].mean(axis=2, keepdims=True)
     common = 0.5 * (log_s[:, 0] + log_s[:, 1])
     differ = 0.5 * (log_s[:, 0] - log_s[:, 1])
     rms = float(np.sqrt(np.mean(common[:, ok] ** 2)))

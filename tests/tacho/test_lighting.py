@@ -38,10 +38,12 @@ def test_a_rolling_band_is_found_as_the_gain_put_in(amp, step):
     assert found is not None
     g, rms = found
     assert g.shape == (n, n_rows)
-    # what is left once it is undone is the same in every frame (a fixed shading, as a lamp to one side
-    # gives, which the static scene holds), to within a twentieth of the bands' amplitude and the rows' noise
-    # (0.5 levels in ~100, smoothed over ~7 rows: 0.2 %)
+    # what is left once it is undone is, but for a gain on each whole frame (left to the measurement), the
+    # same in every frame (a fixed shading, as a lamp to one side gives, which the static scene holds), to
+    # within a twentieth of the bands' amplitude and the rows' noise (0.5 levels in ~100, smoothed over ~7
+    # rows: 0.2 %)
     left = np.log(gain / g)
+    left -= left.mean(axis=1, keepdims=True)
     assert float(np.sqrt(np.mean((left - left.mean(axis=0)) ** 2))) < 0.05 * amp + 0.0025
     assert rms == pytest.approx(amp / np.sqrt(2), rel=0.15)
 
@@ -66,6 +68,9 @@ def test_no_gain_is_undone_where_the_light_is_steady_or_nothing_is_seen():
     n, n_rows = 60, 400
     steady = _scene(rng, n_rows)[None] * _bands(n, n_rows, 0.3 * BAND_MIN_RMS)[:, None, :]
     assert lighting_gain(steady + rng.normal(0, 0.5, steady.shape)) is None
+    # a gain on the whole frame (slow drift, global flicker): left to the measurement
+    drift = 1.0 + 0.06 * np.sin(np.arange(n) / 5.0)
+    assert lighting_gain(_scene(rng, n_rows)[None] * drift[:, None, None]) is None
     dark = 5.0 * _bands(n, n_rows, 0.3)[:, None, :] * np.ones((1, 2, 1))
     assert lighting_gain(dark) is None  # (rows below the levels counted: noise)
     assert lighting_gain(np.full((n, 2, n_rows), np.nan)) is None  # (no columns beside the crop)
