@@ -574,10 +574,10 @@ def lighting_gain(side: np.ndarray) -> tuple[np.ndarray, float] | None:
     # relative to the frames' geometric mean: bands that roll by a third of their period a frame (100 Hz
     # at 30 fps) take three phases by turns, whose median row is banded and whose mean log is nearly not
     log_s = np.log(np.maximum(s, 1.0))
-    return common_row_gain(log_s - log_s.mean(axis=0), ok)
+    return _common_row_gain(log_s - log_s.mean(axis=0), ok)
 
 
-def common_row_gain(log_rel: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, float] | None:
+def _common_row_gain(log_rel: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, float] | None:
     """:func:`lighting_gain` from the log of each frame's rows relative to the frames' (``log_rel``,
     ``(n, 2, n_rows)``, two groups of columns) and the rows to count (``ok``, ``(n_rows,)`` bool)."""
     log_rel = np.asarray(log_rel)

@@ -399,7 +399,7 @@ class _Measure:
             self._flush()
         self.block = int(index[0]) // BLOCK_FRAMES
         self.frames = [int(i) for i in index]
-        self.side = [None] if side is None else list(side)
+        self.side = [] if side is None else list(side)
         self.index.extend(self.frames)
         self.t.extend(float(x) for x in t_s)
         self._measure_block(stack, led)
