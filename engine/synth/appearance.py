@@ -130,7 +130,7 @@ class Appearance(_Model):
         description="direction the light increases to, deg (None = seeded)")
 
     # --- blades ---
-    n_blades: int = Field(10, ge=2, le=16)
+    n_blades: int = Field(10, ge=2, le=48)
     blade_texture: float = Field(0.0, ge=0.0, le=0.5, description="radial streaks on the blades, relative amplitude")
     blade_streaks: int = Field(6, ge=1, le=16, description="streaks per blade")
     blade_phase_deg: float = Field(0.0, ge=0.0, le=360.0, description="streak phase, deg")

@@ -737,7 +737,7 @@ def harmonic_power(spec: np.ndarray, per_frame: bool = False) -> np.ndarray:
     return np.einsum(f"ijk,ijk->{out}", spec.real, spec.real) + np.einsum(f"ijk,ijk->{out}", spec.imag, spec.imag)
 
 
-def symmetry_order(power: np.ndarray, max_order: int = 32, fundamental: float = 0.25, contrast: float = 2.0) -> int:
+def symmetry_order(power: np.ndarray, max_order: int = 64, fundamental: float = 0.25, contrast: float = 2.0) -> int:
     """How many times per turn a rotor's pattern repeats, from the power of its angular harmonics.
 
     The strongest harmonic of orders ``1..max_order`` is taken, then reduced to

@@ -134,7 +134,7 @@ MAX_RADII = 24
 #: a row belongs to the annulus when its frame-to-frame change is above this fraction of the strongest row's (amplitude)
 MOVING_ROW = 0.3
 #: highest symmetry order looked for
-MAX_SYMMETRY = 32
+MAX_SYMMETRY = 64
 #: harmonics used for the once-per-revolution test
 MARK_ORDERS = 64
 #: once-per-revolution feature: coherence of the best alias track (about 1 or less: incoherent), its lead
@@ -183,6 +183,9 @@ STOP_GUARD_S = 0.5
 #: slower than this per frame, a speed is not confirmed (its rotation between frames is too small to be
 #: measured to 1 %)
 MIN_DEG_PER_FRAME = 3.0
+#: ... and within this share of the pattern's repeat of a whole number of repeats per frame (where that is
+#: less than MIN_DEG_PER_FRAME), it is not confirmed either (see the near-strobe test in _validity)
+NEAR_STROBE_REPEAT = 0.1
 #: splits of each block into the static scene and the rotor, each along the track the last one gave,
 #: at most; they stop once no pair's rotation changes by more than STATIC_SETTLED_RAD
 #: the speeds of the annulus' inner and outer half of rows may differ by this much of the speed (see
@@ -829,6 +832,12 @@ def _range_text(ranges: list[tuple[float, float]]) -> str:
     return f"[{lo:g}, {hi:g}] rpm" + (" (either direction)" if len(ranges) > 1 else "")
 
 
+def _strobe_deg(n_sym: int) -> float:
+    """How near a whole number of its repeats per frame (deg) an ``n_sym``-fold pattern's rotation is not
+    confirmed: MIN_DEG_PER_FRAME, or NEAR_STROBE_REPEAT of the repeat where that is less."""
+    return min(MIN_DEG_PER_FRAME, NEAR_STROBE_REPEAT * 360.0 / max(int(n_sym), 1))
+
+
 def _nearest_zero(x, period: float):
     """``x`` (rad) moved by whole ``period``s into ``[-period / 2, period / 2)``: of a rotation known
     modulo the symmetry angle, the alias nearest zero."""
@@ -1244,7 +1253,7 @@ def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEviden
     k_near = np.round(-inc / (per * period)).astype(int)
     near = strong & (np.abs(inc + k_near * per * period) < eps * per)
     run_min = max(STILL_RUN_MIN, int(round(STILL_RUN_S * fps)))
-    votes: dict[int, float] = {}
+    runs: list[tuple[int, float, float]] = []  # (alias, s, the pattern's median power there)
     i = 0
     while i < near.size:
         if near[i]:
@@ -1252,10 +1261,21 @@ def _resolve(seg: _Segment, cont: _Continuity, t: np.ndarray, marks: _MarkEviden
             while j + 1 < near.size and near[j + 1] and k_near[j + 1] == k_near[i]:
                 j += 1
             if j - i + 1 >= run_min:
-                votes[int(k_near[i])] = votes.get(int(k_near[i]), 0.0) + float(np.sum(dt[i:j + 1]))
+                runs.append((int(k_near[i]), float(np.sum(dt[i:j + 1])),
+                             float(np.median(sharp[idx][i:j + 1])) if sharp is not None else np.nan))
             i = j + 1
         else:
             i += 1
+    if sharp is not None and len({k for k, _, _ in runs}) > 1:
+        # a rotor passing a strobe speed (a whole number of pitches per frame) looks still too, but blurred:
+        # such a stretch is no rival to a sharper one at another alias (seen: a 40-tooth wheel running up
+        # from rest through 9 deg per frame, "still" there for 0.4 s, 0.3 of the power at rest, and the
+        # standstill not believed for it)
+        sharpest = max(p for _, _, p in runs)
+        runs = [r for r in runs if not r[2] < STILL_SHARP_RATIO * sharpest]
+    votes: dict[int, float] = {}
+    for k, dur, _ in runs:
+        votes[k] = votes.get(k, 0.0) + dur
     if votes:
         k_still = max(votes, key=votes.get)
         still_s = votes[k_still]
@@ -1596,11 +1616,15 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
         # MIN_DEG_PER_FRAME of a whole number of repeats per frame looks nearly still, and the same
         # static-scene residue makes the same absolute error in it, whatever alias is added back
         # (seen: an 11-blade rotor at 5.23 rev/s, 1.3 deg/frame from a strobe at 60 fps, read 0.06:
-        # 4 % fast, valid, resolved by its once-per-turn mark)
+        # 4 % fast, valid, resolved by its once-per-turn mark). That is the static split taking a pattern
+        # that barely moves over the block for part of the static scene: how far it moves is told against
+        # its repeat, so for a fine pattern (a 40-tooth wheel repeats every 9 deg, which MIN_DEG_PER_FRAME
+        # would leave two thirds of every speed) the bound is NEAR_STROBE_REPEAT of the repeat, the share
+        # 3 deg is of the finest repeat (30 deg, 12 blades) the bound was set on
         apparent = _nearest_zero(inc, period)
         apparent[0] = 0.0
         v_app = ias_lowpassed(t, np.cumsum(apparent), order, cutoff) if n >= 4 else np.full(n, np.nan)
-        near_strobe = fin & ~slow & (np.abs(v_app) * 360.0 / fps < MIN_DEG_PER_FRAME)
+        near_strobe = fin & ~slow & (np.abs(v_app) * 360.0 / fps < _strobe_deg(n_sym))
         floor_ok &= ~near_strobe
     edge = settled_mask(n, order)
     # near a standstill the rotor at rest is part of the block's static scene, and the split of the
@@ -1789,7 +1813,7 @@ def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segme
             else 0.0
         stats["near_strobe_fraction"] = strobe_frac
         if strobe_frac > 1.0 - GOOD_VALID:
-            reasons.append(f"the {n_sym}-fold pattern turns within {MIN_DEG_PER_FRAME:g} deg of a whole number of its "
+            reasons.append(f"the {n_sym}-fold pattern turns within {_strobe_deg(n_sym):.2g} deg of a whole number of its "
                            f"repeats per frame in {_pct(strobe_frac)} of samples (it looks nearly still, as in a "
                            "strobe): too little rotation to be measured to 2 %, those are marked invalid")
         if slow_frac > 1.0 - GOOD_VALID:

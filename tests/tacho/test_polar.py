@@ -165,6 +165,12 @@ def test_symmetry_order_is_the_blade_count():
     p = np.full(100, 0.01)
     p[[2, 4, 6]] = [3.0, 2.0, 1.0]  # a clean 2-fold pattern
     assert symmetry_order(p) == 2
+    # a 36-spoke wheel or a 40-tooth gear: orders past 32 are looked at (with them left out, a 40-fold
+    # pattern came out 32-fold, and its stated candidates missed the true speed)
+    for n in (36, 40, 64):
+        p = np.full(200, 0.01)
+        p[[n, 2 * n]] = [2.0, 0.5]
+        assert symmetry_order(p) == n
 
 
 @pytest.mark.parametrize("n_blades", [7, 10, 12])
@@ -236,6 +242,25 @@ def test_runup_from_standstill_is_followed_through_the_aliases(tmp_path_factory,
     assert np.all(edges[1::2] - edges[::2] >= MIN_VALID_RUN)
 
 
+def test_a_toothed_wheel_running_up_through_a_strobe_speed_is_followed_from_rest(tmp_path_factory):
+    """40 teeth (9 deg apart) running up from rest to 12 deg per frame: at 9 deg per frame the wheel looks
+    still too, for about 0.4 s. That stretch is blurred where the rest is sharp, so it is no rival to the
+    standstill (before: two "standstills" at different aliases, none believed, and the clip ambiguous)."""
+    path, cfg = _rotor(tmp_path_factory, "runup40", 40, "runup", 1.0)
+    r = _track(path, cfg)
+    assert r.symmetry == 40 and not r.ambiguous and r.resolved_by == "standstill", r.reason
+    truth = scene_params(cfg).profile.rev_per_s(r.t_s)
+    err = np.abs(r.rev_per_s - truth) / np.abs(truth)
+    # the speed followed through every alias (one off would be 9 deg per frame, 75 % at the top)
+    turning = np.abs(truth) * 360.0 / cfg.fps > 3.0
+    assert turning.sum() > 60 and float(np.nanmax(err[turning])) < 0.02
+    # and confirmed where it turns 3 deg per frame or more, and more than 0.9 deg (a tenth of a tooth) from
+    # a whole number of teeth per frame (within 3 deg of one, as for a coarse pattern, is two thirds of
+    # every speed here: the clip was unusable)
+    assert r.verdict in ("good", "degraded") and r.valid.mean() > 0.3
+    assert not (r.valid & ~(err <= 0.02)).any()
+
+
 @pytest.mark.parametrize("name, n_blades, rev_per_s, look", [
     ("mark7", 7, 3.5, dict(hub_mark_lum=0.05)),  # 42 deg/frame, limit 25.7
     ("tape12", 12, 2.0, dict(tape_lum=0.95)),    # 24 deg/frame, limit 15
@@ -292,6 +317,7 @@ def test_hand_held_shake_does_not_hide_the_blades(tmp_path):
     # 117.6 deg/frame: 588 rpm is the 7th alias from standstill of 10 within half a turn per frame (36 deg,
     # 180 rpm apart), and every one of them is listed (the listing once stopped at six)
     ("plain10", 10, 9.8, 1),
+    ("spokes36", 36, 1.5, -1),  # a 36-spoke wheel, 18 deg/frame clockwise: past the 5 deg/frame limit
 ])
 def test_symmetric_rotor_without_evidence_is_ambiguous(tmp_path_factory, name, n_blades, rev_per_s, direction):
     # wobble_px=0: the renderer's hub otherwise wobbles once per turn, a (genuine) once-per-revolution feature
