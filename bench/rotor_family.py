@@ -16,6 +16,9 @@ candidates: one candidate within 3 % of the true median speed over the
 stretch the candidates describe (``meta.ambiguity.candidates_t_s``): "truth
 listed". ``--shake-px`` adds a hand-held camera's shake to every draw;
 ``--no-readout`` tracks without the readout time (as a user who does not know it).
+``--spokes`` gives every draw 16-48 blades instead (a spoked wheel, a gear's teeth, a
+fine-bladed impeller); ``--guard`` puts a fan guard (radial wires and rings, fixed)
+in front of every rotor. Both leave the rest of each draw as it was.
 
 Tune on seeds 0-99, report on seeds 1000+.
 """
@@ -40,10 +43,15 @@ SECONDS = 5.0
 LIE_REL = 0.02
 
 
-def draw_config(seed: int) -> tuple[synth.SynthConfig, str]:
+SPOKES = (16, 20, 24, 30, 36, 40, 48)
+
+
+def draw_config(seed: int, spokes: bool = False, guard: bool = False) -> tuple[synth.SynthConfig, str]:
     """The seeded rotor of one draw, and the name of its marker."""
     rng = np.random.default_rng([seed, 4242])
     n_blades = int(rng.integers(3, 13))
+    if spokes:  # (from a stream of its own: the rest of the draw is unchanged)
+        n_blades = int(np.random.default_rng([seed, 991]).choice(SPOKES))
     fps = float(rng.choice([30.0, 30.0, 60.0]))
     height = int(rng.choice([720, 720, 1080]))
     marker = str(rng.choice(["none", "hub_mark", "tape"], p=[0.4, 0.3, 0.3]))
@@ -59,6 +67,11 @@ def draw_config(seed: int) -> tuple[synth.SynthConfig, str]:
         hub_mark_lum=float(rng.uniform(0.0, 1.0)) if marker == "hub_mark" else None,
         tape_lum=float(rng.uniform(0.8, 1.0)) if marker == "tape" else None,
     )
+    if guard:
+        g = np.random.default_rng([seed, 4343])
+        look = look.model_copy(update=dict(guard_wires=int(g.integers(12, 73)), guard_rings=int(g.integers(2, 11)),
+                                           guard_lum=float(g.uniform(0.05, 0.95)),
+                                           guard_wire_px=float(g.uniform(1.5, 5.0))))
     cfg = synth.preset(
         "phone", width=height * 16 // 9, height=height, fps=fps, seconds=SECONDS,
         profile=PROFILES[seed % len(PROFILES)], max_rev_per_s=round(top, 2), direction=int(rng.choice([1, -1])),
@@ -109,8 +122,9 @@ def score(res, truth_rev_per_s) -> dict:
                 resolved_by=(res.meta.polar or {}).get("resolved_by"), reasons=res.meta.quality.reasons)
 
 
-def run_draw(seed: int, out_dir: str, method: str, shake_px: float = 0.0, readout: bool = True) -> dict:
-    cfg, marker = draw_config(seed)
+def run_draw(seed: int, out_dir: str, method: str, shake_px: float = 0.0, readout: bool = True,
+             spokes: bool = False, guard: bool = False) -> dict:
+    cfg, marker = draw_config(seed, spokes, guard)
     if shake_px:
         cfg = cfg.model_copy(update=dict(shake_px=shake_px))
     path = os.path.join(out_dir, f"rotor{seed}.mp4")
@@ -160,17 +174,21 @@ def main(argv=None) -> int:
     ap.add_argument("--method", default="polar", choices=("polar", "auto"))
     ap.add_argument("--shake-px", type=float, default=0.0, help="hand-held camera shake on every draw (RMS px)")
     ap.add_argument("--no-readout", action="store_true", help="track without the readout time (the user does not know it)")
+    ap.add_argument("--spokes", action="store_true", help="16-48 blades: spoked wheels, gear teeth")
+    ap.add_argument("--guard", action="store_true", help="a fan guard (wires fixed in front of the rotor) on every draw")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     rows = []
     with tempfile.TemporaryDirectory() as d:
         for seed in range(args.seed_base, args.seed_base + args.draws):
-            r = run_draw(seed, d, args.method, args.shake_px, readout=not args.no_readout)
+            r = run_draw(seed, d, args.method, args.shake_px, readout=not args.no_readout, spokes=args.spokes,
+                         guard=args.guard)
             rows.append(r)
             print(f"seed {r['seed']:5d} {r['blades']:2d} blades {r['marker']:8s} {r['profile']:9s} "
                   f"{r['height']:4d}p {r['fps']:.0f} {outcome(r)}", flush=True)
     print(f"\nrotors={len(rows)} seeds {args.seed_base}..{args.seed_base + args.draws - 1} method={args.method}"
-          f"{f' shake {args.shake_px:g} px' if args.shake_px else ''}")
+          f"{f' shake {args.shake_px:g} px' if args.shake_px else ''}{' spokes' if args.spokes else ''}"
+          f"{' guard' if args.guard else ''}")
     summary(rows)
     print(f"wall time {time.perf_counter() - t0:.0f} s")
     return 0

@@ -148,6 +148,12 @@ class Appearance(_Model):
     tape_length: float = Field(0.15, ge=0.02, le=0.5, description="strip length along the blade, fraction of the blade")
     tape_width: float = Field(0.6, ge=0.1, le=1.0, description="strip width / blade width")
 
+    # --- a fan guard: wires fixed in front of the rotor (what the rotor is seen through, not a pattern on it) ---
+    guard_wires: int = Field(0, ge=0, le=180, description="radial wires of a guard in front of the rotor (0 = none)")
+    guard_rings: int = Field(0, ge=0, le=40, description="its concentric rings, evenly from the hub to the shroud")
+    guard_lum: float = Field(0.75, **_L, description="the wires' grey")
+    guard_wire_px: float = Field(3.0, ge=0.5, le=12.0, description="wire width at 1080p, px")
+
     # --- camera ---
     blur_deg: float | None = Field(None, ge=0.0, le=60.0,
         description="exposure blur at the top speed, deg per frame (None = SynthConfig.exposure_s)")
@@ -228,6 +234,7 @@ def resolve_look(appearance: Appearance | None, height: int, round_hub: bool = F
         mark_g=0.0 if a.hub_mark_lum is None else a.hub_mark_lum,
         tape_length=0.0 if a.tape_lum is None else a.tape_length, tape_at=a.tape_at, tape_width=a.tape_width,
         tape_g=0.0 if a.tape_lum is None else a.tape_lum,
+        guard_wires=a.guard_wires, guard_rings=a.guard_rings, guard_g=a.guard_lum, guard_w_1080=a.guard_wire_px,
     )
 
 

@@ -165,6 +165,10 @@ class Look:
     tape_at: float = 0.6
     tape_width: float = 0.5
     tape_g: float = 0.0
+    guard_wires: int = 0
+    guard_rings: int = 0
+    guard_g: float = 0.75
+    guard_w_1080: float = 3.0
 
     @property
     def extent_1080(self) -> float:
@@ -682,6 +686,36 @@ class FrameRenderer:
     def __init__(self, p: SceneParams):
         self.p = p
         self.bg = _Background(p)
+        self._guard = (None, None, None)  # (zoom, coverage, the wires' grey at gain 1)
+
+    def _guard_layers(self, zoom: float) -> tuple[np.ndarray, np.ndarray]:
+        """The guard's wire coverage 0..1 and its grey (0..255 at gain 1), full resolution, shape
+        (height, width, 1), float32."""
+        if self._guard[0] == zoom:
+            return self._guard[1], self._guard[2]
+        p, L = self.p, self.p.look
+        c = _zoomed(p, p.center_xy, zoom)
+        xs = np.arange(p.width, dtype=np.float32)[None, :] - np.float32(c[0])
+        ys = np.arange(p.height, dtype=np.float32)[:, None] - np.float32(c[1])
+        r = np.sqrt(xs * xs + ys * ys)
+        half = np.float32(0.5 * L.guard_w_1080 * p.k * zoom)
+        r_in = 1.15 * L.hub_1080 * p.k * zoom
+        r_out = SHROUD_FRAC_H * p.height * zoom
+        cov = np.zeros_like(r)
+        if L.guard_wires:
+            # distance to the nearest radial wire: r |sin| of the angle to it
+            pitch = np.float32(2.0 * np.pi / L.guard_wires)
+            phi = np.arctan2(ys, xs) + np.float32(0.5) * pitch  # (no wire on the +x axis, where marks start)
+            d_phi = phi - pitch * np.round(phi / pitch)
+            cov = np.maximum(cov, np.clip(0.5 - (r * np.abs(np.sin(d_phi)) - half), 0, 1))
+        for k in range(L.guard_rings):
+            rk = r_in + (r_out - r_in) * (k + 1) / (L.guard_rings + 1)
+            cov = np.maximum(cov, np.clip(0.5 - (np.abs(r - rk) - half), 0, 1))
+        inside = np.clip(np.minimum(r - r_in, r_out - r) + 0.5, 0, 1)
+        cov = (cov * inside).astype(np.float32)[..., None]
+        wire = (np.float32(255.0 * L.guard_g) * light_gradient(p, xs + np.float32(c[0]), ys + np.float32(c[1])))
+        self._guard = (zoom, cov, wire[..., None].astype(np.float32))
+        return self._guard[1], self._guard[2]
 
     def render(self, t_s: float) -> np.ndarray:
         """RGB uint8 frame, shape (height, width, 3), whose row 0 is exposed at ``t_s``."""
@@ -712,6 +746,11 @@ class FrameRenderer:
             frame[y0 + m:y1 - m, x0 + m:x1 - m] = cv2.convertScaleAbs(roi[m:-m, m:-m], alpha=255.0 * gain)
         else:
             frame[y0:y1, x0:x1] = cv2.convertScaleAbs(roi, alpha=255.0 * gain)
+        if p.look.guard_wires or p.look.guard_rings:
+            # the guard is in front of everything, lit as the scene is (and as sharp: it is what is focused on
+            # least, but its blur is left out)
+            cov, wire = self._guard_layers(zoom)
+            frame = np.clip(frame * (1.0 - cov) + (np.float32(gain) * wire) * cov, 0, 255).astype(np.uint8)
         return frame
 
     def truth(self, t_s: float) -> tuple[float, float, np.ndarray, np.ndarray]:

@@ -307,3 +307,35 @@ def test_cli_bad_argument_exits_2(tmp_path, args):
 def test_cli_unknown_extension_exits_2(tmp_path):
     res = _cli(str(tmp_path / "bad.gif"), "--seconds", "0.2")
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_a_fan_guard_is_drawn_fixed_in_front_of_the_rotor():
+    """The guard's radial wires hide the rotor: on a wire the pixel is the wire's grey whatever the blades
+    do; between two wires the blades show, and turn."""
+    from engine.synth.appearance import Appearance
+
+    def frames(look):
+        cfg = preset("phone", width=640, height=360, seconds=1.0, profile="steady", max_rev_per_s=2.0, seed=3,
+                     scene="round_hub", appearance=look, wobble_px=0.0)
+        return cfg, [cv2.cvtColor(render_frame(cfg, t), cv2.COLOR_RGB2GRAY).astype(float) for t in (0.0, 0.05, 0.1)]
+
+    n_wires = 24
+    cfg, guarded = frames(Appearance(n_blades=5, blade_lum=0.15, background_lum=0.6, guard_wires=n_wires,
+                                     guard_lum=0.9, guard_wire_px=8.0))
+    _, bare = frames(Appearance(n_blades=5, blade_lum=0.15, background_lum=0.6))
+    cx, cy = scene_params(cfg).center_xy
+    pitch = 2 * np.pi / n_wires
+    r = 0.3 * cfg.height
+
+    def at(img, a):
+        return img[int(round(cy + r * np.sin(a))), int(round(cx + r * np.cos(a)))]
+
+    for k in range(0, n_wires, 5):
+        on, off = (k - 0.5) * pitch, k * pitch  # (the wires lie half a pitch off the +x axis, image y down)
+        wire = [at(f, on) for f in guarded]
+        assert max(wire) - min(wire) < 6 and np.mean(wire) > 170  # (grey 0.9, lit as the scene)
+        # between the wires the guarded and the bare rotor are one picture
+        assert max(abs(at(g, off) - at(b, off)) for g, b in zip(guarded, bare)) < 6
+    # and the blades turn there (somewhere between the wires a pixel changes by a blade's contrast)
+    changes = [max(at(f, k * pitch) for f in guarded) - min(at(f, k * pitch) for f in guarded) for k in range(n_wires)]
+    assert max(changes) > 40
