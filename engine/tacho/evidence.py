@@ -610,6 +610,87 @@ def _common_row_gain(log_rel: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, f
     return np.exp(common).astype(np.float32), rms
 
 
+#: a polar sample is seen through something fixed in front of the rotor (a fan guard's wire, a strut) where its
+#: change over a block's frames (standard deviation) is under this share of its ring's usual (75th percentile):
+#: a pattern turning about the axis sweeps every angle of a ring alike, so its change is the same at every angle
+OCCLUDED_STD_REL = 0.35
+#: ... in runs along the ring, of samples under this share, no longer than OCCLUDED_RUN of it: a thin thing in
+#: front, not a part of the ring the pattern did not sweep (a slow rotor's blade interior; noise splits such a
+#: part into short runs at OCCLUDED_STD_REL, not at this) nor a ring of the guard (symmetric, and harmless)
+OCCLUDED_STD_EDGE = 0.7
+OCCLUDED_RUN = 0.03
+#: ... on rings whose usual change is at least this (a grey level of 255: the samples are 0..1), and with at most
+#: this share of a ring found
+OCCLUDED_MIN_STD = 1.0 / 255.0
+OCCLUDED_MAX_SHARE = 0.4
+
+
+def occluded_samples(stack: np.ndarray) -> np.ndarray | None:
+    """Samples of an annulus seen through something fixed in front of the rotor, from a block of its frames.
+
+    What is in front of the rotor (the wires of a fan guard) is not added to it, as a static
+    scene is: it hides it. The rotor seen through it is its pattern times a fixed mask, whose
+    angular harmonics mix with the pattern's: harmonics that turn with it at another rate (seen:
+    a guard's 23 wires made an 11-blade rotor look marked along an alias 5 blades a frame off,
+    "good" at 23 times its speed). Such samples hardly change while the rotor turns behind them.
+
+    Parameters
+    ----------
+    stack : ndarray, shape (n, n_radii, n_bins)
+        Polar images of the block's frames.
+
+    Returns
+    -------
+    ndarray of bool, shape (n_radii, n_bins), or None where none is found: the samples to fill
+    (:func:`fill_occluded`), widened by one bin each side (a wire's edges, partly covered).
+    """
+    st = np.asarray(stack)
+    if st.ndim != 3 or st.shape[0] < 3:
+        return None
+    s = st.std(axis=0, dtype=np.float64)
+    ref = np.percentile(s, 75, axis=1)
+    n_bins = s.shape[1]
+    longest = max(1, int(OCCLUDED_RUN * n_bins))
+    out = np.zeros(s.shape, bool)
+    for r in range(s.shape[0]):
+        if not ref[r] >= OCCLUDED_MIN_STD:
+            continue
+        low = s[r] < OCCLUDED_STD_REL * ref[r]
+        dim = s[r] < OCCLUDED_STD_EDGE * ref[r]
+        if not low.any() or dim.all():
+            continue
+        start = int(np.argmin(dim))  # a sample that is not dim: the runs, read from it, do not wrap
+        ring, core = np.roll(dim, -start), np.roll(low, -start)
+        edges = np.flatnonzero(np.diff(np.r_[0, ring.astype(np.int8), 0]))
+        keep = np.zeros(n_bins, bool)
+        for a, b in zip(edges[::2], edges[1::2]):
+            if b - a <= longest and core[a:b].any():
+                keep[max(a - 1, 0):b + 1] = True
+        keep = np.roll(keep, start)
+        if keep.mean() <= OCCLUDED_MAX_SHARE:
+            out[r] = keep
+    return out if out.any() else None
+
+
+def fill_occluded(stack: np.ndarray, mask: np.ndarray) -> None:
+    """Fill the samples ``mask`` (``(n_radii, n_bins)``) of every polar image of ``stack`` (``(n, n_radii,
+    n_bins)``, in place) from the nearest others on their ring, linearly along it (around the circle)."""
+    n_bins = mask.shape[1]
+    for r in np.flatnonzero(mask.any(axis=1)):
+        hole = mask[r]
+        seen = np.flatnonzero(~hole)
+        if seen.size == 0:
+            continue
+        at = np.flatnonzero(hole)
+        # the ring's seen bins unwrapped once around, so every hole lies between two of them
+        xs = np.r_[seen - n_bins, seen, seen + n_bins]
+        j = np.searchsorted(xs, at)
+        lo, hi = xs[j - 1], xs[j]
+        w = ((at - lo) / (hi - lo)).astype(np.float32)
+        row = stack[:, r]
+        row[:, at] = row[:, lo % n_bins] * (1.0 - w) + row[:, hi % n_bins] * w
+
+
 def static_spectrum(spec: np.ndarray, angle_rad: np.ndarray | None = None, harmonics: np.ndarray | None = None,
                     min_turn: float = 0.1, frames: np.ndarray | None = None) -> np.ndarray:
     """Angular spectrum of what does not turn in a block of frames.

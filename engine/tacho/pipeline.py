@@ -762,6 +762,8 @@ def track_polar_result(path: str, params: TrackParams, max_frames: int | None = 
                "tilt_axis_deg": None if pr.tilt is None else float(pr.tilt[1]),
                # (the blocks whose lighting gain on the rows, a rolling shutter's flicker bands, was undone)
                "lighting_bands": [{"first_frame": int(f), "gain_rms": round(float(r), 4)} for f, r in pr.lighting],
+               # (the share of the annulus seen through something fixed in front of the rotor, filled from around it)
+               "occluded_share": round(float(pr.occluded_share), 4),
                "symmetry_source": pr.symmetry_source, "resolved_by": pr.resolved_by, "reason": pr.reason},
     )
     return TrackResult(meta=meta, frames=frames, ias=ias)

@@ -109,8 +109,8 @@ import scipy.fft
 
 from ..errors import BadParameter, InputError
 from .evidence import (
-    BLOCK_FRAMES, AnnulusSampler, harmonic_power, lighting_gain, pair_rotation, rotor_pattern, static_spectrum,
-    symmetry_order,
+    BLOCK_FRAMES, AnnulusSampler, fill_occluded, harmonic_power, lighting_gain, occluded_samples, pair_rotation,
+    rotor_pattern, static_spectrum, symmetry_order,
 )
 from .ias import ias_lowpassed
 from .quality import (
@@ -246,6 +246,8 @@ class PolarResult:
     tilt: tuple[float, float] | None = None
     #: per block whose lighting gain on the rows (flicker bands) was undone: (first frame, the gain's rms)
     lighting: list[tuple[int, float]] = field(default_factory=list)
+    #: share of the annulus' samples seen through something fixed in front of the rotor (a guard), filled
+    occluded_share: float = 0.0
 
     @property
     def verdict(self) -> str:
@@ -279,6 +281,7 @@ class PolarResult:
             "tilt_deg": 0.0 if self.tilt is None else self.tilt[0],
             "tilt_axis_deg": None if self.tilt is None else self.tilt[1],
             "lighting_bands": [{"first_frame": f, "gain_rms": round(r, 4)} for f, r in self.lighting],
+            "occluded_share": round(self.occluded_share, 4),
             "n_bins": self.n_bins,
             "fps": self.fps,
             "symmetry": self.symmetry,
@@ -341,6 +344,9 @@ class _Measure:
         self.side: list[np.ndarray | None] = []  # the block's frames' side_rows (None: not read)
         # per block whose lighting gain was undone (see _undo_lighting): its first frame and the gain's rms
         self.lighting: list[tuple[int, float]] = []
+        # the annulus' samples seen through something fixed in front of the rotor, filled in every block
+        # (see evidence.occluded_samples; found in the first block, None: none)
+        self.occluded: np.ndarray | None = None
         self.before: tuple[int, np.ndarray] | None = None
         self.power: np.ndarray | None = None
         self.power_unsheared: np.ndarray | None = None  # (while the symmetry is not known: see _sheared_out_power)
@@ -449,6 +455,10 @@ class _Measure:
             self.sampler = AnnulusSampler(self.sampler.radii[rows], self.n_bins, self.sampler.center,
                                           tilt=self.sampler.tilt)
             self.probing = False
+            self.occluded = occluded_samples(stack)
+        if self.occluded is not None:
+            # (the frame before the block, if it leads, was filled with its own block: filling is idempotent)
+            fill_occluded(stack, self.occluded)
         lead = led or self.leads(self.frames[0])
         if lead and not led:
             stack = np.concatenate([self.before[1][None], stack])
@@ -1751,6 +1761,7 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
         else None,
         reason=reason, quality=quality, readout_s=readout_s, lowpass_order=order, lowpass_cutoff=cutoff,
         rpm_range=rpm_range, stats=stats, tilt=meas.sampler.tilt, lighting=list(meas.lighting),
+        occluded_share=0.0 if meas.occluded is None else float(meas.occluded.mean()),
     )
 
 

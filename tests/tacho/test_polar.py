@@ -370,6 +370,46 @@ def test_each_candidate_is_the_stretch_median_with_its_own_rolling_shutter_shear
     assert min(abs(c - true_rpm) for c in r.candidates_rpm) <= tol * abs(true_rpm), (true_rpm, r.candidates_rpm)
 
 
+def _guarded(tmp_path_factory, name, n_blades, profile, rev_per_s, guard, **kw):
+    return _rotor(tmp_path_factory, name, n_blades, profile, rev_per_s, wobble_px=0.0,
+                  guard_wires=guard[0], guard_rings=guard[1], guard_lum=guard[2], guard_wire_px=guard[3], **kw)
+
+
+def test_a_guard_in_front_of_the_rotor_is_seen_through_not_taken_for_a_mark(tmp_path_factory, monkeypatch):
+    """The rotor seen through a fan guard's 23 wires is its pattern times theirs: harmonics of the one mixed
+    with the other's, which turn with the rotor at other rates. Along an alias 5 blades a frame off, they
+    looked like a once-per-revolution feature (coherence 3.8 against 0.1): "good", at 4.6 times the speed.
+    Filled from around them, the wires mix nothing in; the tape alone does not settle the alias here."""
+    import engine.tacho.evidence as evidence
+
+    path, cfg = _guarded(tmp_path_factory, "guard11", 11, "constant", 0.59, (23, 5, 0.52, 3.8), seed=13,
+                         direction=-1, seconds=4.0, hub_lum=0.59, background_lum=0.39, blade_lum=0.16,
+                         blade_texture=0.16, blade_shade=-0.03, tape_lum=0.92)
+
+    def lies(r):
+        truth = scene_params(cfg).profile.rev_per_s(r.t_s)
+        return int((r.valid & ~(np.abs(r.rev_per_s - truth) <= 0.02 * np.abs(truth))).sum())
+
+    r = _track(path, cfg)
+    truth_rpm = _median_rpm(cfg, r)
+    assert r.occluded_share > 0.03
+    assert lies(r) == 0
+    assert r.ambiguous and min(abs(c - truth_rpm) for c in r.candidates_rpm) <= 0.01 * abs(truth_rpm)
+    # the counterfactual: the wires left as they are
+    monkeypatch.setattr(evidence, "OCCLUDED_STD_REL", 0.0)
+    bare = _track(path, cfg)
+    assert bare.occluded_share == 0.0 and lies(bare) > 0
+
+
+def test_a_rotor_behind_a_guard_running_up_is_right_where_valid(tmp_path_factory):
+    path, cfg = _guarded(tmp_path_factory, "guard5", 5, "runup", 3.0, (48, 4, 0.15, 3.0), seed=5)
+    r = _track(path, cfg)
+    assert r.occluded_share > 0.05
+    assert not r.ambiguous and r.resolved_by == "standstill" and r.valid.mean() > 0.4
+    rms, worst = _errors(r, cfg)
+    assert rms <= 0.003 and worst <= 0.02, (rms, worst)
+
+
 def test_rpm_range_resolves_an_ambiguous_rotor(tmp_path_factory):
     path, cfg = _rotor(tmp_path_factory, "plain4", 4, "steady", 5.0, seconds=3.0, wobble_px=0.0)
     true_rpm = 5.0 * 60.0
