@@ -647,7 +647,12 @@ def occluded_samples(stack: np.ndarray) -> np.ndarray | None:
     st = np.asarray(stack)
     if st.ndim != 3 or st.shape[0] < 3:
         return None
-    s = st.std(axis=0, dtype=np.float64)
+    # the change of each sample with each frame's light taken out (a ring's mean turns with the rotor unchanged,
+    # and changes with the light alone): a wire in front changes with the light as much as the rotor changes
+    # behind it (seen: 49 wires under 7 % of exposure drift, as changing as the faint blades, none found)
+    level = st.mean(axis=2, keepdims=True, dtype=np.float64)
+    floor = max(float(level.mean()), 1e-6) * 1e-3
+    s = (st / np.maximum(level, floor)).std(axis=0) * level.mean(axis=0)
     ref = np.percentile(s, 75, axis=1)
     n_bins = s.shape[1]
     longest = max(1, int(OCCLUDED_RUN * n_bins))

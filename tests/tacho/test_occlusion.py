@@ -45,6 +45,19 @@ def test_the_wires_in_front_of_a_turning_rotor_are_found():
         assert not (row & ~widened).any()
 
 
+def test_the_wires_are_found_under_a_changing_light():
+    # faint blades (contrast 0.04) and a light drifting by 7 %: the wires then change with the light as much as
+    # the rotor changes behind them; with each frame's light taken out they do not change at all
+    stack = 0.5 + 0.2 * (_turning() - 0.4)
+    wires = _wires(n_wires=49, width_bins=3)
+    stack[:, :, wires] = 0.7
+    gain = 1.0 + 0.07 * np.sin(np.linspace(0, 3 * np.pi, stack.shape[0]))[:, None, None]
+    lit = (stack * gain).astype(np.float32)
+    assert np.median(lit[:, :, wires].std(axis=0)) > 0.5 * np.median(lit[:, :, ~wires].std(axis=0))
+    found = occluded_samples(lit)
+    assert found is not None and found[:, wires].all()
+
+
 def test_a_wire_across_the_circles_start_is_one_run():
     stack = _turning()
     wire = np.zeros(N_BINS, bool)
