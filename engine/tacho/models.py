@@ -33,7 +33,7 @@ class TrackParams(_Model):
                             "head's track comes out unusable, or confirms under a quarter of its samples, and polar confirms more); meta.method and "
                             "meta.method_reason say which")
     symmetry: int | None = Field(None, ge=1, le=360, description="polar: the pattern repeats this many times per "
-                                                                  "turn (blades); default detected")
+                                                                  "turn (blades, spokes, teeth); default detected, up to 64")
     rpm_min: float | None = Field(None, description="polar: the speed lies in [rpm_min, rpm_max], rpm; both >= 0: a "
                                                     "range of |rpm| in either direction, else signed (ccw positive)")
     rpm_max: float | None = Field(None, description="polar: see rpm_min")

@@ -97,7 +97,7 @@ def add_parser(sub) -> None:
                         "where a hexagonal screw head is seen in the first seconds, else polar (polar too where the head's "
                         "track comes out unusable, or confirms under a quarter of its samples, and polar confirms more)")
     g.add_argument("--symmetry", type=int, metavar="N", default=None,
-                   help="polar: the pattern repeats N times per turn (blades) (default: detected)")
+                   help="polar: the pattern repeats N times per turn (blades, spokes, teeth) (default: detected, up to 64)")
     g.add_argument("--rpm-range", type=_rpm_range, metavar="LO,HI", default=None,
                    help="polar: the speed lies in LO..HI rpm, which settles a blade alias; both >= 0: either "
                         "direction, negative: clockwise as seen (default: no hint)")
