@@ -1542,7 +1542,9 @@ def _track_polar(path, info, n_total, center_x, center_y, radii, symmetry, rpm_r
 
 
 def _fmt_rpm(v: float) -> str:
-    r = round(v)  # (an int: a candidate of -0.1 rpm reads 0, not -0)
+    # halves away from zero, as the CLI's warning and the web page round them (-247.5 reads -248, +352.5 +353);
+    # an int: a candidate of -0.1 rpm reads 0, not -0
+    r = int(math.copysign(math.floor(abs(v) + 0.5), v))
     return f"{r:+d}" if r else "0"
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 
@@ -229,7 +230,9 @@ def verdict_status(result) -> int:
     amb = getattr(result.meta, "ambiguity", None)
     if amb:
         listed = amb.get("candidates_rpm", [])
-        cands = ", ".join(f"{round(c):d}" for c in listed[:8])  # (round: -0.1 rpm reads 0, not -0)  # (nearest standstill first)
+        # (nearest standstill first; halves away from zero, as the reason and the web page round them; an int:
+        # -0.1 rpm reads 0, not -0)
+        cands = ", ".join(f"{int(math.copysign(math.floor(abs(c) + 0.5), c)):d}" for c in listed[:8])
         if len(listed) > 8:
             cands += f" or {len(listed) - 8} more (meta.ambiguity.candidates_rpm)"
         sys.stderr.write(f"ordertrack: warning: a {amb.get('symmetry')}-fold pattern: the speed is one of {cands} rpm "

@@ -269,7 +269,7 @@ export function showQuality(quality, ambiguity) {
   const c = ambiguity && ambiguity.candidates_rpm && ambiguity.candidates_rpm.length ? ambiguity.candidates_rpm : null;
   cand.hidden = !c;
   cand.textContent = c
-    ? `A ${ambiguity.symmetry}-fold pattern: the speed is one of ${c.slice(0, 8).map((v) => `${v > 0 ? "+" : ""}${Math.round(v)}`).join(", ")}` +
+    ? `A ${ambiguity.symmetry}-fold pattern: the speed is one of ${c.slice(0, 8).map((v) => `${v > 0 ? "+" : ""}${Math.sign(v) * Math.round(Math.abs(v))}`).join(", ")}` +
       (c.length > 8 ? ` or ${c.length - 8} more` : "") + " rpm " +
       "(counter-clockwise positive" + spanText(ambiguity.candidates_t_s) +
       "). Give a speed range under Tracking and start again to settle it."

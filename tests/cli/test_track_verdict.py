@@ -99,6 +99,13 @@ def test_a_candidate_next_to_standstill_reads_0_not_minus_0(capsys):
     err = capsys.readouterr().err
     assert "one of 0, 200, -200 rpm" in err, err
     assert [_fmt_rpm(v) for v in (-0.1, 0.4, 199.9, -200.1)] == ["0", "0", "+200", "-200"]
+    # halves away from zero, in the warning as in the reason (Python's round took -247.5 to -248 but 352.5 to 352)
+    R.__init__ = lambda self: setattr(self, "meta", type("M", (), {
+        "quality": Quality(verdict="degraded", valid_fraction=0.0, reasons=["x"]),
+        "ambiguity": {"symmetry": 3, "candidates_rpm": [-247.5, 352.5, -0.5]}})())
+    verdict_status(R())
+    assert "one of -248, 353, -1 rpm" in capsys.readouterr().err
+    assert [_fmt_rpm(v) for v in (-247.5, 352.5, -0.5, 0.5)] == ["-248", "+353", "-1", "+1"]
 
 
 def test_an_ambiguous_rotor_warns_once_with_its_candidates_and_exits_0(tmp_path):

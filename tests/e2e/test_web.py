@@ -751,8 +751,9 @@ def test_a_bladed_rotor_by_polar_shows_its_candidates_and_a_range_settles_it(web
     assert f"from {span[0]:.1f} s to {span[1]:.1f} s" in text, (text, span)  # the stretch they describe
     shown = [float(x) for x in re.findall(r"[+-]\d+", text.split("one of", 1)[1].split("rpm", 1)[0])]
     result = web.client.get(f"/v1/jobs/{job['id']}/result").json()
-    # (the page rounds as JavaScript's Math.round does, halves up: 748.5 shows as 749, where Python's round gives 748)
-    assert shown == [math.floor(c + 0.5) for c in result["meta"]["ambiguity"]["candidates_rpm"][:8]]
+    # (halves away from zero, as the CLI and the reason round them: 748.5 shows as 749, -247.5 as -248)
+    assert shown == [math.copysign(math.floor(abs(c) + 0.5), c)
+                     for c in result["meta"]["ambiguity"]["candidates_rpm"][:8]]
     assert min(abs(c - 300.0) for c in shown) < 0.02 * 300.0  # the true 300 rpm is among them
     assert "blade alias" in page.inner_text("#quality-banner .quality-title")
     tab.shot("12-rotor-ambiguous", full=True)
