@@ -652,7 +652,23 @@ def occluded_samples(stack: np.ndarray) -> np.ndarray | None:
     # behind it (seen: 49 wires under 7 % of exposure drift, as changing as the faint blades, none found)
     level = st.mean(axis=2, keepdims=True, dtype=np.float64)
     floor = max(float(level.mean()), 1e-6) * 1e-3
-    s = (st / np.maximum(level, floor)).std(axis=0) * level.mean(axis=0)
+    shown = np.maximum(level, floor)
+    # the std over the frames of ``st / shown``, a frame at a time: numpy's own two passes (frames summed in
+    # order), to the bit, without the block's float64 copies (66 MB each at 1080p, freshly mapped: seen
+    # 0.3-0.45 CPU s, beside the decoders, for 0.04 s of arithmetic)
+    n = st.shape[0]
+    acc = st[0] / shown[0]
+    for i in range(1, n):
+        acc += st[i] / shown[i]
+    mean = acc / n
+    d = st[0] / shown[0] - mean
+    acc = d * d
+    for i in range(1, n):
+        d = st[i] / shown[i]
+        d -= mean
+        d *= d
+        acc += d
+    s = np.sqrt(acc / n) * level.mean(axis=0)
     ref = np.percentile(s, 75, axis=1)
     n_bins = s.shape[1]
     longest = max(1, int(OCCLUDED_RUN * n_bins))
