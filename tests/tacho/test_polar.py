@@ -250,7 +250,8 @@ def test_a_toothed_wheel_running_up_through_a_strobe_speed_is_followed_from_rest
     r = _track(path, cfg)
     assert r.symmetry == 40 and not r.ambiguous and r.resolved_by == "standstill", r.reason
     truth = scene_params(cfg).profile.rev_per_s(r.t_s)
-    err = np.abs(r.rev_per_s - truth) / np.abs(truth)
+    with np.errstate(divide="ignore", invalid="ignore"):  # (the wheel starts from rest: truth 0 there)
+        err = np.abs(r.rev_per_s - truth) / np.abs(truth)
     # the speed followed through every alias (one off would be 9 deg per frame, 75 % at the top)
     turning = np.abs(truth) * 360.0 / cfg.fps > 3.0
     assert turning.sum() > 60 and float(np.nanmax(err[turning])) < 0.02
