@@ -18,7 +18,10 @@ listed". ``--shake-px`` adds a hand-held camera's shake to every draw;
 ``--no-readout`` tracks without the readout time (as a user who does not know it).
 ``--spokes`` gives every draw 16-48 blades instead (a spoked wheel, a gear's teeth, a
 fine-bladed impeller); ``--guard`` puts a fan guard (radial wires and rings, fixed)
-in front of every rotor. Both leave the rest of each draw as it was.
+in front of every rotor; ``--occluder`` something large fixed in front of part of it
+(:func:`occluder`: a belt over the rim and leaving it, a bar across it, or a round
+thing at its edge), composited onto the rendered frames. Each leaves the rest of
+each draw as it was.
 
 Tune on seeds 0-99, report on seeds 1000+.
 """
@@ -31,6 +34,7 @@ import sys
 import tempfile
 import time
 
+import cv2
 import numpy as np
 
 from engine.synth import video as synth
@@ -83,6 +87,74 @@ def draw_config(seed: int, spokes: bool = False, guard: bool = False) -> tuple[s
     return cfg, marker
 
 
+OCCLUDERS = ("belt", "bar", "corner")
+
+
+def occluder(seed: int, width: int, height: int, center_xy, hub_px: float):
+    """Something large fixed in front of part of the rotor, drawn from its own seeded stream: its kind,
+    its coverage (float32 ``(height, width)``, 0-1, edges blurred 0.6-2.5 px) and its 8-bit grey (a
+    level 5-95 % with a faint blurred texture).
+
+    ``belt``: 8-20 % of its radius wide, round half of a rim (28-45 % of the frame's height) and off it
+    along the two tangents, as over a pulley; ``bar``: 0.3-1 hub diameters wide, straight across the
+    rotor 30-100 % of that radius from its axis (a bracket, an arm); ``corner``: a disc of 30-60 % of
+    the radius centred 70-110 % of it out (a housing, a hand)."""
+    g = np.random.default_rng([seed, 5151])
+    kind = str(g.choice(OCCLUDERS))
+    cx, cy = float(center_xy[0]), float(center_xy[1])
+    cover = np.zeros((height, width), np.uint8)
+    reach = min(width, height) * float(g.uniform(0.28, 0.45))
+    a0 = float(g.uniform(0.0, 2.0 * np.pi))
+    far = 4 * max(width, height)
+
+    def pt(v):
+        return tuple(int(round(x)) for x in v)
+
+    if kind == "belt":
+        w = max(2, int(float(g.uniform(0.08, 0.2)) * reach))
+        cv2.ellipse(cover, pt((cx, cy)), (int(reach), int(reach)), float(np.degrees(a0)), 0, 180, 255, w)
+        for side in (0.0, np.pi):
+            a = a0 + side
+            p = np.array([cx + reach * np.cos(a), cy + reach * np.sin(a)])
+            tangent = np.array([np.sin(a), -np.cos(a)]) * (1.0 if side == 0.0 else -1.0)
+            cv2.line(cover, pt(p), pt(p + far * tangent), 255, w)
+    elif kind == "bar":
+        w = max(2, int(float(g.uniform(0.15, 0.5)) * 2.0 * hub_px))
+        n = np.array([np.cos(a0), np.sin(a0)])
+        p = np.array([cx, cy]) + float(g.uniform(0.3, 1.0)) * reach * n
+        along = np.array([-n[1], n[0]])
+        cv2.line(cover, pt(p - far * along), pt(p + far * along), 255, w)
+    else:
+        n = np.array([np.cos(a0), np.sin(a0)])
+        c = np.array([cx, cy]) + float(g.uniform(0.7, 1.1)) * reach * n
+        cv2.circle(cover, pt(c), int(float(g.uniform(0.3, 0.6)) * reach), 255, -1)
+    cover = cv2.GaussianBlur(cover, (0, 0), float(g.uniform(0.6, 2.5))).astype(np.float32) / 255.0
+    texture = cv2.GaussianBlur(g.normal(0.0, float(g.uniform(0.0, 12.0)), (height, width)).astype(np.float32),
+                               (0, 0), 3.0)
+    grey = np.clip(float(g.uniform(0.05, 0.95)) * 255.0 + texture, 0.0, 255.0)
+    return kind, cover, grey
+
+
+def render_occluded(path: str, cfg: synth.SynthConfig, seed: int) -> str:
+    """Render ``cfg`` with :func:`occluder` composited onto the luma of every frame, lit by the frame's mean
+    level (the scene's light drifts); returns the occluder's kind."""
+    from engine.synth.writer import VideoWriter, codec_for_path, time_base_for
+
+    sp = synth.scene_params(cfg)
+    kind, cover, grey = occluder(seed, cfg.width, cfg.height, sp.center_xy, sp.look.hub_1080 * cfg.height / 1080.0)
+    codec = cfg.codec or codec_for_path(path)
+    tb = time_base_for(path, codec, cfg.fps, False)
+    h = cfg.height
+    with VideoWriter(path, codec, cfg.width, cfg.height, cfg.fps, tb, quality=synth.effective_quality(cfg, codec),
+                     speed_preset=cfg.speed_preset, threads=cfg.threads) as writer:
+        for _, pts, _, i420, _ in synth.iter_frames(cfg, tb):
+            y = i420[:h].astype(np.float32)
+            lit = grey * (float(y.mean()) / 128.0)
+            i420[:h] = np.clip(np.rint(y + cover * (lit - y)), 0, 255).astype(np.uint8)
+            writer.write(i420, pts)
+    return kind
+
+
 def _arr(v) -> np.ndarray:
     return np.array([np.nan if x is None else x for x in v], dtype=float)
 
@@ -123,12 +195,15 @@ def score(res, truth_rev_per_s) -> dict:
 
 
 def run_draw(seed: int, out_dir: str, method: str, shake_px: float = 0.0, readout: bool = True,
-             spokes: bool = False, guard: bool = False) -> dict:
+             spokes: bool = False, guard: bool = False, occluded: bool = False) -> dict:
     cfg, marker = draw_config(seed, spokes, guard)
     if shake_px:
         cfg = cfg.model_copy(update=dict(shake_px=shake_px))
     path = os.path.join(out_dir, f"rotor{seed}.mp4")
-    synth.render_video(path, cfg)
+    if occluded:
+        marker = f"{marker}+{render_occluded(path, cfg, seed)}"
+    else:
+        synth.render_video(path, cfg)
     sp = synth.scene_params(cfg)
     res = track_video(path, TrackParams(readout_s=sp.readout_s if readout else 0.0, method=method), workers=1)
     scored = score(res, sp.profile.rev_per_s)
@@ -176,19 +251,21 @@ def main(argv=None) -> int:
     ap.add_argument("--no-readout", action="store_true", help="track without the readout time (the user does not know it)")
     ap.add_argument("--spokes", action="store_true", help="16-48 blades: spoked wheels, gear teeth")
     ap.add_argument("--guard", action="store_true", help="a fan guard (wires fixed in front of the rotor) on every draw")
+    ap.add_argument("--occluder", action="store_true",
+                    help="a belt, a bar or a round thing fixed in front of part of every rotor")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     rows = []
     with tempfile.TemporaryDirectory() as d:
         for seed in range(args.seed_base, args.seed_base + args.draws):
             r = run_draw(seed, d, args.method, args.shake_px, readout=not args.no_readout, spokes=args.spokes,
-                         guard=args.guard)
+                         guard=args.guard, occluded=args.occluder)
             rows.append(r)
-            print(f"seed {r['seed']:5d} {r['blades']:2d} blades {r['marker']:8s} {r['profile']:9s} "
+            print(f"seed {r['seed']:5d} {r['blades']:2d} blades {r['marker']:{15 if args.occluder else 8}s} {r['profile']:9s} "
                   f"{r['height']:4d}p {r['fps']:.0f} {outcome(r)}", flush=True)
     print(f"\nrotors={len(rows)} seeds {args.seed_base}..{args.seed_base + args.draws - 1} method={args.method}"
           f"{f' shake {args.shake_px:g} px' if args.shake_px else ''}{' spokes' if args.spokes else ''}"
-          f"{' guard' if args.guard else ''}")
+          f"{' guard' if args.guard else ''}{' occluder' if args.occluder else ''}")
     summary(rows)
     print(f"wall time {time.perf_counter() - t0:.0f} s")
     return 0
