@@ -267,6 +267,65 @@ def _symmetric_center(img: np.ndarray, cx: float, cy: float, reach: float, r_max
     return (x, y) if v < ASYMMETRY_GAIN * here else (cx, cy)
 
 
+#: the whole map is searched with circles up to this fraction of its height (or width, if less) ...
+FAR_RADIUS = 0.45
+#: ... about centres on a grid of this fraction of it, at least FAR_MARGIN of it from its edges
+FAR_STEP = 0.05
+FAR_MARGIN = 0.2
+
+
+def _roundness(img32: np.ndarray, cx: np.ndarray, cy: np.ndarray, r_max: float, n_angles: int = 96,
+               n_radii: int = 48) -> np.ndarray:
+    """How far the std map ``img32`` is from constant along circles about each centre: the variance along
+    the circles of radii ``1..r_max``, over their mean squared, pooled over them (0: round). Unlike
+    :func:`radial_asymmetry`, a ring that holds nothing that moves counts for nothing: circles inside a flat,
+    still patch are not round about its centre, they are empty."""
+    r = np.linspace(1.0, max(float(r_max), 2.0), n_radii, dtype=np.float32)
+    a = np.linspace(0.0, 2.0 * np.pi, n_angles, endpoint=False, dtype=np.float32)
+    cx32 = np.asarray(cx, dtype=np.float64).astype(np.float32)[:, None, None]
+    cy32 = np.asarray(cy, dtype=np.float64).astype(np.float32)[:, None, None]
+    xs = (cx32 + (r[:, None] * np.cos(a)[None])[None]).astype(np.float32)
+    ys = (cy32 + (r[:, None] * np.sin(a)[None])[None]).astype(np.float32)
+    k = cx32.shape[0]
+    ring = cv2.remap(img32, xs.reshape(k * n_radii, n_angles), ys.reshape(k * n_radii, n_angles), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=0.0).reshape(k, n_radii, n_angles).astype(np.float64)
+    m2 = (ring.mean(axis=2) ** 2).sum(axis=1)
+    v = ring.var(axis=2).sum(axis=1)
+    return np.where(m2 > 0, v / np.where(m2 > 0, m2, 1.0), np.inf)
+
+
+def _symmetric_elsewhere(img: np.ndarray, cx: float, cy: float, reach: float) -> tuple[float, float] | None:
+    """A point more than ``reach`` px from ``(cx, cy)`` about which the std map ``img`` is clearly rounder
+    (:func:`_roundness`, ASYMMETRY_GAIN), or None.
+
+    The point reflection finds the centre of whatever is most symmetric in the map. Where something fixed
+    hides part of the rotor, that is the hole it leaves: its rim is the map's strongest edge (seen: a disc
+    over a tenth of an 8-blade fan's annulus, its centre taken 198 px off the axis; the fan unusable). The
+    rotor turning is what makes the map round about its axis, hole or not: the whole map is searched for
+    that, then about the best point as :func:`_least_asymmetric` does."""
+    h, w = img.shape
+    size = min(h, w)
+    r, step, margin = FAR_RADIUS * size, max(FAR_STEP * size, 1.0), FAR_MARGIN * size
+    if r < 4 or w - 1 - 2 * margin < 0 or h - 1 - 2 * margin < 0:
+        return None
+    xs1 = np.arange(margin, w - 1 - margin + 1e-9, step)
+    ys1 = np.arange(margin, h - 1 - margin + 1e-9, step)
+    xs = np.repeat(xs1[None, :], ys1.size, axis=0).ravel()
+    ys = np.repeat(ys1[:, None], xs1.size, axis=1).ravel()
+    img32 = img.astype(np.float32)
+    v = _roundness(img32, xs, ys, r)
+    i = int(np.argmin(v))
+    here = float(_roundness(img32, np.array([cx]), np.array([cy]), r)[0])
+    if np.hypot(xs[i] - cx, ys[i] - cy) <= reach or not v[i] < ASYMMETRY_GAIN * here:
+        return None
+    # about the best grid point, the least asymmetric within a grid step (the estimate's own refinement)
+    x, y, _ = _least_asymmetric(img, float(xs[i]), float(ys[i]), step, min(r, xs[i], ys[i], w - 1 - xs[i],
+                                                                          h - 1 - ys[i]))
+    if np.hypot(x - cx, y - cy) <= reach:
+        return None
+    return x, y
+
+
 def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: float = 0.25,
                 luma_plane: bool = False, threads: int = 1, tilt: bool = False):
     """Rotation centre (full-frame px) from the first ``seconds`` of video.
@@ -303,6 +362,10 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     r_max = min(cx, cy, w_s - 1 - cx, h_s - 1 - cy, 0.45 * min(h_s, w_s))
     if r_max >= 4:
         cx, cy = _symmetric_center(std, cx, cy, 0.1 * min(h_s, w_s), r_max)
+    far = _symmetric_elsewhere(std, cx, cy, 0.1 * min(h_s, w_s))
+    if far is not None:
+        cx, cy = far
+        r_max = min(cx, cy, w_s - 1 - cx, h_s - 1 - cy, 0.45 * min(h_s, w_s))
     shape = rotor_tilt(std, cx, cy, r_max) if tilt and r_max >= 8 else (0.0, 0.0)
     cx, cy = (cx + 0.5) / scale - 0.5, (cy + 0.5) / scale - 0.5
     # refine on the full-resolution mean image around the coarse centre

@@ -104,3 +104,38 @@ def test_rotor_tilt_is_the_shape_whose_ellipses_the_std_map_is_constant_along():
     assert abs(tilt - 24.0) <= 2.0 and abs(axis - 50.0) <= 4.0
     face_on = np.where(np.hypot(xx - cx, yy - cy) < 60, 0.2 + 0.1 * np.cos(np.hypot(xx - cx, yy - cy) / 6.0), 0.02)
     assert rotor_tilt(face_on + rng.normal(0, 0.01, (h, w)), cx, cy, 70.0) == (0.0, 0.0)
+
+
+def _with_a_disc_in_front(path, cfg, center_xy, radius_px, grey):
+    """Render ``cfg`` with a grey disc fixed in front of the rotor (a housing, a hand): its luma only."""
+    from engine.synth.video import effective_quality, iter_frames
+    from engine.synth.writer import VideoWriter, time_base_for
+
+    y, x = np.mgrid[0:cfg.height, 0:cfg.width]
+    inside = np.hypot(x - center_xy[0], y - center_xy[1]) <= radius_px
+    tb = time_base_for(path, "h264", cfg.fps, False)
+    with VideoWriter(path, "h264", cfg.width, cfg.height, cfg.fps, tb, quality=effective_quality(cfg, "h264")) as w:
+        for _, pts, _, i420, _ in iter_frames(cfg, tb):
+            i420[:cfg.height][inside] = grey
+            w.write(i420, pts)
+
+
+def test_a_rotor_partly_hidden_by_a_round_thing_is_centred_on_its_axis_not_on_the_thing(tmp_path, monkeypatch):
+    """The std map's point reflection finds the centre of the most symmetric thing in it: where a disc fixed in
+    front hides part of the rotor, the hole it leaves (its rim is the map's strongest edge). The map is round
+    about the axis, hole or not, and the whole map is searched for that."""
+    from engine.synth.video import scene_params
+
+    cfg = preset("phone", width=640, height=360, fps=30.0, seconds=4.0, profile="constant", max_rev_per_s=1.4,
+                 seed=11, wobble_px=0.0, scene="round_hub", appearance=Appearance(n_blades=8, blade_lum=0.7,
+                                                                                   background_lum=0.45))
+    axis = scene_params(cfg).center_xy
+    path = str(tmp_path / "hidden.mp4")
+    # a disc over a tenth of the blades' annulus, out towards their tips
+    _with_a_disc_in_front(path, cfg, (axis[0] - 70.0, axis[1] + 50.0), 42.0, 90)
+    cx, cy = auto_center(path, luma_plane=True)
+    assert np.hypot(cx - axis[0], cy - axis[1]) < 1.5, (cx, cy, axis)
+    # without the search, the hole's centre
+    monkeypatch.setattr(roi, "_symmetric_elsewhere", lambda *a: None)
+    hx, hy = auto_center(path, luma_plane=True)
+    assert np.hypot(hx - axis[0], hy - axis[1]) > 20.0, (hx, hy, axis)
