@@ -294,6 +294,47 @@ def _roundness(img32: np.ndarray, cx: np.ndarray, cy: np.ndarray, r_max: float, 
     return np.where(m2 > 0, v / np.where(m2 > 0, m2, 1.0), np.inf)
 
 
+#: a point the std map is rounder about replaces the estimate only where the first frames' annulus about it
+#: matches itself turned this much better (median peak of the frame pairs' correlation, 0-1)
+TURN_GAIN = 0.1
+#: frames (of the first seconds, every second one) that check it
+TURN_FRAMES = 12
+
+
+def _turns_about(path: str, points, scale: float, n_use: int) -> list[float]:
+    """How well the picture turns about each of ``points`` (the std map's px, at ``scale``): the median, over
+    pairs of every second one of the first frames, of the peak of the circular correlation of their annuli
+    about it (their mean over the frames taken out; 0-1, 1: one is the other turned). The annulus reaches
+    0.1-0.9 of the largest radius that fits about every point."""
+    from .evidence import AnnulusSampler, pair_rotation  # (here: evidence is the polar method's)
+
+    info = probe(path)
+    full = [((x + 0.5) / scale - 0.5, (y + 0.5) / scale - 0.5) for x, y in points]
+    r = min(min(x, y, info.width - 1 - x, info.height - 1 - y) for x, y in full)
+    r = min(r, 0.45 * min(info.width, info.height))
+    if r < 12:
+        return [0.0] * len(points)
+    n_bins = 360
+    samplers = [AnnulusSampler(np.linspace(0.1 * r, 0.9 * r, 16), n_bins, c) for c in full]
+    polar: list[list[np.ndarray]] = [[] for _ in points]
+    stop = min(n_use, 2 * TURN_FRAMES)
+    for fr in iter_frames(path, stop=stop, step=2, luma_plane="uint8"):
+        for k, smp in enumerate(samplers):
+            polar[k].append(smp.sample(fr.image))
+    out = []
+    for st in polar:
+        if len(st) < 3:
+            out.append(0.0)
+            continue
+        a = np.stack(st)
+        spec = np.fft.rfft(a - a.mean(axis=0), axis=2)
+        harm = np.arange(1, n_bins // 2)
+        _, height = pair_rotation(spec[:, :, harm], harm, n_bins)
+        h = height[np.isfinite(height)]
+        out.append(float(np.median(h)) if h.size else 0.0)
+    return out
+
+
 def _symmetric_elsewhere(img: np.ndarray, cx: float, cy: float, reach: float) -> tuple[float, float] | None:
     """A point more than ``reach`` px from ``(cx, cy)`` about which the std map ``img`` is clearly rounder
     (:func:`_roundness`, ASYMMETRY_GAIN), or None.
@@ -364,8 +405,12 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
         cx, cy = _symmetric_center(std, cx, cy, 0.1 * min(h_s, w_s), r_max)
     far = _symmetric_elsewhere(std, cx, cy, 0.1 * min(h_s, w_s))
     if far is not None:
-        cx, cy = far
-        r_max = min(cx, cy, w_s - 1 - cx, h_s - 1 - cy, 0.45 * min(h_s, w_s))
+        # (the map's shape alone was seen to mislead both ways: the first frames themselves say which of the
+        # two points the picture turns about)
+        here, there = _turns_about(path, [(cx, cy), far], scale, n_use)
+        if there > here + TURN_GAIN:
+            cx, cy = far
+            r_max = min(cx, cy, w_s - 1 - cx, h_s - 1 - cy, 0.45 * min(h_s, w_s))
     shape = rotor_tilt(std, cx, cy, r_max) if tilt and r_max >= 8 else (0.0, 0.0)
     cx, cy = (cx + 0.5) / scale - 0.5, (cy + 0.5) / scale - 0.5
     # refine on the full-resolution mean image around the coarse centre

@@ -136,6 +136,18 @@ def test_a_rotor_partly_hidden_by_a_round_thing_is_centred_on_its_axis_not_on_th
     cx, cy = auto_center(path, luma_plane=True)
     assert np.hypot(cx - axis[0], cy - axis[1]) < 1.5, (cx, cy, axis)
     # without the search, the hole's centre
-    monkeypatch.setattr(roi, "_symmetric_elsewhere", lambda *a: None)
-    hx, hy = auto_center(path, luma_plane=True)
+    with monkeypatch.context() as m:
+        m.setattr(roi, "_symmetric_elsewhere", lambda *a: None)
+        hx, hy = auto_center(path, luma_plane=True)
     assert np.hypot(hx - axis[0], hy - axis[1]) > 20.0, (hx, hy, axis)
+    # and a rounder point is taken only where the frames turn about it: offered one 60 px off the axis of the
+    # rotor without the disc, the centre stays on the axis
+    clean = str(tmp_path / "clean.mp4")
+    render_video(clean, cfg)
+    off = ((axis[0] + 60.0 + 0.5) * 0.25 - 0.5, (axis[1] + 0.5) * 0.25 - 0.5)  # (the std map's px)
+    monkeypatch.setattr(roi, "_symmetric_elsewhere", lambda *a: off)
+    sx, sy = auto_center(clean, luma_plane=True)
+    assert np.hypot(sx - axis[0], sy - axis[1]) < 1.5, (sx, sy, axis)
+    monkeypatch.setattr(roi, "TURN_GAIN", -1.0)
+    wx, wy = auto_center(clean, luma_plane=True)
+    assert np.hypot(wx - axis[0], wy - axis[1]) > 20.0, (wx, wy, axis)
