@@ -20,8 +20,9 @@ listed". ``--shake-px`` adds a hand-held camera's shake to every draw;
 fine-bladed impeller); ``--guard`` puts a fan guard (radial wires and rings, fixed)
 in front of every rotor; ``--occluder`` something large fixed in front of part of it
 (:func:`occluder`: a belt over the rim and leaving it, a bar across it, or a round
-thing at its edge), composited onto the rendered frames. Each leaves the rest of
-each draw as it was.
+thing at its edge), composited onto the rendered frames; ``--dim`` films every draw
+in poor light (sensor noise 8-25 grey levels, the scene 30-100 % as bright). Each
+leaves the rest of each draw as it was.
 
 Tune on seeds 0-99, report on seeds 1000+.
 """
@@ -50,8 +51,10 @@ LIE_REL = 0.02
 SPOKES = (16, 20, 24, 30, 36, 40, 48)
 
 
-def draw_config(seed: int, spokes: bool = False, guard: bool = False) -> tuple[synth.SynthConfig, str]:
-    """The seeded rotor of one draw, and the name of its marker."""
+def draw_config(seed: int, spokes: bool = False, guard: bool = False, dim: bool = False
+                ) -> tuple[synth.SynthConfig, str]:
+    """The seeded rotor of one draw, and the name of its marker (``dim``: filmed in poor light, see main's
+    ``--dim``)."""
     rng = np.random.default_rng([seed, 4242])
     n_blades = int(rng.integers(3, 13))
     if spokes:  # (from a stream of its own: the rest of the draw is unchanged)
@@ -84,6 +87,12 @@ def draw_config(seed: int, spokes: bool = False, guard: bool = False) -> tuple[s
         # the renderer's hub wobble is a once-per-revolution feature of its own: off or on at random
         wobble_px=0.0 if rng.random() < 0.5 else None,
     )
+    if dim:  # (from a stream of its own: the rest of the draw is unchanged)
+        g = np.random.default_rng([seed, 6161])
+        sigma, light = float(g.uniform(8.0, 25.0)), float(g.uniform(0.3, 1.0))
+        a = cfg.appearance
+        cfg = cfg.model_copy(update=dict(noise_sigma=sigma, appearance=a.model_copy(update=dict(
+            blade_lum=a.blade_lum * light, background_lum=a.background_lum * light, hub_lum=a.hub_lum * light))))
     return cfg, marker
 
 
@@ -195,8 +204,8 @@ def score(res, truth_rev_per_s) -> dict:
 
 
 def run_draw(seed: int, out_dir: str, method: str, shake_px: float = 0.0, readout: bool = True,
-             spokes: bool = False, guard: bool = False, occluded: bool = False) -> dict:
-    cfg, marker = draw_config(seed, spokes, guard)
+             spokes: bool = False, guard: bool = False, occluded: bool = False, dim: bool = False) -> dict:
+    cfg, marker = draw_config(seed, spokes, guard, dim)
     if shake_px:
         cfg = cfg.model_copy(update=dict(shake_px=shake_px))
     path = os.path.join(out_dir, f"rotor{seed}.mp4")
@@ -251,6 +260,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-readout", action="store_true", help="track without the readout time (the user does not know it)")
     ap.add_argument("--spokes", action="store_true", help="16-48 blades: spoked wheels, gear teeth")
     ap.add_argument("--guard", action="store_true", help="a fan guard (wires fixed in front of the rotor) on every draw")
+    ap.add_argument("--dim", action="store_true",
+                    help="poor light on every draw: sensor noise 8-25 grey levels, the scene 30-100 %% as bright")
     ap.add_argument("--occluder", action="store_true",
                     help="a belt, a bar or a round thing fixed in front of part of every rotor")
     args = ap.parse_args(argv)
@@ -259,13 +270,13 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as d:
         for seed in range(args.seed_base, args.seed_base + args.draws):
             r = run_draw(seed, d, args.method, args.shake_px, readout=not args.no_readout, spokes=args.spokes,
-                         guard=args.guard, occluded=args.occluder)
+                         guard=args.guard, occluded=args.occluder, dim=args.dim)
             rows.append(r)
             print(f"seed {r['seed']:5d} {r['blades']:2d} blades {r['marker']:{15 if args.occluder else 8}s} {r['profile']:9s} "
                   f"{r['height']:4d}p {r['fps']:.0f} {outcome(r)}", flush=True)
     print(f"\nrotors={len(rows)} seeds {args.seed_base}..{args.seed_base + args.draws - 1} method={args.method}"
           f"{f' shake {args.shake_px:g} px' if args.shake_px else ''}{' spokes' if args.spokes else ''}"
-          f"{' guard' if args.guard else ''}{' occluder' if args.occluder else ''}")
+          f"{' guard' if args.guard else ''}{' occluder' if args.occluder else ''}{' dim' if args.dim else ''}")
     summary(rows)
     print(f"wall time {time.perf_counter() - t0:.0f} s")
     return 0
