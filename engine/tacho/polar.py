@@ -1735,7 +1735,9 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     quality = _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin,
                       slow=slow if fin.sum() > 0 else None, split_doubt=~split_ok, halves_differ=~halves_ok,
                       near_strobe=near_strobe if fin.sum() > 0 else None, n_sym=n_sym,
-                      diff_doubt=np.asarray(meas.diff_doubt, bool) if len(meas.diff_doubt) == n else None)
+                      diff_doubt=np.asarray(meas.diff_doubt, bool) if len(meas.diff_doubt) == n else None,
+                      coherence=_pair_coherence(np.asarray(meas.lag, dtype=np.float64), main.pairs, n_sym)
+                      if main is not None and main.ambiguous and main.candidates else None)
     if quality.verdict == "unusable":
         valid[:] = False
     if not quality.rotating:
@@ -1783,9 +1785,36 @@ def _pct(x: float) -> str:
     return f"{100.0 * x:.0f} %"
 
 
+#: an ambiguous stretch states its candidates only where its pairs' rotations, modulo the pattern's angle, go on
+#: from one pair to the next at least this coherently (see _pair_coherence)
+CANDIDATE_COHERENCE = 0.5
+
+
+def _pair_coherence(lag: np.ndarray, pairs: np.ndarray, n_sym: int) -> float | None:
+    """How consistently a stretch's rotation is measured, whatever its alias: ``|mean exp(1j N (lag[j+1] -
+    lag[j]))|`` over its consecutive pairs ``j, j + 1`` (1: each pair's rotation, modulo the pattern's angle
+    ``2 pi / N``, follows on from the one before, as any real speed does from one frame to the next; about 0:
+    they are noise). None with fewer than 2 such pairs.
+
+    The candidates are every alias of the stretch's median rotation: where that rotation is noise, they are
+    all wrong together (seen: a dim 5-blade rotor under noise 12.5, correlation peak 0.37, its candidates
+    23 % off the truth, coherence 0.14; every ambiguous draw whose candidates listed the truth, 0.93-1.0).
+    """
+    idx = np.asarray(pairs, dtype=np.int64)
+    if idx.size < 3:
+        return None
+    idx = np.sort(idx)
+    nxt = np.flatnonzero(np.diff(idx) == 1)
+    a, b = lag[idx[nxt]], lag[idx[nxt] + 1]
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 2:
+        return None
+    return float(np.abs(np.mean(np.exp(1j * n_sym * (b[ok] - a[ok])))))
+
+
 def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin,
             slow=None, split_doubt=None, near_strobe=None, n_sym: int = 1, halves_differ=None,
-            diff_doubt=None) -> Assessment:
+            diff_doubt=None, coherence: float | None = None) -> Assessment:
     n = valid.size
     reasons: list[str] = list(unusable_because)
     stats: dict = {}
@@ -1799,6 +1828,15 @@ def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segme
         rotating = False
         reasons.append("nothing turns in the annulus (or it turns by exactly a multiple of the pattern's "
                        "symmetry angle per frame)")
+    if coherence is not None:
+        stats["ambiguous_pair_coherence"] = coherence
+    if rotating and ambiguous and coherence is not None and coherence < CANDIDATE_COHERENCE:
+        # (no alias question then: every candidate would be the same noise moved by a pattern's angle)
+        rotating = False
+        reasons.append(f"the rotation between frames is not measured consistently: modulo the pattern's "
+                       f"{360.0 / n_sym:g} deg it changes at random from one frame pair to the next (coherence "
+                       f"{coherence:.2f}; too little contrast for the noise, or too much blur): no speed, nor "
+                       "its aliases, can be told")
     # (per frame pair, so over the pairs, not the settled samples: it decides what the continuity follows)
     untrusted = float(np.mean(diff_doubt[1:])) if diff_doubt is not None and n > 1 else 0.0
     stats["differences_disagree_fraction"] = untrusted

@@ -635,3 +635,42 @@ def test_continuity_follows_a_fast_run_up_through_the_aliases_without_a_break(to
     assert all(cont.strong[1:]) and not any(cont.jump)
     assert set(cont.seg) == {0}
     assert np.abs(np.degrees(np.asarray(cont.inc[1:]) - true)).max() < 1.5
+
+
+def test_the_coherence_of_pair_rotations_tells_a_measured_rotation_from_noise():
+    from engine.tacho.polar import _pair_coherence
+
+    n_sym, t = 5, np.arange(300) / 30.0
+    # a run-up to 40 deg a frame, seen modulo the pattern's 72 deg: each pair's rotation follows on from the last
+    lag = np.mod(np.radians(40.0) * t / t[-1], 2 * np.pi / n_sym)
+    assert _pair_coherence(lag, np.arange(1, 300), n_sym) > 0.99
+    # pair rotations at random over the pattern's angle: no rotation measured
+    noise = np.random.default_rng(3).uniform(0, 2 * np.pi / n_sym, 300)
+    assert _pair_coherence(noise, np.arange(1, 300), n_sym) < 0.2
+
+
+def test_a_rotor_too_faint_for_its_noise_states_no_candidates(tmp_path, monkeypatch):
+    """A 5-blade rotor with a strip of tape, at 10.5 rev/s clockwise (above its blade-pass limit), in poor light:
+    its blades 14 % and its wall 25 % bright under sensor noise of 12.5 grey levels. Its pairs' rotation is
+    noise (correlation peak 0.37), and every alias of their median with it: the candidates it stated missed the
+    truth by 23 %. It is unusable, and states none."""
+    from engine.synth.video import SynthConfig
+    from engine.tacho import polar
+
+    look = Appearance(hub_lum=0.16979257489295316, background_lum=0.24530684895921379,
+                      blade_lum=0.14126003317209224, n_blades=5, blade_texture=0.22988372833896265,
+                      blade_shade=-0.3722140035243163, tape_lum=0.8593109951137294)
+    cfg = SynthConfig(width=1280, height=720, seconds=5.0, profile="steady", max_rev_per_s=10.5, direction=-1, seed=15,
+                      quality=22, exposure_s=0.0005545408800936768, noise_sigma=12.48395549545833, appearance=look,
+                      scene="round_hub")
+    path = str(tmp_path / "faint.mp4")
+    render_video(path, cfg)
+    r = _track(path, cfg)
+    assert r.verdict == "unusable" and not r.ambiguous and not r.candidates_rpm and not r.valid.any()
+    assert "not measured consistently" in r.reason, r.reason
+    # what it said before: candidates, none within 3 % of the truth
+    monkeypatch.setattr(polar, "CANDIDATE_COHERENCE", 0.0)
+    before = _track(path, cfg)
+    true_rpm = 60.0 * float(np.median(scene_params(cfg).profile.rev_per_s(before.t_s)))
+    assert before.ambiguous and before.candidates_rpm
+    assert min(abs(c - true_rpm) for c in before.candidates_rpm) > 0.03 * abs(true_rpm)
