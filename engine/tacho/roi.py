@@ -72,9 +72,9 @@ def radial_asymmetry(img: np.ndarray, cx: float, cy: float, r_max: float,
                                      n_angles, n_radii)[0])
 
 
-def _radial_asymmetries(img32: np.ndarray, cx: np.ndarray, cy: np.ndarray, r_max: float,
-                        n_angles: int = 96, n_radii: int = 48) -> np.ndarray:
-    """:func:`radial_asymmetry` about each of the centres ``(cx[k], cy[k])`` of the float32 image, in one remap."""
+def _circles(img32: np.ndarray, cx, cy, r_max: float, n_angles: int, n_radii: int, border: int) -> np.ndarray:
+    """``img32`` sampled along circles of radii ``1..r_max`` about each centre ``(cx[k], cy[k])``, in one remap:
+    float32 ``(k, n_radii, n_angles)`` (``border``: OpenCV's border mode, constant 0 where it is)."""
     r = np.linspace(1.0, max(float(r_max), 2.0), n_radii, dtype=np.float32)
     a = np.linspace(0.0, 2.0 * np.pi, n_angles, endpoint=False, dtype=np.float32)
     cx32 = np.asarray(cx, dtype=np.float64).astype(np.float32)[:, None, None]
@@ -82,8 +82,15 @@ def _radial_asymmetries(img32: np.ndarray, cx: np.ndarray, cy: np.ndarray, r_max
     xs = (cx32 + (r[:, None] * np.cos(a)[None])[None]).astype(np.float32)
     ys = (cy32 + (r[:, None] * np.sin(a)[None])[None]).astype(np.float32)
     k = cx32.shape[0]
-    ring = cv2.remap(img32, xs.reshape(k * n_radii, n_angles), ys.reshape(k * n_radii, n_angles), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REFLECT).reshape(k, n_radii, n_angles)
+    return cv2.remap(img32, xs.reshape(k * n_radii, n_angles), ys.reshape(k * n_radii, n_angles), cv2.INTER_LINEAR,
+                     borderMode=border, borderValue=0.0).reshape(k, n_radii, n_angles)
+
+
+def _radial_asymmetries(img32: np.ndarray, cx: np.ndarray, cy: np.ndarray, r_max: float,
+                        n_angles: int = 96, n_radii: int = 48) -> np.ndarray:
+    """:func:`radial_asymmetry` about each of the centres ``(cx[k], cy[k])`` of the float32 image, in one remap."""
+    ring = _circles(img32, cx, cy, r_max, n_angles, n_radii, cv2.BORDER_REFLECT)
+    k = ring.shape[0]
     out = np.ones(k)
     for i in range(k):  # (per centre as one call computes it: the same sums in the same order)
         total = float(ring[i].var())
@@ -280,15 +287,7 @@ def _roundness(img32: np.ndarray, cx: np.ndarray, cy: np.ndarray, r_max: float, 
     the circles of radii ``1..r_max``, over their mean squared, pooled over them (0: round). Unlike
     :func:`radial_asymmetry`, a ring that holds nothing that moves counts for nothing: circles inside a flat,
     still patch are not round about its centre, they are empty."""
-    r = np.linspace(1.0, max(float(r_max), 2.0), n_radii, dtype=np.float32)
-    a = np.linspace(0.0, 2.0 * np.pi, n_angles, endpoint=False, dtype=np.float32)
-    cx32 = np.asarray(cx, dtype=np.float64).astype(np.float32)[:, None, None]
-    cy32 = np.asarray(cy, dtype=np.float64).astype(np.float32)[:, None, None]
-    xs = (cx32 + (r[:, None] * np.cos(a)[None])[None]).astype(np.float32)
-    ys = (cy32 + (r[:, None] * np.sin(a)[None])[None]).astype(np.float32)
-    k = cx32.shape[0]
-    ring = cv2.remap(img32, xs.reshape(k * n_radii, n_angles), ys.reshape(k * n_radii, n_angles), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_CONSTANT, borderValue=0.0).reshape(k, n_radii, n_angles).astype(np.float64)
+    ring = _circles(img32, cx, cy, r_max, n_angles, n_radii, cv2.BORDER_CONSTANT).astype(np.float64)
     m2 = (ring.mean(axis=2) ** 2).sum(axis=1)
     v = ring.var(axis=2).sum(axis=1)
     return np.where(m2 > 0, v / np.where(m2 > 0, m2, 1.0), np.inf)
