@@ -147,20 +147,16 @@ def occluder(seed: int, width: int, height: int, center_xy, hub_px: float):
 def render_occluded(path: str, cfg: synth.SynthConfig, seed: int) -> str:
     """Render ``cfg`` with :func:`occluder` composited onto the luma of every frame, lit by the frame's mean
     level (the scene's light drifts); returns the occluder's kind."""
-    from engine.synth.writer import VideoWriter, codec_for_path, time_base_for
-
     sp = synth.scene_params(cfg)
     kind, cover, grey = occluder(seed, cfg.width, cfg.height, sp.center_xy, sp.look.hub_1080 * cfg.height / 1080.0)
-    codec = cfg.codec or codec_for_path(path)
-    tb = time_base_for(path, codec, cfg.fps, False)
     h = cfg.height
-    with VideoWriter(path, codec, cfg.width, cfg.height, cfg.fps, tb, quality=synth.effective_quality(cfg, codec),
-                     speed_preset=cfg.speed_preset, threads=cfg.threads) as writer:
-        for _, pts, _, i420, _ in synth.iter_frames(cfg, tb):
-            y = i420[:h].astype(np.float32)
-            lit = grey * (float(y.mean()) / 128.0)
-            i420[:h] = np.clip(np.rint(y + cover * (lit - y)), 0, 255).astype(np.uint8)
-            writer.write(i420, pts)
+
+    def cover_up(_, i420):
+        y = i420[:h].astype(np.float32)
+        lit = grey * (float(y.mean()) / 128.0)
+        i420[:h] = np.clip(np.rint(y + cover * (lit - y)), 0, 255).astype(np.uint8)
+
+    synth.render_video(path, cfg, frame_hook=cover_up)
     return kind
 
 

@@ -54,7 +54,7 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator, Literal
+from typing import Callable, Iterator, Literal
 
 import cv2
 import numpy as np
@@ -687,7 +687,8 @@ def render_frame(config: SynthConfig, t_s: float = 0.0, frame_index: int = 0) ->
     return cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)
 
 
-def render_video(path: str | Path, config: SynthConfig | None = None) -> SynthTruth:
+def render_video(path: str | Path, config: SynthConfig | None = None,
+                 frame_hook: Callable[[int, np.ndarray], None] | None = None) -> SynthTruth:
     """Render a synthetic video, its truth file ``path + ".truth.csv"`` and ``path + ".appearance.json"``.
 
     Frames are streamed to the encoder one at a time.  The sidecar (see
@@ -699,6 +700,11 @@ def render_video(path: str | Path, config: SynthConfig | None = None) -> SynthTr
         Output video; the extension picks the container (.mp4, .mov, .mkv, .avi).
     config : SynthConfig, optional
         Default: ``preset("phone")``.
+    frame_hook : callable, optional
+        ``frame_hook(i, i420)`` is called on each frame before it is encoded, with the frame's
+        number and its I420 planes (uint8, ``(height * 3 // 2, width)``, luma rows first), which
+        it may change in place: something the scene does not draw (an occluder in front of the
+        rotor, say). The truth is the scene's, whatever the hook draws.
 
     Returns
     -------
@@ -721,6 +727,8 @@ def render_video(path: str | Path, config: SynthConfig | None = None) -> SynthTr
                          quality=effective_quality(config, codec), speed_preset=config.speed_preset,
                          threads=config.threads) as writer:
             for i, (_, pts, t_s, i420, (a, rev, o, inn)) in enumerate(iter_frames(config, tb)):
+                if frame_hook is not None:
+                    frame_hook(i, i420)
                 writer.write(i420, pts)
                 rows.append((i, t_s, a, rev, o[0], o[1], inn[0], inn[1]))
     except BaseException:

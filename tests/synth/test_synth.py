@@ -104,6 +104,25 @@ def test_same_seed_same_video_and_truth(tmp_path):
     np.testing.assert_array_equal(ta.angle_rad, tb.angle_rad)
 
 
+def test_a_frame_hook_draws_into_the_encoded_frames_and_leaves_the_truth_alone(tmp_path):
+    cfg = preset("phone", seconds=0.3, fps=10, seed=9, **SMALL)
+    plain = render_video(tmp_path / "plain.mp4", cfg)
+    seen = []
+
+    def black_corner(i, i420):
+        seen.append(i)
+        i420[:40, :60] = 0  # (luma rows come first)
+
+    hooked = render_video(tmp_path / "hooked.mp4", cfg, frame_hook=black_corner)
+    assert seen == list(range(len(plain.t_s)))
+    np.testing.assert_array_equal(hooked.angle_rad, plain.angle_rad)
+    a, b = cv2.VideoCapture(str(tmp_path / "plain.mp4")), cv2.VideoCapture(str(tmp_path / "hooked.mp4"))
+    for _ in seen:
+        fa, fb = (cv2.cvtColor(c.read()[1], cv2.COLOR_BGR2GRAY).astype(float) for c in (a, b))
+        assert fb[4:36, 4:56].mean() < 20 < fa[4:36, 4:56].mean()  # the corner is black where the hook drew
+        assert np.abs(fb[80:, 100:] - fa[80:, 100:]).mean() < 2.0  # and the rest the scene's
+
+
 # --- files -----------------------------------------------------------------------
 
 def _decode(path):
