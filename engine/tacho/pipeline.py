@@ -755,15 +755,6 @@ def track_polar_result(path: str, params: TrackParams, max_frames: int | None = 
         ambiguity={"symmetry": int(pr.symmetry), "candidates_rpm": [float(c) for c in pr.candidates_rpm],
                    "candidates_t_s": None if pr.candidates_t_s is None else [float(x) for x in pr.candidates_t_s]}
         if pr.ambiguous else None,
-        polar={"radii_px": [float(r1), float(r2)], "symmetry": int(pr.symmetry),
-               # (seen obliquely: the annulus' circles of these radii are ellipses, foreshortened by cos(tilt)
-               # across the axis, axis_deg from the image's x axis towards its y axis)
-               "tilt_deg": 0.0 if pr.tilt is None else float(pr.tilt[0]),
-               "tilt_axis_deg": None if pr.tilt is None else float(pr.tilt[1]),
-               # (the blocks whose lighting gain on the rows, a rolling shutter's flicker bands, was undone)
-               "lighting_bands": [{"first_frame": int(f), "gain_rms": round(float(r), 4)} for f, r in pr.lighting],
-               # (the share of the annulus seen through something fixed in front of the rotor, filled from around it)
-               "occluded_share": round(float(pr.occluded_share), 4),
-               "symmetry_source": pr.symmetry_source, "resolved_by": pr.resolved_by, "reason": pr.reason},
+        polar=pr.meta_polar(),
     )
     return TrackResult(meta=meta, frames=frames, ias=ias)

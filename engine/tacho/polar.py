@@ -267,8 +267,25 @@ class PolarResult:
         """Median rpm of the valid samples (None without any)."""
         return float(np.median(self.rev_per_s[self.valid]) * 60.0) if self.valid.any() else None
 
+    def meta_polar(self) -> dict:
+        """What a track result carries as ``meta.polar``: the annulus, the symmetry, what was undone, and how the
+        alias was settled (JSON-ready)."""
+        r1, r2 = self.radii_px
+        return {
+            "radii_px": [float(r1), float(r2)], "symmetry": int(self.symmetry),
+            # (seen obliquely: the annulus' circles of these radii are ellipses, foreshortened by cos(tilt)
+            # across the axis, axis_deg from the image's x axis towards its y axis)
+            "tilt_deg": 0.0 if self.tilt is None else float(self.tilt[0]),
+            "tilt_axis_deg": None if self.tilt is None else float(self.tilt[1]),
+            # (the blocks whose lighting gain on the rows, a rolling shutter's flicker bands, was undone)
+            "lighting_bands": [{"first_frame": int(f), "gain_rms": round(float(r), 4)} for f, r in self.lighting],
+            # (the share of the annulus seen through something fixed in front of the rotor, filled from around it)
+            "occluded_share": round(float(self.occluded_share), 4),
+            "symmetry_source": self.symmetry_source, "resolved_by": self.resolved_by, "reason": self.reason,
+        }
+
     def as_dict(self) -> dict:
-        """JSON-ready summary and samples (NaN as None)."""
+        """JSON-ready summary and samples (NaN as None): :meth:`meta_polar` and the rest."""
 
         def lst(a):
             return [None if not np.isfinite(v) else float(v) for v in np.asarray(a, dtype=np.float64)]
@@ -277,23 +294,15 @@ class PolarResult:
             "method": "polar",
             "path": self.path,
             "center": [self.center_x, self.center_y],
-            "radii_px": list(self.radii_px),
-            "tilt_deg": 0.0 if self.tilt is None else self.tilt[0],
-            "tilt_axis_deg": None if self.tilt is None else self.tilt[1],
-            "lighting_bands": [{"first_frame": f, "gain_rms": round(r, 4)} for f, r in self.lighting],
-            "occluded_share": round(self.occluded_share, 4),
+            **self.meta_polar(),
             "n_bins": self.n_bins,
             "fps": self.fps,
-            "symmetry": self.symmetry,
-            "symmetry_source": self.symmetry_source,
             "ambiguous": self.ambiguous,
-            "resolved_by": self.resolved_by,
             "candidates_rpm": list(self.candidates_rpm),
             "candidates_t_s": None if self.candidates_t_s is None else list(self.candidates_t_s),
             "rpm_range": None if self.rpm_range is None else list(self.rpm_range),
             "rpm_either_direction": self.rpm_either_direction,
             "median_rpm": self.median_rpm,
-            "reason": self.reason,
             "quality": {**self.quality.as_dict(), "stats": self.quality.stats},
             "readout_s": self.readout_s,
             "lowpass_order": self.lowpass_order,

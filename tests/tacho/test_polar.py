@@ -8,6 +8,7 @@ noise, codec). "Right" means: the IAS of the valid samples within 0.3 % RMS of t
 none of them more than 2 % off the true speed.
 """
 
+import json
 import os
 
 import cv2
@@ -468,6 +469,10 @@ def test_real_ceiling_fan():
     assert free.ambiguous and free.verdict == "degraded" and not free.valid.any()
     assert min(abs(c + 249.0) for c in free.candidates_rpm) <= 0.03 * 249.0, free.candidates_rpm
     assert "ambiguous" in free.reason
+    # the summary as JSON: meta.polar's fields as a track result carries them, and the candidates
+    d = json.loads(json.dumps(free.as_dict(), allow_nan=False))
+    assert {k: d[k] for k in free.meta_polar()} == free.meta_polar()
+    assert d["symmetry"] == 3 and d["resolved_by"] is None and d["candidates_rpm"] == list(free.candidates_rpm)
 
 
 def test_polar_blocks_kept_on_disk_round_trip_however_small(monkeypatch):
