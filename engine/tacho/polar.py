@@ -114,7 +114,7 @@ from .evidence import (
 )
 from .ias import ias_lowpassed
 from .quality import (
-    GOOD_VALID, MIN_PEAK, MIN_VALID_RUN, SPEED_FLOOR_REL, STILL_RAD_PER_FRAME, USABLE_VALID, Assessment, settled_mask,
+    GOOD_VALID, MIN_PEAK, MIN_VALID_RUN, SPEED_FLOOR_REL, USABLE_VALID, Assessment, settled_mask, turning_share,
     smoothing_bias, unbiased, without_short_runs,
 )
 from .roi import rotation_center
@@ -1833,10 +1833,12 @@ def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segme
     rotating = med_peak >= MIN_PEAK
     if not rotating:
         reasons.append("the image shows no consistent rotation between frames (noise, darkness or no texture)")
-    elif n > 1 and np.median(np.abs(inc[1:])) < STILL_RAD_PER_FRAME:
+    elif n > 1 and (share := turning_share(inc[1:])) is not None and share < USABLE_VALID:
         rotating = False
-        reasons.append("nothing turns in the annulus (or it turns by exactly a multiple of the pattern's "
-                       "symmetry angle per frame)")
+        reasons.append(f"nothing turns in the annulus (in {_pct(share)} of the frame pairs; or it turns by exactly "
+                       "a multiple of the pattern's symmetry angle per frame)")
+    if n > 1 and (share := turning_share(inc[1:])) is not None:
+        stats["turning_share"] = share
     if coherence is not None:
         stats["ambiguous_pair_coherence"] = coherence
     if rotating and ambiguous and coherence is not None and coherence < CANDIDATE_COHERENCE:

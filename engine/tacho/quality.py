@@ -44,8 +44,17 @@ HEX_FOUND_FRACTION = 0.2
 #: verdict thresholds on the fraction of valid samples
 GOOD_VALID = 0.9
 USABLE_VALID = 0.05
-#: median rotation per frame below which "nothing turns"
+#: rotation per frame below which a frame pair does not turn: "nothing turns" where fewer than USABLE_VALID of the
+#: pairs do (not the median pair: a run-up filmed from rest turns in fewer than half of them, and is measured)
 STILL_RAD_PER_FRAME = np.radians(0.3)
+
+
+def turning_share(increment_rad: np.ndarray) -> float | None:
+    """The share of frame pairs whose rotation is ``STILL_RAD_PER_FRAME`` or more, of those measured
+    (``increment_rad``: per pair, rad, NaN where not measured); None where none is."""
+    inc = np.abs(np.asarray(increment_rad, dtype=np.float64))
+    fin = np.isfinite(inc)
+    return float(np.mean(inc[fin] >= STILL_RAD_PER_FRAME)) if fin.any() else None
 
 
 @dataclass
@@ -423,10 +432,12 @@ def assess(
     if not rotating:
         reasons.append("the image shows no consistent rotation between frames (noise, darkness or no texture)")
     else:
-        inc = np.abs(img.increment_rad[1:])
-        if np.isfinite(inc).any() and np.nanmedian(inc) < STILL_RAD_PER_FRAME:
+        share = turning_share(img.increment_rad[1:])
+        if share is not None:
+            stats["turning_share"] = share
+        if share is not None and share < USABLE_VALID:
             rotating = False
-            reasons.append("nothing turns in the ROI")
+            reasons.append(f"nothing turns in the ROI (in {_pct(share)} of the frame pairs)")
     confirmed_fraction = float(confirmed.mean()) if n else 0.0
     stats["confirmed_fraction"] = confirmed_fraction
     if hexagon_found and rotating and confirmed_fraction < GOOD_VALID:

@@ -300,11 +300,11 @@ TURN_GAIN = 0.1
 TURN_FRAMES = 12
 
 
-def _turns_about(path: str, points, scale: float, n_use: int) -> list[float]:
+def _turns_about(path: str, points, scale: float, first: int, stop: int) -> list[float]:
     """How well the picture turns about each of ``points`` (the std map's px, at ``scale``): the median, over
-    pairs of every second one of the first frames, of the peak of the circular correlation of their annuli
-    about it (their mean over the frames taken out; 0-1, 1: one is the other turned). The annulus reaches
-    0.1-0.9 of the largest radius that fits about every point."""
+    pairs of every second one of the first frames of ``[first, stop)``, of the peak of the circular correlation
+    of their annuli about it (their mean over the frames taken out; 0-1, 1: one is the other turned). The
+    annulus reaches 0.1-0.9 of the largest radius that fits about every point."""
     from .evidence import AnnulusSampler, pair_rotation  # (here: evidence is the polar method's)
 
     info = probe(path)
@@ -316,8 +316,7 @@ def _turns_about(path: str, points, scale: float, n_use: int) -> list[float]:
     n_bins = 360
     samplers = [AnnulusSampler(np.linspace(0.1 * r, 0.9 * r, 16), n_bins, c) for c in full]
     polar: list[list[np.ndarray]] = [[] for _ in points]
-    stop = min(n_use, 2 * TURN_FRAMES)
-    for fr in iter_frames(path, stop=stop, step=2, luma_plane="uint8"):
+    for fr in iter_frames(path, start=first, stop=min(stop, first + 2 * TURN_FRAMES), step=2, luma_plane="uint8"):
         for k, smp in enumerate(samplers):
             polar[k].append(smp.sample(fr.image))
     out = []
@@ -367,8 +366,11 @@ def _symmetric_elsewhere(img: np.ndarray, cx: float, cy: float, reach: float) ->
 
 
 def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: float = 0.25,
-                luma_plane: bool = False, threads: int = 1, tilt: bool = False):
-    """Rotation centre (full-frame px) from the first ``seconds`` of video.
+                luma_plane: bool = False, threads: int = 1, tilt: bool = False, search_s: float | None = None):
+    """Rotation centre (full-frame px) from the first ``seconds`` of video in which something turns.
+
+    Where nothing turns in the first ``seconds``, the next ``seconds`` are looked at, and so on up to
+    ``search_s`` into the video (default ``CENTER_SEARCH_S``): a machine filmed from rest.
 
     ``luma_plane``: from the decoder's Y plane (:func:`~engine.tacho.video.iter_frames`'
     ``luma_plane``, its bytes) instead of the colour frames' luminance, which spares the
@@ -384,18 +386,30 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     InputError
         When nothing in the video turns (no rotation centre to find).
     """
+    search_s = CENTER_SEARCH_S if search_s is None else float(search_s)
     info = probe(path)
     n_use = int(min(info.n_frames, max(8, round(seconds * info.fps_nominal))))
     step = max(1, n_use // max_frames)
-    sums = _luma_sums_split(path, n_use, step, scale) if luma_plane and threads >= 2 else None
-    acc, acc2, full, count, bytes_in = sums if sums is not None else _sums_in_order(path, n_use, step, scale,
-                                                                                   luma_plane)
-    if count < 2:
-        raise NoRotation(f"{path}: too few frames to locate the rotating screw automatically")
-    mean = acc / count
-    std = np.sqrt(np.maximum(acc2 / count - mean**2, 0.0))
-    if float(std.max()) < 0.02:
-        raise NoRotation(f"{path}: nothing turns in the first {seconds:g} s")
+    # where nothing turns in the first seconds, the next as many seconds, and so on up to search_s (a run-up
+    # filmed from rest: seen, a rotor still for its first 5 s "not turning", its run-up lost)
+    n_search = max(n_use, int(round(max(search_s, seconds) * info.fps_nominal)))
+    first = 0
+    while True:
+        stop = first + n_use
+        sums = _luma_sums_split(path, first, stop, step, scale) if luma_plane and threads >= 2 else None
+        acc, acc2, full, count, bytes_in = sums if sums is not None else _sums_in_order(path, first, stop, step,
+                                                                                       scale, luma_plane)
+        if count < 2 and first == 0:
+            raise NoRotation(f"{path}: too few frames to locate the rotating screw automatically")
+        if count >= 2:
+            mean = acc / count
+            std = np.sqrt(np.maximum(acc2 / count - mean**2, 0.0))
+            if float(std.max()) >= 0.02:
+                break
+        if count < 2 or stop >= min(n_search, info.n_frames):  # (n_frames: the container's estimate)
+            looked = min(stop, info.n_frames) / info.fps_nominal if info.fps_nominal > 0 else seconds
+            raise NoRotation(f"{path}: nothing turns in the first {looked:.3g} s")
+        first = stop
     cx, cy, _ = symmetry_center(std)
     h_s, w_s = std.shape
     # (the disc checked: as far as the map reaches about the estimate, at most most of its height)
@@ -406,7 +420,7 @@ def auto_center(path: str, seconds: float = 4.0, max_frames: int = 60, scale: fl
     if far is not None:
         # (the map's shape alone was seen to mislead both ways: the first frames themselves say which of the
         # two points the picture turns about)
-        here, there = _turns_about(path, [(cx, cy), far], scale, n_use)
+        here, there = _turns_about(path, [(cx, cy), far], scale, first, stop)
         if there > here + TURN_GAIN:
             cx, cy = far
             r_max = min(cx, cy, w_s - 1 - cx, h_s - 1 - cy, 0.45 * min(h_s, w_s))
@@ -442,8 +456,8 @@ def _small(image: np.ndarray, scale: float) -> tuple[np.ndarray, bool]:
     return (luminance(small) if bytes_in else small).astype(np.float64), bytes_in
 
 
-def _sums_in_order(path: str, n_use: int, step: int, scale: float, luma_plane: bool):
-    """The sums the centre is found from, over every ``step``-th of the first ``n_use`` frames read in
+def _sums_in_order(path: str, first: int, stop: int, step: int, scale: float, luma_plane: bool):
+    """The sums the centre is found from, over every ``step``-th of the frames ``[first, stop)`` read in
     order: ``(sum, sum of squares)`` of the shrunk luminance, the full frames' sum, their number and
     whether they were 8-bit."""
     acc = acc2 = full = None
@@ -453,7 +467,8 @@ def _sums_in_order(path: str, n_use: int, step: int, scale: float, luma_plane: b
     # (decoded ahead in a thread: the shrinking and summing below overlap the decoding; two full
     # colour frames ahead at most, 50 MB at 4K)
     bytes_in = True  # the frames are 8-bit (colour, or the Y plane's own bytes); else luminance already
-    frames = iter_frames(path, stop=n_use, step=step, gray=luma_plane, luma_plane="uint8" if luma_plane else False)
+    frames = iter_frames(path, start=first, stop=stop, step=step, gray=luma_plane,
+                         luma_plane="uint8" if luma_plane else False)
     for fr in prefetched(frames, depth=2):
         small, bytes_in = _small(fr.image, scale)
         if acc is None:
@@ -467,7 +482,7 @@ def _sums_in_order(path: str, n_use: int, step: int, scale: float, luma_plane: b
     return acc, acc2, full, count, bytes_in
 
 
-def _luma_sums_split(path: str, n_use: int, step: int, scale: float):
+def _luma_sums_split(path: str, first: int, stop: int, step: int, scale: float):
     """:func:`_sums_in_order`'s sums from the Y plane, its two halves decoded side by side; None where no
     key frame splits the frames near their middle or the keyed decode is not OpenCV's
     (:func:`~engine.tacho.video.keyed_luma_agrees`).
@@ -484,17 +499,18 @@ def _luma_sums_split(path: str, n_use: int, step: int, scale: float):
     keys = keyframe_indices(path)
     if keys is None or not keyed_luma_agrees(path):
         return None
-    inside = keys[(keys > 0) & (keys < n_use)]
+    n_use = stop - first
+    inside = keys[(keys > first) & (keys < stop)]
     if not inside.size:
         return None
-    cut = int(inside[np.argmin(np.abs(inside - n_use / 2.0))])
-    if not n_use / 4.0 <= cut <= 3.0 * n_use / 4.0:
+    cut = int(inside[np.argmin(np.abs(inside - (first + n_use / 2.0)))])
+    if not n_use / 4.0 <= cut - first <= 3.0 * n_use / 4.0:
         return None  # (a split this uneven gains little)
 
     def half(a: int, b: int):
         smalls, full = [], None
         for fr in iter_luma_keyed(path, None, a, b):
-            if fr.index % step:
+            if (fr.index - first) % step:
                 continue
             smalls.append(_small(fr.image, scale)[0])
             if full is None:
@@ -504,10 +520,10 @@ def _luma_sums_split(path: str, n_use: int, step: int, scale: float):
 
     try:
         with ThreadPoolExecutor(max_workers=2) as ex:
-            (first, full_a), (second, full_b) = ex.map(lambda ab: half(*ab), [(0, cut), (cut, n_use)])
+            (one, full_a), (two, full_b) = ex.map(lambda ab: half(*ab), [(first, cut), (cut, stop)])
     except KeyedSeekFailed:
         return None
-    smalls = first + second
+    smalls = one + two
     if full_a is None or full_b is None or full_a.shape != full_b.shape:
         return None
     acc, acc2 = np.zeros_like(smalls[0]), np.zeros_like(smalls[0])
@@ -517,8 +533,11 @@ def _luma_sums_split(path: str, n_use: int, step: int, scale: float):
     return acc, acc2, full_a + full_b, len(smalls), True
 
 
+#: how far into a video :func:`auto_center` looks for something turning, s
+CENTER_SEARCH_S = 30.0
 #: the reason a result gets when nothing turns and no centre was given
-NO_ROTATION_REASON = "nothing turns in the first seconds: no rotation centre found (give the centre of the rotating part)"
+NO_ROTATION_REASON = (f"nothing is seen turning (in up to the first {CENTER_SEARCH_S:g} s): no rotation centre found "
+                      "(give the centre of the rotating part)")
 
 
 def rotation_center(path: str, info, center_x: float | None = None, center_y: float | None = None,

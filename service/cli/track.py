@@ -86,7 +86,7 @@ def add_parser(sub) -> None:
     g = p.add_argument_group("where the screw head is")
     g.add_argument("--center", type=_center, metavar="X,Y",
                    help="centre of the screw head, full-frame pixels from the top-left corner "
-                        "(default: found automatically from the rotation in the first seconds)")
+                        "(default: found automatically from the first seconds in which something turns)")
     g.add_argument("--size", type=int, metavar="PX",
                    help="side of the square region tracked around the centre, pixels, 48..1024 "
                         "(default: the paper's 191 px at 1080 px frame height, scaled to the video's height)")

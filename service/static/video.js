@@ -92,7 +92,7 @@ export function useAutoRoi() {
   $("#roi-y").value = p.auto_roi.center_y.toFixed(1);
   $("#roi-size").value = p.auto_roi.size;
   state.roiSource = "auto";
-  $("#roi-source").textContent = "Automatic ROI (rotation centre found in the first seconds). Click to change it.";
+  $("#roi-source").textContent = "Automatic ROI (rotation centre found where the video first shows something turning). Click to change it.";
   drawPreview();
 }
 

@@ -1,0 +1,54 @@
+"""A machine filmed from rest: the rotor still for its first seconds, then run up (truth: the renderer's).
+
+Two things lost such a run-up: the automatic centre looked at the first 4 s only, where nothing turns (no
+centre: unusable), and "nothing turns" was judged on the median frame pair, which is still where the rotor
+rests for more than half the clip (unusable too).
+"""
+
+import numpy as np
+import pytest
+
+from engine.errors import NoRotation
+from engine.synth.video import preset, render_video, scene_params
+from engine.tacho.models import TrackParams
+from engine.tacho.pipeline import track_video
+from engine.tacho.roi import auto_center
+
+STILL_S = 6.0
+
+
+@pytest.fixture(scope="module")
+def from_rest(tmp_path_factory):
+    cfg = preset("phone", width=640, height=360, seconds=STILL_S + 5.0, seed=4, profile="runup", max_rev_per_s=2.0,
+                 profile_kw=dict(start_s=STILL_S, end_s=STILL_S + 3.0))
+    path = str(tmp_path_factory.mktemp("rest") / "from_rest.mp4")
+    render_video(path, cfg)
+    return path, cfg
+
+
+def test_the_centre_is_found_where_the_rotor_starts_turning(from_rest):
+    path, cfg = from_rest
+    true_x, true_y = scene_params(cfg).center_xy
+    cx, cy = auto_center(path)
+    assert np.hypot(cx - true_x, cy - true_y) < 3.0, (cx, cy, true_x, true_y)
+    # the first seconds alone show nothing turning
+    with pytest.raises(NoRotation):
+        auto_center(path, search_s=4.0)
+
+
+@pytest.mark.parametrize("method", ["hex", "polar"])
+def test_a_run_up_from_rest_is_measured_and_tells_no_lies(from_rest, method):
+    path, cfg = from_rest
+    sp = scene_params(cfg)
+    res = track_video(path, TrackParams(method=method, readout_s=sp.readout_s))
+    t = np.asarray(res.ias.t_s)
+    v = np.array([np.nan if x is None else x for x in res.ias.rev_per_s])
+    valid = np.asarray(res.ias.valid)
+    truth = sp.profile.rev_per_s(t)
+    # (the median frame pair is at rest: more than half the pairs turn less than 0.3 deg)
+    assert np.median(np.abs(np.diff(sp.profile.angle_rad(t)))) < np.radians(0.3)
+    assert res.meta.method == method and res.meta.quality.verdict != "unusable", res.meta.quality.reasons
+    assert valid[t > STILL_S + 3.0].mean() > 0.5  # at full speed, measured
+    top = float(np.abs(truth).max())
+    lies = valid & (np.abs(v - truth) > 0.02 * np.maximum(np.abs(truth), 0.05 * top))
+    assert not lies.any(), t[lies]
