@@ -21,8 +21,10 @@ fine-bladed impeller); ``--guard`` puts a fan guard (radial wires and rings, fix
 in front of every rotor; ``--occluder`` something large fixed in front of part of it
 (:func:`occluder`: a belt over the rim and leaving it, a bar across it, or a round
 thing at its edge), composited onto the rendered frames; ``--dim`` films every draw
-in poor light (sensor noise 8-25 grey levels, the scene 30-100 % as bright). Each
-leaves the rest of each draw as it was.
+in poor light (sensor noise 8-25 grey levels, the scene 30-100 % as bright);
+``--from-rest`` runs every rotor up after a rest of 3-8 s (over 1-3 s, then 5 s less
+the ramp at its top speed: a machine filmed from standstill). Each leaves the rest of
+each draw as it was.
 
 Tune on seeds 0-99, report on seeds 1000+.
 """
@@ -51,10 +53,10 @@ LIE_REL = 0.02
 SPOKES = (16, 20, 24, 30, 36, 40, 48)
 
 
-def draw_config(seed: int, spokes: bool = False, guard: bool = False, dim: bool = False
+def draw_config(seed: int, spokes: bool = False, guard: bool = False, dim: bool = False, from_rest: bool = False
                 ) -> tuple[synth.SynthConfig, str]:
-    """The seeded rotor of one draw, and the name of its marker (``dim``: filmed in poor light, see main's
-    ``--dim``)."""
+    """The seeded rotor of one draw, and the name of its marker (``dim``: filmed in poor light, ``from_rest``:
+    run up after a long rest; see main's ``--dim`` and ``--from-rest``)."""
     rng = np.random.default_rng([seed, 4242])
     n_blades = int(rng.integers(3, 13))
     if spokes:  # (from a stream of its own: the rest of the draw is unchanged)
@@ -87,6 +89,11 @@ def draw_config(seed: int, spokes: bool = False, guard: bool = False, dim: bool 
         # the renderer's hub wobble is a once-per-revolution feature of its own: off or on at random
         wobble_px=0.0 if rng.random() < 0.5 else None,
     )
+    if from_rest:  # (from a stream of its own: the look is unchanged, the motion a run-up after a rest)
+        g = np.random.default_rng([seed, 7171])
+        still, ramp = float(g.uniform(3.0, 8.0)), float(g.uniform(1.0, 3.0))
+        cfg = cfg.model_copy(update=dict(seconds=SECONDS + still, profile="runup",
+                                         profile_kw=dict(start_s=still, end_s=still + ramp)))
     if dim:  # (from a stream of its own: the rest of the draw is unchanged)
         g = np.random.default_rng([seed, 6161])
         sigma, light = float(g.uniform(8.0, 25.0)), float(g.uniform(0.3, 1.0))
@@ -200,8 +207,9 @@ def score(res, truth_rev_per_s) -> dict:
 
 
 def run_draw(seed: int, out_dir: str, method: str, shake_px: float = 0.0, readout: bool = True,
-             spokes: bool = False, guard: bool = False, occluded: bool = False, dim: bool = False) -> dict:
-    cfg, marker = draw_config(seed, spokes, guard, dim)
+             spokes: bool = False, guard: bool = False, occluded: bool = False, dim: bool = False,
+             from_rest: bool = False) -> dict:
+    cfg, marker = draw_config(seed, spokes, guard, dim, from_rest)
     if shake_px:
         cfg = cfg.model_copy(update=dict(shake_px=shake_px))
     path = os.path.join(out_dir, f"rotor{seed}.mp4")
@@ -260,19 +268,22 @@ def main(argv=None) -> int:
                     help="poor light on every draw: sensor noise 8-25 grey levels, the scene 30-100 %% as bright")
     ap.add_argument("--occluder", action="store_true",
                     help="a belt, a bar or a round thing fixed in front of part of every rotor")
+    ap.add_argument("--from-rest", action="store_true",
+                    help="every draw run up after a rest of 3-8 s (a machine filmed from standstill)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     rows = []
     with tempfile.TemporaryDirectory() as d:
         for seed in range(args.seed_base, args.seed_base + args.draws):
             r = run_draw(seed, d, args.method, args.shake_px, readout=not args.no_readout, spokes=args.spokes,
-                         guard=args.guard, occluded=args.occluder, dim=args.dim)
+                         guard=args.guard, occluded=args.occluder, dim=args.dim, from_rest=args.from_rest)
             rows.append(r)
             print(f"seed {r['seed']:5d} {r['blades']:2d} blades {r['marker']:{15 if args.occluder else 8}s} {r['profile']:9s} "
                   f"{r['height']:4d}p {r['fps']:.0f} {outcome(r)}", flush=True)
     print(f"\nrotors={len(rows)} seeds {args.seed_base}..{args.seed_base + args.draws - 1} method={args.method}"
           f"{f' shake {args.shake_px:g} px' if args.shake_px else ''}{' spokes' if args.spokes else ''}"
-          f"{' guard' if args.guard else ''}{' occluder' if args.occluder else ''}{' dim' if args.dim else ''}")
+          f"{' guard' if args.guard else ''}{' occluder' if args.occluder else ''}{' dim' if args.dim else ''}"
+          f"{' from rest' if args.from_rest else ''}")
     summary(rows)
     print(f"wall time {time.perf_counter() - t0:.0f} s")
     return 0

@@ -52,3 +52,25 @@ def test_a_run_up_from_rest_is_measured_and_tells_no_lies(from_rest, method):
     top = float(np.abs(truth).max())
     lies = valid & (np.abs(v - truth) > 0.02 * np.maximum(np.abs(truth), 0.05 * top))
     assert not lies.any(), t[lies]
+
+
+@pytest.mark.parametrize("method", ["hex", "polar"])
+def test_a_rotor_at_rest_with_something_passing_in_front_stays_unusable(tmp_path, method):
+    """A bar swept across a rotor at rest for half the clip moves the picture in many frames: "nothing turns" is
+    no longer the median pair (above), so this is what keeps it from passing for a speed. Seen: 8 % of the polar
+    pairs read about 2 deg a frame while the bar crossed the rotor, none of them valid (they turn too little to
+    be measured to 2 %, and the annulus' halves disagree)."""
+    cfg = preset("phone", width=640, height=360, seconds=4.0, seed=4, scene="round_hub" if method == "polar" else "fan",
+                 profile="constant", max_rev_per_s=0.001)
+    w = cfg.width
+
+    def sweep(i, i420):
+        u = (i / cfg.fps - 1.0) / 2.0  # from 1 s to 3 s, left to right
+        if 0.0 <= u <= 1.0:
+            x = int(-0.2 * w + 1.4 * w * u)
+            i420[:cfg.height, max(0, x):max(0, min(w, x + int(0.08 * w)))] = 40
+
+    path = str(tmp_path / "passing.mp4")
+    render_video(path, cfg, frame_hook=sweep)
+    res = track_video(path, TrackParams(method=method, readout_s=scene_params(cfg).readout_s))
+    assert res.meta.quality.verdict == "unusable" and not any(res.ias.valid), res.meta.quality.reasons
