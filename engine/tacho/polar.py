@@ -178,6 +178,13 @@ UNSHEAR_ALIASES = 8
 #: a speed that moves by more than this share when the static scene is fitted on the turning frames alone
 #: is not confirmed (half the 2 % a valid sample must be within)
 SPLIT_REL = 0.01
+#: a pair error repeating every q frames (q in CYCLE_ORDERS), over CYCLE_WINDOW repeats, past an F test at
+#: CYCLE_P and CYCLE_REL of the rotation peak to peak: a codec's reference to the frame the rotor nearly
+#: repeats (seen: a 3-blade run-up at crf 32 through a third of a pitch a frame, every third pair 2 deg short)
+CYCLE_ORDERS = (2, 3, 4, 5)
+CYCLE_WINDOW = 5
+CYCLE_P = 1e-3
+CYCLE_REL = 0.02
 #: samples this close to a standstill (s) are not confirmed
 STOP_GUARD_S = 0.5
 #: slower than this per frame, a speed is not confirmed (its rotation between frames is too small to be
@@ -658,13 +665,18 @@ class _Measure:
         radii = info["radii"][:, None]
         rows = np.broadcast_to(np.arange(radii.shape[0], dtype=np.float32)[:, None], (radii.shape[0], n_bins))
         rate, step, harm = info["rate"], info["step"], info["harm"]
+        # the static scene taken out before the warp, in the frames as read, where it stands still: each frame's
+        # warp is its own speed's, and warping the scene that does not turn with a speed that changes over the
+        # block makes it move (seen: a 3-blade rotor run up from rest to 84 deg/frame in one block, its pairs'
+        # peaks 0.95 read, 0.5-0.8 unsheared, and 2-5 deg/frame fast, valid)
+        still = _still_image(stack, info["angle"])
         warped = np.empty_like(stack)
         for j in range(stack.shape[0]):
             beta = np.float32((rate[j] + k * step[j]) * self.readout_per_px) * radii  # rad, per row
             src = phi
             for _ in range(3):
                 src = phi - beta * np.sin(src)
-            warped[j] = cv2.remap(stack[j], src * scale, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+            warped[j] = cv2.remap(stack[j] - still, src * scale, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
         sub = scipy.fft.rfft(warped, axis=2)[:, :, harm]
         del warped
         sub = sub - static_spectrum(sub, info["angle"], harm)
@@ -746,6 +758,12 @@ class _Spill:
 SHEAR_MAX_RAD = 1.2
 SHEAR_STEPS = 25
 SHEAR_FRAMES = 32
+
+
+def _still_image(stack: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
+    """What does not turn in a block of polar images ``(n, n_radii, n_bins)``, as one image ``(n_radii, n_bins)``:
+    :func:`~engine.tacho.evidence.static_spectrum` at every harmonic, along the block's angle track (rad)."""
+    return scipy.fft.irfft(static_spectrum(scipy.fft.rfft(stack, axis=2), angle_rad), n=stack.shape[2], axis=1)
 
 
 def _power_without_translation(moving: np.ndarray, mean: np.ndarray, radii: np.ndarray) -> np.ndarray:
@@ -1685,7 +1703,20 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
         with np.errstate(invalid="ignore"):
             halves_ok = ~(fin & (np.abs(speed_moved_by(wrapped(lag_in - inc)) - speed_moved_by(wrapped(lag_out - inc)))
                                  > HALVES_REL * scale))
-    valid = fin & edge & ~bad & ~amb & bias_ok & floor_ok & stop_ok & split_ok & halves_ok
+    # an error that repeats every few pairs: the codec predicting a frame from the one the rotor nearly
+    # repeats (1/q of its pattern's angle a frame), whose error then recurs with that frame (seen: a 3-blade
+    # run-up at crf 32 through 40 deg a frame, every third pair 2 deg short, the speed 2.4 % slow, valid; the same
+    # run-up at crf 18 exact): the pairs' rotations less the smooth speed's, tested for such a cycle
+    cycle_ok = np.ones(n, bool)
+    if n >= 4:
+        ref = np.zeros(n)
+        ref[1:] = np.pi * (v[1:] + v[:-1]) * dts  # (rad: the low-passed speed's rotation over each pair)
+        judge = strong & ~jump & np.isfinite(ref) & fin
+        judge[0] = False
+        cyclic = _cyclic_errors(inc - np.nan_to_num(ref), judge, np.nan_to_num(ref), p_false=CYCLE_P)
+        if cyclic.any():
+            cycle_ok = ~_near(cyclic, reach)
+    valid = fin & edge & ~bad & ~amb & bias_ok & floor_ok & stop_ok & split_ok & halves_ok & cycle_ok
     # as on the hex path: a sample that passes every check only for an instant, between failing ones,
     # passed at the margin of the checks' noise (seen: 4 samples 11 % slow, coasting to a stop)
     valid = without_short_runs(valid, MIN_VALID_RUN)
@@ -1743,6 +1774,7 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
     # --- the verdict
     quality = _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin,
                       slow=slow if fin.sum() > 0 else None, split_doubt=~split_ok, halves_differ=~halves_ok,
+                      cyclic=~cycle_ok,
                       near_strobe=near_strobe if fin.sum() > 0 else None, n_sym=n_sym,
                       diff_doubt=np.asarray(meas.diff_doubt, bool) if len(meas.diff_doubt) == n else None,
                       coherence=_pair_coherence(np.asarray(meas.lag, dtype=np.float64), main.pairs, n_sym)
@@ -1784,6 +1816,58 @@ def _still_runs(inc: np.ndarray, periods: np.ndarray, strong: np.ndarray, run_mi
     return without_short_runs(near, run_min)
 
 
+def _cyclic_errors(resid: np.ndarray, use: np.ndarray, scale: np.ndarray, orders=CYCLE_ORDERS,
+                   cycles: int = CYCLE_WINDOW, p_false: float = CYCLE_P, rel: float = CYCLE_REL):
+    """Pairs in a stretch whose rotations repeat an error every ``q`` frames (``q`` in ``orders``).
+
+    ``resid`` (rad): each pair's rotation less the smooth track's; ``use``: the pairs to judge by;
+    ``scale`` (rad): each pair's rotation, the error's yardstick. Over ``cycles`` repeats about
+    each pair, the mean residual of each of the ``q`` phases is compared with the scatter within
+    them (an F test at ``p_false``), and a pattern ``rel`` of the rotation or larger peak to peak
+    that the scatter does not explain flags the window's pairs.
+    """
+    from scipy.stats import f as f_dist
+
+    n = resid.size
+    flag = np.zeros(n, bool)
+    e = np.where(use, np.nan_to_num(resid), 0.0)
+    w = use.astype(np.float64)
+    for q in orders:
+        L = cycles * q
+        if n < L + 1:
+            continue
+        kern = np.zeros(L)
+        kern[::q] = 1.0
+        # per window start a, per phase ph: sums over pairs a + ph + q j (j < cycles)
+        starts = np.arange(n - L + 1)
+        m_ph, n_ph, ss_ph = [], [], []
+        for ph in range(q):
+            sel = np.correlate(w[ph:], kern, mode="valid")[: starts.size]
+            s1 = np.correlate(e[ph:], kern, mode="valid")[: starts.size]
+            s2 = np.correlate(e[ph:] ** 2, kern, mode="valid")[: starts.size]
+            pad = starts.size - sel.size
+            if pad > 0:
+                sel, s1, s2 = (np.concatenate([x, np.zeros(pad)]) for x in (sel, s1, s2))
+            n_ph.append(sel)
+            m_ph.append(s1 / np.maximum(sel, 1.0))
+            ss_ph.append(s2 - s1 * s1 / np.maximum(sel, 1.0))
+        n_ph, m_ph, ss_ph = np.array(n_ph), np.array(m_ph), np.array(ss_ph)
+        tot = n_ph.sum(axis=0)
+        full = (n_ph >= 2).all(axis=0)
+        mean = (n_ph * m_ph).sum(axis=0) / np.maximum(tot, 1.0)
+        between = (n_ph * (m_ph - mean) ** 2).sum(axis=0) / (q - 1)
+        within = ss_ph.sum(axis=0) / np.maximum(tot - q, 1.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            F = np.where(full, between / np.maximum(within, 1e-30), 0.0)
+        crit = f_dist.isf(p_false, q - 1, np.maximum(tot - q, 1.0))  # (the pairs judged in each window)
+        mid = np.clip(starts + L // 2, 0, n - 1)
+        ptp = m_ph.max(axis=0) - m_ph.min(axis=0)
+        hit = full & (F > crit) & (ptp > rel * np.abs(scale[mid]))
+        for a in np.flatnonzero(hit):
+            flag[a:a + L] = True
+    return flag
+
+
 def _near(mask: np.ndarray, reach: int) -> np.ndarray:
     """Samples within ``reach`` of a True one (as long as ``mask``, however short the clip)."""
     n = mask.size
@@ -1823,7 +1907,7 @@ def _pair_coherence(lag: np.ndarray, pairs: np.ndarray, n_sym: int) -> float | N
 
 def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segments, bias_ok, fin,
             slow=None, split_doubt=None, near_strobe=None, n_sym: int = 1, halves_differ=None,
-            diff_doubt=None, coherence: float | None = None) -> Assessment:
+            diff_doubt=None, coherence: float | None = None, cyclic=None) -> Assessment:
     n = valid.size
     reasons: list[str] = list(unusable_because)
     stats: dict = {}
@@ -1894,6 +1978,12 @@ def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segme
             reasons.append(f"the inner and the outer half of the annulus turn at speeds more than {100 * HALVES_REL:g} % "
                            f"apart in {_pct(differ)} of samples (a bias of the measurement: heavy compression, "
                            "blur, an axis off centre): those are not confirmed")
+        recur = float(np.mean(cyclic[edge & fin])) if cyclic is not None and (edge & fin).any() else 0.0
+        stats["cyclic_error_fraction"] = recur
+        if recur > 1.0 - GOOD_VALID:
+            reasons.append(f"the rotation between frames repeats an error every few frames in {_pct(recur)} of "
+                           "samples (the rotor nearly repeats its look every few frames, and the video's "
+                           "compression its errors with it): those are not confirmed")
         part = [sg for sg in segments if sg.ambiguous]
         if part:
             reasons.append("part of the video stays ambiguous (its samples are invalid)")
