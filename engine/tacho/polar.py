@@ -565,10 +565,11 @@ class _Measure:
             marks = np.array([m for m in range(1, min(MARK_ORDERS, k_top) + 1) if m % n_sym], dtype=np.int64)
             self._track(moving_at(marks)[own] if marks.size else None, marks, first)
             if self.readout_per_px > 0:
-                self._keep_for_unshear(stack, harm, first, bool(lead))
+                self._keep_for_unshear(stack, spec, harm, first, bool(lead))
         self.frames, self.polar = [], []
 
-    def _keep_for_unshear(self, stack: np.ndarray, harm: np.ndarray, first: int, lead: bool) -> None:
+    def _keep_for_unshear(self, stack: np.ndarray, spec: np.ndarray, harm: np.ndarray, first: int, lead: bool
+                          ) -> None:
         """Keep the block (on disk) with the followed speed and the aliases in question, for :meth:`unsheared`.
 
         A row ``y`` below the annulus' centre row is exposed ``readout_per_px * y`` later:
@@ -616,8 +617,16 @@ class _Measure:
             k_lo, k_hi = int(np.floor((-half - base) / spacing)) - 1, int(np.ceil((half - base) / spacing)) + 2
             ks = [k for k in range(k_lo, k_hi) if abs(base + k * spacing) <= 1.05 * half]
         angle = np.asarray(cont.angle)[idx]
+        # the static scene to take out before each frame's shear is undone (:meth:`_unshear_block`), from the
+        # block's spectra at hand; only where the shear changes over the block by half an angular bin or more at
+        # the outer radius (a run-up): else the static scene warped stays put, and the split after the warp
+        # takes it out as before
+        still = None
+        moved = float(np.ptp(rate[use])) * self.readout_per_px * float(np.max(self.sampler.radii))
+        if moved * self.n_bins / TWO_PI >= STILL_SHIFT_BINS:
+            still = scipy.fft.irfft(static_spectrum(spec, angle), n=self.n_bins, axis=1).astype(np.float32)
         self.spill.put(stack, dict(ks=frozenset(int(k) for k in ks), idx=idx, rate=rate, step=step, angle=angle,
-                                   harm=harm, lead=lead, radii=self.sampler.radii.astype(np.float32)))
+                                   harm=harm, lead=lead, radii=self.sampler.radii.astype(np.float32), still=still))
 
     def unsheared(self, k: int, blocks=None) -> dict[int, tuple[float, float]]:
         """Per frame index, the pair rotation and peak height with alias ``k``'s shear undone.
@@ -669,14 +678,15 @@ class _Measure:
         # warp is its own speed's, and warping the scene that does not turn with a speed that changes over the
         # block makes it move (seen: a 3-blade rotor run up from rest to 84 deg/frame in one block, its pairs'
         # peaks 0.95 read, 0.5-0.8 unsheared, and 2-5 deg/frame fast, valid)
-        still = _still_image(stack, info["angle"])
+        still = info["still"]
         warped = np.empty_like(stack)
         for j in range(stack.shape[0]):
             beta = np.float32((rate[j] + k * step[j]) * self.readout_per_px) * radii  # rad, per row
             src = phi
             for _ in range(3):
                 src = phi - beta * np.sin(src)
-            warped[j] = cv2.remap(stack[j] - still, src * scale, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+            warped[j] = cv2.remap(stack[j] if still is None else stack[j] - still, src * scale, rows,
+                                  cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
         sub = scipy.fft.rfft(warped, axis=2)[:, :, harm]
         del warped
         sub = sub - static_spectrum(sub, info["angle"], harm)
@@ -756,14 +766,11 @@ class _Spill:
 
 #: shear searched for the symmetry test: at most this many rad at the outer radius, in SHEAR_STEPS steps
 SHEAR_MAX_RAD = 1.2
+#: the static scene is taken out before the shear is undone where that shear changes by this many angular
+#: bins or more over a block (at the outer radius)
+STILL_SHIFT_BINS = 0.5
 SHEAR_STEPS = 25
 SHEAR_FRAMES = 32
-
-
-def _still_image(stack: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
-    """What does not turn in a block of polar images ``(n, n_radii, n_bins)``, as one image ``(n_radii, n_bins)``:
-    :func:`~engine.tacho.evidence.static_spectrum` at every harmonic, along the block's angle track (rad)."""
-    return scipy.fft.irfft(static_spectrum(scipy.fft.rfft(stack, axis=2), angle_rad), n=stack.shape[2], axis=1)
 
 
 def _power_without_translation(moving: np.ndarray, mean: np.ndarray, radii: np.ndarray) -> np.ndarray:

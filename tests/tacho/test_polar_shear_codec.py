@@ -50,7 +50,7 @@ def test_the_unsheared_frames_match_as_well_as_the_frames_as_read(fast_run_up, m
     assert ok.mean() > 0.2
     assert np.all(np.abs(res.rev_per_s[ok] - truth[ok]) <= 0.02 * np.maximum(np.abs(truth[ok]), 0.7))
     # the counterfactual: the static scene warped with the rotor
-    monkeypatch.setattr(polar, "_still_image", lambda stack, angle: np.zeros(stack.shape[1:], stack.dtype))
+    monkeypatch.setattr(polar, "STILL_SHIFT_BINS", np.inf)
     warped_too = _turning_peak(track_polar(path, readout_s=sp.readout_s))
     assert warped_too < as_read - 0.05, (warped_too, as_read)
 
