@@ -179,12 +179,14 @@ UNSHEAR_ALIASES = 8
 #: is not confirmed (half the 2 % a valid sample must be within)
 SPLIT_REL = 0.01
 #: a pair error repeating every q frames (q in CYCLE_ORDERS), over CYCLE_WINDOW repeats, past an F test at
-#: CYCLE_P and CYCLE_REL of the rotation peak to peak: a codec's reference to the frame the rotor nearly
-#: repeats (seen: a 3-blade run-up at crf 32 through a third of a pitch a frame, every third pair 2 deg short)
+#: CYCLE_P and q CYCLE_REL of the rotation peak to peak (one pair in q off by that much moves the speed by
+#: CYCLE_REL, half the 2 % a valid sample may be off): the codec's (seen: a 3-blade run-up at crf 32 through a
+#: third of a pitch a frame, every third pair 2 deg short, 5.6 %; the real ceiling fan's frame types make one
+#: pair in three 2.4 % apart, its speed right)
 CYCLE_ORDERS = (2, 3, 4, 5)
 CYCLE_WINDOW = 5
 CYCLE_P = 1e-3
-CYCLE_REL = 0.02
+CYCLE_REL = 0.01
 #: samples this close to a standstill (s) are not confirmed
 STOP_GUARD_S = 0.5
 #: slower than this per frame, a speed is not confirmed (its rotation between frames is too small to be
@@ -1710,10 +1712,10 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
         with np.errstate(invalid="ignore"):
             halves_ok = ~(fin & (np.abs(speed_moved_by(wrapped(lag_in - inc)) - speed_moved_by(wrapped(lag_out - inc)))
                                  > HALVES_REL * scale))
-    # an error that repeats every few pairs: the codec predicting a frame from the one the rotor nearly
-    # repeats (1/q of its pattern's angle a frame), whose error then recurs with that frame (seen: a 3-blade
-    # run-up at crf 32 through 40 deg a frame, every third pair 2 deg short, the speed 2.4 % slow, valid; the same
-    # run-up at crf 18 exact): the pairs' rotations less the smooth speed's, tested for such a cycle
+    # an error that repeats every few pairs: the codec's, whose frame types and references recur (seen: a 3-blade
+    # run-up at crf 32 through 40 deg a frame, a third of its pitch, every third pair 2 deg short, the speed 2.4 %
+    # slow, valid; the same run-up at crf 18 exact): the pairs' rotations less the smooth speed's, tested for a
+    # cycle large enough to move the speed by half the tolerance
     cycle_ok = np.ones(n, bool)
     if n >= 4:
         ref = np.zeros(n)
@@ -1830,8 +1832,9 @@ def _cyclic_errors(resid: np.ndarray, use: np.ndarray, scale: np.ndarray, orders
     ``resid`` (rad): each pair's rotation less the smooth track's; ``use``: the pairs to judge by;
     ``scale`` (rad): each pair's rotation, the error's yardstick. Over ``cycles`` repeats about
     each pair, the mean residual of each of the ``q`` phases is compared with the scatter within
-    them (an F test at ``p_false``), and a pattern ``rel`` of the rotation or larger peak to peak
-    that the scatter does not explain flags the window's pairs.
+    them (an F test at ``p_false``), and a pattern ``q rel`` of the rotation or larger peak to peak
+    (one pair in ``q`` off by that much moves the mean rotation by ``rel``) that the scatter does not
+    explain flags the window's pairs.
     """
     from scipy.stats import f as f_dist
 
@@ -1869,7 +1872,7 @@ def _cyclic_errors(resid: np.ndarray, use: np.ndarray, scale: np.ndarray, orders
         crit = f_dist.isf(p_false, q - 1, np.maximum(tot - q, 1.0))  # (the pairs judged in each window)
         mid = np.clip(starts + L // 2, 0, n - 1)
         ptp = m_ph.max(axis=0) - m_ph.min(axis=0)
-        hit = full & (F > crit) & (ptp > rel * np.abs(scale[mid]))
+        hit = full & (F > crit) & (ptp > q * rel * np.abs(scale[mid]))
         for a in np.flatnonzero(hit):
             flag[a:a + L] = True
     return flag

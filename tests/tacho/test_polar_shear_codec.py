@@ -6,7 +6,7 @@
   and came out 2-5 deg a frame fast, valid. The scene that does not turn is now taken out before the warp.
 * A codec predicts a frame from the one the rotor nearly repeats: at a third of a pitch a frame, every third
   pair's rotation came out 2 deg short (crf 32; exact at crf 18), the speed 2.4 % slow and valid. Errors
-  that repeat every few pairs are now tested for, and not confirmed.
+  that repeat every few pairs, large enough to move the speed by 1 %, are now tested for, and not confirmed.
 """
 
 import numpy as np
@@ -67,7 +67,7 @@ def test_errors_repeating_every_few_pairs_are_found_where_they_are():
     flag = polar._cyclic_errors(resid, use, rotation)
     assert flag[150:180].mean() > 0.9
     assert not flag[:130].any() and not flag[200:].any()
-    # the same pattern under 2 % of the rotation peak to peak is no error to speak of
+    # the same pattern under 3 % of the rotation peak to peak (one pair in three 1 % off) is no error to speak of
     small = rng.normal(0.0, np.radians(0.05), n)
     small[150:180:3] -= np.radians(0.5)
     assert not polar._cyclic_errors(small, use, rotation).any()
@@ -91,7 +91,7 @@ def test_a_cycle_of_q_pairs_is_found(q):
     n = 600
     rotation = np.full(n, np.radians(20.0))
     resid = rng.normal(0.0, 0.01 * np.radians(20.0), n)
-    resid[300:300 + 8 * q:q] += 0.06 * np.radians(20.0)
+    resid[300:300 + 8 * q:q] += 0.02 * q * np.radians(20.0)  # (one pair in q: the speed 2 % off)
     flag = polar._cyclic_errors(resid, np.ones(n, bool), rotation)
     assert flag[300:300 + 8 * q].mean() > 0.8
     assert flag.mean() < 0.2
