@@ -1788,7 +1788,9 @@ def _assemble(path, info, meas: _Measure, cx, cy, rpm_range, readout_s, order, c
                       diff_doubt=np.asarray(meas.diff_doubt, bool) if len(meas.diff_doubt) == n else None,
                       coherence=_pair_coherence(np.asarray(meas.lag, dtype=np.float64), main.pairs, n_sym)
                       if main is not None and main.ambiguous and main.candidates else None)
-    if quality.verdict == "unusable":
+    if quality.verdict == "unusable" or ambiguous:
+        # (an ambiguous answer has no valid sample, as its valid_fraction says, even where a shorter stretch was
+        # resolved: seen, a run-up from rest whose first 3 % stayed valid beside an ambiguous rest of the clip)
         valid[:] = False
     if not quality.rotating:
         # no alias question without a consistent rotation: say what is wrong instead
