@@ -768,11 +768,11 @@ class _Spill:
 
 #: shear searched for the symmetry test: at most this many rad at the outer radius, in SHEAR_STEPS steps
 SHEAR_MAX_RAD = 1.2
+SHEAR_STEPS = 25
+SHEAR_FRAMES = 32
 #: the static scene is taken out before the shear is undone where that shear changes by this many angular
 #: bins or more over a block (at the outer radius)
 STILL_SHIFT_BINS = 0.5
-SHEAR_STEPS = 25
-SHEAR_FRAMES = 32
 
 
 def _power_without_translation(moving: np.ndarray, mean: np.ndarray, radii: np.ndarray) -> np.ndarray:
@@ -1929,12 +1929,13 @@ def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segme
     rotating = med_peak >= MIN_PEAK
     if not rotating:
         reasons.append("the image shows no consistent rotation between frames (noise, darkness or no texture)")
-    elif n > 1 and (share := turning_share(inc[1:])) is not None and share < USABLE_VALID:
+    share = turning_share(inc[1:]) if n > 1 else None
+    if share is not None:
+        stats["turning_share"] = share
+    if rotating and share is not None and share < USABLE_VALID:
         rotating = False
         reasons.append(f"nothing turns in the annulus (in {_pct(share)} of the frame pairs; or it turns by exactly "
                        "a multiple of the pattern's symmetry angle per frame)")
-    if n > 1 and (share := turning_share(inc[1:])) is not None:
-        stats["turning_share"] = share
     if coherence is not None:
         stats["ambiguous_pair_coherence"] = coherence
     if rotating and ambiguous and coherence is not None and coherence < CANDIDATE_COHERENCE:
@@ -1994,8 +1995,8 @@ def _assess(valid, edge, height, inc, ambiguous, reason, unusable_because, segme
         stats["cyclic_error_fraction"] = recur
         if recur > 1.0 - GOOD_VALID:
             reasons.append(f"the rotation between frames repeats an error every few frames in {_pct(recur)} of "
-                           "samples (the rotor nearly repeats its look every few frames, and the video's "
-                           "compression its errors with it): those are not confirmed")
+                           "samples (the video's compression, whose frame types recur, and its errors with "
+                           "them): those are not confirmed")
         part = [sg for sg in segments if sg.ambiguous]
         if part:
             reasons.append("part of the video stays ambiguous (its samples are invalid)")
