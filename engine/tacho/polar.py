@@ -976,18 +976,25 @@ class _Continuity:
         self.dts: list[float] = []
         self.t_s = 0.0  # time since the first frame
         self.rate_t: list[float] = []  # the mid time of each pair in ``rates``
+        self.rate_seg: list[int] = []  # and its segment
 
     def _predicted_rate(self, t_s: float) -> float:
         """The speed expected at ``t_s`` (rad/s): the line through the last (up to TREND_PAIRS, at least 3)
-        trusted speeds where they are close together and recent (within GAP_S), else the median of the last
-        three."""
-        med = float(np.median(self.rates[-3:]))
-        if len(self.rates) < 3 or self.dt_med is None or self.dt_med <= 0:
+        trusted speeds of this segment where they are recent and within GAP_S of one another, else the median
+        of its last three (of the last three before it, at a segment's first pair)."""
+        # (a segment's own speeds only: one that starts after a gap found the rotor faster or slower, and the
+        # speeds from before it pulled each of its pairs back past the jump guard, segment after segment
+        # (seen: a run-up from rest through half a blade pitch a frame, doubted for 10 frames there, broken
+        # into four stretches that each kept one pair))
+        own = len(self.rates) - int(np.searchsorted(self.rate_seg, self.segment))
+        rates, rate_t = (self.rates[-own:], self.rate_t[-own:]) if own else (self.rates, self.rate_t)
+        med = float(np.median(rates[-3:]))
+        if len(rates) < 3 or self.dt_med is None or self.dt_med <= 0:
             return med
-        t = np.asarray(self.rate_t[-TREND_PAIRS:])
-        if t[-1] - t[0] > 2.0 * (t.size - 1) * self.dt_med or t_s - t[-1] > GAP_S:
+        t = np.asarray(rate_t[-TREND_PAIRS:])
+        if t[-1] - t[0] > GAP_S or t_s - t[-1] > GAP_S:
             return med  # (across a gap: no trend to extend)
-        r = np.asarray(self.rates[-TREND_PAIRS:])
+        r = np.asarray(rates[-TREND_PAIRS:])
         slope, icpt = np.polyfit(t - t[-1], r, 1)
         return float(icpt + slope * (t_s - t[-1]))
 
@@ -1023,6 +1030,7 @@ class _Continuity:
             self.gap_s = 0.0
             self.rates.append(d / dt)
             self.rate_t.append(self.t_s - 0.5 * dt)
+            self.rate_seg.append(self.segment)
             self._push(d, True, False, m, new_segment)
         else:
             self.gap_s += dt

@@ -642,6 +642,28 @@ def test_continuity_follows_a_fast_run_up_through_the_aliases_without_a_break(to
     assert np.abs(np.degrees(np.asarray(cont.inc[1:]) - true)).max() < 1.5
 
 
+
+def test_continuity_keeps_a_run_up_on_its_alias_across_a_doubted_stretch_at_half_pitch():
+    # a 4-fold rotor run up at 0.8 deg a frame per frame (the --from-rest draw 1004: 0 to 84 deg a frame at
+    # 60 fps), its pairs doubted (no peak) for the 10 frames about half its 90 deg pitch: the trusted speeds
+    # on either side of the doubt extend one trend, and the run-up stays one segment on the true alias (it
+    # broke into four stretches, each a jump off the speed from before the doubt, and came out unusable)
+    from engine.tacho.polar import _Continuity
+
+    rng = np.random.default_rng(1)
+    n_sym, dt = 4, 1.0 / 60.0
+    true = np.radians(np.clip(0.8 * (np.arange(110) - 5), 0.0, 84.0))
+    doubted = (np.degrees(true) > 40.0) & (np.degrees(true) < 49.0)
+    cont = _Continuity()
+    cont.step(np.nan, 1.0, dt, n_sym)
+    for inc, doubt in zip(true, doubted):
+        lag = float(np.mod(inc + np.radians(rng.normal(0, 0.3)), 2 * np.pi / n_sym))
+        cont.step(lag, 0.0 if doubt else 0.95, dt, n_sym)
+    trusted = np.asarray(cont.strong[1:])
+    assert trusted.sum() >= len(true) - doubted.sum() - 1 and not any(cont.jump)
+    assert set(cont.seg) == {0}
+    assert np.abs(np.degrees(np.asarray(cont.inc[1:]) - true)[trusted]).max() < 1.5
+
 def test_the_coherence_of_pair_rotations_tells_a_measured_rotation_from_noise():
     from engine.tacho.polar import _pair_coherence
 
