@@ -131,6 +131,9 @@ VALID_PEAK = 0.3
 #: radii sampled before the annulus is chosen, and the most kept
 PROBE_RADII = 36
 MAX_RADII = 24
+#: frames measured at all the probe's radii while nothing turns, at most (their power per radius waits for the
+#: rows chosen: 9 kB a frame); past them the rows are chosen on what there is
+PROBE_MAX_FRAMES = 3600
 #: a row belongs to the annulus when its frame-to-frame change is above this fraction of the strongest row's (amplitude)
 MOVING_ROW = 0.3
 #: highest symmetry order looked for
@@ -383,6 +386,10 @@ class _Measure:
         # pattern is (motion blur and the rolling shutter's shear take it from the high harmonics)
         self.sharp: list[np.ndarray] = []
         self.selection: dict = {}
+        # per block measured at all the probe's rows while nothing turned: its first frame's place in ``sharp``
+        # and its frames' power per row and harmonic 1..MARK_ORDERS (see _sharp_at_rows)
+        self.probe_power: list[tuple[int, np.ndarray]] = []
+        self.probe_power_frames = 0
         self.cont = _Continuity()
         self.marks = _MarkEvidence()
 
@@ -466,14 +473,32 @@ class _Measure:
         # (before anything is read off them: the frame before the block, if it leads, was its own block's)
         self._undo_lighting(stack[1:] if led else stack)
         self.side = []
+        still_probe = False
         if self.probing:
-            rows = self._choose_rows(stack)
-            self.rows = rows  # (the parallel decode unwraps the later frames at these rows only)
-            stack = stack[:, rows]
-            self.sampler = AnnulusSampler(self.sampler.radii[rows], self.n_bins, self.sampler.center,
-                                          tilt=self.sampler.tilt)
-            self.probing = False
-            self.occluded = occluded_samples(stack)
+            if self.probe_power_frames < PROBE_MAX_FRAMES and _nothing_turns(stack, self.n_bins):
+                # a block in which nothing turns (a machine filmed from rest) tells only the codec's noise of
+                # where the rotor is, and nothing of what is fixed in front of it: it is measured at all the
+                # probe's rows, and the next block chooses (seen: a 10-blade run-up after 4 s of rest measured
+                # at 4 rows that took a ring of still wall beyond its blades, whose half of the rows turned
+                # 0 deg a frame, and the halves' test confirmed none of its samples)
+                still_probe = True
+                self.rows = np.arange(self.sampler.radii.size)
+                self.occluded = None
+            else:
+                rows = self._choose_rows(stack)
+                self.rows = rows  # (the parallel decode unwraps the later frames at these rows only)
+                stack = stack[:, rows]
+                probe = self.sampler
+                self.sampler = AnnulusSampler(probe.radii[rows], self.n_bins, probe.center, tilt=probe.tilt)
+                self.probing = False
+                self.occluded = occluded_samples(stack)
+                if self.before is not None and self.before[1].shape[0] != rows.size:
+                    # (the frame before, from a block in which nothing turned: at this block's rows, filled)
+                    before = self.before[1][rows][None]
+                    if self.occluded is not None:
+                        fill_occluded(before, self.occluded)
+                    self.before = (self.before[0], before[0])
+                self._sharp_at_rows(rows, probe)
         if self.occluded is not None:
             # (the frame before the block, if it leads, was filled with its own block: filling is idempotent)
             fill_occluded(stack, self.occluded)
@@ -561,6 +586,12 @@ class _Measure:
         top = min(MARK_ORDERS, k_top)
         pw = np.zeros((stack.shape[0] - own.start, MARK_ORDERS + 1))
         pw[:, 1:top + 1] = harmonic_power(spec[own][:, :, 1:top + 1], per_frame=True)
+        if still_probe:
+            # (per row, until the rows are chosen: the frames' sharpness is then summed over those rows, as the
+            # later frames' is, for the standstill's blur test to compare them)
+            sub = spec[own][:, :, 1:top + 1]
+            self.probe_power.append((len(self.sharp), (sub.real ** 2 + sub.imag ** 2).astype(np.float32)))
+            self.probe_power_frames += sub.shape[0]
         self.sharp.extend(pw)
         first = len(self.index) - len(self.frames)
         if self.symmetry is not None:
@@ -569,6 +600,18 @@ class _Measure:
             if self.readout_per_px > 0:
                 self._keep_for_unshear(stack, spec, harm, first, bool(lead))
         self.frames, self.polar = [], []
+
+    def _sharp_at_rows(self, rows: np.ndarray, probe: AnnulusSampler) -> None:
+        """The sharpness of the frames measured at all the probe's rows (while nothing turned), summed over
+        the chosen ``rows`` instead and weighted as the chosen sampler weighs them, as every later frame's is."""
+        # (a row's weight is sqrt(r / the sampler's largest r): the chosen rows' power is the probe's times
+        # the ratio of the two largest radii)
+        gain = float(probe.radii.max() / self.sampler.radii.max())
+        for at, p in self.probe_power:
+            top = p.shape[2]
+            for j, frame in enumerate(p[:, rows].sum(axis=1, dtype=np.float64) * gain):
+                self.sharp[at + j][1:top + 1] = frame
+        self.probe_power = []
 
     def _keep_for_unshear(self, stack: np.ndarray, spec: np.ndarray, harm: np.ndarray, first: int, lead: bool
                           ) -> None:
@@ -940,6 +983,18 @@ def _split_frames(lag: np.ndarray, n_sym: int) -> tuple[np.ndarray, np.ndarray |
     if turning.all() or turning.sum() < max(3, STILL_RUN_MIN):
         return angle, None
     return angle, turning
+
+
+def _nothing_turns(stack: np.ndarray, n_bins: int) -> bool:
+    """Whether fewer than USABLE_VALID of a block's frame pairs turn by STILL_RAD_PER_FRAME or more, with a
+    peak of MIN_PEAK at least (at every harmonic of the whole annulus, less the block's mean: what moves)."""
+    if stack.shape[0] < 3:
+        return False
+    spec = scipy.fft.rfft(stack, axis=2)[:, :, 1:MARK_ORDERS + 1]  # (the low orders tell whether it turns)
+    moving = spec - spec.mean(axis=0)
+    lag, height = pair_rotation(moving, np.arange(1, spec.shape[2] + 1), n_bins)
+    share = turning_share(_nearest_zero(np.where(np.nan_to_num(height) >= MIN_PEAK, lag, np.nan), TWO_PI))
+    return share is None or share < USABLE_VALID
 
 
 def _moves(height: np.ndarray, lag: np.ndarray) -> bool:

@@ -74,3 +74,47 @@ def test_a_rotor_at_rest_with_something_passing_in_front_stays_unusable(tmp_path
     render_video(path, cfg, frame_hook=sweep)
     res = track_video(path, TrackParams(method=method, readout_s=scene_params(cfg).readout_s))
     assert res.meta.quality.verdict == "unusable" and not any(res.ias.valid), res.meta.quality.reasons
+
+
+
+@pytest.fixture(scope="module")
+def fan_from_rest(tmp_path_factory):
+    """A 10-blade fan (no mark) still for 4.2 s at 60 fps, then run up to 1.8 rev/s clockwise in 1 s: its first
+    block (240 frames) is all at rest. The look of ``bench/rotor_family.py --from-rest`` seed 3, at 360p."""
+    from engine.synth.appearance import Appearance
+
+    look = Appearance(n_blades=10, hub_lum=0.59, background_lum=0.60, blade_lum=0.36, blade_texture=0.28,
+                      blade_shade=0.23)
+    cfg = preset("phone", width=640, height=360, fps=60.0, seconds=8.5, profile="runup", max_rev_per_s=1.8,
+                 direction=-1, seed=3, quality=21, exposure_s=0.008, scene="round_hub", appearance=look,
+                 profile_kw=dict(start_s=4.2, end_s=5.2))
+    path = str(tmp_path_factory.mktemp("fan_rest") / "fan_from_rest.mp4")
+    render_video(path, cfg)
+    return path, cfg
+
+
+def test_the_annulus_is_chosen_where_the_rotor_turns_and_two_workers_agree(fan_from_rest, monkeypatch):
+    """A block in which nothing turns tells nothing of where the rotor is: the annulus is chosen on the first
+    block that turns, inside the blade tips (chosen on the still block it reached 167 px, past the tips at 151
+    px, into the still wall: at 720p such a ring made half the rows turn 0 deg a frame, and no sample was
+    confirmed). The parallel decode hands the blocks over at the probe's rows until then: the same track."""
+    from engine.synth.scene import BLADE_TIP_FRAC_H
+    from engine.tacho import _polar_parallel
+    from engine.tacho.polar import track_polar
+
+    path, cfg = fan_from_rest
+    sp = scene_params(cfg)
+    one = track_polar(path, readout_s=sp.readout_s, workers=1)
+    assert one.radii_px[1] <= BLADE_TIP_FRAC_H * cfg.height, one.radii_px
+    truth = sp.profile.rev_per_s(one.t_s)
+    top = float(np.abs(truth).max())
+    assert one.valid[one.t_s > 5.6].mean() > 0.5
+    assert not (one.valid & (np.abs(one.rev_per_s - truth) > 0.02 * np.maximum(np.abs(truth), 0.05 * top))).any()
+    calls = []
+    real = _polar_parallel.track_segments
+    monkeypatch.setattr(_polar_parallel, "track_segments", lambda *a, **k: calls.append(1) or real(*a, **k))
+    two = track_polar(path, readout_s=sp.readout_s, workers=2)
+    assert calls  # (the workers decoded it)
+    assert two.radii_px == one.radii_px
+    for name in ("frame", "t_s", "angle_rad", "rev_per_s", "valid"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(two, name), err_msg=name)
