@@ -1031,7 +1031,7 @@ class _Continuity:
         self.dts: list[float] = []
         self.t_s = 0.0  # time since the first frame
         self.rate_t: list[float] = []  # the mid time of each pair in ``rates``
-        self.rate_seg: list[int] = []  # and its segment
+        self.seg_rates_from = 0  # where this segment's speeds start in ``rates``
 
     def _predicted_rate(self, t_s: float) -> float:
         """The speed expected at ``t_s`` (rad/s): the line through the last (up to TREND_PAIRS, at least 3)
@@ -1041,8 +1041,9 @@ class _Continuity:
         # speeds from before it pulled each of its pairs back past the jump guard, segment after segment
         # (seen: a run-up from rest through half a blade pitch a frame, doubted for 10 frames there, broken
         # into four stretches that each kept one pair))
-        own = len(self.rates) - int(np.searchsorted(self.rate_seg, self.segment))
-        rates, rate_t = (self.rates[-own:], self.rate_t[-own:]) if own else (self.rates, self.rate_t)
+        # (only the last TREND_PAIRS are looked at: a slice that long, not the whole list, on every pair)
+        k = min(len(self.rates) - self.seg_rates_from, TREND_PAIRS) or TREND_PAIRS
+        rates, rate_t = self.rates[-k:], self.rate_t[-k:]
         med = float(np.median(rates[-3:]))
         if len(rates) < 3 or self.dt_med is None or self.dt_med <= 0:
             return med
@@ -1084,8 +1085,9 @@ class _Continuity:
                     return
             self.gap_s = 0.0
             self.rates.append(d / dt)
+            if new_segment:
+                self.seg_rates_from = len(self.rates) - 1
             self.rate_t.append(self.t_s - 0.5 * dt)
-            self.rate_seg.append(self.segment)
             self._push(d, True, False, m, new_segment)
         else:
             self.gap_s += dt
